@@ -1,0 +1,54 @@
+"""The ``geoadapt`` command line.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``; this
+file only wires them together and turns :class:`~geoadapt.errors.UsageError` into one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from geoadapt.errors import UsageError
+
+#: subcommand -> (module, one-line help). A new subcommand is one module plus one line here.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
+    "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports errors on one line (no usage dump) with exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="geoadapt", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except UsageError as exc:
+        print(f"geoadapt {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"geoadapt {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+"""``geoadapt bench NAME``: benchmarks as commands. Each prints one JSON object with ``--json``.
+
+A benchmark is a module under ``geoadapt.bench`` exposing ``add_arguments(parser)`` and
+``run(args) -> dict``; a new one is one module plus one line in :data:`BENCHES`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+
+BENCHES: dict[str, tuple[str, str]] = {
+    "env": ("geoadapt.bench.env", "CarGoal env steps/s (single, gymnasium.make, vectorised) and the expert"),
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="bench", required=True, metavar="NAME", parser_class=type(p))
+    for name, (module_name, help_text) in BENCHES.items():
+        b = sub.add_parser(name, help=help_text, description=help_text)
+        b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        importlib.import_module(module_name).add_arguments(b)
+        b.set_defaults(_bench_module=module_name)
+
+
+def run(args: argparse.Namespace) -> int:
+    result = importlib.import_module(args._bench_module).run(args)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(json.dumps(result, indent=2))
+    return 0

@@ -1,0 +1,201 @@
+"""Expert demonstrations of a CarGoal task and their npz file format.
+
+Layout of a demo file (``numpy.savez``, loaded with ``allow_pickle=False``), ``N`` timesteps:
+
+============== ========= ======= ===========================================================
+key            shape     dtype   meaning
+============== ========= ======= ===========================================================
+obs            (N, 8)    float32 observation before the action
+actions        (N, 3)    float32 the expert's action (steer, gas, brake)
+next_obs       (N, 8)    float32 observation after it (the episode's last one at an end)
+rewards        (N,)      float32 reward of the timestep
+terminated     (N,)      bool    the episode ended here (goal reached or arena left)
+truncated      (N,)      bool    the episode was cut here (time limit, or the file's N-step cut)
+episode        (N,)      int64   episode index, 0, 1, ... in order
+goal           (2,)      float64 the goal the expert drove to
+meta           (3,)      int64   format version, seed, frame_skip
+============== ========= ======= ===========================================================
+
+Whole episodes are recorded in order; the last one is cut at exactly ``N`` timesteps (and marked
+truncated there).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from geoadapt.envs import ENV_ID
+from geoadapt.envs.cargoal import ACT_DIM, DEFAULT_FRAME_SKIP, OBS_DIM
+from geoadapt.expert import expert_action
+from geoadapt.tasks import Goal, as_goal
+
+FORMAT_VERSION = 1
+
+_SCHEMA: dict[str, tuple[tuple[int | None, ...], type]] = {
+    "obs": ((None, OBS_DIM), np.float32),
+    "actions": ((None, ACT_DIM), np.float32),
+    "next_obs": ((None, OBS_DIM), np.float32),
+    "rewards": ((None,), np.float32),
+    "terminated": ((None,), np.bool_),
+    "truncated": ((None,), np.bool_),
+    "episode": ((None,), np.int64),
+    "goal": ((2,), np.float64),
+    "meta": ((3,), np.int64),
+}
+
+
+class DemoFileError(ValueError):
+    """A demo file is missing, corrupt or mis-shaped; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class Demos:
+    """A set of expert timesteps (see the module docstring for the fields)."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    next_obs: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    episode: np.ndarray
+    goal: Goal
+    seed: int
+    frame_skip: int = DEFAULT_FRAME_SKIP
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episode[-1]) + 1 if len(self.episode) else 0
+
+    @property
+    def dones(self) -> np.ndarray:
+        return self.terminated | self.truncated
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "obs": self.obs,
+            "actions": self.actions,
+            "next_obs": self.next_obs,
+            "rewards": self.rewards,
+            "terminated": self.terminated,
+            "truncated": self.truncated,
+            "episode": self.episode,
+            "goal": np.asarray(self.goal, dtype=np.float64),
+            "meta": np.array([FORMAT_VERSION, self.seed, self.frame_skip], dtype=np.int64),
+        }
+
+
+def generate_demos(goal: Goal, timesteps: int, seed: int, **env_kwargs) -> Demos:
+    """Roll the scripted expert for exactly ``timesteps`` timesteps of whole episodes (the last one cut).
+
+    The first episode is reset with ``seed``, later ones continue the env's generator: the same goal,
+    count and seed always give the same demos.
+    """
+    if timesteps <= 0:
+        raise ValueError(f"timesteps must be positive, got {timesteps}")
+    goal = as_goal(goal)
+    env = gym.make(ENV_ID, goal=goal, **env_kwargs)
+    frame_skip = env.unwrapped.frame_skip
+    cols: dict[str, list] = {k: [] for k in ("obs", "actions", "next_obs", "rewards", "term", "trunc", "ep")}
+    obs, _ = env.reset(seed=seed)
+    episode = 0
+    goal_arr = np.asarray(goal)
+    for t in range(timesteps):
+        action = expert_action(obs, goal_arr)[0]
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        last = t == timesteps - 1
+        cols["obs"].append(obs)
+        cols["actions"].append(action)
+        cols["next_obs"].append(next_obs)
+        cols["rewards"].append(reward)
+        cols["term"].append(terminated)
+        cols["trunc"].append(truncated or (last and not terminated))
+        cols["ep"].append(episode)
+        if terminated or truncated:
+            obs, _ = env.reset()
+            episode += 1
+        else:
+            obs = next_obs
+    env.close()
+    return Demos(
+        obs=np.asarray(cols["obs"], np.float32),
+        actions=np.asarray(cols["actions"], np.float32),
+        next_obs=np.asarray(cols["next_obs"], np.float32),
+        rewards=np.asarray(cols["rewards"], np.float32),
+        terminated=np.asarray(cols["term"], bool),
+        truncated=np.asarray(cols["trunc"], bool),
+        episode=np.asarray(cols["ep"], np.int64),
+        goal=goal,
+        seed=int(seed),
+        frame_skip=int(frame_skip),
+    )
+
+
+def save_demos(demos: Demos, path: str | os.PathLike) -> Path:
+    """Write atomically: a temporary file in the same directory, renamed into place when complete."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **demos.arrays())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_demos(path: str | os.PathLike) -> Demos:
+    """Load and validate a demo file; raises :class:`DemoFileError` naming the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise DemoFileError(f"{path}: no such demo file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise DemoFileError(f"{path}: not a readable npz demo file ({exc})") from None
+    missing = sorted(set(_SCHEMA) - set(arrays))
+    if missing:
+        raise DemoFileError(f"{path}: missing array(s) {', '.join(missing)}")
+    n = len(arrays["obs"])
+    for key, (shape, dtype) in _SCHEMA.items():
+        arr = arrays[key]
+        expected = tuple(n if s is None else s for s in shape)
+        if arr.dtype != dtype:
+            raise DemoFileError(f"{path}: array {key!r} has dtype {arr.dtype}, expected {np.dtype(dtype)}")
+        if arr.shape != expected:
+            raise DemoFileError(f"{path}: array {key!r} has shape {arr.shape}, expected {expected}")
+    if n == 0:
+        raise DemoFileError(f"{path}: holds no timesteps")
+    version, seed, frame_skip = (int(v) for v in arrays["meta"])
+    if version != FORMAT_VERSION:
+        raise DemoFileError(f"{path}: format version {version}, this geoadapt reads {FORMAT_VERSION}")
+    for key in ("obs", "actions", "next_obs", "rewards", "goal"):
+        if not np.isfinite(arrays[key]).all():
+            raise DemoFileError(f"{path}: array {key!r} holds non-finite values")
+    ep = arrays["episode"]
+    if ep[0] != 0 or np.any(np.diff(ep) < 0) or np.any(np.diff(ep) > 1):
+        raise DemoFileError(f"{path}: array 'episode' must count 0, 1, ... in order")
+    return Demos(
+        obs=arrays["obs"],
+        actions=arrays["actions"],
+        next_obs=arrays["next_obs"],
+        rewards=arrays["rewards"],
+        terminated=arrays["terminated"],
+        truncated=arrays["truncated"],
+        episode=ep,
+        goal=as_goal(arrays["goal"]),
+        seed=seed,
+        frame_skip=frame_skip,
+    )

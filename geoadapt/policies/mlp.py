@@ -1,0 +1,124 @@
+"""The Gaussian MLP policy whose structure the paper's adapters need.
+
+``features(obs)`` is everything but the last layer (the paper's pi_-1: normalisation and the tanh hidden
+layers), ``head(h)`` is the last linear layer giving the action mean, and ``distribution(obs)`` is the
+diagonal Gaussian with a state-independent log std. Observation normalisation lives inside the module (as
+buffers), so it is saved and frozen with the weights and an observation alignment T(s) acts on raw
+observations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch.distributions import Independent, Normal
+
+from geoadapt.envs.cargoal import ACT_DIM, OBS_DIM
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Architecture of a :class:`GaussianMLPPolicy` (recorded in a base-policy manifest)."""
+
+    obs_dim: int = OBS_DIM
+    act_dim: int = ACT_DIM
+    hidden: tuple[int, ...] = (64, 64)
+    log_std_init: float = 0.0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PolicyConfig:
+        return cls(
+            obs_dim=int(d["obs_dim"]),
+            act_dim=int(d["act_dim"]),
+            hidden=tuple(int(h) for h in d["hidden"]),
+            log_std_init=float(d["log_std_init"]),
+        )
+
+
+class RunningNorm(nn.Module):
+    """Observation normaliser ``(obs - mean) / sqrt(var + eps)`` with running moments.
+
+    ``update`` is called by the trainer on fresh batches; once training ends the moments are plain
+    buffers, saved and frozen with the policy.
+    """
+
+    def __init__(self, dim: int, eps: float = 1e-8, clip: float = 10.0) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.tensor(1e-4))
+        self.eps, self.clip = eps, clip
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, self.mean.shape[0]).to(self.mean.dtype)
+        batch_mean, batch_var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta = batch_mean - self.mean
+        total = self.count + n
+        self.mean += delta * n / total
+        m2 = self.var * self.count + batch_var * n + delta.pow(2) * self.count * n / total
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
+
+
+def mlp(sizes: tuple[int, ...], activation: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers += [nn.Linear(sizes[i], sizes[i + 1]), activation()]
+    return nn.Sequential(*layers)
+
+
+class GaussianMLPPolicy(nn.Module):
+    """Diagonal-Gaussian policy: ``obs -> norm -> tanh MLP (features) -> linear head (mean)``."""
+
+    def __init__(self, config: PolicyConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or PolicyConfig()
+        c = self.config
+        self.obs_norm = RunningNorm(c.obs_dim)
+        self.body = mlp((c.obs_dim, *c.hidden))
+        self.mean_head = nn.Linear(c.hidden[-1] if c.hidden else c.obs_dim, c.act_dim)
+        self.log_std = nn.Parameter(torch.full((c.act_dim,), float(c.log_std_init)))
+        # Orthogonal init as in CleanRL: small final layer so the initial policy is near zero-mean.
+        for layer in self.body:
+            if isinstance(layer, nn.Linear):
+                nn.init.orthogonal_(layer.weight, gain=2**0.5)
+                nn.init.zeros_(layer.bias)
+        nn.init.orthogonal_(self.mean_head.weight, gain=0.01)
+        nn.init.zeros_(self.mean_head.bias)
+
+    @property
+    def feature_dim(self) -> int:
+        return self.mean_head.in_features
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """pi_-1: all but the last layer (normalisation and hidden layers)."""
+        return self.body(self.obs_norm(obs))
+
+    def head(self, h: torch.Tensor) -> torch.Tensor:
+        """The last layer: features -> action mean."""
+        return self.mean_head(h)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic action (the distribution's mean)."""
+        return self.head(self.features(obs))
+
+    def distribution(self, obs: torch.Tensor) -> Independent:
+        mean = self(obs)
+        return Independent(Normal(mean, self.log_std.exp().expand_as(mean)), 1)
+
+    def freeze(self) -> GaussianMLPPolicy:
+        """Eval mode and no gradients: a frozen base policy."""
+        self.eval()
+        self.requires_grad_(False)
+        return self
