@@ -201,6 +201,20 @@ class CarGoalEnv(gym.Env):
         info = {"is_success": bool(success), "distance": dist}
         return self._obs(), reward, bool(success or out), False, info
 
+    def set_state(
+        self, x: float, y: float, angle: float, vx: float = 0.0, vy: float = 0.0, omega: float = 0.0,
+        steer: float = 0.0,
+    ) -> np.ndarray:
+        """Place the car in a given state (for tests and analysis); returns its observation."""
+        body = self._body
+        body.position = (float(x), float(y))
+        body.angle = float(angle)
+        body.velocity = (float(vx), float(vy))
+        body.angular_velocity = float(omega)
+        self._steer = float(steer)
+        self._dist = math.hypot(self.goal[0] - x, self.goal[1] - y)
+        return self._obs()
+
     def render(self):
         if self.render_mode != "rgb_array":
             return None

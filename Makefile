@@ -1,0 +1,27 @@
+# The two entry points the README gives: `make quickstart` (the main job) and `make test`.
+# Both create .venv with the CPU build of torch first, so no CUDA build is ever pulled.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER := 0
+
+.PHONY: setup quickstart test lint
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $@
+
+quickstart: setup
+	$(BIN)/geoadapt bench env --json
+
+test: setup
+	$(BIN)/ruff check geoadapt tests
+	$(BIN)/pytest -m "not learning"
+
+lint: setup
+	$(BIN)/ruff check geoadapt tests
