@@ -16,6 +16,7 @@ from geoadapt.errors import UsageError
 COMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
     "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
+    "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),
 }
 
 

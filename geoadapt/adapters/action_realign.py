@@ -1,0 +1,27 @@
+"""Action re-alignment (paper eq. 3): an affine T_theta(h) on the base's penultimate features h = pi_-1(s)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from geoadapt.adapters.base import SingleBaseAdapter
+from geoadapt.policies.mlp import GaussianMLPPolicy
+
+
+class ActionRealign(SingleBaseAdapter):
+    """Mean ``A h + b`` with ``h = pi_-1(s)`` (the base's normaliser and hidden layers, frozen).
+
+    Trainable: A (act_dim x feature_dim), b (act_dim), initialised to the base's own last layer, so the
+    untrained adapter is the base policy (the identity in the sense of "changes nothing"). Std: the base's.
+    """
+
+    name = "action_realign"
+
+    def __init__(self, base: GaussianMLPPolicy) -> None:
+        super().__init__(base)
+        self.A = nn.Parameter(base.mean_head.weight.detach().clone())
+        self.b = nn.Parameter(base.mean_head.bias.detach().clone())
+
+    def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.base.features(obs) @ self.A.T + self.b, self.base.log_std

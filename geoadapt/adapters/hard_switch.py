@@ -1,0 +1,61 @@
+"""Hard switching (paper eq. 5): act with one base at a time, with hysteresis epsilon on the weights W.
+
+    h' = h                          if W(s, h) + epsilon > W(s, tau) for all tau != h
+    h' = argmax_tau W(s, tau)       otherwise
+
+``h`` is kept per car and forgotten at episode start (``reset``), where the argmax is taken. With epsilon = 0
+this is the argmax at every step, i.e. soft switching's deterministic mode. Training (BC, AWR, PPO, the
+switching loss) uses the same weight network W and the mixture distribution of soft switching; the
+hysteresis is how the trained W acts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from geoadapt.adapters.soft_switch import SoftSwitch, _as_mask
+from geoadapt.policies.mlp import GaussianMLPPolicy
+
+
+def hysteresis(weights: torch.Tensor, current: torch.Tensor, epsilon: float) -> torch.Tensor:
+    """One step of the hysteresis rule (module docstring) for a batch of cars.
+
+    ``weights`` [n, K] are W(s, .); ``current`` [n] the base each car used last, or -1 at episode start.
+    Returns the base to act with now.
+    """
+    best = weights.argmax(-1)
+    fresh = current < 0
+    cur = current.clamp(min=0)
+    w_cur = weights.gather(-1, cur.unsqueeze(-1)).squeeze(-1)
+    others = weights.scatter(-1, cur.unsqueeze(-1), float("-inf"))
+    keep = ~fresh & (w_cur + epsilon > others.max(-1).values)
+    return torch.where(keep, cur, best)
+
+
+class HardSwitch(SoftSwitch):
+    """Soft switching's W acting through :func:`hysteresis` with ``epsilon`` (stateful per car)."""
+
+    name = "hard_switch"
+
+    def __init__(self, bases: Sequence[GaussianMLPPolicy], epsilon: float = 0.0,
+                 generator: torch.Generator | None = None) -> None:
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        super().__init__(bases, generator)
+        self.epsilon = float(epsilon)
+        self._current: torch.Tensor | None = None
+
+    def reset(self, mask: np.ndarray) -> None:
+        mask = _as_mask(mask)
+        if self._current is None or len(self._current) != len(mask):
+            self._current = torch.full((len(mask),), -1, dtype=torch.long)
+        self._current[torch.as_tensor(mask)] = -1
+
+    def choose(self, log_w: torch.Tensor) -> torch.Tensor:
+        if self._current is None or len(self._current) != len(log_w):
+            self._current = torch.full((len(log_w),), -1, dtype=torch.long)
+        self._current = hysteresis(log_w.exp(), self._current, self.epsilon)
+        return self._current

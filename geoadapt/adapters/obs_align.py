@@ -1,0 +1,28 @@
+"""Observation alignment (paper eq. 1): pi_theta(a | s) = pi_base(a | T_theta(s)), T affine, A s + b."""
+
+from __future__ import annotations
+
+import torch
+
+from geoadapt.adapters.base import SingleBaseAdapter, identity_affine
+from geoadapt.policies.mlp import GaussianMLPPolicy
+
+
+class ObsAlign(SingleBaseAdapter):
+    """T(s) = A s + b on the raw observation, then the frozen base (its own normaliser sits after T).
+
+    Trainable: A (obs_dim x obs_dim), b (obs_dim), initialised to the identity, so the untrained adapter is the
+    base policy. The action std is the base's.
+    """
+
+    name = "obs_align"
+
+    def __init__(self, base: GaussianMLPPolicy) -> None:
+        super().__init__(base)
+        self.A, self.b = identity_affine(base.config.obs_dim)
+
+    def transform(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs @ self.A.T + self.b
+
+    def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.base(self.transform(obs)), self.base.log_std

@@ -1,0 +1,27 @@
+"""Residual policy (Silver et al. 2018, the paper's nearest prior work): mean mu_base(s) + f_theta(s)."""
+
+from __future__ import annotations
+
+import torch
+
+from geoadapt.adapters.base import SingleBaseAdapter
+from geoadapt.adapters.switch_net import small_mlp
+from geoadapt.policies.mlp import GaussianMLPPolicy
+
+RESIDUAL_HIDDEN = (32,)
+
+
+class Residual(SingleBaseAdapter):
+    """``f`` is a small tanh MLP on the base's normalised observation with a zero last layer, so the untrained
+    adapter is the base policy. Std: the base's."""
+
+    name = "residual"
+
+    def __init__(self, base: GaussianMLPPolicy, generator: torch.Generator | None = None) -> None:
+        super().__init__(base)
+        c = base.config
+        self.f = small_mlp(c.obs_dim, RESIDUAL_HIDDEN, c.act_dim, generator, last_gain=0.0)
+
+    def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.base(obs) + self.f(self.base.obs_norm(obs)), self.base.log_std
+

@@ -1,0 +1,103 @@
+"""``geoadapt adapt``: one adaptation trial (bases -> demos -> fit -> evaluation), no Ray, no MLflow.
+
+Prints one JSON object: the trial's metrics (``eval/...``, ``data/...``, ``train/...``, ``time/...``), its
+info (``chosen_base``, ...) and the validated ``config``. NaN metrics (a diverged fit) are printed as null.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, unit_float
+from geoadapt.errors import UsageError
+from geoadapt.trial import OPTIMISERS, TARGET_CLASSES
+
+
+def _setting(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, raw = text.split("=", 1)
+    value: Any = raw
+    if raw.lower() in ("true", "false"):
+        value = raw.lower() == "true"
+    else:
+        for cast in (int, float):
+            try:
+                value = cast(raw)
+                break
+            except ValueError:
+                continue
+    return key.strip(), value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--target-class", required=True, choices=TARGET_CLASSES, metavar="NAME",
+                   help=f"target policy class: {', '.join(TARGET_CLASSES)}")
+    p.add_argument("--optimiser", required=True, choices=OPTIMISERS, metavar="NAME",
+                   help=f"optimiser: {', '.join(OPTIMISERS)}")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
+                   help="target goal in metres (default: the task family's target, 45 deg at 30 m)")
+    p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
+                   help="expert demo timesteps (ignored by ppo)")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
+    p.add_argument("--epsilon", type=unit_float, default=None, metavar="E", help="hard_switch hysteresis in [0, 1]")
+    p.add_argument("--alpha", type=unit_float, default=None, metavar="A",
+                   help="switching-loss weight of the posterior term in [0, 1] (default 0.9)")
+    p.add_argument("--env-steps", type=non_negative_int, default=None, metavar="N", help="env-step budget (awr, ppo)")
+    p.add_argument("--iterations", type=positive_int, default=None, metavar="N", help="optimiser iterations")
+    p.add_argument("--eval-episodes", type=positive_int, default=100, metavar="N")
+    p.add_argument("--optim", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="an optimiser setting (repeatable), e.g. --optim population=256")
+    p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
+    p.add_argument("--artifacts", default=None, metavar="DIR", help="write adapter.npz, config.json, episode.gif")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def build_config(args: argparse.Namespace):
+    import pydantic
+
+    from geoadapt.trial import TrialConfig
+
+    fields: dict[str, Any] = {
+        "target_class": args.target_class, "optimiser": args.optimiser, "demo_timesteps": args.demo_timesteps,
+        "seed": args.seed, "epsilon": args.epsilon, "alpha": args.alpha, "env_steps": args.env_steps,
+        "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
+        "base_policies": args.base_policies,
+    }
+    if args.goal is not None:
+        fields["goal"] = args.goal
+    if args.optimiser == "ppo":
+        fields["demo_timesteps"] = 0
+    try:
+        return TrialConfig(**fields)
+    except pydantic.ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"]) or "config"
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from geoadapt.trial import run_trial
+
+    config = build_config(args)
+    torch.set_num_threads(1)
+    result = run_trial(config, artifacts_dir=args.artifacts)
+    doc = {**result.metrics, **result.info, "config": config.model_dump(mode="json")}
+    print(json.dumps(_jsonable(doc)) if args.json else json.dumps(_jsonable(doc), indent=2))
+    return 0

@@ -1,0 +1,131 @@
+"""Training losses of the paper (section 4): behavioural cloning and the switching loss.
+
+All are written on closed-form log-likelihoods so that CEM can evaluate a whole population with
+``torch.func.vmap`` over ``functional_call``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+
+from geoadapt.adapters.base import Adapter
+from geoadapt.adapters.soft_switch import SoftSwitch
+from geoadapt.demos import Demos
+
+LossKind = Literal["nll", "mse", "switch"]
+
+
+@dataclass(frozen=True)
+class DemoBatch:
+    """Demo timesteps as tensors. ``obs_next[t]`` is the next demo state of the same episode and
+    ``has_next[t]`` says whether there is one (false at an episode's last timestep: no pair across episodes).
+    ``posterior[t]`` is p(tau | s_t, a_t) over the bases (switching classes only)."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    obs_next: torch.Tensor
+    has_next: torch.Tensor
+    posterior: torch.Tensor | None = None
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    def rows(self, idx: torch.Tensor) -> DemoBatch:
+        post = None if self.posterior is None else self.posterior[idx]
+        return DemoBatch(self.obs[idx], self.actions[idx], self.obs_next[idx], self.has_next[idx], post)
+
+
+def adjacent_pairs(episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the next timestep and whether it is in the same episode (pairs never cross episodes)."""
+    episode = np.asarray(episode)
+    nxt = np.minimum(np.arange(len(episode)) + 1, len(episode) - 1)
+    has_next = np.zeros(len(episode), dtype=bool)
+    has_next[:-1] = episode[1:] == episode[:-1]
+    return nxt, has_next
+
+
+def base_posterior(base_log_probs: torch.Tensor) -> torch.Tensor:
+    """p(tau | s, a) = pi_tau(a | s) / sum_tau' pi_tau'(a | s) (uniform prior over the bases), [n, K]."""
+    return torch.softmax(base_log_probs, dim=-1)
+
+
+def demo_batch(demos: Demos, adapter: Adapter | None = None) -> DemoBatch:
+    """Tensors of ``demos``; with a switching ``adapter``, the bases' posterior of every demo action."""
+    obs = torch.as_tensor(demos.obs, dtype=torch.float32)
+    actions = torch.as_tensor(demos.actions, dtype=torch.float32)
+    nxt, has_next = adjacent_pairs(demos.episode)
+    posterior = None
+    if isinstance(adapter, SoftSwitch):
+        with torch.no_grad():
+            posterior = base_posterior(adapter.base_log_probs(obs, actions))
+    return DemoBatch(obs, actions, obs[torch.as_tensor(nxt)], torch.as_tensor(has_next), posterior)
+
+
+def cross_entropy(p: torch.Tensor, log_q: torch.Tensor) -> torch.Tensor:
+    """CE[p, q] = -sum_tau p(tau) log q(tau), per row."""
+    return -(p * log_q).sum(-1)
+
+
+def switching_loss(log_w: torch.Tensor, log_w_next: torch.Tensor, posterior: torch.Tensor,
+                   has_next: torch.Tensor, alpha: float) -> torch.Tensor:
+    """The paper's switching loss (section 4.2):
+
+        L = alpha CE[W(s), p(tau | s, a)] + (1 - alpha) CE[W(s), W(s')]
+
+    with CE[W(s), q] = -sum_tau q(tau) log W(s, tau) (W(s) is fitted to the second argument), the first term
+    averaged over all demo timesteps and the second over adjacent pairs (s, s') of the same episode.
+    Gradients flow through both W(s) and W(s'), as the equation is written.
+    """
+    first = cross_entropy(posterior, log_w).mean()
+    mask = has_next.to(log_w.dtype)
+    second = (cross_entropy(log_w_next.exp(), log_w) * mask).sum() / mask.sum().clamp(min=1.0)
+    return alpha * first + (1.0 - alpha) * second
+
+
+def nll_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor,
+             weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Behavioural cloning: mean negative log-likelihood of the demo actions (optionally weighted, for AWR)."""
+    nll = -adapter.log_prob(obs, actions)
+    if weights is None:
+        return nll.mean()
+    return (weights * nll).sum() / weights.sum().clamp(min=1e-12)
+
+
+def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Squared error of the mean action (for a mixture: the W-weighted mean of the bases' means)."""
+    if isinstance(adapter, SoftSwitch):
+        mean = (adapter.log_weights(obs).exp().unsqueeze(-1) * adapter.base_means(obs)).sum(-2)
+    else:
+        mean = adapter.mean_log_std(obs)[0]
+    return (mean - actions).pow(2).sum(-1).mean()
+
+
+@dataclass(frozen=True)
+class Objective:
+    """The offline loss an optimiser minimises: ``nll`` (BC), ``mse``, or ``switch`` (with ``alpha``)."""
+
+    kind: LossKind = "nll"
+    alpha: float = 0.9
+
+    def __call__(self, adapter: Adapter, batch: DemoBatch) -> torch.Tensor:
+        if self.kind == "nll":
+            return nll_loss(adapter, batch.obs, batch.actions)
+        if self.kind == "mse":
+            return mse_loss(adapter, batch.obs, batch.actions)
+        if self.kind == "switch":
+            if not isinstance(adapter, SoftSwitch) or batch.posterior is None:
+                raise ValueError("the switching loss needs a switching adapter and the bases' posterior")
+            return switching_loss(adapter.log_weights(batch.obs), adapter.log_weights(batch.obs_next),
+                                  batch.posterior, batch.has_next, self.alpha)
+        raise ValueError(f"unknown loss {self.kind!r}")
+
+
+def default_objective(adapter: Adapter, alpha: float | None) -> Objective:
+    """Switching classes: the switching loss (alpha default 0.9); every other class: BC (NLL)."""
+    if isinstance(adapter, SoftSwitch):
+        return Objective("switch", 0.9 if alpha is None else float(alpha))
+    return Objective("nll")

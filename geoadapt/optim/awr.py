@@ -1,0 +1,163 @@
+"""Advantage-weighted regression (Peng et al. 2019) from the demos (with their rewards) and own rollouts.
+
+Each iteration: (1) collect ``num_envs x num_steps`` stochastic timesteps in the target env (skipped when
+the env-step budget is spent or zero: offline AWR on the demos alone), add them to a buffer that starts with
+the demo timesteps; (2) compute TD(lambda) returns R on the buffer with the current value function and fit V
+to them; (3) fit the policy by weighted maximum likelihood
+
+    max_theta  sum_i w_i log pi_theta(a_i | s_i),   w_i = min(exp((R_i - V(s_i)) / beta), max_weight).
+
+One iteration = one such round. The ensemble's selection criterion is minus the mean return of the episodes
+finished in the last rollout (the final weighted NLL when no env steps are taken).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pydantic
+import torch
+
+from geoadapt.adapters.base import Adapter
+from geoadapt.losses import nll_loss
+from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+from geoadapt.optim.rollout import Roller, Transitions
+
+DEFAULT_ENV_STEPS = 16_384
+OFFLINE_ITERATIONS = 5
+
+
+class AWRSettings(Settings):
+    beta: float = pydantic.Field(0.5, gt=0.0)
+    """temperature of the advantage weights (returns are in the env's 0.1-scaled reward units)"""
+    max_weight: float = pydantic.Field(20.0, gt=0.0)
+    """clip of the weights"""
+    gamma: float = pydantic.Field(0.96, ge=0.0, le=1.0)
+    """discount"""
+    lam: float = pydantic.Field(0.95, ge=0.0, le=1.0)
+    """TD(lambda) of the return targets"""
+    num_envs: int = pydantic.Field(16, ge=1)
+    """cars per rollout"""
+    num_steps: int = pydantic.Field(64, ge=1)
+    """decisions per car per rollout"""
+    policy_steps: int = pydantic.Field(100, ge=1)
+    """Adam steps on the policy per iteration"""
+    value_steps: int = pydantic.Field(100, ge=1)
+    """Adam steps on the value function per iteration"""
+    batch_size: int = pydantic.Field(256, ge=1)
+    """minibatch size for both fits"""
+    lr: float = pydantic.Field(1e-3, gt=0.0)
+    """policy learning rate"""
+    value_lr: float = pydantic.Field(1e-3, gt=0.0)
+    """value learning rate"""
+    buffer: int = pydantic.Field(50_000, ge=1)
+    """most recent timesteps kept (demos included until pushed out)"""
+
+
+def lambda_returns(t: Transitions, values: np.ndarray, next_values: np.ndarray, gamma: float,
+                   lam: float) -> np.ndarray:
+    """TD(lambda) returns over time-ordered segments:
+    ``R_t = r_t + gamma (1 - terminal_t) [(1 - lambda) V(s_{t+1}) + lambda R_{t+1}]``, with ``R_{t+1}``
+    replaced by ``V(s_{t+1})`` where the segment is cut."""
+    out = np.zeros(len(t), dtype=np.float64)
+    nxt_ret = 0.0
+    for i in range(len(t) - 1, -1, -1):
+        boundary = t.cut[i] or t.terminal[i] or i == len(t) - 1
+        tail = next_values[i] if boundary else (1 - lam) * next_values[i] + lam * nxt_ret
+        out[i] = t.rewards[i] + gamma * (0.0 if t.terminal[i] else tail)
+        nxt_ret = out[i]
+    return out
+
+
+def demo_transitions(context: FitContext) -> Transitions | None:
+    d = context.demos
+    if d is None or len(d) == 0:
+        return None
+    return Transitions(d.obs, d.actions, d.rewards, d.next_obs, d.terminated.copy(), d.truncated & ~d.terminated)
+
+
+class AWR(Optimiser):
+    name = "awr"
+    settings_model = AWRSettings
+    needs_demos = False
+    uses_env = True
+
+    def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
+        from geoadapt.rl.ppo import ValueNet
+
+        s: AWRSettings = self.settings  # type: ignore[assignment]
+        env_budget = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
+        per_rollout = s.num_envs * s.num_steps
+        online_iters = env_budget // per_rollout
+        iterations = budget.iterations or (online_iters if online_iters else OFFLINE_ITERATIONS)
+        buffer = demo_transitions(context)
+        if buffer is None and online_iters == 0:
+            raise ValueError("awr needs demonstrations or an env-step budget")
+        gen = torch.Generator().manual_seed(int(context.seed))
+        value = ValueNet(adapter.bases[0].config.obs_dim if adapter.bases else 8,
+                         generator=torch.Generator().manual_seed(int(context.seed) + 1))
+        if buffer is not None:
+            value.obs_norm.update(torch.as_tensor(buffer.obs))
+        v_opt = torch.optim.Adam(value.parameters(), lr=s.value_lr)
+        params = [p for _, p in adapter.trainable()]
+        p_opt = torch.optim.Adam(params, lr=s.lr)
+        roller = Roller(context.goal, s.num_envs, context.seed) if online_iters else None
+        result = FitResult(loss=float("nan"))
+        last_returns: list[float] = []
+        try:
+            for it in range(iterations):
+                metrics: dict[str, float] = {"train/iteration": float(it + 1)}
+                if roller is not None and result.env_steps + per_rollout <= env_budget:
+                    fresh, rets, succ = roller.collect(adapter, s.num_steps)
+                    result.env_steps += per_rollout
+                    if buffer is None:
+                        value.obs_norm.update(torch.as_tensor(fresh.obs))
+                    buffer = fresh if buffer is None else Transitions.concat([buffer, fresh])
+                    if len(buffer) > s.buffer:
+                        buffer = buffer.tail(s.buffer)
+                    if rets:
+                        last_returns = rets
+                        metrics["train/episode_return"] = float(np.mean(rets))
+                        metrics["train/success_rate"] = float(np.mean(succ))
+                obs = torch.as_tensor(buffer.obs)
+                act = torch.as_tensor(buffer.actions)
+                with torch.no_grad():
+                    v_now = value(obs).numpy()
+                    v_next = value(torch.as_tensor(buffer.next_obs)).numpy()
+                ret = torch.as_tensor(lambda_returns(buffer, v_now, v_next, s.gamma, s.lam), dtype=torch.float32)
+                n = len(buffer)
+                for _ in range(s.value_steps):
+                    idx = torch.randint(0, n, (min(s.batch_size, n),), generator=gen)
+                    v_loss = (value(obs[idx]) - ret[idx]).pow(2).mean()
+                    v_opt.zero_grad(set_to_none=True)
+                    v_loss.backward()
+                    v_opt.step()
+                with torch.no_grad():
+                    adv = ret - value(obs)
+                    weights = torch.exp(adv / s.beta).clamp(max=s.max_weight)
+                for _ in range(s.policy_steps):
+                    idx = torch.randint(0, n, (min(s.batch_size, n),), generator=gen)
+                    loss = nll_loss(adapter, obs[idx], act[idx], weights[idx])
+                    if not torch.isfinite(loss):
+                        result.diverged = True
+                        break
+                    p_opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    p_opt.step()
+                metrics.update({"train/loss": float(loss), "train/value_loss": float(v_loss),
+                                "train/mean_weight": float(weights.mean()), "train/env_steps": float(result.env_steps)})
+                result.history.append(metrics)
+                context.emit(metrics, it + 1)
+                result.iterations = it + 1
+                if result.diverged:
+                    break
+            with torch.no_grad():
+                final_nll = float(nll_loss(adapter, obs, act, weights))
+        finally:
+            if roller is not None:
+                roller.close()
+        result.loss = final_nll
+        result.selection = -float(np.mean(last_returns)) if last_returns else None
+        result.diverged = result.diverged or not math.isfinite(final_nll)
+        return result

@@ -1,0 +1,101 @@
+"""The one interface every optimiser implements, and what it is given and returns.
+
+An optimiser fits an adapter *in place*: ``fit(adapter, context, budget) -> FitResult``. Budgets are explicit
+(:class:`Budget`): demo timesteps (fixed by the demos in the context), env steps (online optimisers) and
+iterations (what one iteration is, each optimiser says). ``FitResult.loss`` is the selection criterion the
+paper's ensemble uses (lower is better): the final training loss for the offline optimisers, minus the mean
+training-episode return for the online ones (``FitResult.selection``; ``FitResult.loss`` is the last
+training loss, reported as ``train/loss``).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import pydantic
+
+from geoadapt.adapters.base import Adapter
+from geoadapt.demos import Demos
+from geoadapt.losses import DemoBatch, Objective
+from geoadapt.tasks import Goal
+
+Report = Callable[[dict[str, float], int], None]
+
+
+@dataclass(frozen=True)
+class Budget:
+    """``env_steps``/``iterations`` None: the optimiser's default. ``demo_timesteps`` is informational (the
+    demos in the context are exactly that many)."""
+
+    demo_timesteps: int = 0
+    env_steps: int | None = None
+    iterations: int | None = None
+
+
+@dataclass
+class FitContext:
+    """Everything an optimiser may use besides the adapter: the target goal, the demos (None for PPO), the
+    offline objective, a seed and a per-iteration report callback."""
+
+    goal: Goal
+    demos: Demos | None
+    batch: DemoBatch | None
+    objective: Objective
+    seed: int
+    report: Report | None = None
+    step_offset: int = 0
+
+    def emit(self, metrics: dict[str, float], step: int) -> None:
+        if self.report is not None:
+            self.report(metrics, self.step_offset + step)
+
+
+@dataclass
+class FitResult:
+    """``loss``: the last training loss; ``selection``: the ensemble's criterion (None: ``loss``)."""
+
+    loss: float
+    env_steps: int = 0
+    iterations: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+    diverged: bool = False
+    selection: float | None = None
+
+    @property
+    def selection_loss(self) -> float:
+        value = self.loss if self.selection is None else self.selection
+        return value if math.isfinite(value) else math.inf
+
+
+class Settings(pydantic.BaseModel, extra="forbid", frozen=True):
+    """Base of every optimiser's settings model (unknown keys are refused, naming the field)."""
+
+
+class Optimiser(ABC):
+    """An optimiser by name; ``Settings`` validates the trial's ``optim`` dict."""
+
+    name: ClassVar[str]
+    settings_model: ClassVar[type[Settings]] = Settings
+    #: needs demonstrations (offline loss)
+    needs_demos: ClassVar[bool] = True
+    #: interacts with the target env (counts env steps)
+    uses_env: ClassVar[bool] = False
+
+    def __init__(self, settings: Mapping[str, Any] | None = None) -> None:
+        self.settings = self.settings_model(**dict(settings or {}))
+
+    @classmethod
+    def pair_reason(cls, adapter_cls: type[Adapter]) -> str | None:
+        """Why this optimiser does not apply to ``adapter_cls`` (None: it applies)."""
+        return None
+
+    @abstractmethod
+    def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult: ...
+
+
+def is_finite(x: float) -> bool:
+    return math.isfinite(float(x))

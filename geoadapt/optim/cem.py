@@ -1,0 +1,93 @@
+"""Cross-entropy method (Rubinstein 1997) over an adapter's flat parameter vector, on the offline loss.
+
+Each iteration samples ``population`` vectors from a diagonal Gaussian N(mu, sigma^2), evaluates all of them
+in one batched call (:func:`~geoadapt.optim.population.population_losses`) on the same minibatch of demo
+timesteps, and refits mu and sigma to the ``elite_frac`` best, smoothed with the previous distribution:
+
+    mu <- (1 - s) mean(elites) + s mu,    sigma <- max((1 - s) std(elites) + s sigma, noise_floor)
+
+The floor keeps the search from collapsing early (a population of 64 with 10% elites and no floor stalled on
+CarGoal's observation alignment). The result is mu after the last iteration; its loss on all the demos is the
+ensemble's selection criterion. One iteration = one population evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pydantic
+import torch
+
+from geoadapt.adapters.base import Adapter
+from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+from geoadapt.optim.population import population_losses
+
+DEFAULT_ITERATIONS = 60
+MAX_PARAMS = 2000
+
+
+class CEMSettings(Settings):
+    population: int = pydantic.Field(256, ge=4)
+    """samples per iteration"""
+    elite_frac: float = pydantic.Field(0.1, gt=0.0, le=0.5)
+    """fraction of the population refitted to"""
+    init_std: float = pydantic.Field(0.3, gt=0.0)
+    """initial sigma around the adapter's current (identity) parameters"""
+    smoothing: float = pydantic.Field(0.2, ge=0.0, lt=1.0)
+    """weight of the previous distribution in the refit"""
+    noise_floor: float = pydantic.Field(0.01, ge=0.0)
+    """lower bound on sigma"""
+    minibatch: int = pydantic.Field(512, ge=0)
+    """demo timesteps per iteration, shared by the whole population (0: all of them)"""
+    chunk_size: int = pydantic.Field(0, ge=0)
+    """vmap chunk (0: the whole population at once)"""
+
+
+class CEM(Optimiser):
+    name = "cem"
+    settings_model = CEMSettings
+
+    @classmethod
+    def pair_reason(cls, adapter_cls: type[Adapter]) -> str | None:
+        if adapter_cls.name == "scratch":
+            return (f"cem searches low-dimensional adapters (<= {MAX_PARAMS} numbers); scratch is a whole MLP "
+                    "policy (thousands of parameters): use bc, sgd, awr or ppo")
+        return None
+
+    def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
+        s: CEMSettings = self.settings  # type: ignore[assignment]
+        batch, objective = context.batch, context.objective
+        if batch is None:
+            raise ValueError("cem needs demonstrations")
+        iterations = budget.iterations or DEFAULT_ITERATIONS
+        gen = torch.Generator().manual_seed(int(context.seed))
+        mu = adapter.get_flat()
+        sigma = torch.full_like(mu, s.init_std)
+        n_elite = max(2, math.ceil(s.elite_frac * s.population))
+        chunk = s.chunk_size or None
+        n = len(batch)
+        result = FitResult(loss=float("nan"))
+        for it in range(iterations):
+            rows = batch if not s.minibatch or s.minibatch >= n else batch.rows(
+                torch.randperm(n, generator=gen)[: s.minibatch])
+            noise = torch.randn((s.population - 1, mu.numel()), generator=gen)
+            pop = torch.cat([mu.unsqueeze(0), mu + sigma * noise])  # the current mean competes too
+            losses = population_losses(adapter, objective, rows, pop, chunk)
+            losses = torch.nan_to_num(losses, nan=float("inf"))
+            elites = pop[torch.topk(losses, n_elite, largest=False).indices]
+            mu = (1 - s.smoothing) * elites.mean(0) + s.smoothing * mu
+            sigma = ((1 - s.smoothing) * elites.std(0) + s.smoothing * sigma).clamp(min=s.noise_floor)
+            metrics = {"train/loss": float(losses[0]), "train/elite_loss": float(losses.min()),
+                       "train/sigma_mean": float(sigma.mean()), "train/iteration": float(it + 1)}
+            result.history.append(metrics)
+            context.emit(metrics, it + 1)
+            result.iterations = it + 1
+            if not torch.isfinite(mu).all():
+                result.diverged = True
+                break
+        if not result.diverged:
+            adapter.set_flat(mu)
+        with torch.no_grad():
+            result.loss = float(objective(adapter, batch))
+        result.diverged = result.diverged or not math.isfinite(result.loss)
+        return result

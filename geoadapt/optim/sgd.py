@@ -1,0 +1,90 @@
+"""Full-batch gradient descent on the offline loss (the paper's "SGD").
+
+Every iteration takes the gradient on all demo timesteps and a heavy-ball step. The step size adapts
+("bold driver"): if the loss rose, the step is undone and the rate halved (momentum cleared); otherwise the
+rate grows by ``lr_growth``. That makes the default work across adapters whose loss scales differ by orders
+of magnitude (an NLL under a base's small std vs. a cross-entropy). One iteration = one full-batch gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import pydantic
+import torch
+
+from geoadapt.adapters.base import Adapter
+from geoadapt.losses import Objective
+from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+
+DEFAULT_ITERATIONS = 500
+
+
+class SGDSettings(Settings):
+    lr: float = pydantic.Field(0.05, gt=0.0)
+    """initial step size"""
+    momentum: float = pydantic.Field(0.9, ge=0.0, lt=1.0)
+    """heavy-ball momentum"""
+    lr_growth: float = pydantic.Field(1.05, ge=1.0)
+    """step-size growth after an iteration that lowered the loss"""
+    loss: Literal["default", "nll", "mse"] = "default"
+    """offline loss: the class's default (BC NLL, or the switching loss), or NLL / MSE of the mean action"""
+
+
+def resolve_objective(context_objective: Objective, choice: str) -> Objective:
+    if choice == "default" or context_objective.kind == "switch":
+        return context_objective
+    return Objective(choice, context_objective.alpha)  # type: ignore[arg-type]
+
+
+class SGD(Optimiser):
+    name = "sgd"
+    settings_model = SGDSettings
+
+    def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
+        s: SGDSettings = self.settings  # type: ignore[assignment]
+        if context.batch is None:
+            raise ValueError("sgd needs demonstrations")
+        objective = resolve_objective(context.objective, s.loss)
+        params = [p for _, p in adapter.trainable()]
+        iterations = budget.iterations or DEFAULT_ITERATIONS
+        lr = s.lr
+        velocity = [torch.zeros_like(p) for p in params]
+        prev_loss, prev_params = math.inf, [p.detach().clone() for p in params]
+        result = FitResult(loss=float("nan"))
+        for it in range(iterations):
+            loss = objective(adapter, context.batch)
+            value = float(loss.detach())
+            if not math.isfinite(value) or value > prev_loss:
+                with torch.no_grad():  # undo the last step, halve the rate
+                    for p, old, v in zip(params, prev_params, velocity, strict=True):
+                        p.copy_(old)
+                        v.zero_()
+                lr *= 0.5
+                if lr < 1e-12:
+                    result.diverged = not math.isfinite(prev_loss)
+                    break
+                continue
+            prev_loss = value
+            grads = torch.autograd.grad(loss, params)
+            with torch.no_grad():
+                for p, g, v, old in zip(params, grads, velocity, prev_params, strict=True):
+                    old.copy_(p)
+                    v.mul_(s.momentum).add_(g)
+                    p.sub_(lr * v)
+            lr *= s.lr_growth
+            metrics = {"train/loss": value, "train/lr": lr, "train/iteration": float(it + 1)}
+            result.history.append(metrics)
+            context.emit(metrics, it + 1)
+            result.iterations = it + 1
+        with torch.no_grad():
+            final = float(objective(adapter, context.batch))
+            if not math.isfinite(final) or final > prev_loss:  # the last step overshot: keep the best point
+                for p, old in zip(params, prev_params, strict=True):
+                    p.copy_(old)
+                final = float(objective(adapter, context.batch))
+        result.loss = float(context.objective(adapter, context.batch)) if objective is not context.objective \
+            else final
+        result.diverged = result.diverged or not math.isfinite(result.loss)
+        return result
