@@ -11,7 +11,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 RUN apt-get update \
     && apt-get install -y --no-install-recommends curl \
     && rm -rf /var/lib/apt/lists/* \
-    && pip install "mlflow==${MLFLOW_VERSION}" psycopg2-binary \
+    && pip install "mlflow==${MLFLOW_VERSION}" "psycopg[binary]" \
     && useradd --create-home --uid 1000 mlflow \
     && mkdir -p /artifacts /etc/mlflow \
     && chown mlflow /artifacts /etc/mlflow
