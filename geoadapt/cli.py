@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
     "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
     "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),
+    "report": ("geoadapt.commands.report", "draw the paper's figures and a results table from a sweep in MLflow"),
     "sweep": ("geoadapt.commands.sweep", "run or resume a hyperparameter sweep (YAML spec, Ray Tune, MLflow)"),
 }
 
