@@ -1,0 +1,32 @@
+"""``geoadapt report``: the paper's figures and a results table from a sweep's MLflow runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--experiment", required=True, metavar="NAME", help="MLflow experiment of the sweep")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output directory (default report/NAME)")
+    p.add_argument("--tracking-uri", default=None, metavar="URI",
+                   help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else ./mlflow.db)")
+    p.add_argument("--no-log", action="store_true", help="do not log the report to the sweep's parent run")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.report import write_report
+    from geoadapt.tracking import resolve_tracking_uri
+
+    out = args.out if args.out is not None else Path("report") / args.experiment
+    if out.exists() and not out.is_dir():
+        from geoadapt.errors import UsageError
+
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    client = MlflowClient(tracking_uri=resolve_tracking_uri(args.tracking_uri))
+    summary = write_report(client, args.experiment, out, log_to_parent=not args.no_log)
+    print(json.dumps(summary))
+    return 0

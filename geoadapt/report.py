@@ -1,0 +1,386 @@
+"""``geoadapt report``: the paper's figures and a results table, read from a sweep's MLflow runs.
+
+Every number comes from an MLflow trial run (tag ``geoadapt.role = trial``) of the experiment; runs that
+failed, were killed or lack a final metric are listed as such in the table, never silently dropped.
+
+* ``fig1_sample_efficiency.png``: success rate against demo timesteps, one line per class x optimiser, the mean
+  across seeds with a 95% bootstrap confidence band (``scipy.stats.bootstrap``), PPO from scratch marked at its
+  env-step count (the paper's Fig. 1).
+* ``fig2_cargoal.png``: a CarGoal frame with the base goals, the target goal and one adapted trajectory (Fig. 2).
+* ``fig3_switching_training.png``: hard-switching success over training for each epsilon (Fig. 3).
+* ``fig4_switch_rate.png``: switch rate (switches per step) against epsilon, soft switching for reference (Fig. 4).
+* ``results.md``: the best configuration per class, the demo timesteps each class x optimiser needs for >= 90%
+  success, and the runs that are missing or incomplete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from geoadapt.errors import UsageError
+
+SUCCESS = "eval/success_rate"
+SWITCH_RATE = "eval/switch_rate"
+THRESHOLD = 0.9
+#: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
+NON_CONFIG_PARAMS = {"seed", "eval_episodes", "base_policies"}
+
+
+@dataclass
+class TrialRun:
+    """One trial's MLflow run, reduced to what the report reads."""
+
+    run_id: str
+    name: str
+    status: str
+    params: dict[str, str]
+    metrics: dict[str, float]
+    history: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
+
+    @property
+    def target_class(self) -> str:
+        return self.params.get("target_class", "?")
+
+    @property
+    def optimiser(self) -> str:
+        return self.params.get("optimiser", "?")
+
+    @property
+    def method(self) -> str:
+        return f"{self.target_class} + {self.optimiser}"
+
+    def number(self, key: str) -> float | None:
+        value = self.params.get(key)
+        if value in (None, "None", ""):
+            return None
+        try:
+            return float(value)
+        except ValueError:
+            return None
+
+    @property
+    def complete(self) -> bool:
+        value = self.metrics.get(SUCCESS)
+        return self.status == "FINISHED" and value is not None and math.isfinite(value)
+
+    def config_key(self) -> tuple[tuple[str, str], ...]:
+        return tuple(sorted((k, v) for k, v in self.params.items() if k not in NON_CONFIG_PARAMS))
+
+
+@dataclass
+class SweepRuns:
+    experiment: str
+    experiment_id: str
+    parent_run_ids: list[str]
+    trials: list[TrialRun]
+
+    @property
+    def complete(self) -> list[TrialRun]:
+        return [t for t in self.trials if t.complete]
+
+    @property
+    def incomplete(self) -> list[TrialRun]:
+        return [t for t in self.trials if not t.complete]
+
+
+def load_sweep_runs(client: Any, experiment: str) -> SweepRuns:
+    """Read the experiment's trial runs (and hard-switching success histories) through ``MlflowClient``."""
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        raise UsageError(f"--experiment: no MLflow experiment named {experiment!r} at this tracking URI")
+    runs = client.search_runs([exp.experiment_id], max_results=50000)
+    parents = [r.info.run_id for r in runs if r.data.tags.get("geoadapt.role") == "sweep"]
+    trials = []
+    for r in runs:
+        if r.data.tags.get("geoadapt.role") != "trial":
+            continue
+        trial = TrialRun(
+            run_id=r.info.run_id,
+            name=r.info.run_name or r.info.run_id,
+            status=r.info.status,
+            params=dict(r.data.params),
+            metrics=dict(r.data.metrics),
+        )
+        if trial.target_class == "hard_switch":
+            trial.history[SUCCESS] = [(m.step, m.value) for m in client.get_metric_history(trial.run_id, SUCCESS)]
+        trials.append(trial)
+    if not trials:
+        raise UsageError(f"--experiment: experiment {experiment!r} has no trial runs (has its sweep run?)")
+    return SweepRuns(experiment, exp.experiment_id, parents, trials)
+
+
+# -- statistics -------------------------------------------------------------------------------------------
+def mean_ci(values: Sequence[float], seed: int = 0) -> tuple[float, float, float]:
+    """Mean and its 95% bootstrap confidence interval across seeds (the interval is the mean for n < 2)."""
+    x = np.asarray(values, dtype=float)
+    mean = float(x.mean())
+    if len(x) < 2 or np.all(x == x[0]):
+        return mean, mean, mean
+    from scipy.stats import bootstrap
+
+    res = bootstrap((x,), np.mean, confidence_level=0.95, n_resamples=2000, method="percentile",
+                    rng=np.random.default_rng(seed))
+    return mean, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def iqm(values: Sequence[float]) -> float:
+    """Interquartile mean: the mean of the middle 50% (rliable's robust aggregate)."""
+    x = np.sort(np.asarray(values, dtype=float))
+    n = len(x)
+    lo, hi = int(np.floor(0.25 * n)), int(np.ceil(0.75 * n))
+    return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
+
+
+def _group(trials: Iterable[TrialRun], key) -> dict[Any, list[TrialRun]]:
+    groups: dict[Any, list[TrialRun]] = defaultdict(list)
+    for t in trials:
+        groups[key(t)].append(t)
+    return dict(groups)
+
+
+def sample_efficiency(trials: Sequence[TrialRun]) -> dict[str, list[tuple[int, float, float, float, int]]]:
+    """Per method: ``(demo_timesteps, mean, ci_low, ci_high, n_seeds)`` sorted by demo timesteps (demo users)."""
+    out: dict[str, list] = {}
+    demo_users = [t for t in trials if t.optimiser != "ppo"]
+    for method, runs in sorted(_group(demo_users, lambda t: t.method).items()):
+        points = []
+        for demos, group in sorted(_group(runs, lambda t: int(t.number("demo_timesteps") or 0)).items()):
+            mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in group])
+            points.append((demos, mean, lo, hi, len(group)))
+        out[method] = points
+    return out
+
+
+def demos_needed(curve: Sequence[tuple[int, float, float, float, int]], threshold: float = THRESHOLD) -> int | None:
+    """The smallest demo count whose mean success reaches ``threshold`` (None if none does)."""
+    hits = [d for d, mean, *_ in curve if mean >= threshold]
+    return min(hits) if hits else None
+
+
+# -- figures ------------------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    _plt().close(fig)
+    return path
+
+
+def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    curves = sample_efficiency(trials)
+    for method, points in curves.items():
+        x = [p[0] for p in points]
+        ax.plot(x, [p[1] for p in points], marker="o", label=method)
+        ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.18)
+    scratch_ppo = [t for t in trials if t.method == "scratch + ppo"]
+    if scratch_ppo:
+        mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
+        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
+        ax.axhline(mean, color="k", linestyle="--", linewidth=1)
+        ax.annotate(f"PPO from scratch: {mean:.0%} after {steps:,} env steps", (0.01, mean), xycoords=("axes fraction",
+                    "data"), xytext=(0, 4), textcoords="offset points", fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("demo timesteps")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)
+    if curves:
+        ax.legend(fontsize=7, loc="lower right", ncol=2)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[float, float], path: Path,
+                label: str = "") -> Path:
+    from geoadapt.envs import CarParams
+    from geoadapt.envs.render import render_frame
+    from geoadapt.tasks import BASE_GOALS
+
+    traj = list(trajectory or [(0.0, 0.0)])
+    x, y = traj[-1]
+    if len(traj) > 1:
+        (x0, y0), (x1, y1) = traj[-2], traj[-1]
+        angle = math.atan2(y1 - y0, x1 - x0)
+    else:
+        angle = 0.0
+    frame = render_frame(goal=goal, goal_radius=2.5, arena_half_size=50.0, pose=(x, y, angle), steer=0.0,
+                         params=CarParams(), trail=traj, extra_goals=BASE_GOALS, size=480)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 5.4))
+    ax.imshow(frame, extent=(-50, 50, -50, 50))
+    ax.set_title(f"CarGoal: base goals (blue), target (green)\n{label}", fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    return _save(fig, path)
+
+
+def _by_epsilon(trials: Iterable[TrialRun]) -> dict[float, list[TrialRun]]:
+    return dict(sorted(_group([t for t in trials if t.target_class == "hard_switch"],
+                              lambda t: t.number("epsilon") or 0.0).items()))
+
+
+def fig_switching_training(trials: Sequence[TrialRun], path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    drawn = 0
+    for eps, runs in _by_epsilon(trials).items():
+        histories = [t.history.get(SUCCESS, []) for t in runs]
+        steps = sorted({s for h in histories for s, _ in h})
+        if len(steps) < 2:
+            continue
+        means = [np.mean([v for h in histories for s, v in h if s == step]) for step in steps]
+        ax.plot(steps, means, marker=".", label=f"ε = {eps:g}")
+        drawn += 1
+    if not drawn:
+        ax.text(0.5, 0.5, "no per-iteration evaluation logged", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("training iteration")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("Hard switching: success during training, per ε (mean over seeds)", fontsize=10)
+    if drawn:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_switch_rate(trials: Sequence[TrialRun], path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    groups = _by_epsilon(trials)
+    eps = list(groups)
+    stats = [mean_ci([t.metrics[SWITCH_RATE] for t in groups[e]]) for e in eps]
+    if eps:
+        ax.errorbar(eps, [s[0] for s in stats], yerr=[[s[0] - s[1] for s in stats], [s[2] - s[0] for s in stats]],
+                    marker="o", capsize=3, label="hard switching")
+    soft = [t.metrics[SWITCH_RATE] for t in trials if t.target_class == "soft_switch" and SWITCH_RATE in t.metrics]
+    if soft:
+        ax.axhline(float(np.mean(soft)), color="gray", linestyle="--", label="soft switching (argmax)")
+    ax.set_xlabel("ε (hysteresis)")
+    ax.set_ylabel("switches per step")
+    ax.set_title("Switch rate against ε (mean, 95% CI over seeds)", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+# -- the table --------------------------------------------------------------------------------------------
+def _fmt_config(params: dict[str, str]) -> str:
+    keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal"}
+            and v not in ("None", "{}")}
+    return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
+
+
+def results_table(runs: SweepRuns) -> str:
+    complete = runs.complete
+    lines = [f"# Results: experiment `{runs.experiment}`", "",
+             f"{len(runs.trials)} trial runs: {len(complete)} complete, {len(runs.incomplete)} missing or incomplete.",
+             "", "## Best configuration per target class", "",
+             "| class | best configuration | seeds | success (mean [95% CI]) | IQM | switch rate |",
+             "| --- | --- | ---: | --- | ---: | ---: |"]
+    for cls, group in sorted(_group(complete, lambda t: t.target_class).items()):
+        configs = _group(group, lambda t: t.config_key())
+        best = max(configs.values(), key=lambda g: (np.mean([t.metrics[SUCCESS] for t in g]), len(g)))
+        values = [t.metrics[SUCCESS] for t in best]
+        mean, lo, hi = mean_ci(values)
+        switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
+        lines.append(f"| {cls} | {_fmt_config(best[0].params)} | {len(best)} | {mean:.3f} [{lo:.3f}, {hi:.3f}] | "
+                     f"{iqm(values):.3f} | {switch:.4f} |")
+    lines += ["", f"## Demo timesteps needed for >= {THRESHOLD:.0%} mean success", "",
+              "| class + optimiser | demo timesteps tried | success at each (mean over seeds) | needed |",
+              "| --- | --- | --- | ---: |"]
+    for method, curve in sample_efficiency(complete).items():
+        needed = demos_needed(curve)
+        tried = ", ".join(str(p[0]) for p in curve)
+        rates = ", ".join(f"{p[1]:.2f}" for p in curve)
+        lines.append(f"| {method} | {tried} | {rates} | {needed if needed is not None else 'not reached'} |")
+    scratch_ppo = [t for t in complete if t.method == "scratch + ppo"]
+    if scratch_ppo:
+        mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
+        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
+        lines += ["", f"PPO from scratch (no demos): success {mean:.3f} [{lo:.3f}, {hi:.3f}] after {steps:,} env steps."]
+    groups = _by_epsilon(complete)
+    if groups:
+        lines += ["", "## Hard switching against ε", "", "| ε | α | seeds | success | switch rate |",
+                  "| ---: | --- | ---: | ---: | ---: |"]
+        for eps, group in groups.items():
+            for alpha, sub in sorted(_group(group, lambda t: t.params.get("alpha", "None")).items()):
+                lines.append(f"| {eps:g} | {alpha} | {len(sub)} | {np.mean([t.metrics[SUCCESS] for t in sub]):.3f} | "
+                             f"{np.mean([t.metrics[SWITCH_RATE] for t in sub]):.4f} |")
+    lines += ["", "## Missing or incomplete runs", ""]
+    if runs.incomplete:
+        lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
+        for t in sorted(runs.incomplete, key=lambda t: t.name):
+            lines.append(f"| {t.name} | {t.status} | {t.method}, {_fmt_config(t.params)} | {t.params.get('seed')} |")
+    else:
+        lines.append("None: every trial run finished with its metrics.")
+    return "\n".join(lines) + "\n"
+
+
+# -- the command's work -----------------------------------------------------------------------------------
+def _trajectory_of(client: Any, trials: Sequence[TrialRun]) -> tuple[list | None, TrialRun | None]:
+    """The evaluation trajectory artifact of the best complete run that has one (alignment classes first)."""
+    ranked = sorted(trials, key=lambda t: (t.target_class not in ("obs_align", "action_realign"),
+                                           -t.metrics.get(SUCCESS, 0.0)))
+    for trial in ranked[:20]:
+        try:
+            names = {a.path for a in client.list_artifacts(trial.run_id)}
+            if "trajectory.json" not in names:
+                continue
+            with tempfile.TemporaryDirectory() as tmp:
+                local = client.download_artifacts(trial.run_id, "trajectory.json", tmp)
+                return json.loads(Path(local).read_text()), trial
+        except Exception:  # noqa: BLE001 - an unreadable artifact only means no trajectory to draw
+            continue
+    return None, None
+
+
+def write_report(client: Any, experiment: str, out: Path, log_to_parent: bool = True) -> dict[str, Any]:
+    """Read the experiment, write the figures and ``results.md`` into ``out``, log them to the parent run(s)."""
+    runs = load_sweep_runs(client, experiment)
+    out.mkdir(parents=True, exist_ok=True)
+    complete = runs.complete
+    trajectory, traj_run = _trajectory_of(client, complete)
+    goal = (21.213203435596427, 21.213203435596423)
+    if traj_run is not None and traj_run.params.get("goal"):
+        gx, gy = (float(v) for v in traj_run.params["goal"].split(","))
+        goal = (gx, gy)
+    label = f"{traj_run.method} ({traj_run.name})" if traj_run is not None else "no trajectory logged"
+    files = [
+        fig_sample_efficiency(complete, out / "fig1_sample_efficiency.png"),
+        fig_cargoal(trajectory, goal, out / "fig2_cargoal.png", label),
+        fig_switching_training(complete, out / "fig3_switching_training.png"),
+        fig_switch_rate(complete, out / "fig4_switch_rate.png"),
+    ]
+    table = out / "results.md"
+    fd, tmp = tempfile.mkstemp(dir=out, prefix=".results.")
+    with os.fdopen(fd, "w") as f:
+        f.write(results_table(runs))
+    os.replace(tmp, table)
+    files.append(table)
+    if log_to_parent:
+        for parent in runs.parent_run_ids:
+            for path in files:
+                client.log_artifact(parent, str(path), artifact_path="report")
+    return {"experiment": experiment, "out": str(out), "files": [str(f) for f in files],
+            "trials": len(runs.trials), "complete": len(complete), "incomplete": len(runs.incomplete),
+            "parent_runs": runs.parent_run_ids}
