@@ -1,0 +1,86 @@
+"""``geoadapt sweep run SPEC`` / ``geoadapt sweep resume NAME_OR_PATH``: tracked hyperparameter sweeps.
+
+``run`` validates the spec (any error: one line naming the field, exit 2, before Ray starts), then runs it on
+an in-process Ray bound to 127.0.0.1 (or the cluster at ``--address`` / ``RAY_ADDRESS``), tracking every trial in
+MLflow (``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else ``sqlite:///./mlflow.db``).
+``--dry-run`` prints the trial count and the first trials' configs and starts nothing. ``resume`` finishes a
+sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from geoadapt.commands._args import positive_int
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="sweep_command", required=True, metavar="ACTION", parser_class=type(p))
+    r = sub.add_parser("run", help="validate a spec and run its sweep", description="validate a spec and run it")
+    r.add_argument("spec", metavar="SPEC", help="sweep spec (YAML, e.g. sweeps/example.yaml)")
+    r.add_argument("--address", metavar="ADDR", help="Ray cluster to join (default: RAY_ADDRESS, else in-process)")
+    r.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI (default: spec, MLFLOW_TRACKING_URI, "
+                   "else sqlite:///./mlflow.db)")
+    r.add_argument("--storage", metavar="DIR", help="root of sweep directories (default: spec, else ./sweep_runs)")
+    r.add_argument("--dry-run", action="store_true", help="validate, print the trial count and first configs")
+    r.add_argument("--show", type=positive_int, default=5, metavar="N", help="configs the dry run prints")
+    r.add_argument("--quiet", action="store_true", help="no live progress on stderr")
+    s = sub.add_parser("resume", help="finish a stopped sweep", description="finish a stopped sweep")
+    s.add_argument("sweep", metavar="NAME_OR_PATH", help="sweep directory, or a sweep name under ./sweep_runs")
+    s.add_argument("--address", metavar="ADDR", help="Ray cluster to join (default: RAY_ADDRESS, else in-process)")
+    s.add_argument("--quiet", action="store_true", help="no live progress on stderr")
+
+
+def _dry_run(loaded, show: int) -> dict:
+    from geoadapt.sweep.spec import OPTUNA_ALGORITHMS
+    from geoadapt.sweep.space import plan_trials
+
+    spec = loaded.spec
+    out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash}
+    if spec.search.algorithm in OPTUNA_ALGORITHMS:
+        import optuna
+
+        from geoadapt.sweep.space import DefineByRun
+
+        space = DefineByRun(spec)
+        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=spec.search.seed))
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        first = [space(study.ask())["trial"] for _ in range(min(show, spec.search.num_samples or 0))]
+        out.update({"trials": spec.search.num_samples, "seeds_per_trial": spec.repeats,
+                    "note": "configs are sampled by the sampler as results arrive; shown: random draws",
+                    "first": first})
+    else:
+        plan = plan_trials(spec)
+        out.update({"trials": len(plan.trials), "skipped": plan.skipped,
+                    "first": [{"key": t.key, "name": t.name, "config": t.config} for t in plan.trials[:show]]})
+    return out
+
+
+def _resume_hint(outcome) -> None:
+    print(f"geoadapt sweep: interrupted with {outcome.finished}/{outcome.total} trials finished; resume with: "
+          f"geoadapt sweep resume {outcome.sweep_dir}", file=sys.stderr)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geoadapt.sweep.spec import load_spec
+
+    if args.sweep_command == "run":
+        loaded = load_spec(args.spec)
+        if args.dry_run:
+            print(json.dumps(_dry_run(loaded, args.show), indent=1, default=str))
+            return 0
+        from geoadapt.sweep.runner import run_sweep
+
+        outcome = run_sweep(loaded, address=args.address, tracking_uri=args.tracking_uri, storage=args.storage,
+                            progress=not args.quiet)
+    else:
+        from geoadapt.sweep.runner import resume_sweep
+
+        outcome = resume_sweep(args.sweep, address=args.address, progress=not args.quiet)
+    print(json.dumps(outcome.as_dict()))
+    if outcome.interrupted:
+        _resume_hint(outcome)
+        return 130
+    return 0

@@ -1,0 +1,158 @@
+"""Ray actors shared by the trials of a sweep: the frozen base policies and a pool of rollout workers.
+
+* :class:`BasePolicyActor`: one per cluster (a named, detached actor). It loads each base-policy store once
+  and keeps it in the object store; trials receive an ``ObjectRef`` and ``ray.get`` the frozen weights, so no
+  trial ever reads the store from disk. ``stats()`` counts the loads (the tests prove "once").
+* :class:`RolloutWorker`: a CarGoal evaluator in its own process. :class:`PoolEvaluator` is the
+  ``evaluator`` hook of :func:`geoadapt.trial.run_trial`: it splits an evaluation's episodes into contiguous
+  chunks over the pool (chunk ``j`` starting at car ``k`` uses seed ``seed + k``, exactly the start states the
+  single vector env gives those cars) and combines the chunks' metrics, weighted by episodes.
+
+Sizing on this machine (2 cores): trials take 1 CPU each, ``max_concurrent_trials`` 2, and the pool has one
+worker per concurrent trial with 0 logical CPUs: a trial blocks while its evaluation runs, so at most two
+processes compute at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import ray
+
+NAMESPACE = "geoadapt"
+BASE_ACTOR = "geoadapt-base-policies"
+
+
+def store_key(path: str | None) -> str:
+    """A store's identity: its resolved directory and its files' modification times (a rewritten store reloads)."""
+    from geoadapt.policies.store import default_store_path
+
+    root = Path(path) if path is not None else default_store_path()
+    root = root.resolve()
+    stamp = max((f.stat().st_mtime_ns for f in root.iterdir()), default=0) if root.is_dir() else 0
+    return f"{root}@{stamp}"
+
+
+@ray.remote(num_cpus=0)
+class BasePolicyActor:
+    """Loads each base-policy store once per cluster and hands out an object-store reference to it."""
+
+    def __init__(self) -> None:
+        self._refs: dict[str, ray.ObjectRef] = {}
+        self._store_loads = 0
+        self._policy_loads = 0
+
+    def get(self, path: str | None) -> list[ray.ObjectRef]:
+        """``[ref]`` to the list of frozen :class:`~geoadapt.policies.store.BasePolicy` of the store at ``path``
+        (``None``: the shipped store). Wrapped in a list so that Ray hands back the reference, not the value."""
+        key = store_key(path)
+        if key not in self._refs:
+            from geoadapt.policies.store import load_store
+
+            bases = load_store(path)
+            self._store_loads += 1
+            self._policy_loads += len(bases)
+            self._refs[key] = ray.put(bases)
+        return [self._refs[key]]
+
+    def stats(self) -> dict[str, int]:
+        return {"store_loads": self._store_loads, "policy_loads": self._policy_loads, "stores": len(self._refs)}
+
+
+def base_policy_actor() -> ray.actor.ActorHandle:
+    """The cluster's base-policy actor, created on first use."""
+    return BasePolicyActor.options(name=BASE_ACTOR, namespace=NAMESPACE, lifetime="detached",
+                                   get_if_exists=True).remote()
+
+
+_BASES_CACHE: dict[str | None, list[Any]] = {}
+
+
+def frozen_bases(path: str | None) -> list[Any]:
+    """The store's base policies from the actor (cached per worker process: reused actors fetch them once)."""
+    if path not in _BASES_CACHE:
+        actor = ray.get_actor(BASE_ACTOR, namespace=NAMESPACE)
+        (ref,) = ray.get(actor.get.remote(path))
+        _BASES_CACHE[path] = ray.get(ref)
+    return _BASES_CACHE[path]
+
+
+@ray.remote(num_cpus=0)
+class RolloutWorker:
+    """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in the vectorised CarGoal env."""
+
+    def __init__(self) -> None:
+        import torch
+
+        torch.set_num_threads(1)
+
+    def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
+                 kwargs: dict[str, Any]) -> dict[str, Any]:
+        from geoadapt.evaluation import evaluate
+
+        return evaluate(actor, goal, episodes=episodes, seed=seed, **kwargs)
+
+    def ping(self) -> bool:
+        return True
+
+
+def rollout_names(sweep: str, n: int) -> tuple[str, ...]:
+    return tuple(f"geoadapt-rollout-{sweep}-{i}" for i in range(n))
+
+
+def start_rollout_pool(names: Sequence[str]) -> list[ray.actor.ActorHandle]:
+    """Create (or find) the sweep's rollout workers; they live as long as the sweep's driver."""
+    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True).remote() for n in names]
+    ray.get([w.ping.remote() for w in workers])
+    return workers
+
+
+def combine(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Merge the metrics of evaluation chunks as one evaluation of all their episodes would give them."""
+    eps = [int(p["eval/episodes"]) for p in parts]
+    total = sum(eps)
+    out: dict[str, Any] = {}
+    for key, value in parts[0].items():
+        if key in ("eval/episodes", "eval/switch_rate", "trajectory"):
+            continue
+        if isinstance(value, int | float):
+            out[key] = float(sum(e * float(p[key]) for e, p in zip(eps, parts, strict=True)) / total)
+    # switch rate = switches / (steps - episodes) over all cars (geoadapt.evaluation.evaluate)
+    steps = [float(p["eval/mean_episode_length"]) * e for p, e in zip(parts, eps, strict=True)]
+    switches = sum(float(p["eval/switch_rate"]) * max(s - e, 1) for p, s, e in zip(parts, steps, eps, strict=True))
+    out["eval/switch_rate"] = float(switches / max(sum(steps) - total, 1))
+    out["eval/episodes"] = total
+    if "trajectory" in parts[0]:
+        out["trajectory"] = parts[0]["trajectory"]
+    return out
+
+
+class PoolEvaluator:
+    """``evaluator`` hook of ``run_trial``: the evaluation split over the rollout workers (module docstring)."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = tuple(names)
+        self._workers: list[ray.actor.ActorHandle] | None = None
+
+    def __getstate__(self) -> dict:
+        return {"names": self.names, "_workers": None}
+
+    def workers(self) -> list[ray.actor.ActorHandle]:
+        if self._workers is None:
+            self._workers = [ray.get_actor(n, namespace=NAMESPACE) for n in self.names]
+        return self._workers
+
+    def __call__(self, actor: Any, goal: tuple[float, float], episodes: int = 100, seed: int = 10_000,
+                 record_trajectory: bool = False, **env_kwargs: Any) -> dict[str, Any]:
+        workers = self.workers()
+        n = max(1, min(len(workers), episodes))
+        sizes = [episodes // n + (1 if j < episodes % n else 0) for j in range(n)]
+        actor_ref = ray.put(actor)
+        futures, start = [], 0
+        for j, size in enumerate(sizes):
+            kwargs = {**env_kwargs, "record_trajectory": record_trajectory and j == 0}
+            futures.append(workers[j].evaluate.remote(actor_ref, goal, size, seed + start, kwargs))
+            start += size
+        return combine(ray.get(futures))

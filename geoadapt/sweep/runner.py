@@ -1,0 +1,287 @@
+"""Running and resuming a sweep: Ray (in-process or a cluster), the shared actors, the Tuner, the outcome.
+
+With no address and no ``RAY_ADDRESS`` the sweep starts an in-process Ray bound to 127.0.0.1 with 2 CPUs;
+otherwise it joins the cluster. A sweep's directory is ``<storage>/<name>`` (storage: the spec's ``storage``,
+default ``./sweep_runs``); it holds Tune's experiment state, ``sweep.json`` (the spec text and tracking URI),
+``mlflow_runs.json`` (the trial -> run map) and ``done/`` (finished trials' final metrics).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from geoadapt.errors import UsageError
+from geoadapt.sweep.spec import OPTUNA_ALGORITHMS, LoadedSpec, SweepSpec, parse_spec
+from geoadapt.sweep.trainable import DONE_DIR, FaultPlan, SweepContext
+from geoadapt.tracking import SweepTracker, resolve_tracking_uri
+
+DEFAULT_ROOT = "sweep_runs"
+SWEEP_FILE = "sweep.json"
+LOCAL_CPUS = 2
+
+
+@dataclass
+class SweepOutcome:
+    sweep_dir: Path
+    tracking_uri: str
+    parent_run_id: str | None
+    total: int
+    finished: int
+    failed: int
+    interrupted: bool
+    best: dict[str, Any] | None
+    wall_s: float
+    runs: dict[str, str] = field(default_factory=dict)  # trial key -> MLflow run id
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"sweep_dir": str(self.sweep_dir), "tracking_uri": self.tracking_uri,
+                "parent_run_id": self.parent_run_id, "trials": self.total, "finished": self.finished,
+                "failed": self.failed, "interrupted": self.interrupted, "best": self.best,
+                "wall_s": round(self.wall_s, 3)}
+
+
+def sweep_dir_for(spec: SweepSpec, storage: str | Path | None = None) -> Path:
+    return (Path(storage or spec.storage or DEFAULT_ROOT) / spec.name).resolve()
+
+
+def init_ray(address: str | None = None) -> bool:
+    """Join ``address`` / ``RAY_ADDRESS``, or start an in-process Ray on 127.0.0.1; True if this call started it."""
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # bind loopback only (before any ray.init)
+    import ray
+
+    from geoadapt.sweep.actors import NAMESPACE
+
+    if ray.is_initialized():
+        return False
+    address = address or os.environ.get("RAY_ADDRESS")
+    common = {"namespace": NAMESPACE, "log_to_driver": False, "logging_level": "WARNING"}
+    if address:
+        ray.init(address=address, **common)
+    else:
+        ray.init(num_cpus=LOCAL_CPUS, include_dashboard=False, _node_ip_address="127.0.0.1", **common)
+    return True
+
+
+def _tune_env() -> None:
+    # trials report per-iteration metrics without the sweep's final metric (it exists only at the end)
+    os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")
+    # snapshot the experiment state often: a SIGKILLed driver then loses at most ~1 s of bookkeeping
+    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no Tune tables (the callback shows progress)
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "3")
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "30")
+
+
+def _context(spec: SweepSpec, sweep_dir: Path, fault: FaultPlan | None) -> SweepContext:
+    from geoadapt.sweep.actors import rollout_names
+
+    return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies,
+                        rollout_workers=rollout_names(spec.name, spec.rollout_workers),
+                        repeats_in_trial=spec.repeats if spec.search.algorithm in OPTUNA_ALGORITHMS else 1,
+                        trial_fn=spec.trial_fn, fault=fault)
+
+
+def _trainable(spec: SweepSpec, ctx: SweepContext):
+    from ray import tune
+
+    from geoadapt.sweep.trainable import sweep_trainable
+
+    return tune.with_resources(tune.with_parameters(sweep_trainable, ctx=ctx),
+                               {"cpu": spec.resources.cpu, "gpu": spec.resources.gpu})
+
+
+def _start_actors(spec: SweepSpec, ctx: SweepContext) -> None:
+    """The base-policy actor (loading the store now, so a bad store stops the sweep before any trial) and the
+    rollout pool."""
+    import ray
+
+    from geoadapt.sweep.actors import base_policy_actor, start_rollout_pool
+
+    if spec.trial_fn == "run_trial":
+        actor = base_policy_actor()
+        try:
+            ray.get(actor.get.remote(spec.base_policies))
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.cause if hasattr(exc, "cause") else None
+            if isinstance(cause, UsageError):
+                raise UsageError(f"base_policies: {cause}") from None
+            raise
+    start_rollout_pool(ctx.rollout_workers)
+
+
+def total_trials(spec: SweepSpec) -> int:
+    if spec.search.algorithm in OPTUNA_ALGORITHMS:
+        return int(spec.search.num_samples or 0)
+    from geoadapt.sweep.space import plan_trials
+
+    return len(plan_trials(spec).trials)
+
+
+def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, progress: bool):
+    from ray import tune
+
+    from geoadapt.sweep.callback import TrackingCallback
+    from geoadapt.sweep.space import plan_trials
+
+    spec = loaded.spec
+    if spec.search.algorithm in OPTUNA_ALGORITHMS:
+        from geoadapt.sweep.search import optuna_search
+
+        search_alg, param_space, num_samples = optuna_search(spec), None, spec.search.num_samples
+    else:
+        plan = plan_trials(spec)
+        entries = [{"key": t.key, "name": t.name, "trial": t.config} for t in plan.trials]
+        search_alg, param_space, num_samples = None, {"t": tune.grid_search(entries)}, 1
+    scheduler = None
+    if spec.early_stopping is not None:
+        from ray.tune.schedulers import ASHAScheduler
+
+        es = spec.early_stopping
+        scheduler = ASHAScheduler(time_attr="training_iteration", metric=es.metric or spec.metric,
+                                  mode=es.mode or spec.mode, max_t=es.max_t, grace_period=es.grace_period,
+                                  reduction_factor=es.reduction_factor)
+    callback = TrackingCallback(str(sweep_dir), spec.metric, spec.mode, total_trials(spec), progress=progress)
+    run_config = tune.RunConfig(
+        name=spec.name, storage_path=str(sweep_dir.parent), verbose=0, callbacks=[callback],
+        failure_config=tune.FailureConfig(max_failures=spec.failure.max_retries),
+        checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+    )
+    tune_config = tune.TuneConfig(search_alg=search_alg, scheduler=scheduler, num_samples=num_samples,
+                                  max_concurrent_trials=spec.max_concurrent_trials, reuse_actors=True,
+                                  trial_name_creator=_trial_name, trial_dirname_creator=_trial_name)
+    return tune.Tuner(_trainable(spec, ctx), param_space=param_space, tune_config=tune_config,
+                      run_config=run_config)
+
+
+def _trial_name(trial: Any) -> str:
+    return f"trial_{trial.trial_id}"
+
+
+def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None) -> SweepTracker:
+    import logging
+
+    logging.getLogger("mlflow").setLevel(logging.WARNING)
+    spec = loaded.spec
+    tracker = SweepTracker(sweep_dir, tracking_uri, spec.experiment)
+    params = {"sweep": spec.name, "algorithm": spec.search.algorithm, "num_samples": spec.search.num_samples,
+              "repeats": spec.repeats, "metric": spec.metric, "mode": spec.mode,
+              "max_concurrent_trials": spec.max_concurrent_trials, "trials": total_trials(spec)}
+    try:
+        tracker.start_sweep(spec.name, loaded.text, loaded.hash, params)
+    except Exception as exc:  # an unreachable server or a bad URI: one line, before Ray starts
+        if isinstance(exc, UsageError):
+            raise
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+        raise UsageError(f"tracking uri {tracker.tracking_uri}: {first}") from None
+    return tracker
+
+
+def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: str | None = None,
+              storage: str | Path | None = None, fault: FaultPlan | None = None, progress: bool = True
+              ) -> SweepOutcome:
+    """Run a validated spec to the end (or until interrupted) and return its outcome."""
+    spec = loaded.spec
+    sweep_dir = sweep_dir_for(spec, storage)
+    if (sweep_dir / SWEEP_FILE).exists():
+        raise UsageError(f"sweep {spec.name!r} already exists at {sweep_dir}: resume it with "
+                         f"`geoadapt sweep resume {sweep_dir}`, or give the spec another name")
+    uri = resolve_tracking_uri(tracking_uri, spec.tracking.uri)
+    _tune_env()
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        _start_tracking(loaded, sweep_dir, uri)
+    except UsageError:
+        shutil.rmtree(sweep_dir, ignore_errors=True)  # nothing half-written
+        raise
+    meta = {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""), "tracking_uri": uri}
+    tmp = sweep_dir / f".{SWEEP_FILE}.tmp"
+    tmp.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, sweep_dir / SWEEP_FILE)
+    return _execute(loaded, sweep_dir, address, fault, progress, restore=False)
+
+
+def find_sweep(name_or_path: str | Path) -> Path:
+    """A sweep directory from its path or its name under ``./sweep_runs``."""
+    for candidate in (Path(name_or_path), Path(DEFAULT_ROOT) / str(name_or_path)):
+        if (candidate / SWEEP_FILE).is_file():
+            return candidate.resolve()
+    raise UsageError(f"{name_or_path}: not a sweep directory or the name of one under ./{DEFAULT_ROOT} "
+                     f"(no {SWEEP_FILE})")
+
+
+def resume_sweep(name_or_path: str | Path, *, address: str | None = None, fault: FaultPlan | None = None,
+                 progress: bool = True) -> SweepOutcome:
+    """Finish a sweep whose driver stopped (Ctrl-C, SIGKILL, a lost node): no finished trial is rerun and every
+    trial keeps its one MLflow run."""
+    sweep_dir = find_sweep(name_or_path)
+    meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
+    loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
+    _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
+    return _execute(loaded, sweep_dir, address, fault, progress, restore=(sweep_dir / "tuner.pkl").is_file())
+
+
+def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, fault: FaultPlan | None, progress: bool,
+             restore: bool) -> SweepOutcome:
+    spec = loaded.spec
+    _tune_env()
+    start = time.perf_counter()
+    started = init_ray(address)
+    interrupted = False
+    try:
+        from ray import tune
+
+        ctx = _context(spec, sweep_dir, fault)
+        _start_actors(spec, ctx)
+        if restore:
+            tuner = tune.Tuner.restore(str(sweep_dir), trainable=_trainable(spec, ctx), resume_unfinished=True,
+                                       resume_errored=True)
+        else:
+            tuner = _new_tuner(loaded, sweep_dir, ctx, progress)
+        try:
+            results = tuner.fit()
+            done = results.num_terminated + results.num_errors
+            interrupted = done < len(results) or len(results) < total_trials(spec)
+        except KeyboardInterrupt:
+            interrupted = True
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+    return _finish(loaded, sweep_dir, interrupted, time.perf_counter() - start)
+
+
+def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: float) -> SweepOutcome:
+    """Close the books: runs left RUNNING become KILLED (a resume continues them), the parent gets a summary."""
+    spec = loaded.spec
+    tracker = SweepTracker(sweep_dir)
+    tracker.kill_running()
+    finished = failed = 0
+    best = None
+    for key, entry in tracker.state["trials"].items():
+        if entry["status"] == "FAILED":
+            failed += 1
+        done = sweep_dir / DONE_DIR / f"{key}.json"
+        if entry["status"] == "FINISHED" and done.is_file():
+            finished += 1
+            value = json.loads(done.read_text())["metrics"].get(spec.metric)
+            if value is not None and not math.isnan(value):
+                if best is None or (value > best["value"] if spec.mode == "max" else value < best["value"]):
+                    best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry["run_id"],
+                            "name": entry["name"]}
+    total = total_trials(spec)
+    interrupted = interrupted or finished + failed < total
+    summary = {"sweep/trials_finished": finished, "sweep/trials_failed": failed}
+    if best is not None:
+        summary[f"best/{spec.metric}"] = best["value"]
+    tracker.end_sweep("KILLED" if interrupted else "FINISHED", summary)
+    return SweepOutcome(sweep_dir=sweep_dir, tracking_uri=tracker.tracking_uri, parent_run_id=tracker.parent_run_id,
+                        total=total, finished=finished, failed=failed, interrupted=interrupted, best=best,
+                        wall_s=wall_s, runs={k: e["run_id"] for k, e in tracker.state["trials"].items()})

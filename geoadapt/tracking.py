@@ -1,0 +1,246 @@
+"""The one MLflow seam: a parent run per sweep, exactly one child run per trial, batched writes.
+
+Only the sweep driver writes (one writer per store: simpler and, measured here, faster than workers writing).
+The trial -> run map lives in the sweep's directory (``mlflow_runs.json``, written atomically at every change),
+not only in memory, so that retries and ``sweep resume`` after a dead driver continue the same run instead of
+making a new one. Per-iteration metrics go through ``MlflowClient.log_batch`` (one value per call costs ~9 ms
+on the sqlite store here, a batch of 200 ~39 ms in all).
+
+Tracking URI, first given wins: ``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else the
+embedded default: ``sqlite:///<cwd>/mlflow.db`` with artifacts in ``<cwd>/mlartifacts/<experiment>``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from geoadapt.errors import UsageError
+
+RUN_MAP = "mlflow_runs.json"
+_BATCH = 1000  # MLflow's limit on metrics per log_batch call
+_PARAM_BATCH = 100  # and on params per call
+
+
+def resolve_tracking_uri(cli_uri: str | None = None, spec_uri: str | None = None, cwd: Path | None = None) -> str:
+    """``--tracking-uri``, then the spec, then ``MLFLOW_TRACKING_URI``, then the embedded sqlite store."""
+    uri = cli_uri or spec_uri or os.environ.get("MLFLOW_TRACKING_URI")
+    if uri:
+        return uri
+    return f"sqlite:///{(cwd or Path.cwd()).resolve() / 'mlflow.db'}"
+
+
+def _artifact_location(uri: str, experiment: str) -> str | None:
+    """Where a new experiment keeps artifacts: next to a sqlite file; the server's choice over HTTP."""
+    if uri.startswith("sqlite:///"):
+        db = Path(uri[len("sqlite:///"):])
+        return (db.parent / "mlartifacts" / experiment).resolve().as_uri()
+    if uri.startswith("file:") or "://" not in uri:
+        return None
+    return None
+
+
+def code_version() -> str:
+    """``git describe`` of the source tree when it is a checkout, else the package version."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"], capture_output=True,
+                             text=True, timeout=5, check=True)
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        from importlib.metadata import version
+
+        return version("geoadapt")
+
+
+def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Every config field as an MLflow param; nested dicts (``optim``) as ``optim.lr``."""
+    out: dict[str, str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            if not value:
+                out[name] = "{}"
+            out.update(flatten_params(value, f"{name}."))
+        elif isinstance(value, (tuple, list)):
+            out[name] = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+        else:
+            out[name] = str(value)
+    return out
+
+
+def _write_json_atomic(path: Path, data: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=1, sort_keys=True)
+    os.replace(tmp, path)
+
+
+class SweepTracker:
+    """MLflow runs of one sweep, keyed by stable trial keys, with the map persisted in ``sweep_dir``."""
+
+    def __init__(self, sweep_dir: str | Path, tracking_uri: str | None = None, experiment: str | None = None) -> None:
+        self.sweep_dir = Path(sweep_dir)
+        self.map_path = self.sweep_dir / RUN_MAP
+        if self.map_path.is_file():
+            self.state = json.loads(self.map_path.read_text())
+            if tracking_uri is not None and tracking_uri != self.state["tracking_uri"]:
+                raise UsageError(f"{self.map_path}: this sweep tracks to {self.state['tracking_uri']}, "
+                                 f"not {tracking_uri}")
+        else:
+            if tracking_uri is None or experiment is None:
+                raise UsageError(f"{self.map_path}: no MLflow run map (not a sweep directory?)")
+            self.state = {"tracking_uri": tracking_uri, "experiment": experiment, "experiment_id": None,
+                          "parent_run_id": None, "trials": {}}
+        self._client = None
+
+    # -- plumbing ---------------------------------------------------------------------------------------------
+    @property
+    def tracking_uri(self) -> str:
+        return self.state["tracking_uri"]
+
+    @property
+    def client(self):
+        if self._client is None:
+            from mlflow.tracking import MlflowClient
+
+            self._client = MlflowClient(tracking_uri=self.tracking_uri)
+        return self._client
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_client": None}
+
+    def save(self) -> None:
+        self.sweep_dir.mkdir(parents=True, exist_ok=True)
+        _write_json_atomic(self.map_path, self.state)
+
+    def _experiment_id(self) -> str:
+        if self.state["experiment_id"] is None:
+            name = self.state["experiment"]
+            exp = self.client.get_experiment_by_name(name)
+            if exp is None:
+                exp_id = self.client.create_experiment(name, artifact_location=_artifact_location(
+                    self.tracking_uri, name))
+            else:
+                exp_id = exp.experiment_id
+            self.state["experiment_id"] = exp_id
+            self.save()
+        return self.state["experiment_id"]
+
+    def _log_params(self, run_id: str, params: Mapping[str, str]) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(k, str(v)[:6000]) for k, v in params.items()]
+        for i in range(0, len(items), _PARAM_BATCH):
+            self.client.log_batch(run_id, params=items[i:i + _PARAM_BATCH])
+
+    # -- the sweep's parent run -------------------------------------------------------------------------------
+    @property
+    def parent_run_id(self) -> str | None:
+        return self.state["parent_run_id"]
+
+    def start_sweep(self, name: str, spec_text: str, spec_hash: str, params: Mapping[str, Any]) -> str:
+        """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact."""
+        if self.state["parent_run_id"] is not None:
+            self.client.update_run(self.state["parent_run_id"], status="RUNNING")
+            return self.state["parent_run_id"]
+        tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version(),
+                "geoadapt.role": "sweep"}
+        run = self.client.create_run(self._experiment_id(), run_name=name, tags=tags)
+        run_id = run.info.run_id
+        self._log_params(run_id, flatten_params(params))
+        self.client.log_text(run_id, spec_text, "spec.yaml")
+        self.state["parent_run_id"] = run_id
+        self.save()
+        return run_id
+
+    def end_sweep(self, status: str, summary: Mapping[str, float] | None = None) -> None:
+        run_id = self.state["parent_run_id"]
+        if run_id is None:
+            return
+        if summary:
+            self.log_final(run_id, summary)
+        self.client.set_terminated(run_id, status=status)
+
+    # -- trials -----------------------------------------------------------------------------------------------
+    def trial(self, key: str) -> dict | None:
+        return self.state["trials"].get(key)
+
+    def start_trial(self, key: str, name: str, params: Mapping[str, Any], tags: Mapping[str, str] | None = None) -> str:
+        """The run of trial ``key``: created once, continued (status RUNNING again) on a retry or resume."""
+        entry = self.state["trials"].get(key)
+        if entry is not None:
+            if entry["status"] != "FINISHED":
+                self.client.update_run(entry["run_id"], status="RUNNING")
+                entry["status"] = "RUNNING"
+                self.save()
+            return entry["run_id"]
+        all_tags = {"mlflow.parentRunId": self.state["parent_run_id"], "geoadapt.trial_key": key,
+                    "geoadapt.role": "trial", **(tags or {})}
+        run = self.client.create_run(self._experiment_id(), run_name=name, tags=all_tags)
+        run_id = run.info.run_id
+        # record the run before anything else can fail, so that no retry ever makes a second one
+        self.state["trials"][key] = {"run_id": run_id, "name": name, "status": "RUNNING", "last_step": -1}
+        self.save()
+        self._log_params(run_id, flatten_params(params))
+        return run_id
+
+    def log_steps(self, key: str, rows: Iterable[tuple[str, float, int]]) -> int:
+        """Per-iteration metrics ``(name, value, step)`` in batches; steps already logged (a retried or resumed
+        trial reports them again) are skipped. Returns how many values were written."""
+        from mlflow.entities import Metric
+
+        entry = self.state["trials"][key]
+        last = entry["last_step"]
+        now = int(time.time() * 1000)
+        metrics = [Metric(k, float(v), now, int(s)) for k, v, s in rows if s > last]
+        for i in range(0, len(metrics), _BATCH):
+            self.client.log_batch(entry["run_id"], metrics=metrics[i:i + _BATCH])
+        if metrics:
+            entry["last_step"] = max(m.step for m in metrics)
+            self.save()
+        return len(metrics)
+
+    def log_final(self, run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        rows = [Metric(k, float(v), now, step) for k, v in metrics.items() if isinstance(v, (int, float))]
+        for i in range(0, len(rows), _BATCH):
+            self.client.log_batch(run_id, metrics=rows[i:i + _BATCH])
+
+    def end_trial(self, key: str, status: str, metrics: Mapping[str, float] | None = None,
+                  artifacts_dir: str | Path | None = None, tags: Mapping[str, str] | None = None) -> None:
+        """Final metrics, artifacts and the terminal status, once: a finished run is left as it is."""
+        entry = self.state["trials"][key]
+        if entry["status"] == "FINISHED":
+            return
+        run_id = entry["run_id"]
+        if metrics:
+            self.log_final(run_id, metrics, step=max(entry["last_step"], 0))
+        for k, v in (tags or {}).items():
+            self.client.set_tag(run_id, k, str(v)[:5000])
+        if artifacts_dir is not None and Path(artifacts_dir).is_dir() and any(Path(artifacts_dir).iterdir()):
+            self.client.log_artifacts(run_id, str(artifacts_dir))
+        self.client.set_terminated(run_id, status=status)
+        entry["status"] = status
+        self.save()
+
+    def kill_running(self, keep: Iterable[str] = ()) -> list[str]:
+        """Mark runs left RUNNING (by a dead or interrupted driver) as KILLED, except those about to continue."""
+        keep = set(keep)
+        killed = []
+        for key, entry in self.state["trials"].items():
+            if entry["status"] == "RUNNING" and key not in keep:
+                self.client.set_terminated(entry["run_id"], status="KILLED")
+                entry["status"] = "KILLED"
+                killed.append(key)
+        if killed:
+            self.save()
+        return killed
