@@ -200,6 +200,10 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
         ax.annotate(f"PPO from scratch: {mean:.0%} after {steps:,} env steps", (0.01, mean), xycoords=("axes fraction",
                     "data"), xytext=(0, 4), textcoords="offset points", fontsize=8)
     ax.set_xscale("log")
+    ticks = sorted({p[0] for points in curves.values() for p in points if p[0] > 0})
+    if ticks:
+        ax.set_xticks(ticks, [str(t) for t in ticks])
+        ax.minorticks_off()
     ax.set_xlabel("demo timesteps")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
@@ -317,7 +321,8 @@ def results_table(runs: SweepRuns) -> str:
     if scratch_ppo:
         mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
-        lines += ["", f"PPO from scratch (no demos): success {mean:.3f} [{lo:.3f}, {hi:.3f}] after {steps:,} env steps."]
+        lines += ["", f"PPO from scratch (no demos): success {mean:.3f} [{lo:.3f}, {hi:.3f}] "
+                      f"after {steps:,} env steps."]
     groups = _by_epsilon(complete)
     if groups:
         lines += ["", "## Hard switching against ε", "", "| ε | α | seeds | success | switch rate |",

@@ -1,0 +1,112 @@
+"""``geoadapt report`` on MLflow runs: statistics against hand-computed values, every figure, missing runs listed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from geoadapt.report import demos_needed, iqm, load_sweep_runs, mean_ci, results_table, write_report
+
+
+def test_iqm_and_mean_ci_by_hand():
+    assert iqm([0.0, 1.0, 2.0, 3.0]) == pytest.approx(1.5)  # middle two of four
+    assert iqm([0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0]) == pytest.approx(1.0)
+    mean, lo, hi = mean_ci([0.8, 0.9, 1.0, 0.85, 0.95])
+    assert mean == pytest.approx(0.9) and 0.8 <= lo < mean < hi <= 1.0
+    assert mean_ci([0.7]) == (0.7, 0.7, 0.7)
+    assert demos_needed([(250, 0.5, 0, 0, 5), (500, 0.91, 0, 0, 5), (1000, 0.89, 0, 0, 5)]) == 500
+    assert demos_needed([(250, 0.5, 0, 0, 5)]) is None
+
+
+def _log_trial(client, exp, parent, name, params, metrics, status="FINISHED", history=()):
+    run = client.create_run(exp, run_name=name, tags={"mlflow.parentRunId": parent, "geoadapt.role": "trial"})
+    for k, v in params.items():
+        client.log_param(run.info.run_id, k, v)
+    for step, value in history:
+        client.log_metric(run.info.run_id, "eval/success_rate", value, step=step)
+    for k, v in metrics.items():
+        client.log_metric(run.info.run_id, k, v, step=max(len(history) - 1, 0))
+    client.set_terminated(run.info.run_id, status=status)
+    return run.info.run_id
+
+
+@pytest.fixture
+def store(tmp_path):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("rep", artifact_location=(tmp_path / "art").as_uri())
+    parent = client.create_run(exp, run_name="rep", tags={"geoadapt.role": "sweep"}).info.run_id
+    rates = {(250, 0): 0.6, (250, 1): 0.7, (2000, 0): 0.95, (2000, 1): 0.93}
+    for (demos, seed), rate in rates.items():
+        _log_trial(client, exp, parent, f"obs_align-cem-{demos}-{seed}",
+                   {"target_class": "obs_align", "optimiser": "cem", "demo_timesteps": str(demos), "seed": str(seed),
+                    "epsilon": "None", "goal": "21.2132,21.2132"},
+                   {"eval/success_rate": rate, "eval/switch_rate": 0.0, "data/env_steps": 0.0})
+    for eps, switch in ((0.0, 0.2), (0.2, 0.05)):
+        for seed in (0, 1):
+            _log_trial(client, exp, parent, f"hard-{eps}-{seed}",
+                       {"target_class": "hard_switch", "optimiser": "sgd", "demo_timesteps": "2000",
+                        "seed": str(seed), "epsilon": str(eps), "alpha": "0.9"},
+                       {"eval/success_rate": 0.8, "eval/switch_rate": switch},
+                       history=[(0, 0.1), (1, 0.5), (2, 0.8)])
+    _log_trial(client, exp, parent, "scratch-ppo-0", {"target_class": "scratch", "optimiser": "ppo",
+               "demo_timesteps": "0", "seed": "0"}, {"eval/success_rate": 0.9, "data/env_steps": 200000.0})
+    _log_trial(client, exp, parent, "broken", {"target_class": "action_realign", "optimiser": "sgd",
+               "demo_timesteps": "500", "seed": "0"}, {}, status="FAILED")
+    client.set_terminated(parent)
+    return uri, client, parent
+
+
+def test_table_from_runs(store):
+    _, client, _ = store
+    runs = load_sweep_runs(client, "rep")
+    assert len(runs.trials) == 10 and len(runs.incomplete) == 1
+    table = results_table(runs)
+    assert "10 trial runs: 9 complete, 1 missing or incomplete." in table
+    assert "| obs_align + cem | 250, 2000 | 0.65, 0.94 | 2000 |" in table
+    assert "| broken | FAILED | action_realign + sgd" in table
+    assert "PPO from scratch (no demos): success 0.900" in table and "200,000 env steps" in table
+    assert "| 0.2 | 0.9 | 2 | 0.800 | 0.0500 |" in table
+
+
+def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
+    uri, client, parent = store
+    out = tmp_path / "report"
+    proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "report", "--experiment", "rep", "--out", str(out),
+                           "--tracking-uri", uri], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["incomplete"] == 1
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["fig1_sample_efficiency.png", "fig2_cargoal.png", "fig3_switching_training.png",
+                     "fig4_switch_rate.png", "results.md"]
+    from PIL import Image
+
+    for name in names[:-1]:
+        img = np.asarray(Image.open(out / name))
+        assert img.shape[0] > 200 and img.std() > 10  # a real drawing, not a blank canvas
+    logged = {a.path for a in client.list_artifacts(parent, "report")}
+    assert "report/results.md" in logged and "report/fig1_sample_efficiency.png" in logged
+
+
+def test_report_refuses_unknown_or_empty_experiment(store, tmp_path):
+    uri, client, _ = store
+    client.create_experiment("empty", artifact_location=(tmp_path / "e").as_uri())
+    for name, message in (("nope", "no MLflow experiment named"), ("empty", "has no trial runs")):
+        proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "report", "--experiment", name, "--out",
+                               str(tmp_path / name), "--tracking-uri", uri], capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 2 and message in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
+        assert not (tmp_path / name).exists()
+
+
+def test_write_report_direct(store, tmp_path):
+    _, client, _ = store
+    summary = write_report(client, "rep", tmp_path / "r", log_to_parent=False)
+    assert summary["complete"] == 9
