@@ -75,6 +75,7 @@ def _tune_env() -> None:
     # snapshot the experiment state often: a SIGKILLed driver then loses at most ~1 s of bookkeeping
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no Tune tables (the callback shows progress)
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "3")
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "30")
 
@@ -165,9 +166,6 @@ def _trial_name(trial: Any) -> str:
 
 
 def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None) -> SweepTracker:
-    import logging
-
-    logging.getLogger("mlflow").setLevel(logging.WARNING)
     spec = loaded.spec
     tracker = SweepTracker(sweep_dir, tracking_uri, spec.experiment)
     params = {"sweep": spec.name, "algorithm": spec.search.algorithm, "num_samples": spec.search.num_samples,
@@ -220,6 +218,7 @@ def resume_sweep(name_or_path: str | Path, *, address: str | None = None, fault:
                  progress: bool = True) -> SweepOutcome:
     """Finish a sweep whose driver stopped (Ctrl-C, SIGKILL, a lost node): no finished trial is rerun and every
     trial keeps its one MLflow run."""
+    _tune_env()
     sweep_dir = find_sweep(name_or_path)
     meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)

@@ -1,0 +1,238 @@
+"""Sweep specs: validation (malformed specs exit 2 naming the field, no traceback, no Ray), space compilation
+(grid, conditionals, skipped pairs, random sampling, Optuna define-by-run) and the dry run. No Ray here."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import optuna
+import pytest
+
+from geoadapt.cli import main
+from geoadapt.sweep.spec import SpecError, load_spec, parse_spec
+from geoadapt.sweep.space import PAIR, DefineByRun, plan_trials
+from geoadapt.trial import TrialConfig, pair_reason
+
+ROOT = Path(__file__).resolve().parent.parent
+
+GOOD = """\
+name: t
+fixed: {demo_timesteps: 100, iterations: 2, eval_episodes: 4}
+search: {algorithm: grid}
+space:
+  target_class: {grid: [obs_align, hard_switch]}
+  optimiser: {grid: [cem, sgd]}
+"""
+
+# (spec text, substrings the one-line error must contain)
+BAD_SPECS = {
+    "unknown_top_key": ("nmae: t\nname: t\nfixed: {target_class: obs_align, optimiser: cem}\n", ["nmae", "unknown key",
+                                                                                                "line 1"]),
+    "unknown_nested_key": (GOOD.replace("search: {algorithm: grid}", "search: {algo: grid}"),
+                           ["search.algo", "unknown key", "line 3"]),
+    "wrong_type_repeats": (GOOD + "repeats: two\n", ["repeats", "line 7"]),
+    "zero_concurrency": (GOOD + "max_concurrent_trials: 0\n", ["max_concurrent_trials", "line 7"]),
+    "unknown_class": (GOOD.replace("[obs_align, hard_switch]", "[obs_align, warp_drive]"),
+                      ["space.target_class.grid[1]", "warp_drive", "line 5"]),
+    "unknown_optimiser_fixed": ("name: t\nfixed: {target_class: obs_align, optimiser: adam}\n",
+                                ["fixed.optimiser", "adam", "line 2"]),
+    "empty_space": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\nspace: {}\n", ["space", "empty",
+                                                                                             "line 3"]),
+    "epsilon_without_hysteresis": ("name: t\nfixed: {target_class: obs_align, optimiser: sgd}\nspace:\n"
+                                   "  epsilon: {grid: [0.1, 0.2]}\n", ["space.epsilon", "hard_switch", "line 4"]),
+    "uniform_bounds_reversed": (GOOD.replace("search: {algorithm: grid}", "search: {algorithm: random}")
+                                + "  alpha: {uniform: [0.9, 0.1], when: {target_class: hard_switch}}\n",
+                                ["space.alpha", "low", "line 7"]),
+    "loguniform_nonpositive": (GOOD.replace("search: {algorithm: grid}", "search: {algorithm: random}")
+                               + "  optim.lr: {loguniform: [0.0, 0.1], when: {optimiser: sgd}}\n",
+                               ["space.optim.lr", "loguniform", "line 7"]),
+    "randint_float_bounds": (GOOD.replace("search: {algorithm: grid}", "search: {algorithm: random}")
+                             + "  demo_timesteps: {randint: [10.5, 100]}\n", ["space.demo_timesteps", "line 7"]),
+    "two_distributions": (GOOD + "  alpha: {grid: [0.5], choice: [0.1]}\n", ["space.alpha", "exactly one",
+                                                                              "line 7"]),
+    "unknown_trial_field": (GOOD + "  epsilonn: {grid: [0.1]}\n", ["space.epsilonn", "unknown trial field",
+                                                                   "line 7"]),
+    "unknown_algorithm": (GOOD.replace("algorithm: grid", "algorithm: bayes"), ["search.algorithm", "line 3"]),
+    "when_unknown_field": (GOOD + "  epsilon: {grid: [0.1], when: {target_clas: hard_switch}}\n",
+                           ["space.epsilon.when.target_clas", "neither searched nor fixed", "line 7"]),
+    "when_impossible_value": (GOOD + "  epsilon: {grid: [0.1], when: {target_class: soft_switch}}\n",
+                              ["space.epsilon.when.target_class", "soft_switch", "line 7"]),
+    "grid_with_sampled_param": (GOOD + "  alpha: {uniform: [0.1, 0.9], when: {target_class: hard_switch}}\n",
+                                ["space.alpha", "sampling algorithm", "line 7"]),
+    "tpe_without_num_samples": (GOOD.replace("algorithm: grid", "algorithm: tpe"), ["search", "num_samples"]),
+    "yaml_syntax": ("name: t\nfixed: {target_class: obs_align\n", ["invalid YAML", "line"]),
+    "duplicate_key": ("name: t\nname: u\n", ["name", "duplicate key", "line 2"]),
+    "every_pair_skipped": ("name: t\nfixed: {target_class: scratch, optimiser: cem}\n", ["fixed.optimiser",
+                                                                                        "scratch"]),
+    "bad_name": (GOOD.replace("name: t", "name: 'has space'"), ["name", "line 1"]),
+    "bad_mode": (GOOD + "mode: maximise\n", ["mode", "line 7"]),
+    "goal_in_fixed": ("name: t\nfixed: {target_class: obs_align, optimiser: cem, goal: [1, 2]}\n",
+                      ["fixed.goal", "targets"]),
+    "bad_optimiser_setting": ("name: t\nfixed: {target_class: obs_align, optimiser: cem, optim: {population: 2}}\n",
+                              ["fixed.optim", "population"]),
+    "missing_class": ("name: t\nfixed: {optimiser: cem}\n", ["target_class", "required"]),
+    "not_a_mapping": ("- name: t\n", ["YAML mapping"]),
+    "bad_target": (GOOD + "targets: [[1, 2, 3]]\n", ["targets[0]", "line 7"]),
+    "cycle": (GOOD.replace("search: {algorithm: grid}", "search: {algorithm: random}")
+              + "  alpha: {choice: [0.1, 0.2], when: {epsilon: 0.1}}\n"
+              + "  epsilon: {choice: [0.1, 0.2], when: {alpha: 0.1}}\n", ["cycle"]),
+}
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_battery_has_at_least_fifteen_cases():
+    assert len(BAD_SPECS) >= 15
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SPECS))
+def test_malformed_spec_exits_2_naming_the_field(case, tmp_path, capsys):
+    text, expected = BAD_SPECS[case]
+    path = _write(tmp_path, case, text)
+    rc = main(["sweep", "run", str(path), "--dry-run"])
+    out, err = capsys.readouterr()
+    assert rc == 2, (case, out, err)
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert str(path) in lines[0]
+    for fragment in expected:
+        assert fragment in lines[0], (case, lines[0])
+
+
+def test_missing_spec_file(tmp_path, capsys):
+    rc = main(["sweep", "run", str(tmp_path / "nope.yaml"), "--dry-run"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "nope.yaml" in err and "not found" in err and len(err.strip().splitlines()) == 1
+
+
+def test_malformed_specs_start_no_ray_and_no_mlflow(tmp_path):
+    """A fresh process: bad specs (with and without --dry-run) stop before Ray or MLflow is even imported."""
+    paths = [_write(tmp_path, c, BAD_SPECS[c][0]) for c in ("unknown_class", "epsilon_without_hysteresis", "cycle")]
+    script = textwrap.dedent(f"""
+        import contextlib, io, json, sys
+        from geoadapt.cli import main
+        out = []
+        for p, extra in zip({[str(p) for p in paths]!r}, ([], ["--dry-run"], [])):
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err):
+                rc = main(["sweep", "run", p, *extra])
+            out.append([rc, err.getvalue()])
+        print(json.dumps({{"results": out, "ray": "ray" in sys.modules, "mlflow": "mlflow" in sys.modules}}))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert [rc for rc, _ in doc["results"]] == [2, 2, 2]
+    assert all("Traceback" not in e and len(e.strip().splitlines()) == 1 for _, e in doc["results"])
+    assert doc["ray"] is False and doc["mlflow"] is False
+    assert not (tmp_path / "sweep_runs").exists() and not (tmp_path / "mlflow.db").exists()
+
+
+def test_example_spec_validates_and_plans():
+    loaded = load_spec(ROOT / "sweeps" / "example.yaml")
+    plan = plan_trials(loaded.spec)
+    # obs_align x {cem, sgd} + hard_switch x {cem, sgd} x epsilon {0, 0.3}
+    assert len(plan.trials) == 6
+    for t in plan.trials:
+        cfg = TrialConfig(**t.config)
+        assert (cfg.epsilon is not None) == (cfg.target_class == "hard_switch")
+    assert len({t.key for t in plan.trials}) == 6
+    assert len({json.dumps(t.config, sort_keys=True) for t in plan.trials}) == 6
+
+
+def test_conditional_grid_branches_only_where_it_holds():
+    text = GOOD + "  epsilon: {grid: [0.0, 0.1, 0.2], when: {target_class: hard_switch}}\n" \
+                  "  alpha: {grid: [0.5, 0.9], when: {target_class: hard_switch, optimiser: sgd}}\n"
+    plan = plan_trials(parse_spec(text).spec)
+    by_class = {}
+    for t in plan.trials:
+        by_class.setdefault((t.config["target_class"], t.config["optimiser"]), []).append(t.config)
+    assert len(by_class[("obs_align", "cem")]) == 1 and "epsilon" not in by_class[("obs_align", "cem")][0]
+    assert len(by_class[("hard_switch", "cem")]) == 3
+    assert all("alpha" not in c for c in by_class[("hard_switch", "cem")])
+    assert len(by_class[("hard_switch", "sgd")]) == 6
+    assert len(plan.trials) == 1 + 1 + 3 + 6
+
+
+def test_pairs_that_do_not_apply_are_skipped_not_run():
+    text = ("name: t\nfixed: {demo_timesteps: 100, eval_episodes: 4}\nspace:\n"
+            "  target_class: {grid: [obs_align, scratch]}\n  optimiser: {grid: [cem, bc]}\n")
+    plan = plan_trials(parse_spec(text).spec)
+    pairs = {(t.config["target_class"], t.config["optimiser"]) for t in plan.trials}
+    assert pairs == {("obs_align", "cem"), ("obs_align", "bc"), ("scratch", "bc")}
+    assert len(plan.skipped) == 1 and "scratch x cem" in next(iter(plan.skipped))
+    assert pair_reason("scratch", "cem") is not None
+
+
+def test_repeats_expand_seeds():
+    plan = plan_trials(parse_spec(GOOD + "repeats: 3\n").spec)
+    assert len(plan.trials) == 12
+    seeds = sorted(t.config["seed"] for t in plan.trials if t.config["target_class"] == "obs_align"
+                   and t.config["optimiser"] == "cem")
+    assert seeds == [0, 1, 2]
+
+
+def test_random_search_is_seeded_and_respects_bounds():
+    text = (GOOD.replace("search: {algorithm: grid}", "search: {algorithm: random, num_samples: 4, seed: 7}")
+            + "  optim.lr: {loguniform: [1.0e-3, 1.0e-1], when: {optimiser: sgd}}\n"
+            + "  demo_timesteps: {randint: [50, 60]}\n")
+    fixed = text.replace("demo_timesteps: 100, ", "")
+    a = plan_trials(parse_spec(fixed).spec)
+    b = plan_trials(parse_spec(fixed).spec)
+    assert [t.config for t in a.trials] == [t.config for t in b.trials]
+    assert len(a.trials) == 4 * 4
+    for t in a.trials:
+        assert 50 <= t.config["demo_timesteps"] <= 60
+        if t.config["optimiser"] == "sgd":
+            assert 1e-3 <= t.config["optim"]["lr"] <= 1e-1
+        else:
+            assert "lr" not in t.config.get("optim", {})
+    other = plan_trials(parse_spec(fixed.replace("seed: 7", "seed: 8")).spec)
+    assert [t.config for t in other.trials] != [t.config for t in a.trials]
+
+
+def test_define_by_run_samples_valid_conditional_configs():
+    text = ("name: t\nfixed: {demo_timesteps: 100, eval_episodes: 4}\nspace:\n"
+            "  target_class: {choice: [obs_align, hard_switch, scratch]}\n"
+            "  optimiser: {grid: [cem, sgd]}\n"
+            "  epsilon: {uniform: [0.0, 0.5], when: {target_class: hard_switch}}\n"
+            "  optim.lr: {loguniform: [1.0e-3, 1.0e-1], when: {optimiser: sgd}}\n"
+            "search: {algorithm: tpe, num_samples: 30}\n")
+    spec = parse_spec(text).spec
+    space = DefineByRun(spec)
+    assert ("scratch", "cem") not in space.pairs and ("scratch", "sgd") in space.pairs
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0))
+    seen = set()
+    for _ in range(30):
+        trial = study.ask()
+        cfg = space(trial)["trial"]
+        TrialConfig(**cfg)
+        seen.add((cfg["target_class"], cfg["optimiser"]))
+        assert ("epsilon" in cfg) == (cfg["target_class"] == "hard_switch")
+        assert ("lr" in cfg.get("optim", {})) == (cfg["optimiser"] == "sgd")
+        assert PAIR in trial.params
+        study.tell(trial, 0.0)
+    assert ("scratch", "cem") not in seen and len(seen) >= 3
+
+
+def test_dry_run_prints_count_and_first_configs(capsys):
+    rc = main(["sweep", "run", str(ROOT / "sweeps" / "example.yaml"), "--dry-run", "--show", "2"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0 and doc["trials"] == 6 and len(doc["first"]) == 2
+    assert doc["first"][0]["config"]["target_class"] == "obs_align"
+
+
+def test_spec_error_is_a_usage_error():
+    with pytest.raises(SpecError, match="name"):
+        parse_spec("fixed: {target_class: obs_align, optimiser: cem}\n")
