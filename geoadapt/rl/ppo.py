@@ -1,0 +1,387 @@
+"""Proximal Policy Optimisation (clipped surrogate, GAE) over a vectorised CarGoal, for any policy module.
+
+The whole update reads top to bottom in :func:`train_ppo`, in the manner of CleanRL's
+``ppo_continuous_action.py``: collect ``num_envs x num_steps`` timesteps with batched inference, compute
+generalised advantage estimates (:func:`compute_gae`), then run ``epochs`` passes of ``minibatches``
+minibatches of the clipped objective (:func:`ppo_loss`) with a value loss and an entropy bonus, Adam and
+gradient-norm clipping.
+
+The policy is any ``nn.Module`` with ``distribution(obs) -> torch.distributions.Distribution``; only its
+parameters with ``requires_grad=True`` are optimised, so frozen base policies inside an adapter stay frozen.
+The value function is a separate network (default :class:`ValueNet`, a fresh tanh MLP with its own
+observation normaliser).
+
+The vector env autoresets in ``SAME_STEP`` mode: an episode cut by the time limit is bootstrapped from
+``info["final_obs"]`` (``r += gamma * V(s_final)``, as Stable-Baselines3 does), a terminated one is not.
+
+Determinism: the env is reset with ``seed``, and action noise, minibatch permutations and the default value
+net's initial weights come from ``torch.Generator`` objects seeded from ``seed``; no global random state is
+read or changed, so the same policy, config and seed give the same numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.vector import VectorEnv
+from torch import nn
+from torch.distributions import Distribution, Independent, Normal
+
+from geoadapt.policies.mlp import RunningNorm, mlp
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO settings. Defaults are the ones that train a CarGoal base policy (see the feasibility notes)."""
+
+    total_env_steps: int = 200_000
+    """budget in env steps (timesteps summed over the sub-envs); training runs as many whole rollouts of
+    ``num_envs * num_steps`` as fit in it, so it never takes more (it must hold at least one rollout)"""
+    num_envs: int = 16
+    """number of parallel cars in the vector env (used by callers that build the env from the config)"""
+    num_steps: int = 64
+    """timesteps per car per rollout (the rollout holds ``num_envs * num_steps`` transitions)"""
+    epochs: int = 10
+    """passes over each rollout"""
+    minibatches: int = 2
+    """minibatches per pass (minibatch size = rollout size / minibatches)"""
+    lr: float = 2e-3
+    """Adam learning rate"""
+    anneal_lr: bool = True
+    """decay the learning rate linearly to 0 over the budget"""
+    gamma: float = 0.96
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda (bias-variance trade-off of the advantage estimate)"""
+    clip: float = 0.2
+    """surrogate clipping coefficient epsilon: the ratio is clipped to [1 - clip, 1 + clip]"""
+    ent_coef: float = 0.0
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient"""
+    max_grad_norm: float = 0.5
+    """global gradient-norm clip"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+    update_obs_norm: bool = True
+    """update the policy's (and value net's) ``obs_norm`` running moments from each rollout"""
+    clip_vloss: bool = True
+    """clip the value update around the old values, as in the PPO paper's implementation"""
+    target_kl: float | None = None
+    """stop an update's epochs early once the approximate KL exceeds this (None: never)"""
+    adam_eps: float = 1e-5
+    """Adam epsilon (CleanRL's value)"""
+
+    def __post_init__(self) -> None:
+        for name in ("total_env_steps", "num_envs", "num_steps", "epochs", "minibatches"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"PPOConfig.{name} must be a positive integer, got {value!r}")
+        for name in ("lr", "gamma", "gae_lambda", "clip", "ent_coef", "vf_coef", "max_grad_norm", "adam_eps"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
+                raise ValueError(f"PPOConfig.{name} must be a finite non-negative number, got {value!r}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("PPOConfig.gamma and PPOConfig.gae_lambda must lie in [0, 1]")
+        if (self.num_envs * self.num_steps) % self.minibatches:
+            raise ValueError(
+                f"PPOConfig.minibatches={self.minibatches} must divide num_envs * num_steps = "
+                f"{self.num_envs * self.num_steps}"
+            )
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.minibatches
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class PPOResult:
+    """What :func:`train_ppo` returns: env steps taken, one metrics dict per update, wall time (s)."""
+
+    env_steps: int
+    history: list[dict[str, float]] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class ValueNet(nn.Module):
+    """State-value network ``obs -> norm -> tanh MLP -> scalar`` with its own observation normaliser."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64), generator: torch.Generator | None = None):
+        super().__init__()
+        self.obs_norm = RunningNorm(obs_dim)
+        self.body = mlp((obs_dim, *hidden))
+        self.out = nn.Linear(hidden[-1] if hidden else obs_dim, 1)
+        # CleanRL's initialisation: orthogonal, gain sqrt(2) in the body, 1 at the output.
+        for layer in self.body:
+            if isinstance(layer, nn.Linear):
+                nn.init.orthogonal_(layer.weight, gain=2**0.5, generator=generator)
+                nn.init.zeros_(layer.bias)
+        nn.init.orthogonal_(self.out.weight, gain=1.0, generator=generator)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.out(self.body(self.obs_norm(obs))).squeeze(-1)
+
+
+def compute_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    dones: np.ndarray,
+    last_values: np.ndarray,
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimation (Schulman et al. 2016), arrays of shape ``(T, N)``.
+
+    ``dones[t]`` is true when the episode ended *at* transition ``t`` (terminated or truncated; truncated
+    episodes are bootstrapped by the caller through their reward), ``values[t] = V(s_t)`` and
+    ``last_values = V(s_T)`` for the observation after the rollout. With
+    ``delta_t = r_t + gamma (1 - d_t) V(s_{t+1}) - V(s_t)``:
+    ``A_t = delta_t + gamma lambda (1 - d_t) A_{t+1}``; returns ``(advantages, returns = A + V)``.
+    """
+    steps = rewards.shape[0]
+    advantages = np.zeros_like(values, dtype=np.float64)
+    next_values = np.asarray(last_values, dtype=np.float64)
+    last_gae = np.zeros_like(next_values)
+    for t in reversed(range(steps)):
+        nonterminal = 1.0 - dones[t].astype(np.float64)
+        delta = rewards[t] + gamma * next_values * nonterminal - values[t]
+        last_gae = delta + gamma * gae_lambda * nonterminal * last_gae
+        advantages[t] = last_gae
+        next_values = values[t]
+    return advantages, advantages + values
+
+
+def ppo_loss(
+    new_logprob: torch.Tensor,
+    old_logprob: torch.Tensor,
+    advantages: torch.Tensor,
+    new_values: torch.Tensor,
+    old_values: torch.Tensor,
+    returns: torch.Tensor,
+    entropy: torch.Tensor,
+    config: PPOConfig,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The PPO objective on one minibatch (to minimise), and its parts.
+
+    Clipped surrogate (Schulman et al. 2017, eq. 7) with ``r = exp(log pi - log pi_old)``:
+    ``L_clip = -mean(min(r A, clip(r, 1 - eps, 1 + eps) A))``; value loss
+    ``L_v = 0.5 mean(max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2))`` (or the plain squared
+    error without ``clip_vloss``); total ``L_clip - ent_coef * mean(H) + vf_coef * L_v``. ``advantages``
+    are normalised here when ``config.norm_adv``.
+    """
+    if config.norm_adv and advantages.numel() > 1:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    log_ratio = new_logprob - old_logprob
+    ratio = log_ratio.exp()
+    pg_loss = torch.max(-advantages * ratio, -advantages * ratio.clamp(1.0 - config.clip, 1.0 + config.clip)).mean()
+    if config.clip_vloss:
+        v_clipped = old_values + (new_values - old_values).clamp(-config.clip, config.clip)
+        v_loss = 0.5 * torch.max((new_values - returns) ** 2, (v_clipped - returns) ** 2).mean()
+    else:
+        v_loss = 0.5 * ((new_values - returns) ** 2).mean()
+    entropy_mean = entropy.mean()
+    loss = pg_loss - config.ent_coef * entropy_mean + config.vf_coef * v_loss
+    with torch.no_grad():
+        approx_kl = ((ratio - 1.0) - log_ratio).mean()  # the low-variance estimator k3
+        clip_frac = ((ratio - 1.0).abs() > config.clip).float().mean()
+    parts = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_mean, "approx_kl": approx_kl,
+             "clip_frac": clip_frac}
+    return loss, parts
+
+
+def sample_action(dist: Distribution, generator: torch.Generator) -> torch.Tensor:
+    """Draw one sample per row from ``dist`` with ``generator`` (never the global generator).
+
+    Gaussian policies (``Normal`` or ``Independent(Normal)``) are sampled as ``mean + std * noise``; any other
+    distribution samples under a forked, freshly seeded global generator that is restored afterwards.
+    """
+    base = dist.base_dist if isinstance(dist, Independent) else dist
+    if isinstance(base, Normal):
+        noise = torch.randn(base.loc.shape, generator=generator, dtype=base.loc.dtype)
+        return base.loc + base.scale * noise
+    seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return dist.sample()
+
+
+def _trainable(modules: Iterable[nn.Module]) -> list[nn.Parameter]:
+    seen: set[int] = set()
+    params = []
+    for module in modules:
+        for p in module.parameters():
+            if p.requires_grad and id(p) not in seen:
+                seen.add(id(p))
+                params.append(p)
+    return params
+
+
+def train_ppo(
+    policy: nn.Module,
+    env: VectorEnv,
+    config: PPOConfig,
+    seed: int,
+    *,
+    value_net: nn.Module | None = None,
+    on_update: Callable[[dict[str, float], int], None] | None = None,
+) -> PPOResult:
+    """Train ``policy`` in place with PPO on ``env`` for ``config.total_env_steps`` env steps.
+
+    ``env`` is a vector env with ``SAME_STEP`` autoreset (``info["final_obs"]``); its ``num_envs`` sets the
+    rollout width (``config.num_envs`` is what callers build it with). ``on_update(metrics, env_steps)`` is
+    called after every update with ``train/...`` metrics. Returns a :class:`PPOResult`.
+    """
+    start_time = time.perf_counter()
+    num_envs = int(env.num_envs)
+    num_steps = config.num_steps
+    batch = num_envs * num_steps
+    if batch % config.minibatches:
+        raise ValueError(f"minibatches={config.minibatches} must divide num_envs * num_steps = {batch}")
+    minibatch = batch // config.minibatches
+    iterations = config.total_env_steps // batch  # whole rollouts within the budget, never beyond it
+    if iterations < 1:
+        raise ValueError(f"total_env_steps={config.total_env_steps} is less than one rollout ({batch} env steps)")
+    gen = torch.Generator().manual_seed(int(seed))
+    obs_dim = int(np.prod(env.single_observation_space.shape))
+    if value_net is None:
+        value_net = ValueNet(obs_dim, generator=torch.Generator().manual_seed(int(seed) + 1))
+    params = _trainable((policy, value_net))
+    if not params:
+        raise ValueError("the policy and value net have no trainable parameters")
+    optimizer = torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps)
+    norms = [m.obs_norm for m in (policy, value_net) if isinstance(getattr(m, "obs_norm", None), RunningNorm)]
+    norms = list({id(n): n for n in norms}.values())
+
+    obs_buf = torch.zeros((num_steps, num_envs, obs_dim))
+    act_shape = env.single_action_space.shape
+    act_buf = torch.zeros((num_steps, num_envs, *act_shape))
+    logp_buf = torch.zeros((num_steps, num_envs))
+    val_buf = np.zeros((num_steps, num_envs))
+    rew_buf = np.zeros((num_steps, num_envs))
+    done_buf = np.zeros((num_steps, num_envs), dtype=bool)
+
+    obs_np, _ = env.reset(seed=int(seed))
+    obs = torch.as_tensor(obs_np, dtype=torch.float32)
+    ep_return = np.zeros(num_envs)
+    ep_length = np.zeros(num_envs, dtype=np.int64)
+    result = PPOResult(env_steps=0)
+    for iteration in range(iterations):
+        lr_now = config.lr * (1.0 - iteration / iterations) if config.anneal_lr else config.lr
+        for group in optimizer.param_groups:
+            group["lr"] = lr_now
+
+        # -- rollout: batched inference, SAME_STEP autoreset ---------------------------------------------
+        policy.eval()
+        value_net.eval()
+        finished_returns: list[float] = []
+        finished_lengths: list[int] = []
+        finished_success: list[bool] = []
+        rollout_start = time.perf_counter()
+        with torch.no_grad():
+            for t in range(num_steps):
+                dist = policy.distribution(obs)
+                action = sample_action(dist, gen)
+                obs_buf[t] = obs
+                act_buf[t] = action
+                logp_buf[t] = dist.log_prob(action)
+                val_buf[t] = value_net(obs).numpy()
+                next_np, reward, terminated, truncated, info = env.step(action.numpy())
+                reward = np.asarray(reward, dtype=np.float64)
+                done = np.logical_or(terminated, truncated)
+                ep_return += reward
+                ep_length += 1
+                if done.any():
+                    cut = np.logical_and(truncated, np.logical_not(terminated))
+                    if cut.any():  # time-limit cut: bootstrap from the episode's last observation
+                        final_obs = torch.as_tensor(np.asarray(info["final_obs"])[cut], dtype=torch.float32)
+                        reward = reward.copy()
+                        reward[cut] += config.gamma * value_net(final_obs).numpy()
+                    success = np.asarray(info.get("is_success", np.zeros(num_envs, bool)), dtype=bool)
+                    for i in np.flatnonzero(done):
+                        finished_returns.append(float(ep_return[i]))
+                        finished_lengths.append(int(ep_length[i]))
+                        finished_success.append(bool(success[i]))
+                    ep_return[done] = 0.0
+                    ep_length[done] = 0
+                rew_buf[t] = reward
+                done_buf[t] = done
+                obs = torch.as_tensor(next_np, dtype=torch.float32)
+            last_values = value_net(obs).numpy()
+        rollout_s = time.perf_counter() - rollout_start
+        result.env_steps += batch
+
+        advantages, returns = compute_gae(rew_buf, val_buf, done_buf, last_values, config.gamma, config.gae_lambda)
+
+        # -- update: epochs x minibatches of the clipped objective ------------------------------------------
+        policy.train()
+        value_net.train()
+        b_obs = obs_buf.reshape(batch, obs_dim)
+        b_act = act_buf.reshape(batch, *act_shape)
+        b_logp = logp_buf.reshape(batch)
+        b_val = torch.as_tensor(val_buf.reshape(batch), dtype=torch.float32)
+        b_adv = torch.as_tensor(advantages.reshape(batch), dtype=torch.float32)
+        b_ret = torch.as_tensor(returns.reshape(batch), dtype=torch.float32)
+        sums: dict[str, float] = {}
+        n_minibatches = 0
+        grad_norm = 0.0
+        stopped_early = False
+        for _ in range(config.epochs):
+            perm = torch.randperm(batch, generator=gen)
+            for start in range(0, batch, minibatch):
+                idx = perm[start:start + minibatch]
+                dist = policy.distribution(b_obs[idx])
+                new_logp = dist.log_prob(b_act[idx])
+                loss, parts = ppo_loss(new_logp, b_logp[idx], b_adv[idx], value_net(b_obs[idx]), b_val[idx],
+                                       b_ret[idx], dist.entropy(), config)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = float(nn.utils.clip_grad_norm_(params, config.max_grad_norm))
+                optimizer.step()
+                for key, value in (("loss", loss), *parts.items()):
+                    sums[key] = sums.get(key, 0.0) + float(value.detach())
+                n_minibatches += 1
+            if config.target_kl is not None and float(parts["approx_kl"]) > config.target_kl:
+                stopped_early = True
+                break
+        if config.update_obs_norm:
+            # After the update, so that each update's ratio starts at exactly 1 (the rollout's normaliser).
+            for norm in norms:
+                norm.update(b_obs)
+
+        var_ret = float(b_ret.var())
+        explained = float("nan") if var_ret == 0 else 1.0 - float((b_ret - b_val).var()) / var_ret
+        metrics = {f"train/{k}": v / n_minibatches for k, v in sums.items()}
+        metrics.update({
+            "train/explained_variance": explained,
+            "train/grad_norm": grad_norm,
+            "train/lr": lr_now,
+            "train/episodes": float(len(finished_returns)),
+            "train/episode_return": float(np.mean(finished_returns)) if finished_returns else float("nan"),
+            "train/episode_length": float(np.mean(finished_lengths)) if finished_lengths else float("nan"),
+            "train/success_rate": float(np.mean(finished_success)) if finished_success else float("nan"),
+            "train/env_steps": float(result.env_steps),
+            "train/iteration": float(iteration + 1),
+            "train/early_stop": float(stopped_early),
+            "train/rollout_s": rollout_s,
+            "train/env_steps_per_s": result.env_steps / (time.perf_counter() - start_time),
+        })
+        result.history.append(metrics)
+        if on_update is not None:
+            on_update(metrics, result.env_steps)
+    policy.eval()
+    value_net.eval()
+    result.wall_s = time.perf_counter() - start_time
+    return result
