@@ -1,0 +1,142 @@
+"""A content-addressed artifact cache shared by every trial and every later sweep.
+
+An entry is keyed by the SHA-256 of its *recipe* (a JSON-able dict of everything that made it: kind, inputs,
+the code that builds it and its format version). It is built once under a per-key file lock (so concurrent
+trials on one node do not build it twice), written atomically (a temporary file renamed into place, then a
+sidecar ``.json`` naming the recipe and the SHA-256 of the bytes), and verified on every read: an entry whose
+bytes do not match its recorded hash, or whose sidecar is missing or unreadable, is rebuilt, never used.
+
+The cache lives in ``$GEOADAPT_CACHE_DIR`` or ``~/.cache/geoadapt``; on a multi-node cluster point the
+variable at a shared filesystem to share entries across nodes (each node otherwise keeps its own).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+CACHE_ENV = "GEOADAPT_CACHE_DIR"
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "geoadapt")
+
+
+def recipe_key(recipe: Mapping[str, Any]) -> str:
+    """SHA-256 of the canonical JSON of ``recipe``."""
+    text = json.dumps(recipe, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass
+class CacheStats:
+    """What one cache object did (hits, builds, and entries found corrupt and rebuilt)."""
+
+    hits: int = 0
+    builds: int = 0
+    rebuilt_corrupt: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+class ArtifactCache:
+    """Content-addressed files under ``root/<kind>/<key><suffix>`` with a verified sidecar."""
+
+    def __init__(self, root: str | os.PathLike | None = None) -> None:
+        self.root = Path(root) if root is not None else default_cache_dir()
+        self.stats = CacheStats()
+
+    def path_for(self, recipe: Mapping[str, Any], suffix: str) -> Path:
+        return self.root / str(recipe["kind"]) / f"{recipe_key(recipe)}{suffix}"
+
+    @contextmanager
+    def _lock(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path.with_name(path.name + ".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+    def _verified(self, path: Path, recipe: Mapping[str, Any]) -> bool:
+        sidecar = path.with_name(path.name + ".json")
+        if not path.is_file() and not sidecar.is_file():
+            return False
+        try:
+            meta = json.loads(sidecar.read_text())
+            ok = meta["recipe"] == json.loads(json.dumps(recipe, default=str)) and meta["sha256"] == file_sha256(path)
+        except (OSError, ValueError, KeyError, TypeError):
+            ok = False
+        if not ok:
+            self.stats.rebuilt_corrupt += 1
+            self.stats.events.append(f"corrupt:{path.name}")
+        return ok
+
+    def get_or_build(self, recipe: Mapping[str, Any], build: Callable[[Path], None], suffix: str = "") -> Path:
+        """The verified entry for ``recipe``; ``build(tmp_path)`` writes it when it is missing or corrupt."""
+        path = self.path_for(recipe, suffix)
+        with self._lock(path):
+            if self._verified(path, recipe):
+                self.stats.hits += 1
+                self.stats.events.append(f"hit:{path.name}")
+                return path
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+            os.close(fd)
+            try:
+                build(Path(tmp))
+                digest = file_sha256(Path(tmp))
+                os.replace(tmp, path)
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
+            meta = {"recipe": recipe, "sha256": digest}
+            fd, tmp_meta = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.json.")
+            with os.fdopen(fd, "w") as f:
+                json.dump(meta, f, sort_keys=True, default=str)
+            os.replace(tmp_meta, path.with_name(path.name + ".json"))
+            self.stats.builds += 1
+            self.stats.events.append(f"build:{path.name}")
+            return path
+
+
+# -- demo sets --------------------------------------------------------------------------------------------
+#: Bump when the scripted expert or the env changes behaviour, so that old demo sets are not reused.
+EXPERT_VERSION = "pursuit-speed-v1"
+
+
+def demo_recipe(goal: tuple[float, float], timesteps: int, seed: int, env_kwargs: Mapping[str, Any] | None = None
+                ) -> dict[str, Any]:
+    from geoadapt.demos import FORMAT_VERSION
+
+    return {"kind": "demos", "goal": [float(goal[0]), float(goal[1])], "timesteps": int(timesteps), "seed": int(seed),
+            "expert": EXPERT_VERSION, "env": dict(sorted((env_kwargs or {}).items())), "format": FORMAT_VERSION}
+
+
+def cached_demos(goal: tuple[float, float], timesteps: int, seed: int, cache: ArtifactCache | None = None,
+                 **env_kwargs: Any):
+    """Expert demos for (goal, size, seed), built once and shared through the cache."""
+    from geoadapt.demos import generate_demos, load_demos, save_demos
+
+    cache = cache or ArtifactCache()
+
+    def build(tmp: Path) -> None:
+        save_demos(generate_demos(goal, timesteps, seed, **env_kwargs), tmp)
+
+    path = cache.get_or_build(demo_recipe(goal, timesteps, seed, env_kwargs), build, suffix=".npz")
+    return load_demos(path)
