@@ -1,0 +1,48 @@
+"""``geoadapt evaluate``: success rate and mean return of each base policy in a store.
+
+Each policy drives deterministically on its own goal, or on ``--goal`` when given, through
+:func:`geoadapt.evaluation.evaluate`. With ``--json`` the output is one object:
+``{"policies": [{"name", "goal", "eval/success_rate", "eval/mean_return"}, ...]}`` (``goal`` is the goal
+driven to).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--base-policies", type=Path, default=None, metavar="DIR",
+                   help="base-policy store directory (default: the shipped store)")
+    p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="episodes per policy")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
+                   help="drive every policy to this goal instead of its own")
+    p.add_argument("--seed", type=non_negative_int, default=10_000, metavar="S", help="seed of the first episode")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from geoadapt.evaluation import PolicyActor, evaluate
+    from geoadapt.policies.store import load_store
+
+    torch.set_num_threads(1)
+    rows = []
+    for base in load_store(args.base_policies):
+        goal = args.goal if args.goal is not None else base.goal
+        scores = evaluate(PolicyActor(base.policy), goal, episodes=args.episodes, seed=args.seed)
+        rows.append({"name": base.name, "goal": [float(goal[0]), float(goal[1])],
+                     "eval/success_rate": scores["eval/success_rate"],
+                     "eval/mean_return": scores["eval/mean_return"]})
+    if args.json:
+        print(json.dumps({"policies": rows}))
+    else:
+        for r in rows:
+            print(f"{r['name']:<14} goal ({r['goal'][0]:g}, {r['goal'][1]:g})  success {r['eval/success_rate']:.3f}"
+                  f"  mean return {r['eval/mean_return']:.3f}")
+    return 0
