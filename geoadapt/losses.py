@@ -60,8 +60,8 @@ def demo_batch(demos: Demos, adapter: Adapter | None = None) -> DemoBatch:
     nxt, has_next = adjacent_pairs(demos.episode)
     posterior = None
     if isinstance(adapter, SoftSwitch):
-        with torch.no_grad():
-            posterior = base_posterior(adapter.base_log_probs(obs, actions))
+        with torch.no_grad():  # the likelihood of the executed demo action (censored to the action box)
+            posterior = base_posterior(adapter.base_log_probs(obs, actions, censored=True))
     return DemoBatch(obs, actions, obs[torch.as_tensor(nxt)], torch.as_tensor(has_next), posterior)
 
 
@@ -88,8 +88,11 @@ def switching_loss(log_w: torch.Tensor, log_w_next: torch.Tensor, posterior: tor
 
 def nll_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor,
              weights: torch.Tensor | None = None) -> torch.Tensor:
-    """Behavioural cloning: mean negative log-likelihood of the demo actions (optionally weighted, for AWR)."""
-    nll = -adapter.log_prob(obs, actions)
+    """Behavioural cloning: mean negative log-likelihood of the demo actions (optionally weighted, for AWR).
+
+    Demo actions are executed actions (inside the action box), so their likelihood is the censored one
+    (:func:`geoadapt.adapters.base.censored_log_prob`)."""
+    nll = -adapter.log_prob(obs, actions, censored=True)
     if weights is None:
         return nll.mean()
     return (weights * nll).sum() / weights.sum().clamp(min=1e-12)

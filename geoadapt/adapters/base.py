@@ -25,12 +25,47 @@ from torch.distributions import Distribution, Independent, Normal
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 LOG_2PI = math.log(2.0 * math.pi)
+#: CarGoal's action box (steer, gas, brake); the env clips every action into it.
+ACTION_LOW = (-1.0, 0.0, 0.0)
+ACTION_HIGH = (1.0, 1.0, 1.0)
+_AT_BOUND = 1e-6
 
 
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Diagonal Gaussian log density summed over the last axis (closed form, so it works under ``vmap``)."""
     z = (actions - mean) * torch.exp(-log_std)
     return (-0.5 * z.pow(2) - log_std - 0.5 * LOG_2PI).sum(-1)
+
+
+def log_ndtr(x: torch.Tensor) -> torch.Tensor:
+    """log Phi(x), the standard normal log-CDF, stable for very negative x (an asymptotic series below -10).
+
+    Written with ``erfc`` because ``torch.special.log_ndtr`` has no ``vmap`` batching rule (a slow fallback).
+    """
+    direct = torch.log(0.5 * torch.erfc(-x.clamp(min=-10.0) * (0.5**0.5)))
+    xa = x.clamp(max=-10.0)
+    asymptotic = -0.5 * xa.pow(2) - torch.log(-xa) - 0.5 * LOG_2PI + torch.log1p(-xa.pow(-2) + 3.0 * xa.pow(-4))
+    return torch.where(x > -10.0, direct, asymptotic)
+
+
+def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Log-likelihood of an *executed* action under a Gaussian censored to the action box (a Tobit model).
+
+    The env clips the sampled action, so an executed action on a bound has probability mass
+    ``P(raw <= low) = Phi((low - mu) / sigma)`` (or ``P(raw >= high)``) and one inside the box the Gaussian
+    density. Unlike a likelihood of the raw mean, it does not penalise a base whose mean lies beyond the bound
+    the demo action sits on (PPO policies saturate: their gas mean is often 2-3), and unlike clipping the mean
+    it keeps a gradient everywhere. Summed over the last axis; closed form, usable under ``vmap``.
+    """
+    low = torch.tensor(ACTION_LOW, dtype=mean.dtype)
+    high = torch.tensor(ACTION_HIGH, dtype=mean.dtype)
+    inv_std = torch.exp(-log_std)
+    z = (actions - mean) * inv_std
+    density = -0.5 * z.pow(2) - log_std - 0.5 * LOG_2PI
+    below = log_ndtr((low - mean) * inv_std)
+    above = log_ndtr((mean - high) * inv_std)
+    out = torch.where(actions <= low + _AT_BOUND, below, torch.where(actions >= high - _AT_BOUND, above, density))
+    return out.sum(-1)
 
 
 def identity_affine(dim: int) -> tuple[nn.Parameter, nn.Parameter]:
@@ -63,10 +98,12 @@ class Adapter(nn.Module):
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError(f"{type(self).__name__} is not a unimodal Gaussian policy")
 
-    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """log pi_theta(a | s) per sample (closed form; usable under ``vmap``)."""
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor, censored: bool = False) -> torch.Tensor:
+        """log pi_theta(a | s) per sample (closed form; usable under ``vmap``). ``censored``: the likelihood of
+        an executed (clipped) action, :func:`censored_log_prob` (what the BC loss uses)."""
         mean, log_std = self.mean_log_std(obs)
-        return gaussian_log_prob(mean, log_std.expand_as(mean), actions)
+        fn = censored_log_prob if censored else gaussian_log_prob
+        return fn(mean, log_std.expand_as(mean), actions)
 
     def distribution(self, obs: torch.Tensor) -> Distribution:
         """The action distribution (for BC, AWR and PPO): log_prob, entropy and sample per row."""

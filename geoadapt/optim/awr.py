@@ -145,7 +145,7 @@ class AWR(Optimiser):
                     p_opt.zero_grad(set_to_none=True)
                     loss.backward()
                     p_opt.step()
-                metrics.update({"train/loss": float(loss), "train/value_loss": float(v_loss),
+                metrics.update({"train/loss": float(loss.detach()), "train/value_loss": float(v_loss.detach()),
                                 "train/mean_weight": float(weights.mean()), "train/env_steps": float(result.env_steps)})
                 result.history.append(metrics)
                 context.emit(metrics, it + 1)

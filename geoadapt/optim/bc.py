@@ -58,7 +58,7 @@ class BC(Optimiser):
             opt.step()
             result.iterations = it + 1
             if it % 50 == 0 or it == iterations - 1:
-                metrics = {"train/loss": float(loss), "train/iteration": float(it + 1)}
+                metrics = {"train/loss": float(loss.detach()), "train/iteration": float(it + 1)}
                 result.history.append(metrics)
                 context.emit(metrics, it + 1)
         with torch.no_grad():

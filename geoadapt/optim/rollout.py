@@ -10,6 +10,7 @@ import torch
 
 from geoadapt.adapters.base import Adapter
 from geoadapt.envs import ENV_ID
+from geoadapt.envs.cargoal import clip_action
 from geoadapt.tasks import Goal
 
 
@@ -57,6 +58,7 @@ class Roller:
         successes: list[bool] = []
         for t in range(steps):
             action = adapter.sample(torch.as_tensor(self.obs, dtype=torch.float32), self.gen).numpy()
+            action = clip_action(action).astype(np.float32)  # store the executed action (censored likelihood)
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             done = terminated | truncated
             nxt = next_obs.copy()

@@ -1,0 +1,80 @@
+"""``geoadapt bench cem``: CEM's batched population evaluation (``functional_call`` + ``vmap``) against a
+Python loop over the population: the same losses, and the time of each.
+
+The base policy is a freshly initialised GaussianMLPPolicy (weights do not change the cost), the demos are
+the expert's on the default target goal; one thread unless ``--threads`` says otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from geoadapt.commands._args import positive_int
+
+CLASSES = ("obs_align", "action_align", "action_realign", "residual", "soft_switch")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--target-class", choices=CLASSES, default="obs_align")
+    p.add_argument("--population", type=positive_int, default=256)
+    p.add_argument("--demo-timesteps", type=positive_int, default=2000)
+    p.add_argument("--minibatch", type=positive_int, default=512, help="demo rows per evaluation (CEM's default)")
+    p.add_argument("--repeats", type=positive_int, default=5)
+    p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _best_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    from geoadapt.adapters import build_adapter
+    from geoadapt.demos import generate_demos
+    from geoadapt.losses import default_objective, demo_batch
+    from geoadapt.optim.population import population_losses, population_losses_loop
+    from geoadapt.policies.mlp import GaussianMLPPolicy
+    from geoadapt.tasks import TARGET_GOAL
+
+    torch.set_num_threads(args.threads)
+    gen = torch.Generator().manual_seed(args.seed)
+    bases = []
+    for _ in range(3):
+        base = GaussianMLPPolicy()
+        for p in base.parameters():
+            with torch.no_grad():
+                p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
+        bases.append(base.freeze())
+    adapter = build_adapter(args.target_class, bases, 0, seed=args.seed)
+    demos = generate_demos(TARGET_GOAL, args.demo_timesteps, args.seed)
+    batch = demo_batch(demos, adapter)
+    rows = batch.rows(torch.randperm(len(batch), generator=gen)[: args.minibatch])
+    objective = default_objective(adapter, None)
+    pop = adapter.get_flat() + 0.3 * torch.randn((args.population, adapter.num_params), generator=gen)
+    batched = population_losses(adapter, objective, rows, pop)
+    looped = population_losses_loop(adapter, objective, rows, pop)
+    t_batched = _best_time(lambda: population_losses(adapter, objective, rows, pop), args.repeats)
+    t_loop = _best_time(lambda: population_losses_loop(adapter, objective, rows, pop), args.repeats)
+    return {
+        "target_class": args.target_class,
+        "population": args.population,
+        "params_per_member": adapter.num_params,
+        "rows_per_member": len(rows),
+        "threads": args.threads,
+        "batched_s": t_batched,
+        "loop_s": t_loop,
+        "speedup": t_loop / t_batched,
+        "members_per_s_batched": args.population / t_batched,
+        "members_per_s_loop": args.population / t_loop,
+        "max_abs_diff": float((batched - looped).abs().max()),
+        "same_numbers": bool(torch.allclose(batched, looped, rtol=1e-4, atol=1e-4)),
+    }

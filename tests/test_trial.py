@@ -1,0 +1,145 @@
+"""One trial: config validation, every applicable class x optimiser pair on a tiny budget, artifacts, CLI."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pydantic
+import pytest
+from adapt_fixtures import one_thread, random_entries  # noqa: F401 (one_thread: autouse fixture)
+
+from geoadapt.trial import OPTIMISERS, TARGET_CLASSES, TrialConfig, pair_reason, run_trial
+
+PAIRS = [(c, o) for c, o in itertools.product(TARGET_CLASSES, OPTIMISERS) if pair_reason(c, o) is None]
+TINY_OPTIM = {
+    "cem": {"population": 16, "minibatch": 64},
+    "awr": {"num_envs": 4, "num_steps": 16, "policy_steps": 3, "value_steps": 3},
+    "ppo": {"num_envs": 4, "num_steps": 16, "epochs": 1},
+}
+
+
+@pytest.fixture(scope="module")
+def entries():
+    return random_entries(3)
+
+
+def tiny(target_class: str, optimiser: str, **kw) -> dict:
+    cfg = {"target_class": target_class, "optimiser": optimiser, "demo_timesteps": 0 if optimiser == "ppo" else 128,
+           "iterations": 2, "env_steps": 192, "eval_episodes": 3, "optim": TINY_OPTIM.get(optimiser, {})}
+    return {**cfg, **kw}
+
+
+def fast_eval(actor, goal, episodes):
+    """A short evaluation so smoke runs stay fast (random bases never reach the goal)."""
+    from geoadapt.evaluation import evaluate
+
+    return evaluate(actor, goal, episodes=episodes, max_episode_steps=40)
+
+
+def test_every_class_has_an_optimiser_and_only_scratch_cem_is_refused():
+    refused = [(c, o) for c, o in itertools.product(TARGET_CLASSES, OPTIMISERS) if pair_reason(c, o)]
+    assert refused == [("scratch", "cem")]
+
+
+@pytest.mark.parametrize("target_class,optimiser", PAIRS)
+def test_every_pair_runs_on_a_tiny_budget(target_class, optimiser, entries):
+    seen: list[int] = []
+    result = run_trial(tiny(target_class, optimiser), bases=entries, evaluator=fast_eval,
+                       report=lambda m, step: seen.append(step))
+    m = result.metrics
+    for key in ("eval/success_rate", "eval/mean_return", "eval/switch_rate", "data/demo_timesteps",
+                "data/env_steps", "train/loss", "time/wall_s"):
+        assert key in m
+    assert 0.0 <= m["eval/success_rate"] <= 1.0
+    assert m["data/demo_timesteps"] == (0 if optimiser == "ppo" else 128)
+    if optimiser in ("awr", "ppo"):
+        assert 0 < m["data/env_steps"] <= 192  # split across ensemble members, whole rollouts
+    else:
+        assert m["data/env_steps"] == 0
+    assert seen and seen == sorted(seen)
+    single = target_class in ("obs_align", "action_align", "action_realign", "residual")
+    assert (result.info["chosen_base"] in {"base0", "base1", "base2"}) if single else result.info["chosen_base"] is None
+    assert result.adapter_state and result.info["n_trainable_params"] == sum(v.size for k, v in
+                                                                           result.adapter_state.items()
+                                                                           if "obs_norm" not in k)
+
+
+def test_same_seed_same_numbers_and_ensemble_keeps_lowest_loss(entries):
+    cfg = tiny("obs_align", "cem", iterations=3)
+    a, b = run_trial(cfg, bases=entries, evaluator=fast_eval), run_trial(cfg, bases=entries, evaluator=fast_eval)
+    drop = ("time/wall_s", "time/fit_s")
+    same = {k: v for k, v in a.metrics.items() if k not in drop}
+    assert same == {k: v for k, v in b.metrics.items() if k not in drop}
+    assert all(np.array_equal(a.adapter_state[k], b.adapter_state[k]) for k in a.adapter_state)
+    losses = a.info["member_losses"]
+    assert a.info["chosen_base"] == min(losses, key=losses.get) and a.metrics["train/loss"] == min(losses.values())
+
+
+def test_hard_switch_switch_rate_is_measured(entries):
+    result = run_trial(tiny("hard_switch", "bc", epsilon=0.0), bases=entries)
+    assert 0.0 <= result.metrics["eval/switch_rate"] <= 1.0
+    assert result.info["epsilon"] == 0.0 and result.info["alpha"] == 0.9
+
+
+@pytest.mark.parametrize("fields,match", [
+    ({"target_class": "nope"}, "unknown target class"),
+    ({"optimiser": "adam"}, "unknown optimiser"),
+    ({"target_class": "scratch", "optimiser": "cem"}, "does not apply"),
+    ({"epsilon": 0.1}, "epsilon applies to hard_switch only"),
+    ({"target_class": "hard_switch", "epsilon": 1.5}, "epsilon must be in"),
+    ({"target_class": "soft_switch", "alpha": -0.1}, "alpha must be in"),
+    ({"alpha": 0.5}, "alpha applies to the switching classes only"),
+    ({"demo_timesteps": -1}, "demo_timesteps must be >= 0"),
+    ({"demo_timesteps": 0}, "demo_timesteps must be > 0 for cem"),
+    ({"optim": {"population": 1}}, "optim.population"),
+    ({"optim": {"bogus": 1}}, "optim.bogus"),
+    ({"colour": "red"}, "colour"),
+])
+def test_bad_config_names_the_field(fields, match):
+    with pytest.raises(pydantic.ValidationError, match=match):
+        TrialConfig(**{"target_class": "obs_align", "optimiser": "cem", **fields})
+
+
+def test_diverged_fit_reports_nan_and_returns(entries):
+    result = run_trial(tiny("scratch", "bc", optim={"lr": 1e12}, iterations=30), bases=entries)
+    assert result.info["diverged"] is True
+    assert math.isnan(result.metrics["eval/success_rate"])
+
+
+def test_artifacts(entries, tmp_path):
+    result = run_trial(tiny("action_realign", "sgd"), bases=entries, evaluator=fast_eval, artifacts_dir=tmp_path)
+    with np.load(tmp_path / "adapter.npz", allow_pickle=False) as z:
+        assert set(z.files) == set(result.adapter_state) == {"A", "b"}
+    doc = json.loads((tmp_path / "config.json").read_text())
+    assert doc["config"]["target_class"] == "action_realign" and "eval/success_rate" in doc["metrics"]
+    from PIL import Image
+
+    with Image.open(tmp_path / "episode.gif") as gif:
+        assert gif.n_frames > 1
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--target-class", "warp", "--optimiser", "cem"], "--target-class"),
+    (["--target-class", "obs_align", "--optimiser", "newton"], "--optimiser"),
+    (["--target-class", "hard_switch", "--optimiser", "bc", "--epsilon", "1.2"], "--epsilon"),
+    (["--target-class", "soft_switch", "--optimiser", "bc", "--alpha", "-1"], "--alpha"),
+    (["--target-class", "obs_align", "--optimiser", "cem", "--demo-timesteps", "-5"], "--demo-timesteps"),
+    (["--target-class", "scratch", "--optimiser", "cem"], "does not apply"),
+    (["--target-class", "obs_align", "--optimiser", "cem", "--epsilon", "0.1"], "epsilon"),
+    (["--target-class", "obs_align", "--optimiser", "cem", "--optim", "population=2"], "optim.population"),
+    (["--target-class", "obs_align", "--optimiser", "cem", "--base-policies", "/nonexistent/store"],
+     "/nonexistent/store"),
+])
+def test_cli_bad_input_is_one_line_exit_2(args, needle):
+    proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", *args, "--json"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert proc.stdout == ""
