@@ -13,6 +13,7 @@ import json
 BENCHES: dict[str, tuple[str, str]] = {
     "env": ("geoadapt.bench.env", "CarGoal env steps/s (single, gymnasium.make, vectorised) and the expert"),
     "cem": ("geoadapt.bench.cem", "CEM population loss: batched (functional_call + vmap) vs a Python loop"),
+    "ppo": ("geoadapt.bench.ppo", "our PPO vs Stable-Baselines3 PPO on CarGoal: env-steps/s and success"),
 }
 
 

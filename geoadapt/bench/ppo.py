@@ -1,0 +1,121 @@
+"""``geoadapt bench ppo``: our PPO against Stable-Baselines3's PPO on CarGoal, same budget and settings.
+
+Both train a (64, 64) tanh Gaussian policy with a separate (64, 64) value net on one base goal for the same
+env-step budget with the base-policy settings (16 envs x 64 steps, 10 epochs of 2 minibatches of 512,
+lr 2e-3 linearly annealed, gamma 0.99, GAE 0.95, clip 0.2 on the ratio and the value, no entropy bonus,
+grad-norm clip 0.5, advantage normalisation, running observation normalisation, training episodes cut at
+200 steps and bootstrapped). SB3 steps 16 single CarGoal envs in a ``DummyVecEnv`` (its usual vector env)
+with ``VecNormalize`` for the observations; ours steps the pymunk-batched vector env. Each runs on one
+torch thread. Reported: training env-steps/s (budget / training wall time), the final success rate over
+``--episodes`` deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000), and the ratios.
+
+Stable-Baselines3 is a benchmark-only extra: ``pip install -e '.[bench]'``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
+from geoadapt.errors import UsageError
+from geoadapt.tasks import BASE_GOALS
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=positive_int, default=200_000, metavar="N", help="env-step budget for each")
+    p.add_argument("--goal", type=goal_arg, default=BASE_GOALS[0], metavar="X,Y", help="goal to train on")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
+    p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="evaluation episodes")
+
+
+def _require_sb3() -> Any:
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise UsageError("stable-baselines3 is not installed; install the bench extra: "
+                         "pip install -e '.[bench]'") from None
+    return stable_baselines3
+
+
+class _SB3Actor:
+    """Deterministic actor over an SB3 model and its VecNormalize observation statistics."""
+
+    def __init__(self, model: Any, vec_normalize: Any) -> None:
+        self.model, self.norm = model, vec_normalize
+
+    def act(self, obs: Any) -> Any:
+        import torch
+
+        normed = self.norm.normalize_obs(np.asarray(obs, dtype=np.float32))
+        action, _ = self.model.predict(normed, deterministic=True)
+        return torch.as_tensor(action)
+
+
+def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from torch import nn
+
+    from geoadapt.envs import ENV_ID
+    from geoadapt.evaluation import evaluate
+    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, EVAL_SEED, TRAIN_MAX_EPISODE_STEPS
+
+    c = BASE_PPO_CONFIG
+    envs = DummyVecEnv([lambda: gym.make(ENV_ID, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)
+                        for _ in range(c.num_envs)])
+    envs.seed(seed)
+    venv = VecNormalize(envs, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=c.gamma)
+    model = PPO(
+        "MlpPolicy", venv, learning_rate=lambda progress: c.lr * progress, n_steps=c.num_steps,
+        batch_size=c.minibatch_size, n_epochs=c.epochs, gamma=c.gamma, gae_lambda=c.gae_lambda,
+        clip_range=c.clip, clip_range_vf=c.clip, normalize_advantage=c.norm_adv, ent_coef=c.ent_coef,
+        vf_coef=c.vf_coef, max_grad_norm=c.max_grad_norm, seed=seed, device="cpu", verbose=0,
+        policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": nn.Tanh,
+                       "log_std_init": 0.0, "ortho_init": True},
+    )
+    budget = (steps // c.batch_size) * c.batch_size
+    start = time.perf_counter()
+    model.learn(total_timesteps=budget)
+    wall = time.perf_counter() - start
+    venv.training = False
+    scores = evaluate(_SB3Actor(model, venv), goal, episodes=episodes, seed=EVAL_SEED)
+    return {"env_steps": int(model.num_timesteps), "train_wall_s": wall, "env_steps_per_s": model.num_timesteps / wall,
+            "eval/success_rate": scores["eval/success_rate"], "eval/mean_return": scores["eval/mean_return"]}
+
+
+def _run_ours(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
+    from geoadapt.rl.base_policies import train_base_policy
+
+    entry = train_base_policy(goal, seed, steps, eval_episodes=episodes)
+    wall = entry.extra["train_wall_s"]
+    return {"env_steps": entry.env_steps, "train_wall_s": wall, "env_steps_per_s": entry.env_steps / wall,
+            "eval/success_rate": entry.success_rate, "eval/mean_return": entry.mean_return}
+
+
+def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    _require_sb3()
+    torch.set_num_threads(1)
+    ours = _run_ours(args.goal, args.steps, args.seed, args.episodes)
+    sb3 = _run_sb3(args.goal, args.steps, args.seed, args.episodes)
+    from geoadapt.rl.base_policies import BASE_PPO_CONFIG
+
+    return {
+        "goal": list(args.goal),
+        "seed": args.seed,
+        "budget_env_steps": args.steps,
+        "settings": BASE_PPO_CONFIG.to_dict(),
+        "torch_threads": torch.get_num_threads(),
+        "geoadapt": ours,
+        "sb3": sb3,
+        "speed_ratio": ours["env_steps_per_s"] / sb3["env_steps_per_s"],
+        "success_ratio": (ours["eval/success_rate"] / sb3["eval/success_rate"]
+                          if sb3["eval/success_rate"] > 0 else float("inf")),
+        "equal_or_better_success": ours["eval/success_rate"] >= sb3["eval/success_rate"],
+    }
