@@ -41,7 +41,7 @@ class BasePolicyActor:
 
     def __init__(self) -> None:
         self._refs: dict[str, ray.ObjectRef] = {}
-        self._store_loads = 0
+        self._loads: dict[str, int] = {}  # store key -> times loaded from disk
         self._policy_loads = 0
 
     def get(self, path: str | None) -> list[ray.ObjectRef]:
@@ -52,13 +52,13 @@ class BasePolicyActor:
             from geoadapt.policies.store import load_store
 
             bases = load_store(path)
-            self._store_loads += 1
+            self._loads[key] = self._loads.get(key, 0) + 1
             self._policy_loads += len(bases)
             self._refs[key] = ray.put(bases)
         return [self._refs[key]]
 
-    def stats(self) -> dict[str, int]:
-        return {"store_loads": self._store_loads, "policy_loads": self._policy_loads, "stores": len(self._refs)}
+    def stats(self) -> dict[str, Any]:
+        return {"loads": dict(self._loads), "policy_loads": self._policy_loads, "stores": len(self._refs)}
 
 
 def base_policy_actor() -> ray.actor.ActorHandle:

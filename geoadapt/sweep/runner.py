@@ -80,13 +80,13 @@ def _tune_env() -> None:
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "30")
 
 
-def _context(spec: SweepSpec, sweep_dir: Path, fault: FaultPlan | None) -> SweepContext:
+def _context(spec: SweepSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...]) -> SweepContext:
     from geoadapt.sweep.actors import rollout_names
 
     return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies,
                         rollout_workers=rollout_names(spec.name, spec.rollout_workers),
                         repeats_in_trial=spec.repeats if spec.search.algorithm in OPTUNA_ALGORITHMS else 1,
-                        trial_fn=spec.trial_fn, fault=fault)
+                        trial_fn=spec.trial_fn, faults=tuple(faults))
 
 
 def _trainable(spec: SweepSpec, ctx: SweepContext):
@@ -98,9 +98,9 @@ def _trainable(spec: SweepSpec, ctx: SweepContext):
                                {"cpu": spec.resources.cpu, "gpu": spec.resources.gpu})
 
 
-def _start_actors(spec: SweepSpec, ctx: SweepContext) -> None:
+def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     """The base-policy actor (loading the store now, so a bad store stops the sweep before any trial) and the
-    rollout pool."""
+    rollout pool, whose handles the caller keeps for the sweep's duration (an unreferenced actor is ended)."""
     import ray
 
     from geoadapt.sweep.actors import base_policy_actor, start_rollout_pool
@@ -114,7 +114,7 @@ def _start_actors(spec: SweepSpec, ctx: SweepContext) -> None:
             if isinstance(cause, UsageError):
                 raise UsageError(f"base_policies: {cause}") from None
             raise
-    start_rollout_pool(ctx.rollout_workers)
+    return start_rollout_pool(ctx.rollout_workers)
 
 
 def total_trials(spec: SweepSpec) -> int:
@@ -182,7 +182,7 @@ def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | Non
 
 
 def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: str | None = None,
-              storage: str | Path | None = None, fault: FaultPlan | None = None, progress: bool = True
+              storage: str | Path | None = None, faults: tuple[FaultPlan, ...] = (), progress: bool = True
               ) -> SweepOutcome:
     """Run a validated spec to the end (or until interrupted) and return its outcome."""
     spec = loaded.spec
@@ -202,7 +202,7 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
     tmp = sweep_dir / f".{SWEEP_FILE}.tmp"
     tmp.write_text(json.dumps(meta, indent=1))
     os.replace(tmp, sweep_dir / SWEEP_FILE)
-    return _execute(loaded, sweep_dir, address, fault, progress, restore=False)
+    return _execute(loaded, sweep_dir, address, faults, progress, restore=False)
 
 
 def find_sweep(name_or_path: str | Path) -> Path:
@@ -214,7 +214,7 @@ def find_sweep(name_or_path: str | Path) -> Path:
                      f"(no {SWEEP_FILE})")
 
 
-def resume_sweep(name_or_path: str | Path, *, address: str | None = None, fault: FaultPlan | None = None,
+def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults: tuple[FaultPlan, ...] = (),
                  progress: bool = True) -> SweepOutcome:
     """Finish a sweep whose driver stopped (Ctrl-C, SIGKILL, a lost node): no finished trial is rerun and every
     trial keeps its one MLflow run."""
@@ -223,10 +223,10 @@ def resume_sweep(name_or_path: str | Path, *, address: str | None = None, fault:
     meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
     _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
-    return _execute(loaded, sweep_dir, address, fault, progress, restore=(sweep_dir / "tuner.pkl").is_file())
+    return _execute(loaded, sweep_dir, address, faults, progress, restore=(sweep_dir / "tuner.pkl").is_file())
 
 
-def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, fault: FaultPlan | None, progress: bool,
+def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tuple[FaultPlan, ...], progress: bool,
              restore: bool) -> SweepOutcome:
     spec = loaded.spec
     _tune_env()
@@ -236,8 +236,8 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, fault: Fa
     try:
         from ray import tune
 
-        ctx = _context(spec, sweep_dir, fault)
-        _start_actors(spec, ctx)
+        ctx = _context(spec, sweep_dir, faults)
+        pool = _start_actors(spec, ctx)  # noqa: F841 (held until the sweep ends)
         if restore:
             tuner = tune.Tuner.restore(str(sweep_dir), trainable=_trainable(spec, ctx), resume_unfinished=True,
                                        resume_errored=True)

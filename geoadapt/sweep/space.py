@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from geoadapt.errors import UsageError
 from geoadapt.sweep.spec import OPTUNA_ALGORITHMS, RESERVED_FIELDS, LoadedSpec, Param, SpecError, SweepSpec
 
 PAIR = "target_class+optimiser"
@@ -335,6 +336,14 @@ def check_space(loaded: LoadedSpec) -> None:
             raise SpecError(f"{where(('fixed', key))}: set with the top-level key {RESERVED_FIELDS[key]!r}")
         if key not in fields:
             raise SpecError(f"{where(('fixed', key))}: unknown trial field (known: {', '.join(sorted(fields))})")
+    if spec.trial_fn == "run_trial":
+        from geoadapt.policies.store import default_store_path, read_manifest
+
+        try:
+            read_manifest(spec.base_policies if spec.base_policies is not None else default_store_path())
+        except UsageError as exc:
+            loc = ("base_policies",) if spec.base_policies is not None else ()
+            raise SpecError(f"{where(loc)}: base-policy store: {exc}") from None
     if spec.space is not None and not spec.space:
         raise SpecError(f"{where(('space',))}: empty search space; give at least one parameter or drop 'space'")
     space = spec.space or {}

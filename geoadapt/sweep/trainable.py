@@ -29,24 +29,29 @@ DONE_DIR = "done"
 
 @dataclass(frozen=True)
 class FaultPlan:
-    """Deliberate faults for tests and drills: a trial whose config matches ``match`` fails once (per key)
-    after ``after_reports`` per-iteration reports, by raising (``raise``) or by its worker process dying
-    (``exit``). ``marker_dir`` records which keys have failed already."""
+    """Deliberate faults for tests and drills: a trial whose config matches ``match`` fails ``times`` times (per
+    key) after ``after_reports`` per-iteration reports, by raising (``raise``) or by its worker process dying
+    (``exit``); ``nan`` makes it diverge instead (NaN losses and scores, ``diverged`` in its info, as
+    ``run_trial`` reports a diverged fit). ``marker_dir`` counts the failures so far."""
 
     match: dict[str, Any]
     marker_dir: str
     mode: str = "raise"
     after_reports: int = 1
+    times: int = 1
 
     def applies(self, cfg: dict[str, Any]) -> bool:
         return all(cfg.get(k) == v for k, v in self.match.items())
 
     def fire(self, key: str) -> None:
-        marker = Path(self.marker_dir) / f"{key}.failed"
-        if marker.exists():
+        if self.mode == "nan":
+            return
+        marker = Path(self.marker_dir) / f"{key}.{self.mode}.failed"
+        count = int(marker.read_text()) if marker.exists() else 0
+        if count >= self.times:
             return
         marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text("1")
+        marker.write_text(str(count + 1))
         if self.mode == "exit":
             os._exit(17)
         raise RuntimeError(f"injected fault in trial {key}")
@@ -61,7 +66,7 @@ class SweepContext:
     rollout_workers: tuple[str, ...]
     repeats_in_trial: int = 1
     trial_fn: str = "run_trial"
-    fault: FaultPlan | None = None
+    faults: tuple[FaultPlan, ...] = ()
 
 
 def payload(config: dict[str, Any]) -> dict[str, Any]:
@@ -141,8 +146,12 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
                     checkpoint=Checkpoint.from_directory(str(workdir)))
         return
 
-    fault = ctx.fault if ctx.fault is not None and ctx.fault.applies(cfg) else None
+    faults = [f for f in ctx.faults if f.applies(cfg)]
+    diverge = any(f.mode == "nan" for f in faults)
+    setup_start = time.perf_counter()
     bases = frozen_bases(ctx.store) if ctx.trial_fn == "run_trial" else None
+    setup_s = time.perf_counter() - setup_start
+    trial_s = 0.0
     evaluator = PoolEvaluator(ctx.rollout_workers) if ctx.rollout_workers else None
     trial_fn = _trial_fn(ctx.trial_fn)
     seed0 = int(cfg.get("seed", 0))
@@ -157,17 +166,24 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
             nonlocal reports
             s = base_step + int(step)
             last[0] = max(last[0], s)
-            tune.report({**{k: float(v) for k, v in metrics.items()}, "step": s})
+            values = {k: (math.nan if diverge else float(v)) for k, v in metrics.items()}
+            tune.report({**values, "step": s})
             reports += 1
-            if fault is not None and reports >= fault.after_reports:
-                fault.fire(key)
+            for fault in faults:
+                if reports >= fault.after_reports:
+                    fault.fire(key)
 
         artifacts = workdir / "artifacts" if unit == 0 else workdir / f"unit{unit}"
+        unit_start = time.perf_counter()
         result = trial_fn(unit_cfg, bases=bases, report=report, evaluator=evaluator, artifacts_dir=artifacts)
+        trial_s += time.perf_counter() - unit_start
+        if diverge:
+            result.metrics.update({k: math.nan for k in result.metrics if k.startswith(("eval/", "train/"))})
+            result.info["diverged"] = True
         if unit > 0:
             shutil.rmtree(artifacts, ignore_errors=True)  # the first seed's artifacts stand for the trial
-        if fault is not None:
-            fault.fire(key)  # a fault planned for a trial that reported nothing still fires once
+        for fault in faults:
+            fault.fire(key)  # a fault planned for a trial that reported nothing still fires
         state["units"].append({k: float(v) for k, v in result.metrics.items()})
         state["infos"].append(result.info)
         state["step"] = last[0] + 1
@@ -178,7 +194,7 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
             tune.report({"step": state["step"] - 1, "repeats/done": float(unit + 1)},
                         checkpoint=Checkpoint.from_directory(str(workdir)))
 
-    final = _aggregate(state["units"])
+    final = {**_aggregate(state["units"]), "time/trial_fn_s": trial_s, "time/bases_s": setup_s}
     info = state["infos"][0] if state["infos"] else {}
     state["final"] = final
     _write_state(workdir, state)

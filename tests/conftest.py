@@ -1,0 +1,92 @@
+"""Session fixtures: a local two-CPU Ray bound to 127.0.0.1, a real ``mlflow server`` (sqlite backend, proxied
+artifacts) started once, and a small base-policy store of seeded random policies. Each is started only when a
+test asks for it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """In-process Ray with 2 CPUs on loopback only; the sweep runner uses it instead of starting its own."""
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    import ray
+
+    from geoadapt.sweep.actors import NAMESPACE
+
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", namespace=NAMESPACE,
+             log_to_driver=False, logging_level="WARNING")
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def mlflow_server(tmp_path_factory):
+    """``mlflow server`` on 127.0.0.1 with a sqlite backend and proxied artifacts; yields its URI."""
+    root = tmp_path_factory.mktemp("mlflow_server")
+    port = _free_port()
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}",
+           "--artifacts-destination", str(root / "artifacts"), "--serve-artifacts", "--host", "127.0.0.1",
+           "--port", str(port), "--workers", "1"]
+    log = open(root / "server.log", "w")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    uri = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            with urllib.request.urlopen(f"{uri}/health", timeout=2) as r:
+                if r.status == 200:
+                    break
+        except OSError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise RuntimeError(f"mlflow server did not start: {(root / 'server.log').read_text()[-2000:]}")
+        time.sleep(0.5)
+    yield uri
+    os.killpg(proc.pid, signal.SIGTERM)  # the server's own process group (gunicorn/uvicorn workers included)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+    log.close()
+
+
+@pytest.fixture(scope="session")
+def sweep_store(tmp_path_factory) -> Path:
+    """A base-policy store of three seeded random policies (one per base goal), written with ``save_store``."""
+    import torch
+
+    from geoadapt.policies.mlp import GaussianMLPPolicy
+    from geoadapt.policies.store import StoreEntry, save_store
+    from geoadapt.tasks import BASE_GOALS
+
+    entries = []
+    for i, goal in enumerate(BASE_GOALS):
+        gen = torch.Generator().manual_seed(100 + i)
+        policy = GaussianMLPPolicy()
+        with torch.no_grad():
+            for p in policy.parameters():
+                p.copy_(torch.randn(p.shape, generator=gen) * 0.5)
+            policy.log_std.fill_(-1.0)
+        policy.obs_norm.update(torch.randn((256, 8), generator=gen) * 4.0)
+        entries.append(StoreEntry(name=f"base{i}", goal=goal, seed=i, policy=policy.freeze(), env={}, ppo={},
+                                  env_steps=0, success_rate=0.0, eval_episodes=0, mean_return=0.0))
+    return save_store(tmp_path_factory.mktemp("store") / "bases", entries)

@@ -1,0 +1,254 @@
+"""Real sweeps on the session's two-CPU Ray (127.0.0.1) tracked in a real ``mlflow server`` or the embedded store:
+one parent and exactly one child run per trial with params, metrics and artifacts; Optuna TPE with a conditional
+space; retries, a failed trial, a diverged trial; driver SIGKILL and Ctrl-C then resume; the base-policy actor
+loading its store once. Trials are tiny (100 demo timesteps, 2 iterations, 4 evaluation episodes)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from geoadapt.sweep.runner import resume_sweep, run_sweep
+from geoadapt.sweep.spec import load_spec
+from geoadapt.sweep.trainable import DONE_DIR, FaultPlan
+from geoadapt.trial import TrialConfig
+
+TINY = "fixed: {demo_timesteps: 100, iterations: 2, eval_episodes: 4}\n"
+GRID = """\
+space:
+  target_class: {grid: [obs_align, hard_switch]}
+  optimiser: {grid: [cem, sgd]}
+  optim.population: {grid: [8], when: {optimiser: cem}}
+  epsilon: {grid: [0.2], when: {target_class: hard_switch}}
+"""
+
+
+def _spec(tmp_path: Path, name: str, body: str, store: Path) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(f"name: {name}\nbase_policies: {store}\n{body}")
+    return path
+
+
+def _children(client: MlflowClient, parent_id: str) -> list:
+    exp = client.get_run(parent_id).info.experiment_id
+    return client.search_runs([exp], f"tags.`mlflow.parentRunId` = '{parent_id}'", max_results=1000)
+
+
+def _sweep_parents(client: MlflowClient, experiment: str) -> list:
+    exp = client.get_experiment_by_name(experiment)
+    return client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'sweep'")
+
+
+def _base_loads(ray, store: Path) -> int:
+    from geoadapt.sweep.actors import BASE_ACTOR, NAMESPACE, store_key
+
+    stats = ray.get(ray.get_actor(BASE_ACTOR, namespace=NAMESPACE).stats.remote())
+    return stats["loads"].get(store_key(str(store)), 0)
+
+
+def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow_server, sweep_store):
+    spec_path = _spec(tmp_path, "e2e", TINY + GRID + "tracking: {experiment: e2e-server}\n", sweep_store)
+    outcome = run_sweep(load_spec(spec_path), tracking_uri=mlflow_server, storage=tmp_path / "runs", progress=False)
+    assert outcome.total == 4 and outcome.finished == 4 and outcome.failed == 0 and not outcome.interrupted
+
+    client = MlflowClient(mlflow_server)
+    parents = _sweep_parents(client, "e2e-server")
+    assert len(parents) == 1
+    parent = parents[0]
+    assert parent.info.status == "FINISHED" and parent.info.run_id == outcome.parent_run_id
+    assert parent.data.tags["geoadapt.spec_hash"] == load_spec(spec_path).hash
+    assert parent.data.tags["geoadapt.code_version"]
+    assert [a.path for a in client.list_artifacts(parent.info.run_id)] == ["spec.yaml"]
+    assert parent.data.metrics["sweep/trials_finished"] == 4
+
+    children = _children(client, parent.info.run_id)
+    assert len(children) == 4
+    assert len({c.data.tags["geoadapt.trial_key"] for c in children}) == 4
+    pairs = set()
+    for child in children:
+        assert child.info.status == "FINISHED"
+        params = child.data.params
+        assert set(TrialConfig.model_fields) - {"optim"} <= set(params)  # every config field is a param
+        assert params["base_policies"] == str(sweep_store)
+        pairs.add((params["target_class"], params["optimiser"]))
+        assert (params["epsilon"] == "0.2") == (params["target_class"] == "hard_switch")
+        assert params["optim.population"] == "8" if params["optimiser"] == "cem" else "optim.population" not in params
+        assert child.info.run_name.startswith(f"{params['target_class']}-{params['optimiser']}")
+        metrics = child.data.metrics
+        for key in ("eval/success_rate", "eval/mean_return", "train/loss", "data/demo_timesteps", "time/wall_s"):
+            assert key in metrics, key
+        assert metrics["data/demo_timesteps"] == 100
+        history = client.get_metric_history(child.info.run_id, "train/loss")
+        assert len({m.step for m in history}) >= 2  # per-iteration values with their steps
+        arts = {a.path for a in client.list_artifacts(child.info.run_id)}
+        assert {"adapter.npz", "config.json", "episode.gif"} <= arts
+        assert child.info.artifact_uri.startswith("mlflow-artifacts:")  # proxied through the server
+        assert child.data.tags["geoadapt.info.chosen_base"]  # the trial used the actor's bases
+    assert pairs == {("obs_align", "cem"), ("obs_align", "sgd"), ("hard_switch", "cem"), ("hard_switch", "sgd")}
+    local = client.download_artifacts(children[0].info.run_id, "config.json", str(tmp_path))
+    assert json.loads(Path(local).read_text())["config"]["demo_timesteps"] == 100
+
+    run_map = json.loads((outcome.sweep_dir / "mlflow_runs.json").read_text())
+    assert {e["run_id"] for e in run_map["trials"].values()} == {c.info.run_id for c in children}
+    # four trials in two worker processes, and the store was read from disk once, by the actor
+    assert _base_loads(ray_local, sweep_store) == 1
+
+
+def test_optuna_tpe_conditional_space_on_embedded_store(tmp_path, ray_local, sweep_store, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    body = TINY + """\
+space:
+  target_class: {choice: [obs_align, hard_switch, scratch]}
+  optimiser: {choice: [cem, sgd]}
+  optim.population: {grid: [8], when: {optimiser: cem}}
+  epsilon: {uniform: [0.0, 0.5], when: {target_class: hard_switch}}
+search: {algorithm: tpe, num_samples: 4, seed: 3}
+metric: eval/mean_return
+"""
+    outcome = run_sweep(load_spec(_spec(tmp_path, "tpe", body, sweep_store)), progress=False)
+    assert outcome.finished == 4 and not outcome.interrupted
+    assert outcome.tracking_uri == f"sqlite:///{tmp_path.resolve() / 'mlflow.db'}"  # the embedded default
+    assert outcome.sweep_dir == (tmp_path / "sweep_runs" / "tpe").resolve()
+    client = MlflowClient(outcome.tracking_uri)
+    assert len(_sweep_parents(client, "tpe")) == 1
+    children = _children(client, outcome.parent_run_id)
+    assert len(children) == 4
+    for child in children:
+        p = child.data.params
+        assert (p["target_class"], p["optimiser"]) != ("scratch", "cem")  # a pair that does not apply never runs
+        assert (p["epsilon"] != "None") == (p["target_class"] == "hard_switch")
+        if p["epsilon"] != "None":
+            assert 0.0 <= float(p["epsilon"]) <= 0.5
+        assert "eval/mean_return" in child.data.metrics
+    assert outcome.best is not None and outcome.best["metric"] == "eval/mean_return"
+    assert _base_loads(ray_local, sweep_store) == 1
+
+
+def test_retries_failure_and_divergence(tmp_path, ray_local, mlflow_server, sweep_store):
+    """obs_align+sgd raises once, hard_switch+sgd loses its worker once: both retried and finished;
+    obs_align+cem raises every time (a real overflow): recorded failed; hard_switch+cem diverges (NaN)."""
+    body = TINY + GRID + """\
+  optim.init_std: {grid: [1.0e+200], when: {optimiser: cem, target_class: obs_align}}
+failure: {max_retries: 1}
+tracking: {experiment: faults}
+"""
+    markers = str(tmp_path / "markers")
+    faults = (FaultPlan({"target_class": "obs_align", "optimiser": "sgd"}, markers, mode="raise"),
+              FaultPlan({"target_class": "hard_switch", "optimiser": "sgd"}, markers, mode="exit"),
+              FaultPlan({"target_class": "hard_switch", "optimiser": "cem"}, markers, mode="nan"))
+    outcome = run_sweep(load_spec(_spec(tmp_path, "faults", body, sweep_store)), tracking_uri=mlflow_server,
+                        storage=tmp_path / "runs", faults=faults, progress=False)
+    assert outcome.total == 4 and outcome.finished == 3 and outcome.failed == 1 and not outcome.interrupted
+    client = MlflowClient(mlflow_server)
+    children = _children(client, outcome.parent_run_id)
+    assert len(children) == 4  # one run per trial across retries
+    by_pair = {(c.data.params["target_class"], c.data.params["optimiser"]): c for c in children}
+    for pair in (("obs_align", "sgd"), ("hard_switch", "sgd")):
+        run = by_pair[pair]
+        assert run.info.status == "FINISHED" and run.data.tags["geoadapt.retries"] == "1", pair
+        steps = [m.step for m in client.get_metric_history(run.info.run_id, "train/loss")]
+        assert len(steps) == len(set(steps)) + 1  # re-reported steps skipped; the final value once more
+    failed = by_pair[("obs_align", "cem")]
+    assert failed.info.status == "FAILED" and "overflow" in failed.data.tags["geoadapt.error"]
+    nan = by_pair[("hard_switch", "cem")]
+    assert nan.info.status == "FINISHED" and nan.data.tags["geoadapt.diverged"] == "true"
+    assert "eval/success_rate" in nan.data.tags["geoadapt.nan_metrics"]
+    assert sorted(p.name for p in Path(markers).iterdir()) == sorted(
+        [f"{k}.{m}.failed" for k, m in _keys_modes(outcome, by_pair)])
+
+
+def _keys_modes(outcome, by_pair):
+    keys = {run.info.run_id: key for key, run in outcome.runs.items()}
+    return [(keys[by_pair[("obs_align", "sgd")].info.run_id], "raise"),
+            (keys[by_pair[("hard_switch", "sgd")].info.run_id], "exit")]
+
+
+def _driver(args: list[str], cwd: Path) -> subprocess.Popen:
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    return subprocess.Popen([sys.executable, "-m", "geoadapt.cli", "sweep", *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_done(sweep_dir: Path, n: int, proc: subprocess.Popen, timeout: float = 150) -> list[Path]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        done = sorted((sweep_dir / DONE_DIR).glob("*.json")) if (sweep_dir / DONE_DIR).is_dir() else []
+        if len(done) >= n:
+            return done
+        if proc.poll() is not None:
+            pytest.fail(f"driver exited early: {proc.stderr.read()[-3000:]}")
+        time.sleep(0.2)
+    proc.kill()
+    pytest.fail("no trial finished in time")
+
+
+def _fresh_finals(sweep_dir: Path) -> dict[str, int]:
+    """Per Tune trial directory: how many results carried freshly computed final metrics."""
+    counts = {}
+    for result in sweep_dir.glob("trial_*/result.json"):
+        lines = [json.loads(x) for x in result.read_text().splitlines() if x.strip()]
+        counts[result.parent.name] = sum(1 for r in lines if r.get("trial_done") and not r.get("trial_replayed"))
+    return counts
+
+
+def test_driver_sigkill_then_resume(tmp_path, ray_local, mlflow_server, sweep_store):
+    body = TINY + GRID.replace("[obs_align, hard_switch]", "[obs_align, hard_switch, action_align]") + \
+        "tracking: {experiment: killed}\n"
+    spec_path = _spec(tmp_path, "killed", body, sweep_store)
+    address = ray_local.get_runtime_context().gcs_address
+    proc = _driver(["run", str(spec_path), "--address", address, "--tracking-uri", mlflow_server,
+                    "--storage", str(tmp_path / "runs"), "--quiet"], tmp_path)
+    sweep_dir = tmp_path / "runs" / "killed"
+    done_before = _wait_done(sweep_dir, 2, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    before = {p.name: p.stat().st_mtime_ns for p in done_before}
+    run_map = json.loads((sweep_dir / "mlflow_runs.json").read_text())
+    assert any(e["status"] == "RUNNING" for e in run_map["trials"].values())  # the dead driver left some
+
+    outcome = resume_sweep(sweep_dir, progress=False)
+    assert outcome.total == 6 and outcome.finished == 6 and not outcome.interrupted
+    client = MlflowClient(mlflow_server)
+    assert len(_sweep_parents(client, "killed")) == 1
+    children = _children(client, outcome.parent_run_id)
+    assert len(children) == 6  # exactly one run per trial
+    assert len({c.data.tags["geoadapt.trial_key"] for c in children}) == 6
+    assert all(c.info.status == "FINISHED" for c in children)  # none left RUNNING
+    assert client.get_run(outcome.parent_run_id).info.status == "FINISHED"
+    for name, mtime in before.items():  # finished trials were not rerun
+        assert (sweep_dir / DONE_DIR / name).stat().st_mtime_ns == mtime
+    assert all(n <= 1 for n in _fresh_finals(sweep_dir).values())
+    assert sum(_fresh_finals(sweep_dir).values()) == 6
+
+
+def test_ctrl_c_stops_cleanly_and_prints_how_to_resume(tmp_path, ray_local, mlflow_server, sweep_store):
+    spec_path = _spec(tmp_path, "interrupted", TINY + GRID + "max_concurrent_trials: 1\n"
+                      "tracking: {experiment: interrupted}\n", sweep_store)
+    address = ray_local.get_runtime_context().gcs_address
+    proc = _driver(["run", str(spec_path), "--address", address, "--tracking-uri", mlflow_server,
+                    "--storage", str(tmp_path / "runs"), "--quiet"], tmp_path)
+    sweep_dir = tmp_path / "runs" / "interrupted"
+    _wait_done(sweep_dir, 1, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=90)
+    assert proc.returncode == 130, err[-3000:]
+    assert f"resume with: geoadapt sweep resume {sweep_dir.resolve()}" in err
+    assert "Traceback" not in err
+    client = MlflowClient(mlflow_server)
+    parent_id = json.loads(out.strip().splitlines()[-1])["parent_run_id"]
+    statuses = {c.info.status for c in _children(client, parent_id)}
+    assert "RUNNING" not in statuses and client.get_run(parent_id).info.status == "KILLED"
+
+    outcome = resume_sweep(sweep_dir, progress=False)
+    assert outcome.finished == 4
+    children = _children(client, parent_id)
+    assert len(children) == 4 and all(c.info.status == "FINISHED" for c in children)
