@@ -1,0 +1,422 @@
+"""Screenshot of the MLflow UI comparing a sweep's trials, for the README.
+
+Starts its own ``mlflow server`` on 127.0.0.1 over the given backend store, opens the experiment's runs table in
+headless Chromium (Debian's ``/usr/bin/chromium`` driven by Playwright) with the trial runs nested under their
+sweep's parent run, expanded, and the chosen params and metrics as columns, and writes a PNG. Optionally also the
+compare-runs view of the trials (``--compare-out``). The server is stopped (by its pid) in all cases.
+
+The runs table only nests children and shows param/metric columns when the UI's persisted state says so; that
+state lives in the browser's local storage under keys that are internals of the UI (read from the JS bundle of
+MLflow 3.18, ``mlflow/server/js/build/static/js``), so the script writes them before the page loads:
+
+- ``MLflowLocalStorage-1.1-ExperimentPage-["<experiment id>"]-ReactComponentState``: the runs page state
+  (``selectedColumns`` with keys like ``params.`seed``` / ``metrics.`eval/success_rate```, ``runsExpanded``
+  {run id: true}, ``columnWidths``, ...) merged with the search facets (``orderByKey`` ...);
+- ``mlflow.assistant.panelOpen_v1`` (false) and ``mlflow.assistant.fab.autoOpenedOnFirstLoad_v1`` (true): the
+  assistant panel stays closed;
+- ``mlflow.workflowType_v1`` ("machine_learning"), ``mlflow.settings.telemetry.enabled_v1`` (false) and
+  ``mlflow.telemetry.info.alert.dismissed_v1`` (true).
+
+Every request the page makes to anything but the server on 127.0.0.1 is aborted.
+
+Usage::
+
+    .venv/bin/python scripts/mlflow_ui_screenshot.py --backend-store-uri sqlite:///PATH/mlflow.db \\
+        --experiment NAME --out docs/mlflow_ui.png [--compare-out docs/mlflow_compare.png] [--port P]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+DEFAULT_PARAMS = ["target_class", "optimiser", "demo_timesteps", "epsilon", "seed"]
+DEFAULT_METRICS = ["eval/success_rate", "eval/switch_rate", "data/demo_timesteps", "time/wall_s"]
+HOST = "127.0.0.1"
+LOCAL_STORAGE_VERSION = "1.1"  # the UI's LocalStorageUtils.version
+
+
+class UsageError(Exception):
+    """Bad input: reported on one line, exit 2."""
+
+
+# -- arguments --------------------------------------------------------------------------------------------------
+def _name_list(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of names")
+    return names
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1024 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not in 1024..65535")
+    return port
+
+
+def _png_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"{text}: must end in .png")
+    if not path.parent.resolve().is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {path.parent} does not exist")
+    return path
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors on one line (no usage block), exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--backend-store-uri", required=True, help="MLflow backend store, e.g. sqlite:///runs/mlflow.db")
+    p.add_argument("--experiment", required=True, help="experiment name")
+    p.add_argument("--out", required=True, type=_png_path, help="PNG of the runs table")
+    p.add_argument("--compare-out", type=_png_path, help="also a PNG of the compare-runs view of the trials")
+    p.add_argument("--port", type=_port, help="server port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--params", type=_name_list, default=DEFAULT_PARAMS, help="comma-separated param columns")
+    p.add_argument("--metrics", type=_name_list, default=DEFAULT_METRICS, help="comma-separated metric columns")
+    p.add_argument("--width", type=int, default=1800, help="viewport width in CSS pixels (default 1800)")
+    p.add_argument("--scale", type=float, default=1.0, help="device pixels per CSS pixel (default 1)")
+    p.add_argument("--timeout", type=float, default=90.0, help="seconds to wait for the server and the page")
+    return p
+
+
+def check_store(uri: str) -> None:
+    """A sqlite store must exist (the server would otherwise create an empty one)."""
+    if uri.startswith("sqlite:///"):
+        path = Path(urllib.parse.unquote(uri[len("sqlite:///"):].split("?")[0]))
+        if not path.is_absolute():
+            path = Path.cwd() / path
+        if not path.is_file():
+            raise UsageError(f"--backend-store-uri: no such database file {path}")
+    elif "://" not in uri:
+        raise UsageError(f"--backend-store-uri: not a URI: {uri!r} (e.g. sqlite:///PATH/mlflow.db)")
+
+
+def port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind((HOST, port))
+        except OSError:
+            return False
+        return True
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
+
+
+# -- the server ---------------------------------------------------------------------------------------------
+class Server:
+    """``mlflow server`` on 127.0.0.1 in its own process group; ``stop`` ends that group by the server's pid."""
+
+    def __init__(self, store_uri: str, port: int, workdir: Path) -> None:
+        self.url = f"http://{HOST}:{port}"
+        self.log_path = workdir / "server.log"
+        env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", "MLFLOW_DISABLE_TELEMETRY": "true",
+               "DO_NOT_TRACK": "true"}
+        mlflow_exe = Path(sys.executable).with_name("mlflow")
+        cmd = [str(mlflow_exe), "server", "--backend-store-uri", store_uri,
+               "--artifacts-destination", str(workdir / "artifacts"), "--serve-artifacts",
+               "--host", HOST, "--port", str(port), "--workers", "1"]
+        with open(self.log_path, "wb") as log:
+            self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                         env=env, start_new_session=True)
+
+    def log_tail(self, lines: int = 1) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(text[-lines:])
+
+    def wait_healthy(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise UsageError(f"--backend-store-uri: mlflow server exited ({self.proc.returncode}): "
+                                 f"{self.log_tail()}")
+            try:
+                with urllib.request.urlopen(self.url + "/health", timeout=2) as r:
+                    if r.status == 200:
+                        return
+            except (urllib.error.URLError, OSError):
+                pass
+            time.sleep(0.5)
+        raise RuntimeError(f"mlflow server not healthy at {self.url} after {timeout:.0f} s: {self.log_tail()}")
+
+    def api(self, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+        url = f"{self.url}/api/2.0/mlflow/{path}"
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(url, data=data, headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return json.loads(r.read())
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 5)):
+                try:
+                    os.killpg(self.proc.pid, sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    self.proc.wait(wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        else:  # the server itself is gone; make sure no worker of its group lingers
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+# -- what to show ---------------------------------------------------------------------------------------------
+def find_runs(server: Server, experiment: str) -> tuple[str, list[dict[str, Any]]]:
+    """The experiment's id and its active runs (info + tags), newest first."""
+    try:
+        exp = server.api("experiments/get-by-name?" + urllib.parse.urlencode({"experiment_name": experiment}))
+    except urllib.error.HTTPError as e:
+        if e.code == 404:
+            raise UsageError(f"--experiment: no experiment named {experiment!r} in the store") from None
+        raise
+    exp_id = exp["experiment"]["experiment_id"]
+    runs: list[dict[str, Any]] = []
+    token = None
+    while True:
+        body: dict[str, Any] = {"experiment_ids": [exp_id], "max_results": 1000, "run_view_type": "ACTIVE_ONLY",
+                                "order_by": ["attributes.start_time DESC"]}
+        if token:
+            body["page_token"] = token
+        page = server.api("runs/search", body)
+        runs.extend(page.get("runs", []))
+        token = page.get("next_page_token")
+        if not token:
+            break
+    if not runs:
+        raise UsageError(f"--experiment: experiment {experiment!r} has no runs")
+    return exp_id, runs
+
+
+def _tags(run: dict[str, Any]) -> dict[str, str]:
+    return {t["key"]: t.get("value", "") for t in run.get("data", {}).get("tags", [])}
+
+
+def parents_and_trials(runs: list[dict[str, Any]]) -> tuple[list[str], list[str]]:
+    """Run ids of the parents (runs other runs name as ``mlflow.parentRunId``) and of their children."""
+    ids = {r["info"]["run_id"] for r in runs}
+    children = [(r["info"]["run_id"], _tags(r).get("mlflow.parentRunId")) for r in runs]
+    parents = sorted({p for _, p in children if p in ids})
+    trials = [c for c, p in children if p in ids]
+    return parents, trials
+
+
+def column_key(kind: str, name: str) -> str:
+    """The UI's canonical column key (``makeCanonicalSortKey``): ``params.`seed```."""
+    return f"{kind}.`{name}`"
+
+
+def header_width(name: str) -> int:
+    """A column width (CSS px) that shows a header of this name in full next to its sort icon."""
+    return max(80, min(260, 7 * len(name) + 40))
+
+
+# the runs table's fixed leading columns (ag-grid column ids) and their default widths
+FIXED_COLUMNS = {"0": 73, column_key("attributes", "Run Name"): 190, "runDateAndNestInfo": 150, "duration": 80}
+
+
+def runs_page_state(params: list[str], metrics: list[str], parents: list[str]) -> dict[str, Any]:
+    """The runs page's persisted state: chosen columns in the given order and wide enough for their headers,
+    parents expanded, default search facets (ordering by start time is what nests children)."""
+    columns = {column_key("params", p): header_width(p) for p in params}
+    columns.update({column_key("metrics", m): header_width(m) for m in metrics})
+    widths = {**FIXED_COLUMNS, **columns}
+    return {
+        "searchFilter": "", "orderByKey": "attributes.start_time", "orderByAsc": False, "startTime": "ALL",
+        "lifecycleFilter": "Active", "datasetsFilter": [], "modelVersionFilter": "All Runs",
+        "selectedColumns": list(columns), "columnOrder": list(widths), "columnWidths": widths,
+        "runsExpanded": {p: True for p in parents}, "runsPinned": [], "runsHidden": [], "runsVisibilityMap": {},
+        "runsHiddenMode": "SHOW_ALL", "compareRunCharts": None, "compareRunSections": None,
+        "viewMaximized": False, "runListHidden": False, "isAccordionReordered": False,
+        "useGroupedValuesInCharts": True, "hideEmptyCharts": True, "groupBy": None, "groupsExpanded": {},
+        "autoRefreshEnabled": False,
+        "globalLineChartConfig": {"xAxisKey": "step", "lineSmoothness": 0, "selectedXAxisMetricKey": ""},
+    }
+
+
+def local_storage(exp_id: str, page_state: dict[str, Any]) -> dict[str, str]:
+    """Local-storage entries (key -> JSON text) written before the app loads."""
+    page_key = "-".join(["MLflowLocalStorage", LOCAL_STORAGE_VERSION, "ExperimentPage", json.dumps([exp_id]),
+                         "ReactComponentState"])
+    return {
+        page_key: json.dumps(page_state),
+        "mlflow.assistant.panelOpen_v1": "false",
+        "mlflow.assistant.fab.autoOpenedOnFirstLoad_v1": "true",
+        "mlflow.workflowType_v1": json.dumps("machine_learning"),
+        "mlflow.settings.telemetry.enabled_v1": "false",
+        "mlflow.telemetry.info.alert.dismissed_v1": "true",
+    }
+
+
+# -- the browser ----------------------------------------------------------------------------------------------
+def _atomic_png(page: Any, out: Path, **kwargs: Any) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".png", dir=out.resolve().parent)
+    os.close(fd)
+    try:
+        page.screenshot(path=tmp, **kwargs)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argparse.Namespace) -> None:
+    from playwright.sync_api import sync_playwright
+
+    parents, trials = parents_and_trials(runs)
+    state = runs_page_state(args.params, args.metrics, parents)
+    storage = local_storage(exp_id, state)
+    # wide enough for every column next to the collapsed sidebar (about 70 px) and the page's margins
+    width = max(args.width, sum(state["columnWidths"].values()) + 140)
+    init = (f"(() => {{ if (location.origin !== {json.dumps(server.url)}) return; const items = {json.dumps(storage)};"
+            " for (const [k, v] of Object.entries(items)) localStorage.setItem(k, v); })();")
+    timeout_ms = args.timeout * 1000
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+        try:
+            context = browser.new_context(viewport={"width": width, "height": 900}, device_scale_factor=args.scale,
+                                          service_workers="block")
+            context.route("**/*", lambda route: route.continue_() if route.request.url.startswith(server.url + "/")
+                          else route.abort())
+            context.add_init_script(init)
+            page = context.new_page()
+            page.set_default_timeout(timeout_ms)
+            page.goto(f"{server.url}/#/experiments/{exp_id}/runs?workflowType=machine_learning",
+                      wait_until="domcontentloaded")
+            _wait_runs_table(page, runs, parents, trials, args)
+            _atomic_png(page, args.out, clip=_table_clip(page, width))
+            if args.compare_out is not None:
+                ids = trials or [r["info"]["run_id"] for r in runs]
+                query = urllib.parse.urlencode({"runs": json.dumps(ids), "experiments": json.dumps([exp_id])})
+                page.goto(f"{server.url}/#/compare-runs?{query}", wait_until="domcontentloaded")
+                _wait_compare(page, args.metrics, width)
+                _atomic_png(page, args.compare_out, full_page=True)
+        finally:
+            browser.close()
+
+
+def _run_names(runs: list[dict[str, Any]], ids: list[str]) -> list[str]:
+    by_id = {r["info"]["run_id"]: r["info"].get("run_name") or r["info"]["run_id"] for r in runs}
+    return [by_id[i] for i in ids]
+
+
+def _wait_runs_table(page: Any, runs: list[dict[str, Any]], parents: list[str], trials: list[str],
+                     args: argparse.Namespace) -> None:
+    """The table is drawn when the headers of the chosen columns and the rows of the (expanded) trials are."""
+    for name in args.params + args.metrics:
+        page.locator(".ag-header-cell", has_text=name).first.wait_for(state="visible")
+    shown = _run_names(runs, trials[-1:] or [runs[-1]["info"]["run_id"]])
+    page.locator(".ag-row", has_text=shown[0]).first.wait_for(state="visible")
+    close_sidebar(page)
+    page.wait_for_timeout(1000)  # let the column layout settle
+
+
+def close_sidebar(page: Any) -> None:
+    """Collapse the navigation sidebar (its open state is not persisted: the header's toggle button)."""
+    toggle = page.get_by_role("button", name="Toggle sidebar")
+    nav_link = page.get_by_role("link", name="Model registry")
+    if toggle.count() and nav_link.count() and nav_link.first.is_visible():
+        toggle.first.click()
+        nav_link.first.wait_for(state="hidden")
+
+
+def _table_clip(page: Any, width: int) -> dict[str, float]:
+    """Grow the viewport until every row is drawn and return the clip from the page top to below the rows."""
+    bottom_js = """() => {
+        const rows = [...document.querySelectorAll('.ag-center-cols-container .ag-row')];
+        return Math.ceil(Math.max(0, ...rows.map(r => r.getBoundingClientRect().bottom)));
+    }"""
+    height = 900
+    for _ in range(5):
+        bottom = int(page.evaluate(bottom_js))
+        if bottom + 80 <= height:
+            break
+        height = bottom + 400  # the grid draws only rows inside the viewport: leave room and measure again
+        page.set_viewport_size({"width": width, "height": height})
+        page.wait_for_timeout(700)
+    clip_height = max(400, bottom + 70)
+    page.set_viewport_size({"width": width, "height": clip_height})
+    page.wait_for_timeout(700)
+    return {"x": 0, "y": 0, "width": width, "height": clip_height}
+
+
+def _wait_compare(page: Any, metrics: list[str], width: int) -> None:
+    """The compare view is drawn when a metric's name is; it scrolls inside ``<main>``: size the viewport to it."""
+    for name in metrics[:1]:
+        page.get_by_text(name, exact=True).first.wait_for(state="visible")
+    page.wait_for_timeout(1500)
+    height = page.evaluate("() => Math.max(document.body.scrollHeight,"
+                           " ...[...document.querySelectorAll('main')].map(m => m.scrollHeight))")
+    page.set_viewport_size({"width": width, "height": int(height) + 40})
+    page.wait_for_timeout(1000)
+
+
+# -- main -----------------------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        check_store(args.backend_store_uri)
+        if not os.access(CHROMIUM, os.X_OK):
+            raise UsageError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")
+        if not 800 <= args.width <= 4000:
+            raise UsageError(f"--width: {args.width} is not in 800..4000")
+        if not 0.5 <= args.scale <= 3:
+            raise UsageError(f"--scale: {args.scale} is not in 0.5..3")
+        if not 5 <= args.timeout <= 600:
+            raise UsageError(f"--timeout: {args.timeout} is not in 5..600")
+        if args.port is not None and not port_free(args.port):
+            raise UsageError(f"--port: {args.port} is already in use on {HOST}")
+        t0 = time.monotonic()
+        with tempfile.TemporaryDirectory(prefix="mlflow-ui-shot-") as tmp:
+            server = Server(args.backend_store_uri, args.port or free_port(), Path(tmp))
+            try:
+                server.wait_healthy(args.timeout)
+                exp_id, runs = find_runs(server, args.experiment)
+                shoot(server, exp_id, runs, args)
+            finally:
+                server.stop()
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    outs = [str(args.out)] + ([str(args.compare_out)] if args.compare_out else [])
+    print(f"wrote {', '.join(outs)} in {time.monotonic() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
