@@ -1,0 +1,81 @@
+"""``geoadapt bench ppo-scratch``: env steps PPO from scratch needs to reach a success rate on the target.
+
+The baseline the paper compares against ("roughly 200,000 time steps to solve using PPO"): the ``scratch``
+class (a fresh Gaussian MLP) trained by :func:`geoadapt.rl.ppo.train_ppo` with its default config on the target
+goal, evaluated (the trial's deterministic evaluation, ``--eval-episodes`` seeded episodes) every
+``--eval-every`` updates; reports, per seed, the env steps at the first evaluation reaching ``--threshold``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from geoadapt.commands._args import goal_arg, positive_int, unit_float
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y", help="default: the target goal")
+    p.add_argument("--seeds", type=positive_int, default=5, help="seeds 0..N-1")
+    p.add_argument("--max-env-steps", type=positive_int, default=400_000)
+    p.add_argument("--threshold", type=unit_float, default=0.9)
+    p.add_argument("--eval-every", type=positive_int, default=4, help="updates between evaluations")
+    p.add_argument("--eval-episodes", type=positive_int, default=100)
+
+
+class _Reached(Exception):
+    pass
+
+
+def run(args: argparse.Namespace) -> dict:
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    from geoadapt.adapters import build_adapter
+    from geoadapt.envs import ENV_ID
+    from geoadapt.evaluation import evaluate
+    from geoadapt.rl.ppo import PPOConfig, train_ppo
+    from geoadapt.tasks import TARGET_GOAL
+
+    torch.set_num_threads(1)
+    goal = args.goal or TARGET_GOAL
+    config = PPOConfig(total_env_steps=args.max_env_steps)
+    per_seed = []
+    for seed in range(args.seeds):
+        adapter = build_adapter("scratch", [], seed=seed)
+        env = gym.make_vec(ENV_ID, num_envs=config.num_envs, goal=goal)
+        curve: list[tuple[int, float]] = []
+        updates = 0
+
+        def on_update(metrics: dict, steps: int, adapter=adapter, curve=curve) -> None:
+            nonlocal updates
+            updates += 1
+            if updates % args.eval_every:
+                return
+            rate = evaluate(adapter, goal, episodes=args.eval_episodes)["eval/success_rate"]
+            curve.append((steps, rate))
+            if rate >= args.threshold:
+                raise _Reached
+
+        start = time.perf_counter()
+        try:
+            train_ppo(adapter, env, config, seed, on_update=on_update)
+        except _Reached:
+            pass
+        finally:
+            env.close()
+        reached = curve[-1][0] if curve and curve[-1][1] >= args.threshold else None
+        per_seed.append({"seed": seed, "env_steps_to_threshold": reached, "wall_s": time.perf_counter() - start,
+                         "curve": curve})
+    hits = [s["env_steps_to_threshold"] for s in per_seed if s["env_steps_to_threshold"] is not None]
+    return {
+        "goal": list(goal),
+        "threshold": args.threshold,
+        "max_env_steps": args.max_env_steps,
+        "seeds_reached": len(hits),
+        "seeds": args.seeds,
+        "env_steps_to_threshold_mean": float(np.mean(hits)) if hits else None,
+        "env_steps_to_threshold_median": float(np.median(hits)) if hits else None,
+        "per_seed": per_seed,
+    }
