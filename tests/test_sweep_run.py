@@ -167,7 +167,7 @@ tracking: {experiment: faults}
 
 
 def _keys_modes(outcome, by_pair):
-    keys = {run.info.run_id: key for key, run in outcome.runs.items()}
+    keys = {run_id: key for key, run_id in outcome.runs.items()}
     return [(keys[by_pair[("obs_align", "sgd")].info.run_id], "raise"),
             (keys[by_pair[("hard_switch", "sgd")].info.run_id], "exit")]
 
@@ -194,7 +194,7 @@ def _wait_done(sweep_dir: Path, n: int, proc: subprocess.Popen, timeout: float =
 def _fresh_finals(sweep_dir: Path) -> dict[str, int]:
     """Per Tune trial directory: how many results carried freshly computed final metrics."""
     counts = {}
-    for result in sweep_dir.glob("trial_*/result.json"):
+    for result in sweep_dir.glob("tune/trial_*/result.json"):
         lines = [json.loads(x) for x in result.read_text().splitlines() if x.strip()]
         counts[result.parent.name] = sum(1 for r in lines if r.get("trial_done") and not r.get("trial_replayed"))
     return counts

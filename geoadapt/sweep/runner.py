@@ -2,8 +2,9 @@
 
 With no address and no ``RAY_ADDRESS`` the sweep starts an in-process Ray bound to 127.0.0.1 with 2 CPUs;
 otherwise it joins the cluster. A sweep's directory is ``<storage>/<name>`` (storage: the spec's ``storage``,
-default ``./sweep_runs``); it holds Tune's experiment state, ``sweep.json`` (the spec text and tracking URI),
-``mlflow_runs.json`` (the trial -> run map) and ``done/`` (finished trials' final metrics).
+default ``./sweep_runs``); it holds ``tune/`` (Tune's experiment state, trial directories and checkpoints),
+``sweep.json`` (the spec text and tracking URI), ``mlflow_runs.json`` (the trial -> run map) and ``done/``
+(finished trials' final metrics).
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from geoadapt.tracking import SweepTracker, resolve_tracking_uri
 
 DEFAULT_ROOT = "sweep_runs"
 SWEEP_FILE = "sweep.json"
+#: Tune's experiment directory inside the sweep's: Tune syncs its own staged copy over it at the end of a run, so
+#: the sweep's files (run map, done records) live beside it, never inside.
+TUNE_DIR = "tune"
 LOCAL_CPUS = 2
 
 
@@ -150,7 +154,7 @@ def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, progress:
                                   reduction_factor=es.reduction_factor)
     callback = TrackingCallback(str(sweep_dir), spec.metric, spec.mode, total_trials(spec), progress=progress)
     run_config = tune.RunConfig(
-        name=spec.name, storage_path=str(sweep_dir.parent), verbose=0, callbacks=[callback],
+        name=TUNE_DIR, storage_path=str(sweep_dir), verbose=0, callbacks=[callback],
         failure_config=tune.FailureConfig(max_failures=spec.failure.max_retries),
         checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
     )
@@ -223,7 +227,8 @@ def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults
     meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
     _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
-    return _execute(loaded, sweep_dir, address, faults, progress, restore=(sweep_dir / "tuner.pkl").is_file())
+    restore = (sweep_dir / TUNE_DIR / "tuner.pkl").is_file()  # else the driver died before Tune started
+    return _execute(loaded, sweep_dir, address, faults, progress, restore=restore)
 
 
 def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tuple[FaultPlan, ...], progress: bool,
@@ -239,8 +244,8 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
         ctx = _context(spec, sweep_dir, faults)
         pool = _start_actors(spec, ctx)  # noqa: F841 (held until the sweep ends)
         if restore:
-            tuner = tune.Tuner.restore(str(sweep_dir), trainable=_trainable(spec, ctx), resume_unfinished=True,
-                                       resume_errored=True)
+            tuner = tune.Tuner.restore(str(sweep_dir / TUNE_DIR), trainable=_trainable(spec, ctx),
+                                       resume_unfinished=True, resume_errored=True)
         else:
             tuner = _new_tuner(loaded, sweep_dir, ctx, progress)
         try:
