@@ -34,8 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _dry_run(loaded, show: int) -> dict:
-    from geoadapt.sweep.spec import OPTUNA_ALGORITHMS
     from geoadapt.sweep.space import plan_trials
+    from geoadapt.sweep.spec import OPTUNA_ALGORITHMS
 
     spec = loaded.spec
     out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash}
