@@ -9,12 +9,15 @@ The runs table only nests children and shows param/metric columns when the UI's 
 state lives in the browser's local storage under keys that are internals of the UI (read from the JS bundle of
 MLflow 3.18, ``mlflow/server/js/build/static/js``), so the script writes them before the page loads:
 
-- ``MLflowLocalStorage-1.1-ExperimentPage-["<experiment id>"]-ReactComponentState``: the runs page state
-  (``selectedColumns`` with keys like ``params.`seed``` / ``metrics.`eval/success_rate```, ``runsExpanded``
-  {run id: true}, ``columnWidths``, ...) merged with the search facets (``orderByKey`` ...);
-- ``mlflow.assistant.panelOpen_v1`` (false) and ``mlflow.assistant.fab.autoOpenedOnFirstLoad_v1`` (true): the
-  assistant panel stays closed;
-- ``mlflow.workflowType_v1`` ("machine_learning"), ``mlflow.settings.telemetry.enabled_v1`` (false) and
+- ``MLflowLocalStorage-1.1-ExperimentPage-["<experiment id>"]-ReactComponentState`` (``LocalStorageUtils``,
+  scope ``ExperimentPage`` + ``JSON.stringify(experimentIds.sort())``): the runs page state, i.e.
+  ``selectedColumns`` (column keys ``params.`seed``` / ``metrics.`eval/success_rate```), ``columnOrder`` and
+  ``columnWidths`` (by ag-grid column id; widths apply only to columns listed in the order), ``runsExpanded``
+  {parent run id: true}, ... merged with the search facets (``orderByKey`` = start time, which nests children);
+- ``useLocalStorage`` keys (``<key>_v<version>``, JSON values): ``mlflow.assistant.panelOpen_v1`` (false) and
+  ``mlflow.assistant.fab.autoOpenedOnFirstLoad_v1`` (true) keep the assistant panel closed (the navigation
+  sidebar's state is not persisted: its toggle button is clicked); ``mlflow.workflowType_v1``
+  ("machine_learning"), ``mlflow.settings.telemetry.enabled_v1`` (false),
   ``mlflow.telemetry.info.alert.dismissed_v1`` (true).
 
 Every request the page makes to anything but the server on 127.0.0.1 is aborted.
@@ -28,8 +31,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -140,20 +145,21 @@ class Server:
         self.log_path = workdir / "server.log"
         env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", "MLFLOW_DISABLE_TELEMETRY": "true",
                "DO_NOT_TRACK": "true"}
-        mlflow_exe = Path(sys.executable).with_name("mlflow")
-        cmd = [str(mlflow_exe), "server", "--backend-store-uri", store_uri,
+        cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", store_uri,
                "--artifacts-destination", str(workdir / "artifacts"), "--serve-artifacts",
                "--host", HOST, "--port", str(port), "--workers", "1"]
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                          env=env, start_new_session=True)
 
-    def log_tail(self, lines: int = 1) -> str:
+    def log_tail(self) -> str:
+        """The server log's last exception line (or its last line)."""
         try:
-            text = self.log_path.read_text(errors="replace").strip().splitlines()
+            lines = [ln.strip() for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
         except OSError:
             return ""
-        return " | ".join(text[-lines:])
+        errors = [ln for ln in lines if re.match(r"^[\w.]+(Error|Exception)\b", ln)]
+        return (errors or lines or [""])[-1][:300]
 
     def wait_healthy(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -205,6 +211,8 @@ def find_runs(server: Server, experiment: str) -> tuple[str, list[dict[str, Any]
         if e.code == 404:
             raise UsageError(f"--experiment: no experiment named {experiment!r} in the store") from None
         raise
+    if exp["experiment"].get("lifecycle_stage") == "deleted":
+        raise UsageError(f"--experiment: experiment {experiment!r} is deleted")
     exp_id = exp["experiment"]["experiment_id"]
     runs: list[dict[str, Any]] = []
     token = None
@@ -296,6 +304,7 @@ def _atomic_png(page: Any, out: Path, **kwargs: Any) -> None:
 
 
 def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argparse.Namespace) -> None:
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     parents, trials = parents_and_trials(runs)
@@ -316,16 +325,21 @@ def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argpars
             context.add_init_script(init)
             page = context.new_page()
             page.set_default_timeout(timeout_ms)
+            view = "runs table"
             page.goto(f"{server.url}/#/experiments/{exp_id}/runs?workflowType=machine_learning",
                       wait_until="domcontentloaded")
             _wait_runs_table(page, runs, parents, trials, args)
             _atomic_png(page, args.out, clip=_table_clip(page, width))
             if args.compare_out is not None:
+                view = "compare-runs view"
                 ids = trials or [r["info"]["run_id"] for r in runs]
                 query = urllib.parse.urlencode({"runs": json.dumps(ids), "experiments": json.dumps([exp_id])})
                 page.goto(f"{server.url}/#/compare-runs?{query}", wait_until="domcontentloaded")
                 _wait_compare(page, args.metrics, width)
                 _atomic_png(page, args.compare_out, full_page=True)
+        except PlaywrightError as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise RuntimeError(f"the {view} did not show as expected: {first}") from None
         finally:
             browser.close()
 
@@ -340,7 +354,7 @@ def _wait_runs_table(page: Any, runs: list[dict[str, Any]], parents: list[str], 
     """The table is drawn when the headers of the chosen columns and the rows of the (expanded) trials are."""
     for name in args.params + args.metrics:
         page.locator(".ag-header-cell", has_text=name).first.wait_for(state="visible")
-    shown = _run_names(runs, trials[-1:] or [runs[-1]["info"]["run_id"]])
+    shown = _run_names(runs, trials[:1] or [runs[0]["info"]["run_id"]])  # a trial row: its parent is expanded
     page.locator(".ag-row", has_text=shown[0]).first.wait_for(state="visible")
     close_sidebar(page)
     page.wait_for_timeout(1000)  # let the column layout settle
@@ -376,10 +390,20 @@ def _table_clip(page: Any, width: int) -> dict[str, float]:
 
 
 def _wait_compare(page: Any, metrics: list[str], width: int) -> None:
-    """The compare view is drawn when a metric's name is; it scrolls inside ``<main>``: size the viewport to it."""
+    """The compare view is drawn when a metric's name is. Its tables scroll sideways when the runs do not fit and
+    the page scrolls inside ``<main>``: widen the viewport to the tables (up to 4000 px), heighten it to ``<main>``."""
     for name in metrics[:1]:
         page.get_by_text(name, exact=True).first.wait_for(state="visible")
     page.wait_for_timeout(1500)
+    overflow_js = ("() => Math.max(0, ...[...document.querySelectorAll('main table')]"
+                   ".map(t => t.scrollWidth - t.clientWidth))")
+    for _ in range(3):
+        overflow = int(page.evaluate(overflow_js))
+        if overflow <= 0 or width >= 4000:
+            break
+        width = min(4000, width + overflow + 16)
+        page.set_viewport_size({"width": width, "height": 900})
+        page.wait_for_timeout(700)
     height = page.evaluate("() => Math.max(document.body.scrollHeight,"
                            " ...[...document.querySelectorAll('main')].map(m => m.scrollHeight))")
     page.set_viewport_size({"width": width, "height": int(height) + 40})
@@ -391,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_store(args.backend_store_uri)
+        if importlib.util.find_spec("playwright") is None:
+            raise UsageError("the playwright package is not installed (.venv/bin/pip install playwright; "
+                             "no `playwright install`: the script uses /usr/bin/chromium)")
         if not os.access(CHROMIUM, os.X_OK):
             raise UsageError(f"{CHROMIUM} not found: install Debian's chromium (apt-get install chromium)")
         if not 800 <= args.width <= 4000:
@@ -413,6 +440,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (RuntimeError, OSError, urllib.error.URLError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     outs = [str(args.out)] + ([str(args.compare_out)] if args.compare_out else [])
     print(f"wrote {', '.join(outs)} in {time.monotonic() - t0:.1f} s")
     return 0
