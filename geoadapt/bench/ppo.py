@@ -6,7 +6,8 @@ lr 2e-3 linearly annealed, gamma 0.99, GAE 0.95, clip 0.2 on the ratio and the v
 grad-norm clip 0.5, advantage normalisation, running observation normalisation, training episodes cut at
 200 steps and bootstrapped). SB3 steps 16 single CarGoal envs in a ``DummyVecEnv`` (its usual vector env)
 with ``VecNormalize`` for the observations; ours steps the pymunk-batched vector env. Each runs on one
-torch thread. Reported: training env-steps/s (budget / training wall time), the final success rate over
+torch thread. Reported: training env-steps/s (budget / training wall time, and per CPU second of this process,
+which other processes sharing the cores disturb far less), the final success rate over
 ``--episodes`` deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000), and the ratios.
 
 Stable-Baselines3 is a benchmark-only extra: ``pip install -e '.[bench]'``.
@@ -79,22 +80,25 @@ def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) ->
                        "log_std_init": 0.0, "ortho_init": True},
     )
     budget = (steps // c.batch_size) * c.batch_size
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=budget)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     venv.training = False
     scores = evaluate(_SB3Actor(model, venv), goal, episodes=episodes, seed=EVAL_SEED)
-    return {"env_steps": int(model.num_timesteps), "train_wall_s": wall, "env_steps_per_s": model.num_timesteps / wall,
-            "eval/success_rate": scores["eval/success_rate"], "eval/mean_return": scores["eval/mean_return"]}
+    return _row(int(model.num_timesteps), wall, cpu, scores["eval/success_rate"], scores["eval/mean_return"])
 
 
 def _run_ours(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
     from geoadapt.rl.base_policies import train_base_policy
 
     entry = train_base_policy(goal, seed, steps, eval_episodes=episodes)
-    wall = entry.extra["train_wall_s"]
-    return {"env_steps": entry.env_steps, "train_wall_s": wall, "env_steps_per_s": entry.env_steps / wall,
-            "eval/success_rate": entry.success_rate, "eval/mean_return": entry.mean_return}
+    return _row(entry.env_steps, entry.extra["train_wall_s"], entry.extra["train_cpu_s"], entry.success_rate,
+                entry.mean_return)
+
+
+def _row(env_steps: int, wall: float, cpu: float, success: float, mean_return: float) -> dict[str, Any]:
+    return {"env_steps": env_steps, "train_wall_s": wall, "train_cpu_s": cpu, "env_steps_per_s": env_steps / wall,
+            "env_steps_per_cpu_s": env_steps / cpu, "eval/success_rate": success, "eval/mean_return": mean_return}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -102,6 +106,7 @@ def run(args: argparse.Namespace) -> dict:
 
     _require_sb3()
     torch.set_num_threads(1)
+    import torch._dynamo  # noqa: F401  (a one-off ~2 s import on first optimiser step: paid before either timing)
     ours = _run_ours(args.goal, args.steps, args.seed, args.episodes)
     sb3 = _run_sb3(args.goal, args.steps, args.seed, args.episodes)
     from geoadapt.rl.base_policies import BASE_PPO_CONFIG
@@ -115,6 +120,7 @@ def run(args: argparse.Namespace) -> dict:
         "geoadapt": ours,
         "sb3": sb3,
         "speed_ratio": ours["env_steps_per_s"] / sb3["env_steps_per_s"],
+        "cpu_speed_ratio": ours["env_steps_per_cpu_s"] / sb3["env_steps_per_cpu_s"],
         "success_ratio": (ours["eval/success_rate"] / sb3["eval/success_rate"]
                           if sb3["eval/success_rate"] > 0 else float("inf")),
         "equal_or_better_success": ours["eval/success_rate"] >= sb3["eval/success_rate"],

@@ -98,5 +98,6 @@ def train_base_policy(
         eval_episodes=int(eval_episodes),
         mean_return=scores["eval/mean_return"],
         extra={"eval_seed": EVAL_SEED, "train_wall_s": round(result.wall_s, 3),
+               "train_cpu_s": round(result.cpu_s, 3),
                "final_train_success_rate": result.history[-1]["train/success_rate"]},
     )

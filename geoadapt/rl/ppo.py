@@ -22,7 +22,8 @@ read or changed, so the same policy, config and seed give the same numbers.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -108,11 +109,13 @@ class PPOConfig:
 
 @dataclass
 class PPOResult:
-    """What :func:`train_ppo` returns: env steps taken, one metrics dict per update, wall time (s)."""
+    """What :func:`train_ppo` returns: env steps taken, one metrics dict per update, wall time (s), and the
+    process CPU time (s; unlike wall time, barely affected by other processes sharing the cores)."""
 
     env_steps: int
     history: list[dict[str, float]] = field(default_factory=list)
     wall_s: float = 0.0
+    cpu_s: float = 0.0
 
 
 class ValueNet(nn.Module):
@@ -193,7 +196,9 @@ def ppo_loss(
     else:
         v_loss = 0.5 * ((new_values - returns) ** 2).mean()
     entropy_mean = entropy.mean()
-    loss = pg_loss - config.ent_coef * entropy_mean + config.vf_coef * v_loss
+    loss = pg_loss + config.vf_coef * v_loss
+    if config.ent_coef:
+        loss = loss - config.ent_coef * entropy_mean
     with torch.no_grad():
         approx_kl = ((ratio - 1.0) - log_ratio).mean()  # the low-variance estimator k3
         clip_frac = ((ratio - 1.0).abs() > config.clip).float().mean()
@@ -229,6 +234,26 @@ def _trainable(modules: Iterable[nn.Module]) -> list[nn.Parameter]:
     return params
 
 
+def _adam(params: list[nn.Parameter], config: PPOConfig) -> torch.optim.Adam:
+    """Adam, fused into one kernel where this torch supports it on these tensors (4x faster on CPU)."""
+    try:
+        return torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps, foreach=True)
+
+
+@contextmanager
+def _no_distribution_validation() -> Iterator[None]:
+    """Skip torch.distributions argument checks (a third of a small minibatch's cost) while training;
+    the previous setting is restored on exit. The policy's own distributions are well-formed by design."""
+    previous = Distribution._validate_args
+    Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        Distribution.set_default_validate_args(previous)
+
+
 def train_ppo(
     policy: nn.Module,
     env: VectorEnv,
@@ -244,7 +269,19 @@ def train_ppo(
     rollout width (``config.num_envs`` is what callers build it with). ``on_update(metrics, env_steps)`` is
     called after every update with ``train/...`` metrics. Returns a :class:`PPOResult`.
     """
-    start_time = time.perf_counter()
+    with _no_distribution_validation():
+        return _train(policy, env, config, seed, value_net, on_update)
+
+
+def _train(
+    policy: nn.Module,
+    env: VectorEnv,
+    config: PPOConfig,
+    seed: int,
+    value_net: nn.Module | None,
+    on_update: Callable[[dict[str, float], int], None] | None,
+) -> PPOResult:
+    start_time, start_cpu = time.perf_counter(), time.process_time()
     num_envs = int(env.num_envs)
     num_steps = config.num_steps
     batch = num_envs * num_steps
@@ -261,7 +298,7 @@ def train_ppo(
     params = _trainable((policy, value_net))
     if not params:
         raise ValueError("the policy and value net have no trainable parameters")
-    optimizer = torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps)
+    optimizer = _adam(params, config)
     norms = [m.obs_norm for m in (policy, value_net) if isinstance(getattr(m, "obs_norm", None), RunningNorm)]
     norms = list({id(n): n for n in norms}.values())
 
@@ -290,14 +327,14 @@ def train_ppo(
         finished_lengths: list[int] = []
         finished_success: list[bool] = []
         rollout_start = time.perf_counter()
+        cut_t: list[int] = []  # (step, car) of time-limit cuts, and the episodes' last observations
+        cut_i: list[np.ndarray] = []
+        cut_obs: list[np.ndarray] = []
         with torch.no_grad():
             for t in range(num_steps):
-                dist = policy.distribution(obs)
-                action = sample_action(dist, gen)
                 obs_buf[t] = obs
+                action = sample_action(policy.distribution(obs), gen)
                 act_buf[t] = action
-                logp_buf[t] = dist.log_prob(action)
-                val_buf[t] = value_net(obs).numpy()
                 next_np, reward, terminated, truncated, info = env.step(action.numpy())
                 reward = np.asarray(reward, dtype=np.float64)
                 done = np.logical_or(terminated, truncated)
@@ -305,10 +342,11 @@ def train_ppo(
                 ep_length += 1
                 if done.any():
                     cut = np.logical_and(truncated, np.logical_not(terminated))
-                    if cut.any():  # time-limit cut: bootstrap from the episode's last observation
-                        final_obs = torch.as_tensor(np.asarray(info["final_obs"])[cut], dtype=torch.float32)
-                        reward = reward.copy()
-                        reward[cut] += config.gamma * value_net(final_obs).numpy()
+                    if cut.any():
+                        idx = np.flatnonzero(cut)
+                        cut_t.extend([t] * len(idx))
+                        cut_i.append(idx)
+                        cut_obs.append(np.asarray(info["final_obs"])[idx])
                     success = np.asarray(info.get("is_success", np.zeros(num_envs, bool)), dtype=bool)
                     for i in np.flatnonzero(done):
                         finished_returns.append(float(ep_return[i]))
@@ -319,7 +357,18 @@ def train_ppo(
                 rew_buf[t] = reward
                 done_buf[t] = done
                 obs = torch.as_tensor(next_np, dtype=torch.float32)
-            last_values = value_net(obs).numpy()
+            # Values and log-probs of the whole rollout in one batched pass each (the policy and value net are
+            # unchanged during the rollout, so this equals computing them step by step).
+            flat_obs = obs_buf.reshape(batch, obs_dim)
+            n_cut = len(cut_t)
+            extra = [torch.as_tensor(np.concatenate(cut_obs), dtype=torch.float32)] if n_cut else []
+            all_values = value_net(torch.cat([flat_obs, *extra, obs])).numpy().astype(np.float64)
+            val_buf[:] = all_values[:batch].reshape(num_steps, num_envs)
+            last_values = all_values[batch + n_cut:]
+            if n_cut:  # time-limit cut: bootstrap from the value of the episode's last observation
+                rew_buf[np.array(cut_t), np.concatenate(cut_i)] += config.gamma * all_values[batch:batch + n_cut]
+            logp_buf[:] = policy.distribution(flat_obs).log_prob(act_buf.reshape(batch, *act_shape)).reshape(
+                num_steps, num_envs)
         rollout_s = time.perf_counter() - rollout_start
         result.env_steps += batch
 
@@ -384,4 +433,5 @@ def train_ppo(
     policy.eval()
     value_net.eval()
     result.wall_s = time.perf_counter() - start_time
+    result.cpu_s = time.process_time() - start_cpu
     return result
