@@ -1,0 +1,90 @@
+"""``geoadapt bench sweep``: the sweep service's own cost, on an in-process 2-CPU Ray and a sqlite MLflow store.
+
+* ``trivial``: 16 trials that do no work (``trial_fn: noop``) through the whole service (Tune, actors, the
+  tracking callback writing every trial to MLflow). ``per_trial_s`` = sweep wall time / trials (the bar:
+  <= 1.5 s); ``per_trial_slot_s`` = wall time x concurrent trials / trials (the latency one slot pays).
+* ``real``: 12 real trials (obs_align and hard_switch with epsilon 0 and 0.2, cem and sgd, 2 demo sizes, the
+  shipped bases): wall time, the summed time inside ``run_trial`` (``trial_work_s``), and the fraction of the
+  slots' time (wall x concurrency) spent outside trial work.
+
+Ray start-up and the creation of the MLflow database are reported apart (``ray_init_s``, ``tracking_init_s``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+from geoadapt.commands._args import positive_int
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trivial-trials", type=positive_int, default=16, help="trials of the overhead sweep")
+    p.add_argument("--demos", default="500,2000", help="the real sweep's two demo sizes")
+    p.add_argument("--eval-episodes", type=positive_int, default=20, help="evaluation episodes per real trial")
+    p.add_argument("--skip-real", action="store_true", help="only the trivial-trial overhead")
+    p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
+
+
+def _trivial_spec(n: int) -> str:
+    seeds = ", ".join(str(i) for i in range(n))
+    return ("name: bench-trivial\ntrial_fn: noop\nfixed: {target_class: obs_align, optimiser: cem, iterations: 1}\n"
+            f"space:\n  seed: {{grid: [{seeds}]}}\nmax_concurrent_trials: 2\ntracking: {{experiment: bench-trivial}}\n")
+
+
+def _real_spec(demos: list[int], episodes: int, store: str | None) -> str:
+    store_line = f"base_policies: {store}\n" if store else ""
+    return (f"name: bench-real\n{store_line}fixed: {{eval_episodes: {episodes}}}\nspace:\n"
+            "  target_class: {grid: [obs_align, hard_switch]}\n  optimiser: {grid: [cem, sgd]}\n"
+            f"  demo_timesteps: {{grid: [{demos[0]}, {demos[1]}]}}\n"
+            "  epsilon: {grid: [0.0, 0.2], when: {target_class: hard_switch}}\n"
+            "max_concurrent_trials: 2\ntracking: {experiment: bench-real}\n")
+
+
+def _trial_work(sweep_dir: Path) -> list[float]:
+    done = (sweep_dir / "done").glob("*.json")
+    return [json.loads(p.read_text())["metrics"].get("time/trial_fn_s", 0.0) for p in done]
+
+
+def run(args: argparse.Namespace) -> dict:
+    from geoadapt.errors import UsageError
+    from geoadapt.sweep.runner import init_ray, run_sweep
+    from geoadapt.sweep.spec import parse_spec
+
+    demos = [int(x) for x in args.demos.split(",")]
+    if len(demos) != 2 or min(demos) <= 0:
+        raise UsageError(f"--demos: expected two positive sizes A,B, got {args.demos!r}")
+    root = Path(tempfile.mkdtemp(prefix="geoadapt-bench-sweep-"))
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    start = time.perf_counter()
+    from geoadapt.tracking import SweepTracker
+
+    SweepTracker(root / "warm", uri, "bench-warmup")._experiment_id()  # creates the database
+    tracking_init_s = time.perf_counter() - start
+    start = time.perf_counter()
+    init_ray(None)
+    ray_init_s = time.perf_counter() - start
+    result: dict = {"cpus": 2, "max_concurrent_trials": 2, "ray_init_s": ray_init_s,
+                    "tracking_init_s": tracking_init_s, "tracking_uri": uri}
+    try:
+        n = args.trivial_trials
+        out = run_sweep(parse_spec(_trivial_spec(n)), tracking_uri=uri, storage=root, progress=False)
+        result["trivial"] = {"trials": n, "finished": out.finished, "wall_s": out.wall_s,
+                             "per_trial_s": out.wall_s / n, "per_trial_slot_s": out.wall_s * 2 / n,
+                             "bar_per_trial_s": 1.5, "meets_bar": out.wall_s / n <= 1.5}
+        if not args.skip_real:
+            spec = parse_spec(_real_spec(demos, args.eval_episodes, args.base_policies))
+            out = run_sweep(spec, tracking_uri=uri, storage=root, progress=False)
+            work = _trial_work(out.sweep_dir)
+            result["real"] = {"trials": out.total, "finished": out.finished, "failed": out.failed,
+                              "wall_s": out.wall_s, "trial_work_s": sum(work),
+                              "fraction_outside_trial_work": 1.0 - sum(work) / (out.wall_s * 2),
+                              "best": out.best}
+    finally:
+        import ray
+
+        ray.shutdown()
+    return result
