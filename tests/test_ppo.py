@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 from torch import nn
-from torch.distributions import Categorical
+from torch.distributions import Categorical, Independent
 
 from geoadapt.envs import ENV_ID
 from geoadapt.errors import UsageError
@@ -153,7 +153,32 @@ def test_only_trainable_parameters_change() -> None:
     train_ppo(adapter, env, _small_config(update_obs_norm=False), seed=0)
     after = base.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)
+    assert not base.training  # PPO leaves a frozen base in eval mode
     assert adapter.shift.abs().sum() > 0
+
+
+class _Mixture(nn.Module):
+    """A soft-switch-like policy: a state-independent mixture of two frozen bases (no closed-form entropy)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.bases = nn.ModuleList([seeded_policy(None, 3).freeze(), seeded_policy(None, 4).freeze()])
+        self.logits = nn.Parameter(torch.zeros(2))
+
+    def distribution(self, obs: torch.Tensor):
+        from torch.distributions import MixtureSameFamily, Normal
+
+        means = torch.stack([b(obs) for b in self.bases], dim=-2)  # (n, 2, 3)
+        comp = Independent(Normal(means, torch.full_like(means, 0.5)), 1)
+        return MixtureSameFamily(Categorical(logits=self.logits.expand(obs.shape[0], 2)), comp)
+
+
+def test_ppo_trains_a_mixture_policy() -> None:
+    policy = _Mixture()
+    env = gym.make_vec(ENV_ID, num_envs=4, goal=(10.0, 0.0), max_episode_steps=20)
+    result = train_ppo(policy, env, _small_config(ent_coef=0.01), seed=0)
+    assert policy.logits.abs().sum() > 0
+    assert all(math.isfinite(h["train/entropy"]) for h in result.history)
 
 
 def test_budget_smaller_than_one_rollout_is_refused() -> None:

@@ -7,7 +7,8 @@ minibatches of the clipped objective (:func:`ppo_loss`) with a value loss and an
 gradient-norm clipping.
 
 The policy is any ``nn.Module`` with ``distribution(obs) -> torch.distributions.Distribution``; only its
-parameters with ``requires_grad=True`` are optimised, so frozen base policies inside an adapter stay frozen.
+parameters with ``requires_grad=True`` are optimised, so frozen base policies inside an adapter stay frozen;
+modules' train/eval modes are left as the caller set them (a frozen base stays in eval mode).
 The value function is a separate network (default :class:`ValueNet`, a fresh tanh MLP with its own
 observation normaliser).
 
@@ -223,6 +224,15 @@ def sample_action(dist: Distribution, generator: torch.Generator) -> torch.Tenso
         return dist.sample()
 
 
+def _entropy(dist: Distribution, logp: torch.Tensor) -> torch.Tensor:
+    """Per-sample entropy: exact where the distribution implements it, else the Monte-Carlo estimate
+    ``-log pi(a|s)`` at the rollout's actions (mixtures such as soft switching have no closed form)."""
+    try:
+        return dist.entropy()
+    except NotImplementedError:
+        return -logp
+
+
 def _trainable(modules: Iterable[nn.Module]) -> list[nn.Parameter]:
     seen: set[int] = set()
     params = []
@@ -321,8 +331,6 @@ def _train(
             group["lr"] = lr_now
 
         # -- rollout: batched inference, SAME_STEP autoreset ---------------------------------------------
-        policy.eval()
-        value_net.eval()
         finished_returns: list[float] = []
         finished_lengths: list[int] = []
         finished_success: list[bool] = []
@@ -375,8 +383,6 @@ def _train(
         advantages, returns = compute_gae(rew_buf, val_buf, done_buf, last_values, config.gamma, config.gae_lambda)
 
         # -- update: epochs x minibatches of the clipped objective ------------------------------------------
-        policy.train()
-        value_net.train()
         b_obs = obs_buf.reshape(batch, obs_dim)
         b_act = act_buf.reshape(batch, *act_shape)
         b_logp = logp_buf.reshape(batch)
@@ -394,7 +400,7 @@ def _train(
                 dist = policy.distribution(b_obs[idx])
                 new_logp = dist.log_prob(b_act[idx])
                 loss, parts = ppo_loss(new_logp, b_logp[idx], b_adv[idx], value_net(b_obs[idx]), b_val[idx],
-                                       b_ret[idx], dist.entropy(), config)
+                                       b_ret[idx], _entropy(dist, new_logp), config)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = float(nn.utils.clip_grad_norm_(params, config.max_grad_norm))
@@ -430,8 +436,6 @@ def _train(
         result.history.append(metrics)
         if on_update is not None:
             on_update(metrics, result.env_steps)
-    policy.eval()
-    value_net.eval()
     result.wall_s = time.perf_counter() - start_time
     result.cpu_s = time.process_time() - start_cpu
     return result
