@@ -222,10 +222,16 @@ class SweepTracker:
         if entry["status"] == "FINISHED":
             return
         run_id = entry["run_id"]
-        if metrics:
-            self.log_final(run_id, metrics, step=max(entry["last_step"], 0))
-        for k, v in (tags or {}).items():
-            self.client.set_tag(run_id, k, str(v)[:5000])
+        from mlflow.entities import Metric, RunTag
+
+        now = int(time.time() * 1000)
+        step = max(entry["last_step"], 0)
+        rows = [Metric(k, float(v), now, step) for k, v in (metrics or {}).items() if isinstance(v, (int, float))]
+        tag_rows = [RunTag(k, str(v)[:5000]) for k, v in (tags or {}).items()]
+        for i in range(0, max(len(rows), 1), _BATCH - 100):  # one call for metrics and tags (<= 1000 entities)
+            batch_tags = tag_rows if i == 0 else []
+            if rows[i:i + _BATCH - 100] or batch_tags:
+                self.client.log_batch(run_id, metrics=rows[i:i + _BATCH - 100], tags=batch_tags)
         if artifacts_dir is not None and Path(artifacts_dir).is_dir() and any(Path(artifacts_dir).iterdir()):
             self.client.log_artifacts(run_id, str(artifacts_dir))
         self.client.set_terminated(run_id, status=status)
