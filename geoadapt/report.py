@@ -33,7 +33,7 @@ SUCCESS = "eval/success_rate"
 SWITCH_RATE = "eval/switch_rate"
 THRESHOLD = 0.9
 #: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
-NON_CONFIG_PARAMS = {"seed", "eval_episodes", "base_policies"}
+NON_CONFIG_PARAMS = {"seed", "eval_episodes", "base_policies", "trial_key", "name"}
 
 
 @dataclass
@@ -325,12 +325,14 @@ def results_table(runs: SweepRuns) -> str:
                       f"after {steps:,} env steps."]
     groups = _by_epsilon(complete)
     if groups:
-        lines += ["", "## Hard switching against ε", "", "| ε | α | seeds | success | switch rate |",
-                  "| ---: | --- | ---: | ---: | ---: |"]
+        lines += ["", "## Hard switching against ε", "", "| ε | α | optimiser | runs | success | switch rate |",
+                  "| ---: | --- | --- | ---: | ---: | ---: |"]
         for eps, group in groups.items():
-            for alpha, sub in sorted(_group(group, lambda t: t.params.get("alpha", "None")).items()):
-                lines.append(f"| {eps:g} | {alpha} | {len(sub)} | {np.mean([t.metrics[SUCCESS] for t in sub]):.3f} | "
-                             f"{np.mean([t.metrics[SWITCH_RATE] for t in sub]):.4f} |")
+            by_alpha_opt = _group(group, lambda t: (t.params.get("alpha", "None"), t.optimiser))
+            for (alpha, opt), sub in sorted(by_alpha_opt.items()):
+                success = np.mean([t.metrics[SUCCESS] for t in sub])
+                switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
+                lines.append(f"| {eps:g} | {alpha} | {opt} | {len(sub)} | {success:.3f} | {switch:.4f} |")
     lines += ["", "## Missing or incomplete runs", ""]
     if runs.incomplete:
         lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]

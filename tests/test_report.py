@@ -71,7 +71,7 @@ def test_table_from_runs(store):
     assert "| obs_align + cem | 250, 2000 | 0.65, 0.94 | 2000 |" in table
     assert "| broken | FAILED | action_realign + sgd" in table
     assert "PPO from scratch (no demos): success 0.900" in table and "200,000 env steps" in table
-    assert "| 0.2 | 0.9 | 2 | 0.800 | 0.0500 |" in table
+    assert "| 0.2 | 0.9 | sgd | 2 | 0.800 | 0.0500 |" in table
 
 
 def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
