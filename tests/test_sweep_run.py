@@ -252,3 +252,52 @@ def test_ctrl_c_stops_cleanly_and_prints_how_to_resume(tmp_path, ray_local, mlfl
     assert outcome.finished == 4
     children = _children(client, parent_id)
     assert len(children) == 4 and all(c.info.status == "FINISHED" for c in children)
+
+
+def test_rollout_pool_matches_one_evaluation(ray_local, sweep_store):
+    """The pool splits an evaluation's episodes over its workers; the combined metrics equal one evaluate()."""
+    import torch
+
+    from geoadapt.adapters import build_adapter
+    from geoadapt.evaluation import evaluate
+    from geoadapt.policies.store import load_store
+    from geoadapt.sweep.actors import PoolEvaluator, start_rollout_pool
+    from geoadapt.tasks import TARGET_GOAL
+
+    torch.set_num_threads(1)
+    policies = [b.policy for b in load_store(sweep_store)]
+    names = ("geoadapt-rollout-test-0", "geoadapt-rollout-test-1")
+    pool = start_rollout_pool(names)  # noqa: F841 (keeps the workers alive)
+    evaluator = PoolEvaluator(names)
+    for adapter in (build_adapter("obs_align", policies, 0, None, 0), build_adapter("hard_switch", policies, None,
+                                                                                      0.1, 0)):
+        adapter.eval()
+        direct = evaluate(adapter, TARGET_GOAL, episodes=5, seed=321)
+        pooled = evaluator(adapter, TARGET_GOAL, episodes=5, seed=321)
+        assert pooled["eval/episodes"] == 5
+        for key in ("eval/success_rate", "eval/mean_return", "eval/mean_episode_length", "eval/switch_rate"):
+            assert pooled[key] == pytest.approx(direct[key], rel=1e-6, abs=1e-9), key
+
+
+@pytest.mark.parametrize("algorithm", ["cmaes", "gp"])
+def test_cmaes_and_gp_samplers_with_asha(algorithm, tmp_path, ray_local, mlflow_server):
+    """Optuna's CMA-ES and GP samplers through Tune, with ASHA on the per-iteration loss (no-op trials)."""
+    body = f"""\
+name: {algorithm}
+trial_fn: noop
+fixed: {{target_class: soft_switch, optimiser: sgd, iterations: 4}}
+space:
+  alpha: {{uniform: [0.1, 0.9]}}
+  demo_timesteps: {{randint: [100, 400]}}
+search: {{algorithm: {algorithm}, num_samples: 3, seed: 1}}
+early_stopping: {{metric: train/loss, mode: min, max_t: 20, grace_period: 2}}
+"""
+    (tmp_path / "s.yaml").write_text(body)
+    outcome = run_sweep(load_spec(tmp_path / "s.yaml"), tracking_uri=mlflow_server, storage=tmp_path,
+                        progress=False)
+    assert outcome.total == 3 and outcome.finished == 3 and outcome.failed == 0
+    client = MlflowClient(outcome.tracking_uri)
+    children = _children(client, outcome.parent_run_id)
+    assert len(children) == 3
+    alphas = {float(c.data.params["alpha"]) for c in children}
+    assert len(alphas) == 3 and all(0.1 <= a <= 0.9 for a in alphas)

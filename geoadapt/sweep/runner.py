@@ -39,6 +39,7 @@ class SweepOutcome:
     total: int
     finished: int
     failed: int
+    stopped: int  # finished early by the scheduler (ASHA), counted in finished
     interrupted: bool
     best: dict[str, Any] | None
     wall_s: float
@@ -47,8 +48,8 @@ class SweepOutcome:
     def as_dict(self) -> dict[str, Any]:
         return {"sweep_dir": str(self.sweep_dir), "tracking_uri": self.tracking_uri,
                 "parent_run_id": self.parent_run_id, "trials": self.total, "finished": self.finished,
-                "failed": self.failed, "interrupted": self.interrupted, "best": self.best,
-                "wall_s": round(self.wall_s, 3)}
+                "failed": self.failed, "stopped_early": self.stopped, "interrupted": self.interrupted,
+                "best": self.best, "wall_s": round(self.wall_s, 3)}
 
 
 def sweep_dir_for(spec: SweepSpec, storage: str | Path | None = None) -> Path:
@@ -267,25 +268,30 @@ def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: floa
     spec = loaded.spec
     tracker = SweepTracker(sweep_dir)
     tracker.kill_running()
-    finished = failed = 0
+    finished = failed = stopped = 0
     best = None
     for key, entry in tracker.state["trials"].items():
         if entry["status"] == "FAILED":
             failed += 1
+        if entry["status"] != "FINISHED":
+            continue
+        finished += 1
         done = sweep_dir / DONE_DIR / f"{key}.json"
-        if entry["status"] == "FINISHED" and done.is_file():
-            finished += 1
-            value = json.loads(done.read_text())["metrics"].get(spec.metric)
-            if value is not None and not math.isnan(value):
-                if best is None or (value > best["value"] if spec.mode == "max" else value < best["value"]):
-                    best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry["run_id"],
-                            "name": entry["name"]}
+        if not done.is_file():  # stopped early by the scheduler: no final metrics
+            stopped += 1
+            continue
+        value = json.loads(done.read_text())["metrics"].get(spec.metric)
+        if value is not None and not math.isnan(value):
+            if best is None or (value > best["value"] if spec.mode == "max" else value < best["value"]):
+                best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry["run_id"],
+                        "name": entry["name"]}
     total = total_trials(spec)
     interrupted = interrupted or finished + failed < total
-    summary = {"sweep/trials_finished": finished, "sweep/trials_failed": failed}
+    summary = {"sweep/trials_finished": finished, "sweep/trials_failed": failed, "sweep/trials_stopped": stopped}
     if best is not None:
         summary[f"best/{spec.metric}"] = best["value"]
     tracker.end_sweep("KILLED" if interrupted else "FINISHED", summary)
     return SweepOutcome(sweep_dir=sweep_dir, tracking_uri=tracker.tracking_uri, parent_run_id=tracker.parent_run_id,
-                        total=total, finished=finished, failed=failed, interrupted=interrupted, best=best,
+                        total=total, finished=finished, failed=failed, stopped=stopped, interrupted=interrupted,
+                        best=best,
                         wall_s=wall_s, runs={k: e["run_id"] for k, e in tracker.state["trials"].items()})

@@ -122,7 +122,10 @@ class Search(_Model):
 
 
 class EarlyStopping(_Model):
-    """ASHA (asynchronous successive halving) on an intermediate metric reported by the trials."""
+    """ASHA (asynchronous successive halving) on a metric the trials report every iteration (e.g. ``train/loss``,
+    mode ``min``; the final metrics exist only at the end). Time is Tune's ``training_iteration`` (one per
+    reported iteration, plus one for the final report): ``max_t`` must exceed a trial's iterations + 1, or
+    every trial is stopped before its final evaluation."""
 
     scheduler: Literal["asha"] = "asha"
     metric: StrictStr | None = None  # default: the sweep's metric
