@@ -16,7 +16,7 @@ from geoadapt.adapters.base import Adapter
 from geoadapt.adapters.soft_switch import SoftSwitch
 from geoadapt.demos import Demos
 
-LossKind = Literal["nll", "mse", "switch"]
+LossKind = Literal["nll", "nll_raw", "mse", "switch"]
 
 
 @dataclass(frozen=True)
@@ -87,12 +87,14 @@ def switching_loss(log_w: torch.Tensor, log_w_next: torch.Tensor, posterior: tor
 
 
 def nll_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor,
-             weights: torch.Tensor | None = None) -> torch.Tensor:
+             weights: torch.Tensor | None = None, censored: bool = True) -> torch.Tensor:
     """Behavioural cloning: mean negative log-likelihood of the demo actions (optionally weighted, for AWR).
 
-    Demo actions are executed actions (inside the action box), so their likelihood is the censored one
-    (:func:`geoadapt.adapters.base.censored_log_prob`)."""
-    nll = -adapter.log_prob(obs, actions, censored=True)
+    Demo actions are executed actions (inside the action box). ``censored`` (``nll``): their likelihood under
+    the policy's Gaussian censored to the box (:func:`geoadapt.adapters.base.censored_log_prob`), which does
+    not penalise a saturated base mean; otherwise (``nll_raw``) the plain Gaussian density of the demo action,
+    which pulls the mean itself onto the demo action (a per-dimension weighted MSE for a fixed std)."""
+    nll = -adapter.log_prob(obs, actions, censored=censored)
     if weights is None:
         return nll.mean()
     return (weights * nll).sum() / weights.sum().clamp(min=1e-12)
@@ -115,8 +117,8 @@ class Objective:
     alpha: float = 0.9
 
     def __call__(self, adapter: Adapter, batch: DemoBatch) -> torch.Tensor:
-        if self.kind == "nll":
-            return nll_loss(adapter, batch.obs, batch.actions)
+        if self.kind in ("nll", "nll_raw"):
+            return nll_loss(adapter, batch.obs, batch.actions, censored=self.kind == "nll")
         if self.kind == "mse":
             return mse_loss(adapter, batch.obs, batch.actions)
         if self.kind == "switch":
@@ -128,7 +130,8 @@ class Objective:
 
 
 def default_objective(adapter: Adapter, alpha: float | None) -> Objective:
-    """Switching classes: the switching loss (alpha default 0.9); every other class: BC (NLL)."""
+    """Switching classes: the switching loss (alpha default 0.9); every other class: BC, with the
+    likelihood its class declares (``Adapter.bc_loss``)."""
     if isinstance(adapter, SoftSwitch):
         return Objective("switch", 0.9 if alpha is None else float(alpha))
-    return Objective("nll")
+    return Objective(adapter.bc_loss)

@@ -14,9 +14,15 @@ class ActionRealign(SingleBaseAdapter):
 
     Trainable: A (act_dim x feature_dim), b (act_dim), initialised to the base's own last layer, so the
     untrained adapter is the base policy (the identity in the sense of "changes nothing"). Std: the base's.
+
+    BC likelihood: the raw Gaussian density (``nll_raw``), i.e. a least-squares fit of the new head's mean to
+    the demo actions. The censored likelihood lets a free linear head push means far past the bounds the demo
+    actions sit on; that fits the demos as well but drives worse (measured on the shipped store: about 50%
+    vs 95% success at 2,000 demo timesteps).
     """
 
     name = "action_realign"
+    bc_loss = "nll_raw"
 
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__(base)

@@ -16,10 +16,10 @@ CLASSES = ("obs_align", "action_align", "action_realign", "residual", "soft_swit
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--target-class", choices=CLASSES, default="obs_align")
+    p.add_argument("--target-class", choices=(*CLASSES, "all"), default="all")
     p.add_argument("--population", type=positive_int, default=256)
     p.add_argument("--demo-timesteps", type=positive_int, default=2000)
-    p.add_argument("--minibatch", type=positive_int, default=512, help="demo rows per evaluation (CEM's default)")
+    p.add_argument("--minibatch", type=positive_int, default=256, help="demo rows per evaluation (CEM's default)")
     p.add_argument("--repeats", type=positive_int, default=5)
     p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--seed", type=int, default=0)
@@ -38,10 +38,7 @@ def _best_time(fn, repeats: int) -> float:
 def run(args: argparse.Namespace) -> dict:
     import torch
 
-    from geoadapt.adapters import build_adapter
     from geoadapt.demos import generate_demos
-    from geoadapt.losses import default_objective, demo_batch
-    from geoadapt.optim.population import population_losses, population_losses_loop
     from geoadapt.policies.mlp import GaussianMLPPolicy
     from geoadapt.tasks import TARGET_GOAL
 
@@ -54,8 +51,27 @@ def run(args: argparse.Namespace) -> dict:
             with torch.no_grad():
                 p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
         bases.append(base.freeze())
-    adapter = build_adapter(args.target_class, bases, 0, seed=args.seed)
     demos = generate_demos(TARGET_GOAL, args.demo_timesteps, args.seed)
+    classes = CLASSES if args.target_class == "all" else (args.target_class,)
+    results = {name: _bench_class(name, bases, demos, gen, args) for name in classes}
+    return {
+        "population": args.population,
+        "rows_per_member": min(args.minibatch, args.demo_timesteps),
+        "threads": args.threads,
+        "classes": results,
+        "speedup_min": min(r["speedup"] for r in results.values()),
+        "same_numbers": all(r["same_numbers"] for r in results.values()),
+    }
+
+
+def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict:
+    import torch
+
+    from geoadapt.adapters import build_adapter
+    from geoadapt.losses import default_objective, demo_batch
+    from geoadapt.optim.population import population_losses, population_losses_loop
+
+    adapter = build_adapter(name, bases, 0, seed=args.seed)
     batch = demo_batch(demos, adapter)
     rows = batch.rows(torch.randperm(len(batch), generator=gen)[: args.minibatch])
     objective = default_objective(adapter, None)
@@ -65,16 +81,10 @@ def run(args: argparse.Namespace) -> dict:
     t_batched = _best_time(lambda: population_losses(adapter, objective, rows, pop), args.repeats)
     t_loop = _best_time(lambda: population_losses_loop(adapter, objective, rows, pop), args.repeats)
     return {
-        "target_class": args.target_class,
-        "population": args.population,
         "params_per_member": adapter.num_params,
-        "rows_per_member": len(rows),
-        "threads": args.threads,
         "batched_s": t_batched,
         "loop_s": t_loop,
         "speedup": t_loop / t_batched,
-        "members_per_s_batched": args.population / t_batched,
-        "members_per_s_loop": args.population / t_loop,
         "max_abs_diff": float((batched - looped).abs().max()),
         "same_numbers": bool(torch.allclose(batched, looped, rtol=1e-4, atol=1e-4)),
     }

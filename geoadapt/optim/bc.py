@@ -23,7 +23,7 @@ class BCSettings(Settings):
     """demo timesteps per gradient step"""
     weight_decay: float = pydantic.Field(0.0, ge=0.0)
     """Adam (L2) weight decay"""
-    loss: Literal["default", "nll", "mse"] = "default"
+    loss: Literal["default", "nll", "nll_raw", "mse"] = "default"
     """offline loss (see :mod:`geoadapt.optim.sgd`)"""
 
 
@@ -62,6 +62,6 @@ class BC(Optimiser):
                 result.history.append(metrics)
                 context.emit(metrics, it + 1)
         with torch.no_grad():
-            result.loss = float(context.objective(adapter, batch))
+            result.loss = float(objective(adapter, batch))
         result.diverged = result.diverged or not math.isfinite(result.loss)
         return result

@@ -7,8 +7,10 @@ timesteps, and refits mu and sigma to the ``elite_frac`` best, smoothed with the
     mu <- (1 - s) mean(elites) + s mu,    sigma <- max((1 - s) std(elites) + s sigma, noise_floor)
 
 The floor keeps the search from collapsing early (a population of 64 with 10% elites and no floor stalled on
-CarGoal's observation alignment). The result is mu after the last iteration; its loss on all the demos is the
-ensemble's selection criterion. One iteration = one population evaluation.
+CarGoal's observation alignment). Defaults (population 256, 10% elites, sigma0 0.5, no smoothing, 256 demo
+rows per iteration, 30 iterations) were chosen on obs_align with the shipped store (5-seed mean success
+0.95-0.97). The result is mu after the last iteration; its loss on all the demos is the ensemble's selection
+criterion. One iteration = one population evaluation.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from geoadapt.adapters.base import Adapter
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.population import population_losses
 
-DEFAULT_ITERATIONS = 60
+DEFAULT_ITERATIONS = 30
 MAX_PARAMS = 2000
 
 
@@ -31,13 +33,13 @@ class CEMSettings(Settings):
     """samples per iteration"""
     elite_frac: float = pydantic.Field(0.1, gt=0.0, le=0.5)
     """fraction of the population refitted to"""
-    init_std: float = pydantic.Field(0.3, gt=0.0)
+    init_std: float = pydantic.Field(0.5, gt=0.0)
     """initial sigma around the adapter's current (identity) parameters"""
-    smoothing: float = pydantic.Field(0.2, ge=0.0, lt=1.0)
-    """weight of the previous distribution in the refit"""
+    smoothing: float = pydantic.Field(0.0, ge=0.0, lt=1.0)
+    """weight of the previous distribution in the refit (0: none; 0.1 was worse on obs_align, 5 seeds)"""
     noise_floor: float = pydantic.Field(0.01, ge=0.0)
     """lower bound on sigma"""
-    minibatch: int = pydantic.Field(512, ge=0)
+    minibatch: int = pydantic.Field(256, ge=0)
     """demo timesteps per iteration, shared by the whole population (0: all of them)"""
     chunk_size: int = pydantic.Field(0, ge=0)
     """vmap chunk (0: the whole population at once)"""

@@ -1,6 +1,7 @@
 """Full-batch gradient descent on the offline loss (the paper's "SGD").
 
-Every iteration takes the gradient on all demo timesteps and a heavy-ball step. The step size adapts
+Every iteration takes the gradient on all demo timesteps (plus a small proximal term towards the initial,
+identity adapter) and a heavy-ball step. The step size adapts
 ("bold driver"): if the loss rose, the step is undone and the rate halved (momentum cleared); otherwise the
 rate grows by ``lr_growth``. That makes the default work across adapters whose loss scales differ by orders
 of magnitude (an NLL under a base's small std vs. a cross-entropy). One iteration = one full-batch gradient.
@@ -28,8 +29,11 @@ class SGDSettings(Settings):
     """heavy-ball momentum"""
     lr_growth: float = pydantic.Field(1.05, ge=1.0)
     """step-size growth after an iteration that lowered the loss"""
-    loss: Literal["default", "nll", "mse"] = "default"
-    """offline loss: the class's default (BC NLL, or the switching loss), or NLL / MSE of the mean action"""
+    weight_decay: float = pydantic.Field(1e-3, ge=0.0)
+    """proximal L2 term ``weight_decay / 2 * ||theta - theta_0||^2`` towards the initial (identity) adapter, i.e.
+    towards the base policy; for action re-alignment this is ridge regression on pi_-1 features"""
+    loss: Literal["default", "nll", "nll_raw", "mse"] = "default"
+    """offline loss minimised (and reported): the class's default, or BC NLL censored / raw, or MSE of the mean"""
 
 
 def resolve_objective(context_objective: Objective, choice: str) -> Objective:
@@ -52,9 +56,18 @@ class SGD(Optimiser):
         lr = s.lr
         velocity = [torch.zeros_like(p) for p in params]
         prev_loss, prev_params = math.inf, [p.detach().clone() for p in params]
+        theta0 = [p.detach().clone() for p in params]
+
+        def total(loss: torch.Tensor) -> torch.Tensor:
+            if not s.weight_decay:
+                return loss
+            prox = sum(((p - p0) ** 2).sum() for p, p0 in zip(params, theta0, strict=True))
+            return loss + 0.5 * s.weight_decay * prox
+
         result = FitResult(loss=float("nan"))
         for it in range(iterations):
-            loss = objective(adapter, context.batch)
+            result.iterations = it + 1  # a rejected step uses up its iteration too
+            loss = total(objective(adapter, context.batch))
             value = float(loss.detach())
             if not math.isfinite(value) or value > prev_loss:
                 with torch.no_grad():  # undo the last step, halve the rate
@@ -77,14 +90,11 @@ class SGD(Optimiser):
             metrics = {"train/loss": value, "train/lr": lr, "train/iteration": float(it + 1)}
             result.history.append(metrics)
             context.emit(metrics, it + 1)
-            result.iterations = it + 1
         with torch.no_grad():
-            final = float(objective(adapter, context.batch))
+            final = float(total(objective(adapter, context.batch)))
             if not math.isfinite(final) or final > prev_loss:  # the last step overshot: keep the best point
                 for p, old in zip(params, prev_params, strict=True):
                     p.copy_(old)
-                final = float(objective(adapter, context.batch))
-        result.loss = float(context.objective(adapter, context.batch)) if objective is not context.objective \
-            else final
+            result.loss = float(objective(adapter, context.batch))  # the data loss, without the proximal term
         result.diverged = result.diverged or not math.isfinite(result.loss)
         return result

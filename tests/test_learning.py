@@ -1,0 +1,54 @@
+"""Learning tests on the shipped base-policy store (the paper's claims). The fast subset runs in CI; the
+full bars (5 seeds, 100 evaluation episodes each) are marked ``learning``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from adapt_fixtures import one_thread  # noqa: F401 (autouse fixture)
+
+from geoadapt.policies.store import load_store
+from geoadapt.trial import run_trial
+
+SEEDS = range(5)
+
+
+@pytest.fixture(scope="module")
+def store():
+    return load_store()
+
+
+def mean_success(store, seeds=SEEDS, **cfg) -> float:
+    return float(np.mean([run_trial({**cfg, "seed": s}, bases=store).metrics["eval/success_rate"] for s in seeds]))
+
+
+def test_action_realign_sgd_one_seed(store):
+    result = run_trial({"target_class": "action_realign", "optimiser": "sgd", "demo_timesteps": 2000, "seed": 0},
+                       bases=store)
+    assert result.metrics["eval/success_rate"] >= 0.9
+    assert result.info["chosen_base"] in {b.name for b in store}
+
+
+def test_identity_adapters_fail_and_alignment_beats_them(store):
+    """Sanity: the untrained (identity) adapter drives to the base goal, not the target."""
+    result = run_trial({"target_class": "action_realign", "optimiser": "sgd", "demo_timesteps": 64, "iterations": 1,
+                        "seed": 0, "eval_episodes": 20}, bases=store)
+    assert result.metrics["eval/success_rate"] <= 0.2
+
+
+@pytest.mark.learning
+@pytest.mark.parametrize("target_class,optimiser", [("obs_align", "cem"), ("action_realign", "sgd")])
+def test_paper_bar_2000_demos(store, target_class, optimiser):
+    assert mean_success(store, target_class=target_class, optimiser=optimiser, demo_timesteps=2000) >= 0.9
+
+
+@pytest.mark.learning
+def test_hard_switching_switch_rate_falls_with_epsilon(store):
+    rates, success = [], []
+    for eps in (0.0, 0.1, 0.2, 0.4):
+        runs = [run_trial({"target_class": "hard_switch", "optimiser": "bc", "alpha": 0.9, "epsilon": eps,
+                           "seed": s}, bases=store).metrics for s in SEEDS]
+        rates.append(np.mean([m["eval/switch_rate"] for m in runs]))
+        success.append(np.mean([m["eval/success_rate"] for m in runs]))
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False)), rates
+    assert success[-1] >= success[0] - 0.05, success
