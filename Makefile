@@ -16,8 +16,12 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $@
 
+# The quickstart sweep on the embedded default (in-process Ray on 127.0.0.1, MLflow in ./mlflow.db), then the
+# report (figures and results table in report/quickstart/). Browse the runs: $(BIN)/mlflow ui --backend-store-uri sqlite:///mlflow.db
 quickstart: setup
-	$(BIN)/geoadapt bench env --json
+	if [ -d sweep_runs/quickstart ]; then $(BIN)/geoadapt sweep resume sweep_runs/quickstart; \
+	else $(BIN)/geoadapt sweep run sweeps/quickstart.yaml; fi
+	$(BIN)/geoadapt report --experiment quickstart
 
 test: setup
 	$(BIN)/ruff check geoadapt tests
