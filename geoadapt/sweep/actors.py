@@ -102,9 +102,10 @@ def rollout_names(sweep: str, n: int) -> tuple[str, ...]:
     return tuple(f"geoadapt-rollout-{sweep}-{i}" for i in range(n))
 
 
-def start_rollout_pool(names: Sequence[str]) -> list[ray.actor.ActorHandle]:
+def start_rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
     """Create (or find) the sweep's rollout workers; they live as long as the sweep's driver."""
-    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True).remote() for n in names]
+    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus).remote()
+               for n in names]
     ray.get([w.ping.remote() for w in workers])
     return workers
 

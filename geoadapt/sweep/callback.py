@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -154,7 +155,7 @@ class TrackingCallback(Callback):
         self._print(trials)
 
     def _print(self, trials: list, force: bool = False) -> None:
-        if not self.progress:
+        if os.environ.get("GEOADAPT_SWEEP_PROGRESS", "1" if self.progress else "0") != "1":
             return
         now = time.monotonic()
         if not force and now - self._last_print < 1.0:

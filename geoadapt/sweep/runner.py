@@ -119,7 +119,7 @@ def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
             if isinstance(cause, UsageError):
                 raise UsageError(f"base_policies: {cause}") from None
             raise
-    return start_rollout_pool(ctx.rollout_workers)
+    return start_rollout_pool(ctx.rollout_workers, spec.rollouts.cpus)
 
 
 def total_trials(spec: SweepSpec) -> int:
@@ -236,6 +236,7 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
              restore: bool) -> SweepOutcome:
     spec = loaded.spec
     _tune_env()
+    os.environ["GEOADAPT_SWEEP_PROGRESS"] = "1" if progress else "0"  # also for a restored (unpickled) callback
     start = time.perf_counter()
     started = init_ray(address)
     interrupted = False
