@@ -13,8 +13,8 @@ import optuna
 import pytest
 
 from geoadapt.cli import main
-from geoadapt.sweep.spec import SpecError, load_spec, parse_spec
 from geoadapt.sweep.space import PAIR, DefineByRun, plan_trials
+from geoadapt.sweep.spec import SpecError, load_spec, parse_spec
 from geoadapt.trial import TrialConfig, pair_reason
 
 ROOT = Path(__file__).resolve().parent.parent
