@@ -181,6 +181,16 @@ def test_ppo_trains_a_mixture_policy() -> None:
     assert all(math.isfinite(h["train/entropy"]) for h in result.history)
 
 
+def test_a_diverged_policy_is_reported_not_crashed() -> None:
+    adapter = _ShiftedBase(seeded_policy(None, 2))
+    with torch.no_grad():
+        adapter.shift.fill_(float("nan"))
+    env = gym.make_vec(ENV_ID, num_envs=4, goal=(10.0, 0.0), max_episode_steps=20)
+    result = train_ppo(adapter, env, _small_config(), seed=0)
+    assert all(h["train/skipped_nonfinite"] == 4 for h in result.history)  # 2 epochs x 2 minibatches
+    assert math.isnan(result.history[-1]["train/loss"])
+
+
 def test_budget_smaller_than_one_rollout_is_refused() -> None:
     env = gym.make_vec(ENV_ID, num_envs=4)
     with pytest.raises(ValueError, match="less than one rollout"):

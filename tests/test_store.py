@@ -183,16 +183,18 @@ def test_evaluate_prints_exactly_the_agreed_json(store, capsys: pytest.CaptureFi
         assert 0.0 <= p["eval/success_rate"] <= 1.0
 
 
-def test_pretrain_writes_a_loadable_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize("workers", ["1", "2"])  # in-process, and parallel worker processes
+def test_pretrain_writes_a_loadable_store(tmp_path: Path, capsys: pytest.CaptureFixture[str], workers: str) -> None:
     out = tmp_path / "bases"
     argv = ["pretrain", "--goals", "10,0", "0,10", "--steps", "1024", "--episodes", "4", "--out", str(out),
-            "--workers", "1", "--seed", "3"]
+            "--workers", workers, "--seed", "3"]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     assert [p["name"] for p in summary["policies"]] == ["goal_10_0", "goal_0_10"]
     bases = load_store(out)
     assert [b.goal for b in bases] == [(10.0, 0.0), (0.0, 10.0)]
     assert all(b.manifest["env_steps"] == 1024 and b.manifest["seed"] == 3 for b in bases)
+    assert summary["workers"] == int(workers)
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:

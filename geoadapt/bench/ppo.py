@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goal", type=goal_arg, default=BASE_GOALS[0], metavar="X,Y", help="goal to train on")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="evaluation episodes")
+    p.add_argument("--sb3-defaults", action="store_true",
+                   help="also run SB3's PPO with its own default settings (1 env, 2048 steps, minibatch 64, "
+                        "lr 3e-4, no observation normalisation) as a reference row 'sb3_defaults' (slow)")
 
 
 def _require_sb3() -> Any:
@@ -45,13 +48,15 @@ def _require_sb3() -> Any:
 class _SB3Actor:
     """Deterministic actor over an SB3 model and its VecNormalize observation statistics."""
 
-    def __init__(self, model: Any, vec_normalize: Any) -> None:
+    def __init__(self, model: Any, vec_normalize: Any | None) -> None:
         self.model, self.norm = model, vec_normalize
 
     def act(self, obs: Any) -> Any:
         import torch
 
-        normed = self.norm.normalize_obs(np.asarray(obs, dtype=np.float32))
+        normed = np.asarray(obs, dtype=np.float32)
+        if self.norm is not None:
+            normed = self.norm.normalize_obs(normed)
         action, _ = self.model.predict(normed, deterministic=True)
         return torch.as_tensor(action)
 
@@ -63,8 +68,7 @@ def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) ->
     from torch import nn
 
     from geoadapt.envs import ENV_ID
-    from geoadapt.evaluation import evaluate
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, EVAL_SEED, TRAIN_MAX_EPISODE_STEPS
+    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, TRAIN_MAX_EPISODE_STEPS
 
     c = BASE_PPO_CONFIG
     envs = DummyVecEnv([lambda: gym.make(ENV_ID, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)
@@ -80,10 +84,35 @@ def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) ->
                        "log_std_init": 0.0, "ortho_init": True},
     )
     budget = (steps // c.batch_size) * c.batch_size
+    return _learn_and_score(model, venv, goal, budget, episodes)
+
+
+def _run_sb3_defaults(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
+    """SB3's PPO exactly as its documentation starts it (the setting of SB3's usual speed figures)."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from geoadapt.envs import ENV_ID
+    from geoadapt.rl.base_policies import TRAIN_MAX_EPISODE_STEPS
+
+    venv = DummyVecEnv([lambda: gym.make(ENV_ID, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)])
+    venv.seed(seed)
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0)
+    budget = max(1, steps // model.n_steps) * model.n_steps  # whole rollouts, as for the other two
+    return _learn_and_score(model, None, goal, budget, episodes)
+
+
+def _learn_and_score(model: Any, venv: Any | None, goal: tuple[float, float], budget: int,
+                     episodes: int) -> dict[str, Any]:
+    from geoadapt.evaluation import evaluate
+    from geoadapt.rl.base_policies import EVAL_SEED
+
     start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=budget)
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
-    venv.training = False
+    if venv is not None:
+        venv.training = False
     scores = evaluate(_SB3Actor(model, venv), goal, episodes=episodes, seed=EVAL_SEED)
     return _row(int(model.num_timesteps), wall, cpu, scores["eval/success_rate"], scores["eval/mean_return"])
 
@@ -109,6 +138,11 @@ def run(args: argparse.Namespace) -> dict:
     import torch._dynamo  # noqa: F401  (a one-off ~2 s import on first optimiser step: paid before either timing)
     ours = _run_ours(args.goal, args.steps, args.seed, args.episodes)
     sb3 = _run_sb3(args.goal, args.steps, args.seed, args.episodes)
+    extra = {}
+    if args.sb3_defaults:
+        ref = _run_sb3_defaults(args.goal, args.steps, args.seed, args.episodes)
+        extra = {"sb3_defaults": ref, "speed_ratio_vs_sb3_defaults": ours["env_steps_per_s"] / ref["env_steps_per_s"],
+                 "cpu_speed_ratio_vs_sb3_defaults": ours["env_steps_per_cpu_s"] / ref["env_steps_per_cpu_s"]}
     from geoadapt.rl.base_policies import BASE_PPO_CONFIG
 
     return {
@@ -122,6 +156,7 @@ def run(args: argparse.Namespace) -> dict:
         "speed_ratio": ours["env_steps_per_s"] / sb3["env_steps_per_s"],
         "cpu_speed_ratio": ours["env_steps_per_cpu_s"] / sb3["env_steps_per_cpu_s"],
         "success_ratio": (ours["eval/success_rate"] / sb3["eval/success_rate"]
-                          if sb3["eval/success_rate"] > 0 else float("inf")),
+                          if sb3["eval/success_rate"] > 0 else None),
         "equal_or_better_success": ours["eval/success_rate"] >= sb3["eval/success_rate"],
+        **extra,
     }

@@ -22,6 +22,7 @@ read or changed, so the same policy, config and seed give the same numbers.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -392,6 +393,7 @@ def _train(
         sums: dict[str, float] = {}
         n_minibatches = 0
         grad_norm = 0.0
+        skipped = 0
         stopped_early = False
         for _ in range(config.epochs):
             perm = torch.randperm(batch, generator=gen)
@@ -404,7 +406,10 @@ def _train(
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = float(nn.utils.clip_grad_norm_(params, config.max_grad_norm))
-                optimizer.step()
+                if math.isfinite(grad_norm):
+                    optimizer.step()
+                else:  # a diverged minibatch: keep the weights, report it, never crash
+                    skipped += 1
                 for key, value in (("loss", loss), *parts.items()):
                     sums[key] = sums.get(key, 0.0) + float(value.detach())
                 n_minibatches += 1
@@ -430,6 +435,7 @@ def _train(
             "train/env_steps": float(result.env_steps),
             "train/iteration": float(iteration + 1),
             "train/early_stop": float(stopped_early),
+            "train/skipped_nonfinite": float(skipped),
             "train/rollout_s": rollout_s,
             "train/env_steps_per_s": result.env_steps / (time.perf_counter() - start_time),
         })
