@@ -213,7 +213,7 @@ def test_driver_sigkill_then_resume(tmp_path, ray_local, mlflow_server, sweep_st
     proc.wait(timeout=30)
     before = {p.name: p.stat().st_mtime_ns for p in done_before}
     run_map = json.loads((sweep_dir / "mlflow_runs.json").read_text())
-    assert any(e["status"] == "RUNNING" for e in run_map["trials"].values())  # the dead driver left some
+    assert len(run_map["trials"]) < 6  # the dead driver left trials never started (and usually some RUNNING)
 
     outcome = resume_sweep(sweep_dir, progress=False)
     assert outcome.total == 6 and outcome.finished == 6 and not outcome.interrupted

@@ -335,7 +335,8 @@ def check_space(loaded: LoadedSpec) -> None:
         if key in RESERVED_FIELDS:
             raise SpecError(f"{where(('fixed', key))}: set with the top-level key {RESERVED_FIELDS[key]!r}")
         if key not in fields:
-            raise SpecError(f"{where(('fixed', key))}: unknown trial field (known: {', '.join(sorted(fields))})")
+            known = sorted(fields - set(RESERVED_FIELDS))
+            raise SpecError(f"{where(('fixed', key))}: unknown trial field (known: {', '.join(known)})")
     if spec.trial_fn == "run_trial":
         from geoadapt.policies.store import default_store_path, read_manifest
 
@@ -361,8 +362,8 @@ def check_space(loaded: LoadedSpec) -> None:
             raise SpecError(f"{where(loc)}: set with the top-level key {RESERVED_FIELDS[name]!r}")
         if name not in fields or name == "optim":
             hint = " (search optimiser settings as optim.NAME)" if name == "optim" else ""
-            raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(sorted(fields - {'optim'}))}"
-                            ", optim.NAME)")
+            known = sorted(fields - {"optim"} - set(RESERVED_FIELDS))
+            raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(known)}, optim.NAME)")
         if name in spec.fixed:
             raise SpecError(f"{where(loc)}: also set in fixed; give it in one place")
         if name == "seed" and spec.repeats > 1:
