@@ -301,3 +301,32 @@ early_stopping: {{metric: train/loss, mode: min, max_t: 20, grace_period: 2}}
     assert len(children) == 3
     alphas = {float(c.data.params["alpha"]) for c in children}
     assert len(alphas) == 3 and all(0.1 <= a <= 0.9 for a in alphas)
+
+
+def test_model_based_repeats_resume_from_the_seed_checkpoint(tmp_path, ray_local, mlflow_server):
+    """Under Optuna one trial runs all its seeds (metrics averaged) and checkpoints after each: a fault in the
+    second seed retries from that checkpoint, so the first seed's iterations are reported once only."""
+    body = """\
+name: repeats
+trial_fn: noop
+fixed: {target_class: hard_switch, optimiser: sgd, iterations: 4}
+space:
+  epsilon: {uniform: [0.0, 0.5]}
+search: {algorithm: tpe, num_samples: 2, seed: 0}
+repeats: 2
+failure: {max_retries: 1}
+"""
+    (tmp_path / "r.yaml").write_text(body)
+    faults = (FaultPlan({"target_class": "hard_switch"}, str(tmp_path / "m"), mode="raise", after_reports=6),)
+    outcome = run_sweep(load_spec(tmp_path / "r.yaml"), tracking_uri=mlflow_server, storage=tmp_path, faults=faults,
+                        progress=False)
+    assert outcome.finished == 2 and outcome.failed == 0
+    client = MlflowClient(mlflow_server)
+    children = _children(client, outcome.parent_run_id)
+    assert len(children) == 2
+    for child in children:
+        assert child.data.metrics["repeats/n"] == 2 and child.data.tags["geoadapt.retries"] == "1"
+    for result in outcome.sweep_dir.glob("tune/trial_*/result.json"):
+        steps = [json.loads(x).get("step") for x in result.read_text().splitlines() if '"train/loss"' in x
+                 and "trial_done" not in x]
+        assert steps.count(0) == 1 and steps.count(4) == 2  # seed 0 once; seed 1 (steps 4..7) twice

@@ -182,8 +182,6 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
             result.info["diverged"] = True
         if unit > 0:
             shutil.rmtree(artifacts, ignore_errors=True)  # the first seed's artifacts stand for the trial
-        for fault in faults:
-            fault.fire(key)  # a fault planned for a trial that reported nothing still fires
         state["units"].append({k: float(v) for k, v in result.metrics.items()})
         state["infos"].append(result.info)
         state["step"] = last[0] + 1
