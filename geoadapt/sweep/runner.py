@@ -56,8 +56,9 @@ def sweep_dir_for(spec: SweepSpec, storage: str | Path | None = None) -> Path:
     return (Path(storage or spec.storage or DEFAULT_ROOT) / spec.name).resolve()
 
 
-def init_ray(address: str | None = None) -> bool:
-    """Join ``address`` / ``RAY_ADDRESS``, or start an in-process Ray on 127.0.0.1; True if this call started it."""
+def init_ray(address: str | None = None, tracking_uri: str | None = None) -> bool:
+    """Join ``address`` / ``RAY_ADDRESS``, or start an in-process Ray on 127.0.0.1; True if this call started it.
+    ``tracking_uri`` becomes ``MLFLOW_TRACKING_URI`` of every process the sweep runs, on every node."""
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # bind loopback only (before any ray.init)
     import ray
 
@@ -67,6 +68,8 @@ def init_ray(address: str | None = None) -> bool:
         return False
     address = address or os.environ.get("RAY_ADDRESS")
     common = {"namespace": NAMESPACE, "log_to_driver": False, "logging_level": "WARNING"}
+    if tracking_uri:  # workers on other nodes do not share the driver's environment
+        common["runtime_env"] = {"env_vars": {"MLFLOW_TRACKING_URI": tracking_uri}}
     if address:
         ray.init(address=address, **common)
     else:
@@ -238,7 +241,7 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
     _tune_env()
     os.environ["GEOADAPT_SWEEP_PROGRESS"] = "1" if progress else "0"  # also for a restored (unpickled) callback
     start = time.perf_counter()
-    started = init_ray(address)
+    started = init_ray(address, SweepTracker(sweep_dir).tracking_uri)
     interrupted = False
     try:
         from ray import tune
