@@ -142,8 +142,11 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     if state.get("final") is not None:  # finished before the worker died: report it again
         from ray.tune import Checkpoint
 
-        tune.report({**state["final"], "trial_done": 1, "step": state["step"]},
+        info = state["infos"][0] if state["infos"] else {}
+        tune.report({**state["final"], "trial_done": 1, "step": max(state["step"] - 1, 0),
+                     "trial_info": json.dumps(info, default=str)},
                     checkpoint=Checkpoint.from_directory(str(workdir)))
+        shutil.rmtree(workdir, ignore_errors=True)
         return
 
     faults = [f for f in ctx.faults if f.applies(cfg)]
@@ -201,6 +204,7 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     tune.report({**final, "trial_done": 1, "step": max(state["step"] - 1, 0),
                  "trial_info": json.dumps(info, default=str)},
                 checkpoint=Checkpoint.from_directory(str(workdir)))
+    shutil.rmtree(workdir, ignore_errors=True)  # report() has persisted the checkpoint to the sweep's storage
 
 
 def _write_state(workdir: Path, state: dict[str, Any]) -> None:
