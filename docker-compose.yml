@@ -15,6 +15,13 @@ x-geoadapt: &geoadapt
     dockerfile: services/geoadapt/Dockerfile
   image: geoadapt:latest
   shm_size: "2gb"  # Ray's object store lives in /dev/shm
+  # Ray Tune (>= 2.7) keeps experiment state and checkpoints under the sweep's storage path, which every node must
+  # read and write at the same path: trials on a worker persist checkpoints there, the launcher (the driver) reads
+  # them back to log artifacts and to resume. One volume, mounted at the same path in the head, the workers and the
+  # launcher; the launcher runs sweeps under it (--storage). With workers on other hosts, use a shared filesystem
+  # (NFS) at this path.
+  volumes:
+    - sweeps-state:/home/geoadapt/work
   environment: &geoadapt-env
     MLFLOW_TRACKING_URI: http://mlflow:5000
     MLFLOW_TRACKING_USERNAME: ${MLFLOW_AUTH_ADMIN_USERNAME:?set it in .env}
@@ -98,13 +105,12 @@ services:
     # The driver joins the cluster as a node without CPUs, so trials run on the head and the workers.
     command: >
       sh -c "ray start --address=ray-head:6379 --node-ip-address=$$(hostname -i) --num-cpus=0
-      --disable-usage-stats && geoadapt sweep run /opt/geoadapt/${SWEEP_SPEC:-sweeps/quickstart.yaml}"
+      --disable-usage-stats && geoadapt sweep run /opt/geoadapt/${SWEEP_SPEC:-sweeps/quickstart.yaml}
+      --storage /home/geoadapt/work/sweep_runs"
     environment:
       <<: *geoadapt-env
       RAY_ADDRESS: auto
     working_dir: /home/geoadapt/work
-    volumes:
-      - sweeps-state:/home/geoadapt/work
     depends_on:
       ray-head:
         condition: service_healthy

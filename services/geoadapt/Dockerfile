@@ -25,4 +25,6 @@ COPY sweeps ./sweeps
 RUN pip install .
 
 USER geoadapt
+# the sweeps volume (docker-compose.yml) mounts here: created by the user so that a fresh volume is writable by it
+RUN mkdir -p /home/geoadapt/work
 WORKDIR /home/geoadapt
