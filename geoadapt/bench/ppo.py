@@ -1,10 +1,10 @@
 """``geoadapt bench ppo``: our PPO against Stable-Baselines3's PPO on CarGoal, same budget and settings.
 
 Both train a (64, 64) tanh Gaussian policy with a separate (64, 64) value net on one base goal for the same
-env-step budget with the base-policy settings (16 envs x 64 steps, 10 epochs of 2 minibatches of 512,
+env-step budget with the base-policy settings (64 envs x 16 steps, 10 epochs of 2 minibatches of 512,
 lr 2e-3 linearly annealed, gamma 0.99, GAE 0.95, clip 0.2 on the ratio and the value, no entropy bonus,
 grad-norm clip 0.5, advantage normalisation, running observation normalisation, training episodes cut at
-200 steps and bootstrapped). SB3 steps 16 single CarGoal envs in a ``DummyVecEnv`` (its usual vector env)
+200 steps and bootstrapped). SB3 steps 64 single CarGoal envs in a ``DummyVecEnv`` (its usual vector env)
 with ``VecNormalize`` for the observations; ours steps the pymunk-batched vector env. Each runs on one
 torch thread. Reported: training env-steps/s (budget / training wall time, and per CPU second of this process,
 which other processes sharing the cores disturb far less), the final success rate over

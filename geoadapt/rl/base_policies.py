@@ -1,13 +1,18 @@
 """Training one base policy: a seeded Gaussian MLP, PPO on its goal, and a 200-episode measurement.
 
-Two settings differ from the generic :class:`~geoadapt.rl.ppo.PPOConfig` defaults, both measured on CarGoal:
+Three settings differ from the generic :class:`~geoadapt.rl.ppo.PPOConfig` defaults, all measured on CarGoal
+(goal (30, 0), 200k env steps, success over 200 deterministic episodes):
 
-* ``gamma = 0.99``: with 0.96 (a 2 s horizon at 12.5 Hz) the +10 success bonus is discounted too much
-  for PPO to learn fine aiming; seeds then stall at 30-90% success with cars passing 3-5 m beside the goal.
 * training episodes are cut at 200 timesteps (``TRAIN_MAX_EPISODE_STEPS``; a good policy needs ~55) and
-  bootstrapped, so a car stuck early does not fill a rollout with 1000 useless timesteps. The objective is
-  unchanged (truncation is bootstrapped from the value of the last observation); evaluation uses the
-  env's own 1000-step limit.
+  bootstrapped, so a car stuck early (standing still, or stopped just past the goal) does not fill rollouts
+  with 1000 useless timesteps. The objective is unchanged (truncation is bootstrapped from the value of the
+  last observation); evaluation uses the env's own 1000-step limit. With 1000-step episodes and gamma 0.96,
+  four seeds reached 30-87%; with the cut, 95-97%.
+* ``gamma = 0.99`` (a 8 s horizon at 12.5 Hz rather than 2 s), which values the +10 success bonus from
+  further away: with the cut as well, 100% on every seed tried.
+* 64 cars x 16 steps per rollout instead of 16 x 64 (the same 1024 transitions and minibatches): the
+  pymunk-batched env steps 64 cars for little more than the cost of 16, so training takes ~25% less CPU;
+  100% on all three base goals (seed 0) and on (30, 0) with seeds 1 and 2.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from geoadapt.policies.store import StoreEntry
 from geoadapt.rl.ppo import PPOConfig, train_ppo
 from geoadapt.tasks import Goal, goal_name
 
-BASE_PPO_CONFIG = PPOConfig(gamma=0.99)
+BASE_PPO_CONFIG = PPOConfig(gamma=0.99, num_envs=64, num_steps=16)
 TRAIN_MAX_EPISODE_STEPS = 200
 EVAL_EPISODES = 200
 EVAL_SEED = 10_000
