@@ -103,9 +103,10 @@ def rollout_names(sweep: str, n: int) -> tuple[str, ...]:
 
 
 def start_rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
-    """Create (or find) the sweep's rollout workers; they live as long as the sweep's driver."""
-    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus).remote()
-               for n in names]
+    """Create (or find) the sweep's rollout workers; they live as long as the sweep's driver. SPREAD puts them on
+    different nodes of a cluster (without it, Ray places actors that need no CPU on a random node)."""
+    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus,
+                                     scheduling_strategy="SPREAD").remote() for n in names]
     ray.get([w.ping.remote() for w in workers])
     return workers
 
