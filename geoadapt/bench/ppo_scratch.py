@@ -1,9 +1,10 @@
 """``geoadapt bench ppo-scratch``: env steps PPO from scratch needs to reach a success rate on the target.
 
 The baseline the paper compares against ("roughly 200,000 time steps to solve using PPO"): the ``scratch``
-class (a fresh Gaussian MLP) trained by :func:`geoadapt.rl.ppo.train_ppo` with its default config on the target
-goal, evaluated (the trial's deterministic evaluation, ``--eval-episodes`` seeded episodes) every
-``--eval-every`` updates; reports, per seed, the env steps at the first evaluation reaching ``--threshold``.
+class (a fresh Gaussian MLP) trained exactly as the ``ppo`` optimiser trains it (the base policies' PPO
+recipe and training-episode cut) on the target goal, evaluated (the trial's deterministic evaluation,
+``--eval-episodes`` seeded episodes) every ``--eval-every`` updates; reports, per seed, the env steps at the
+first evaluation reaching ``--threshold``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=positive_int, default=5, help="seeds 0..N-1")
     p.add_argument("--max-env-steps", type=positive_int, default=400_000)
     p.add_argument("--threshold", type=unit_float, default=0.9)
-    p.add_argument("--eval-every", type=positive_int, default=4, help="updates between evaluations")
+    p.add_argument("--eval-every", type=positive_int, default=8, help="updates between evaluations")
     p.add_argument("--eval-episodes", type=positive_int, default=100)
 
 
@@ -28,23 +29,23 @@ class _Reached(Exception):
 
 
 def run(args: argparse.Namespace) -> dict:
-    import gymnasium as gym
     import numpy as np
     import torch
 
     from geoadapt.adapters import build_adapter
-    from geoadapt.envs import ENV_ID
     from geoadapt.evaluation import evaluate
-    from geoadapt.rl.ppo import PPOConfig, train_ppo
+    from geoadapt.optim.ppo import PPOSettings, make_train_env, ppo_config
+    from geoadapt.rl.ppo import train_ppo
     from geoadapt.tasks import TARGET_GOAL
 
     torch.set_num_threads(1)
     goal = args.goal or TARGET_GOAL
-    config = PPOConfig(total_env_steps=args.max_env_steps)
+    settings = PPOSettings()
+    config = ppo_config(settings, args.max_env_steps)
     per_seed = []
     for seed in range(args.seeds):
         adapter = build_adapter("scratch", [], seed=seed)
-        env = gym.make_vec(ENV_ID, num_envs=config.num_envs, goal=goal)
+        env = make_train_env(goal, settings, config.num_envs)
         curve: list[tuple[int, float]] = []
         updates = 0
 
@@ -73,6 +74,7 @@ def run(args: argparse.Namespace) -> dict:
         "goal": list(goal),
         "threshold": args.threshold,
         "max_env_steps": args.max_env_steps,
+        "ppo_config": config.to_dict(),
         "seeds_reached": len(hits),
         "seeds": args.seeds,
         "env_steps_to_threshold_mean": float(np.mean(hits)) if hits else None,

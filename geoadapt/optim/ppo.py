@@ -1,10 +1,14 @@
 """PPO on the target task's reward, optimising only the adapter's parameters (wraps
-:func:`geoadapt.rl.ppo.train_ppo`). Uses no demos. One iteration = one PPO update; the budget is env steps.
-The ensemble's selection criterion is minus the mean training-episode return of the last updates."""
+:func:`geoadapt.rl.ppo.train_ppo` with the base policies' recipe, :data:`geoadapt.rl.base_policies.BASE_PPO_CONFIG`,
+and their training episodes cut at ``TRAIN_MAX_EPISODE_STEPS`` and bootstrapped). Uses no demos. One iteration =
+one PPO update; the budget is env steps. The ensemble's selection criterion is minus the mean training-episode
+return of the last updates."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -13,24 +17,42 @@ import pydantic
 from geoadapt.adapters.base import Adapter
 from geoadapt.envs import ENV_ID
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+from geoadapt.tasks import Goal
 
 DEFAULT_ENV_STEPS = 200_000
 SELECTION_UPDATES = 5
 
 
 class PPOSettings(Settings):
-    """Overrides of :class:`geoadapt.rl.ppo.PPOConfig` (its defaults otherwise)."""
+    """Overrides of the base policies' PPO config (None: its value)."""
 
-    num_envs: int = pydantic.Field(16, ge=1)
-    num_steps: int = pydantic.Field(64, ge=1)
-    epochs: int = pydantic.Field(10, ge=1)
-    minibatches: int = pydantic.Field(2, ge=1)
-    lr: float = pydantic.Field(2e-3, gt=0.0)
-    ent_coef: float = pydantic.Field(0.0, ge=0.0)
-    gamma: float = pydantic.Field(0.96, ge=0.0, le=1.0)
-    gae_lambda: float = pydantic.Field(0.95, ge=0.0, le=1.0)
-    clip: float = pydantic.Field(0.2, gt=0.0)
-    anneal_lr: bool = True
+    num_envs: int | None = pydantic.Field(None, ge=1)
+    num_steps: int | None = pydantic.Field(None, ge=1)
+    epochs: int | None = pydantic.Field(None, ge=1)
+    minibatches: int | None = pydantic.Field(None, ge=1)
+    lr: float | None = pydantic.Field(None, gt=0.0)
+    ent_coef: float | None = pydantic.Field(None, ge=0.0)
+    gamma: float | None = pydantic.Field(None, ge=0.0, le=1.0)
+    gae_lambda: float | None = pydantic.Field(None, ge=0.0, le=1.0)
+    clip: float | None = pydantic.Field(None, gt=0.0)
+    anneal_lr: bool | None = None
+    train_max_episode_steps: int | None = pydantic.Field(None, ge=1)
+    """training episodes are cut (and bootstrapped) here; None: the base policies' value (200)"""
+
+
+def ppo_config(settings: PPOSettings, env_steps: int) -> Any:
+    """The base policies' PPO config with ``settings`` applied and ``env_steps`` as the budget."""
+    from geoadapt.rl.base_policies import BASE_PPO_CONFIG
+
+    overrides = {k: v for k, v in settings.model_dump().items() if v is not None and k != "train_max_episode_steps"}
+    return replace(BASE_PPO_CONFIG, total_env_steps=max(1, int(env_steps)), **overrides)
+
+
+def make_train_env(goal: Goal, settings: PPOSettings, num_envs: int) -> gym.vector.VectorEnv:
+    from geoadapt.rl.base_policies import TRAIN_MAX_EPISODE_STEPS
+
+    limit = settings.train_max_episode_steps or TRAIN_MAX_EPISODE_STEPS
+    return gym.make_vec(ENV_ID, num_envs=num_envs, goal=goal, max_episode_steps=limit)
 
 
 class _Diverged(Exception):
@@ -44,14 +66,14 @@ class PPO(Optimiser):
     uses_env = True
 
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
-        from geoadapt.rl.ppo import PPOConfig, train_ppo
+        from geoadapt.rl.ppo import train_ppo
 
         s: PPOSettings = self.settings  # type: ignore[assignment]
         env_steps = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
+        config = ppo_config(s, env_steps)
         if budget.iterations is not None:
-            env_steps = min(env_steps, budget.iterations * s.num_envs * s.num_steps)
-        config = PPOConfig(total_env_steps=max(1, env_steps), **s.model_dump())
-        env = gym.make_vec(ENV_ID, num_envs=s.num_envs, goal=context.goal)
+            config = replace(config, total_env_steps=min(config.total_env_steps, budget.iterations * config.batch_size))
+        env = make_train_env(context.goal, s, config.num_envs)
         result = FitResult(loss=float("nan"))
 
         def on_update(metrics: dict[str, float], steps: int) -> None:
