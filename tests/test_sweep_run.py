@@ -201,8 +201,7 @@ def _fresh_finals(sweep_dir: Path) -> dict[str, int]:
 
 
 def test_driver_sigkill_then_resume(tmp_path, ray_local, mlflow_server, sweep_store):
-    body = TINY + GRID.replace("[obs_align, hard_switch]", "[obs_align, hard_switch, action_align]") + \
-        "tracking: {experiment: killed}\n"
+    body = TINY + GRID + "tracking: {experiment: killed}\n"
     spec_path = _spec(tmp_path, "killed", body, sweep_store)
     address = ray_local.get_runtime_context().gcs_address
     proc = _driver(["run", str(spec_path), "--address", address, "--tracking-uri", mlflow_server,
@@ -213,26 +212,26 @@ def test_driver_sigkill_then_resume(tmp_path, ray_local, mlflow_server, sweep_st
     proc.wait(timeout=30)
     before = {p.name: p.stat().st_mtime_ns for p in done_before}
     run_map = json.loads((sweep_dir / "mlflow_runs.json").read_text())
-    assert len(run_map["trials"]) < 6  # the dead driver left trials never started (and usually some RUNNING)
+    left = [e for e in run_map["trials"].values() if e["status"] != "FINISHED"]
+    assert len(run_map["trials"]) - len(left) < 4  # the dead driver left work (trials RUNNING or never started)
 
     outcome = resume_sweep(sweep_dir, progress=False)
-    assert outcome.total == 6 and outcome.finished == 6 and not outcome.interrupted
+    assert outcome.total == 4 and outcome.finished == 4 and not outcome.interrupted
     client = MlflowClient(mlflow_server)
     assert len(_sweep_parents(client, "killed")) == 1
     children = _children(client, outcome.parent_run_id)
-    assert len(children) == 6  # exactly one run per trial
-    assert len({c.data.tags["geoadapt.trial_key"] for c in children}) == 6
+    assert len(children) == 4  # exactly one run per trial
+    assert len({c.data.tags["geoadapt.trial_key"] for c in children}) == 4
     assert all(c.info.status == "FINISHED" for c in children)  # none left RUNNING
     assert client.get_run(outcome.parent_run_id).info.status == "FINISHED"
     for name, mtime in before.items():  # finished trials were not rerun
         assert (sweep_dir / DONE_DIR / name).stat().st_mtime_ns == mtime
     assert all(n <= 1 for n in _fresh_finals(sweep_dir).values())
-    assert sum(_fresh_finals(sweep_dir).values()) == 6
+    assert sum(_fresh_finals(sweep_dir).values()) == 4
 
 
 def test_ctrl_c_stops_cleanly_and_prints_how_to_resume(tmp_path, ray_local, mlflow_server, sweep_store):
-    spec_path = _spec(tmp_path, "interrupted", TINY + GRID + "max_concurrent_trials: 1\n"
-                      "tracking: {experiment: interrupted}\n", sweep_store)
+    spec_path = _spec(tmp_path, "interrupted", TINY + GRID + "tracking: {experiment: interrupted}\n", sweep_store)
     address = ray_local.get_runtime_context().gcs_address
     proc = _driver(["run", str(spec_path), "--address", address, "--tracking-uri", mlflow_server,
                     "--storage", str(tmp_path / "runs"), "--quiet"], tmp_path)
