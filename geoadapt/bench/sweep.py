@@ -5,7 +5,8 @@
   <= 1.5 s); ``per_trial_slot_s`` = wall time x concurrent trials / trials (the latency one slot pays).
 * ``real``: 12 real trials (obs_align and hard_switch with epsilon 0 and 0.2, cem and sgd, 2 demo sizes, the
   shipped bases): wall time, the summed time inside ``run_trial`` (``trial_work_s``), and the fraction of the
-  slots' time (wall x concurrency) spent outside trial work.
+  slots' time (wall x concurrency) spent outside trial work, with and without the start-up (``startup_s``: from
+  the sweep's start to its first trial's, i.e. actors, the store load, worker processes).
 
 Ray start-up and the creation of the MLflow database are reported apart (``ray_init_s``, ``tracking_init_s``).
 """
@@ -49,6 +50,16 @@ def _trial_work(sweep_dir: Path) -> list[float]:
     return [json.loads(p.read_text())["metrics"].get("time/trial_fn_s", 0.0) for p in done]
 
 
+def _startup_s(uri: str, parent_id: str) -> float:
+    """From the sweep's start (its parent run) to its first trial's start: actors, store load, worker processes."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(uri)
+    parent = client.get_run(parent_id)
+    children = client.search_runs([parent.info.experiment_id], f"tags.`mlflow.parentRunId` = '{parent_id}'")
+    return (min(c.info.start_time for c in children) - parent.info.start_time) / 1000.0
+
+
 def run(args: argparse.Namespace) -> dict:
     from geoadapt.errors import UsageError
     from geoadapt.sweep.runner import init_ray, run_sweep
@@ -79,9 +90,11 @@ def run(args: argparse.Namespace) -> dict:
             spec = parse_spec(_real_spec(demos, args.eval_episodes, args.base_policies))
             out = run_sweep(spec, tracking_uri=uri, storage=root, progress=False)
             work = _trial_work(out.sweep_dir)
+            startup = _startup_s(uri, out.parent_run_id)
             result["real"] = {"trials": out.total, "finished": out.finished, "failed": out.failed,
-                              "wall_s": out.wall_s, "trial_work_s": sum(work),
+                              "wall_s": out.wall_s, "trial_work_s": sum(work), "startup_s": startup,
                               "fraction_outside_trial_work": 1.0 - sum(work) / (out.wall_s * 2),
+                              "fraction_outside_after_startup": 1.0 - sum(work) / ((out.wall_s - startup) * 2),
                               "best": out.best}
     finally:
         import ray

@@ -108,21 +108,27 @@ def _trainable(spec: SweepSpec, ctx: SweepContext):
 
 def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     """The base-policy actor (loading the store now, so a bad store stops the sweep before any trial) and the
-    rollout pool, whose handles the caller keeps for the sweep's duration (an unreferenced actor is ended)."""
+    rollout pool, started side by side; the caller keeps the pool's handles for the sweep's duration (an
+    unreferenced actor is ended)."""
     import ray
 
-    from geoadapt.sweep.actors import base_policy_actor, start_rollout_pool
+    from geoadapt.sweep.actors import NAMESPACE as NS
+    from geoadapt.sweep.actors import RolloutWorker, base_policy_actor
 
-    if spec.trial_fn == "run_trial":
-        actor = base_policy_actor()
+    loading = base_policy_actor().get.remote(spec.base_policies) if spec.trial_fn == "run_trial" else None
+    pool = [RolloutWorker.options(name=n, namespace=NS, get_if_exists=True, num_cpus=spec.rollouts.cpus).remote()
+            for n in ctx.rollout_workers]
+    pings = [w.ping.remote() for w in pool]
+    if loading is not None:
         try:
-            ray.get(actor.get.remote(spec.base_policies))
+            ray.get(loading)
         except ray.exceptions.RayTaskError as exc:
-            cause = exc.cause if hasattr(exc, "cause") else None
+            cause = getattr(exc, "cause", None)
             if isinstance(cause, UsageError):
                 raise UsageError(f"base_policies: {cause}") from None
             raise
-    return start_rollout_pool(ctx.rollout_workers, spec.rollouts.cpus)
+    ray.get(pings)
+    return pool
 
 
 def total_trials(spec: SweepSpec) -> int:
