@@ -217,3 +217,17 @@ def test_ppo_learns_a_near_goal() -> None:
     train_ppo(policy, env, cfg, seed=0)
     scores = evaluate(PolicyActor(policy.freeze()), goal, episodes=100)
     assert scores["eval/success_rate"] >= 0.9
+
+
+def test_bench_ppo_runs_both_sides(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from geoadapt.cli import main
+
+    assert main(["bench", "ppo", "--steps", "2048", "--episodes", "4", "--sb3-defaults", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for side in ("geoadapt", "sb3", "sb3_defaults"):
+        assert out[side]["env_steps"] == 2048 and out[side]["env_steps_per_s"] > 0
+        assert 0.0 <= out[side]["eval/success_rate"] <= 1.0
+    assert out["speed_ratio"] == pytest.approx(out["geoadapt"]["env_steps_per_s"] / out["sb3"]["env_steps_per_s"])
