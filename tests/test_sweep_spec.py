@@ -236,3 +236,18 @@ def test_dry_run_prints_count_and_first_configs(capsys):
 def test_spec_error_is_a_usage_error():
     with pytest.raises(SpecError, match="name"):
         parse_spec("fixed: {target_class: obs_align, optimiser: cem}\n")
+
+
+def test_existing_sweep_and_unknown_resume_exit_2(tmp_path, capsys, monkeypatch):
+    """A sweep name already used stops before anything starts (resume it instead); resume of no sweep too."""
+    monkeypatch.chdir(tmp_path)
+    spec = _write(tmp_path, "again", GOOD.replace("name: t", "name: again"))
+    (tmp_path / "sweep_runs" / "again").mkdir(parents=True)
+    (tmp_path / "sweep_runs" / "again" / "sweep.json").write_text("{}")
+    assert main(["sweep", "run", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and "geoadapt sweep resume" in err and len(err.strip().splitlines()) == 1
+    assert main(["sweep", "resume", "nosuch"]) == 2
+    err = capsys.readouterr().err
+    assert "nosuch" in err and "not a sweep directory" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "mlflow.db").exists()
