@@ -102,11 +102,26 @@ def rollout_names(sweep: str, n: int) -> tuple[str, ...]:
     return tuple(f"geoadapt-rollout-{sweep}-{i}" for i in range(n))
 
 
+def rollout_placement(n: int, cpus: float = 0.0) -> list[Any]:
+    """Scheduling strategies of ``n`` rollout workers: worker ``i`` pinned to the ``i``-th alive node that has CPUs
+    (at least ``cpus``), round robin, so that evaluations spread over a cluster's nodes. Left to Ray, actors that
+    need no CPU land on a random node, and both "SPREAD" and soft node affinity were seen to put both workers of a
+    two-node cluster on one node."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    nodes = sorted(node["NodeID"] for node in ray.nodes()
+                   if node["Alive"] and 0 < node["Resources"].get("CPU", 0) and cpus <= node["Resources"]["CPU"])
+    if not nodes:
+        return ["DEFAULT"] * n
+    return [NodeAffinitySchedulingStrategy(nodes[i % len(nodes)], soft=False) for i in range(n)]
+
+
 def start_rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
-    """Create (or find) the sweep's rollout workers; they live as long as the sweep's driver. SPREAD puts them on
-    different nodes of a cluster (without it, Ray places actors that need no CPU on a random node)."""
+    """Create (or find) the sweep's rollout workers, placed by :func:`rollout_placement`; they live as long as the
+    sweep's driver."""
+    where = rollout_placement(len(names), cpus)
     workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus,
-                                     scheduling_strategy="SPREAD").remote() for n in names]
+                                     scheduling_strategy=s).remote() for n, s in zip(names, where, strict=True)]
     ray.get([w.ping.remote() for w in workers])
     return workers
 

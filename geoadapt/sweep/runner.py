@@ -113,11 +113,13 @@ def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     import ray
 
     from geoadapt.sweep.actors import NAMESPACE as NS
-    from geoadapt.sweep.actors import RolloutWorker, base_policy_actor
+    from geoadapt.sweep.actors import RolloutWorker, base_policy_actor, rollout_placement
 
     loading = base_policy_actor().get.remote(spec.base_policies) if spec.trial_fn == "run_trial" else None
-    pool = [RolloutWorker.options(name=n, namespace=NS, get_if_exists=True, num_cpus=spec.rollouts.cpus).remote()
-            for n in ctx.rollout_workers]
+    where = rollout_placement(len(ctx.rollout_workers), spec.rollouts.cpus)  # spread over the cluster's nodes
+    pool = [RolloutWorker.options(name=n, namespace=NS, get_if_exists=True, num_cpus=spec.rollouts.cpus,
+                                  scheduling_strategy=s).remote()
+            for n, s in zip(ctx.rollout_workers, where, strict=True)]
     pings = [w.ping.remote() for w in pool]
     if loading is not None:
         try:
