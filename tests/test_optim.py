@@ -63,7 +63,7 @@ def test_batched_population_equals_python_loop(name, bases):
 def _fit(opt_name, adapter, batch, iterations, seed=0, **settings):
     objective = default_objective(adapter, None)
     context = FitContext(goal=TARGET_GOAL, demos=None, batch=batch, objective=objective, seed=seed)
-    before = float(objective(adapter, batch))
+    before = float(objective(adapter, batch).detach())
     result = OPTIMISERS[opt_name](settings).fit(adapter, context, Budget(iterations=iterations))
     return before, result
 

@@ -143,3 +143,19 @@ def test_cli_bad_input_is_one_line_exit_2(args, needle):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert proc.stdout == ""
+
+
+def test_cli_prints_one_json_object_on_the_shipped_store(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", "--target-class", "action_realign",
+                           "--optimiser", "sgd", "--demo-timesteps", "300", "--seed", "1", "--eval-episodes", "10",
+                           "--artifacts", str(tmp_path), "--json"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    doc = json.loads(lines[0])
+    for key in ("eval/success_rate", "eval/mean_return", "eval/switch_rate", "data/demo_timesteps", "data/env_steps",
+                "time/wall_s", "chosen_base", "config"):
+        assert key in doc
+    assert doc["data/demo_timesteps"] == 300 and doc["config"]["seed"] == 1
+    assert doc["chosen_base"].startswith("goal_")
+    assert (tmp_path / "episode.gif").is_file()
