@@ -23,6 +23,10 @@ COPY pyproject.toml README.md ./
 COPY geoadapt ./geoadapt
 COPY sweeps ./sweeps
 RUN pip install .
+# geoadapt itself needs only ray[tune]. The head's dashboard (8265) needs ray[default] (without it none starts),
+# its client server (10001) ray[client] (without it `ray start --head --ray-client-server-port=...` exits with
+# "Ray Client requires pip package `ray[client]`"). Same version as the ray already installed.
+RUN pip install "ray[default,client]==$(python -c 'import ray; print(ray.__version__)')"
 
 USER geoadapt
 # the sweeps volume (docker-compose.yml) mounts here: created by the user so that a fresh volume is writable by it
