@@ -12,11 +12,11 @@ from typing import Literal
 import numpy as np
 import torch
 
-from geoadapt.adapters.base import Adapter
+from geoadapt.adapters.base import ACTION_HIGH, ACTION_LOW, Adapter
 from geoadapt.adapters.soft_switch import SoftSwitch
 from geoadapt.demos import Demos
 
-LossKind = Literal["nll", "nll_raw", "mse", "switch"]
+LossKind = Literal["nll", "nll_raw", "mse", "mse_executed", "switch"]
 
 
 @dataclass(frozen=True)
@@ -100,12 +100,17 @@ def nll_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor,
     return (weights * nll).sum() / weights.sum().clamp(min=1e-12)
 
 
-def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """Squared error of the mean action (for a mixture: the W-weighted mean of the bases' means)."""
+def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor, executed: bool = False) -> torch.Tensor:
+    """Squared error of the mean action (for a mixture: the W-weighted mean of the bases' means). ``executed``
+    (``mse_executed``): of the action the env executes, the mean clipped to the action box, so a base mean
+    saturated beyond the bound a demo action sits on costs nothing (no std enters: bases with different
+    stds compare fairly in the ensemble)."""
     if isinstance(adapter, SoftSwitch):
         mean = (adapter.log_weights(obs).exp().unsqueeze(-1) * adapter.base_means(obs)).sum(-2)
     else:
         mean = adapter.mean_log_std(obs)[0]
+    if executed:
+        mean = torch.minimum(torch.maximum(mean, mean.new_tensor(ACTION_LOW)), mean.new_tensor(ACTION_HIGH))
     return (mean - actions).pow(2).sum(-1).mean()
 
 
@@ -119,8 +124,8 @@ class Objective:
     def __call__(self, adapter: Adapter, batch: DemoBatch) -> torch.Tensor:
         if self.kind in ("nll", "nll_raw"):
             return nll_loss(adapter, batch.obs, batch.actions, censored=self.kind == "nll")
-        if self.kind == "mse":
-            return mse_loss(adapter, batch.obs, batch.actions)
+        if self.kind in ("mse", "mse_executed"):
+            return mse_loss(adapter, batch.obs, batch.actions, executed=self.kind == "mse_executed")
         if self.kind == "switch":
             if not isinstance(adapter, SoftSwitch) or batch.posterior is None:
                 raise ValueError("the switching loss needs a switching adapter and the bases' posterior")

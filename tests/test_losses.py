@@ -89,5 +89,10 @@ def test_nll_and_mse_by_hand():
     want = (3 * per_dim + (3 * per_dim + 0.5 * (0.5 / 0.5) ** 2)) / 2
     assert nll_loss(adapter, obs, actions).item() == pytest.approx(want, rel=1e-6)
     assert mse_loss(adapter, obs, actions).item() == pytest.approx(0.25 / 2, rel=1e-6)
+    # executed action: a mean beyond the bound the demo action sits on costs nothing
+    sat = build_adapter("action_align", [constant_base([-3.0, 2.0, -1.0], 0.0)], 0)
+    on_bounds = torch.tensor([[-1.0, 1.0, 0.0], [0.5, 1.0, 0.0]])
+    assert mse_loss(sat, obs, on_bounds, executed=True).item() == pytest.approx((0 + 1.5**2) / 2, rel=1e-6)
+    assert mse_loss(sat, obs, on_bounds).item() == pytest.approx((4 + 1 + 1 + 3.5**2 + 1 + 1) / 2, rel=1e-6)
     weights = torch.tensor([0.0, 2.0])
     assert nll_loss(adapter, obs, actions, weights).item() == pytest.approx(3 * per_dim + 0.5, rel=1e-6)

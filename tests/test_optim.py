@@ -147,4 +147,6 @@ def test_objective_kinds(bases):
     adapter = build_adapter("soft_switch", bases)
     assert default_objective(adapter, None) == Objective("switch", 0.9)
     assert default_objective(adapter, 0.3).alpha == 0.3
-    assert default_objective(build_adapter("obs_align", bases, 0), None).kind == "nll"
+    assert default_objective(build_adapter("obs_align", bases, 0), None).kind == "mse_executed"
+    assert default_objective(build_adapter("action_realign", bases, 0), None).kind == "nll_raw"
+    assert default_objective(build_adapter("residual", bases, 0), None).kind == "nll"

@@ -85,8 +85,9 @@ class Adapter(nn.Module):
     #: one adapter per base) and for ``scratch`` (no base).
     multi_base: ClassVar[bool] = False
     uses_bases: ClassVar[bool] = True
-    #: the BC likelihood of the class: "nll" (censored to the action box: a saturated base mean is no error)
-    #: or "nll_raw" (the plain Gaussian density: the mean itself is pulled onto the demo action)
+    #: the BC loss of the class (:class:`geoadapt.losses.Objective`): "nll" (likelihood censored to the action
+    #: box: a saturated base mean is no error), "nll_raw" (the plain Gaussian density: the mean itself is pulled
+    #: onto the demo action) or "mse_executed" (squared error of the box-clipped mean)
     bc_loss: ClassVar[str] = "nll"
 
     def __init__(self, bases: Sequence[GaussianMLPPolicy]) -> None:

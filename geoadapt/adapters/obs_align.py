@@ -13,9 +13,17 @@ class ObsAlign(SingleBaseAdapter):
 
     Trainable: A (obs_dim x obs_dim), b (obs_dim), initialised to the identity, so the untrained adapter is the
     base policy. The action std is the base's.
+
+    BC loss: the squared error of the executed (box-clipped) mean action, ``mse_executed``. The exact rigid
+    re-alignment drives to the target with 100% success from every shipped base, yet the base's own style
+    differs from the expert's; a likelihood under the base's small std then prefers distorted T's that copy
+    the expert's steering on demo states and drive badly. Measured with CEM, 2,000 demo timesteps, 5 seeds:
+    0.53 mean success with this loss vs 0.17 with the censored NLL on the shipped store, 0.96 vs 0.97 on an
+    earlier store.
     """
 
     name = "obs_align"
+    bc_loss = "mse_executed"
 
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__(base)

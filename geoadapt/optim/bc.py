@@ -23,7 +23,7 @@ class BCSettings(Settings):
     """demo timesteps per gradient step"""
     weight_decay: float = pydantic.Field(0.0, ge=0.0)
     """Adam (L2) weight decay"""
-    loss: Literal["default", "nll", "nll_raw", "mse"] = "default"
+    loss: Literal["default", "nll", "nll_raw", "mse", "mse_executed"] = "default"
     """offline loss (see :mod:`geoadapt.optim.sgd`)"""
 
 

@@ -32,7 +32,7 @@ class SGDSettings(Settings):
     weight_decay: float = pydantic.Field(1e-3, ge=0.0)
     """proximal L2 term ``weight_decay / 2 * ||theta - theta_0||^2`` towards the initial (identity) adapter, i.e.
     towards the base policy; for action re-alignment this is ridge regression on pi_-1 features"""
-    loss: Literal["default", "nll", "nll_raw", "mse"] = "default"
+    loss: Literal["default", "nll", "nll_raw", "mse", "mse_executed"] = "default"
     """offline loss minimised (and reported): the class's default, or BC NLL censored / raw, or MSE of the mean"""
 
 
