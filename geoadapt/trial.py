@@ -67,6 +67,11 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """optimiser settings, validated by the optimiser's settings model"""
     eval_episodes: int = 100
     """evaluation episodes"""
+    eval_every: int | None = None
+    """also evaluate every N optimiser iterations during training (success over training, the paper's Fig. 3),
+    reported as ``eval/success_rate`` and ``eval/switch_rate`` at that step; None: only at the end"""
+    train_eval_episodes: int = 20
+    """episodes of each evaluation during training"""
     base_policies: str | None = None
     """base-policy store directory (None: the shipped store)"""
 
@@ -110,7 +115,7 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"env_steps must be >= 0, got {v}")
         return v
 
-    @pydantic.field_validator("iterations", "eval_episodes")
+    @pydantic.field_validator("iterations", "eval_episodes", "eval_every", "train_eval_episodes")
     @classmethod
     def _positive(cls, v: int | None, info: pydantic.ValidationInfo) -> int | None:
         if v is not None and v < 1:
@@ -170,7 +175,7 @@ def run_trial(
 
     from geoadapt.adapters import ADAPTERS, build_adapter
     from geoadapt.adapters.scratch import Scratch
-    from geoadapt.demos import generate_demos
+    from geoadapt.cache import cached_demos
     from geoadapt.evaluation import evaluate
     from geoadapt.losses import default_objective, demo_batch
     from geoadapt.optim import OPTIMISERS as OPTIM_REGISTRY
@@ -187,7 +192,12 @@ def run_trial(
     optimiser = opt_cls(config.optim)
 
     demo_steps = 0 if config.optimiser == "ppo" else config.demo_timesteps
-    demos = generate_demos(config.goal, demo_steps, config.seed) if demo_steps > 0 else None
+    # Demo sets are content-addressed and built once per (goal, size, seed) for every trial and sweep.
+    demos = cached_demos(config.goal, demo_steps, config.seed) if demo_steps > 0 else None
+    evaluator = evaluator or evaluate
+    current: list[Any] = []  # the adapter being fitted, for evaluations during training
+    if config.eval_every is not None:
+        report = _evaluating_report(report, current, config, evaluator)
 
     if config.target_class == "scratch":
         members: list[int | None] = [None]
@@ -209,6 +219,7 @@ def run_trial(
     step_offset = 0
     for member in members:
         adapter = build_adapter(config.target_class, policies, member, config.epsilon, config.seed)
+        current[:] = [adapter]
         if isinstance(adapter, Scratch) and demos is not None:
             adapter.obs_norm.update(torch.as_tensor(demos.obs))  # offline data sets the scratch normaliser
         objective = default_objective(adapter, config.alpha)
@@ -229,7 +240,6 @@ def run_trial(
     _, member, adapter, fit = best
     fit_s = time.perf_counter() - fit_start
 
-    evaluator = evaluator or evaluate
     if fit.diverged or not all(torch.isfinite(p).all() for p in adapter.parameters()):
         scores = {"eval/success_rate": float("nan"), "eval/mean_return": float("nan"),
                   "eval/switch_rate": float("nan")}
@@ -260,6 +270,31 @@ def run_trial(
     if artifacts_dir is not None:
         write_artifacts(Path(artifacts_dir), config, result, adapter)
     return result
+
+
+def _evaluating_report(
+    report: Callable[[dict[str, float], int], None] | None,
+    current: list[Any],
+    config: TrialConfig,
+    evaluator: Callable[..., dict],
+) -> Callable[[dict[str, float], int], None]:
+    """Wrap ``report`` so that every ``eval_every`` iterations the adapter being fitted is evaluated too."""
+    import torch
+
+    def wrapped(metrics: dict[str, float], step: int) -> None:
+        if step % int(config.eval_every) == 0 and current:
+            adapter = current[0]
+            if all(torch.isfinite(p).all() for p in adapter.parameters()):
+                was_training = adapter.training
+                adapter.eval()
+                scores = evaluator(adapter, config.goal, episodes=config.train_eval_episodes)
+                adapter.train(was_training)
+                metrics = {**metrics, "eval/success_rate": float(scores["eval/success_rate"]),
+                           "eval/switch_rate": float(scores["eval/switch_rate"])}
+        if report is not None:
+            report(metrics, step)
+
+    return wrapped
 
 
 def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
@@ -297,13 +332,18 @@ def render_episode(actor: Any, goal: tuple[float, float], seed: int = 10_000, ma
 
 
 def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any) -> None:
-    """adapter.npz (the adapter's own state), config.json (config, metrics, info), episode.gif."""
+    """adapter.npz (the adapter's own state), config.json (config, metrics, info), episode.gif and
+    trajectory.json (the (x, y) path of that same first evaluation episode)."""
     from PIL import Image
+
+    from geoadapt.evaluation import evaluate
 
     directory.mkdir(parents=True, exist_ok=True)
     _atomic_write(directory / "adapter.npz", lambda f: np.savez(f, **result.adapter_state))
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
     _atomic_write(directory / "config.json", lambda f: json.dump(doc, f, indent=2, default=str), mode="w")
+    path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True)["trajectory"]
+    _atomic_write(directory / "trajectory.json", lambda f: json.dump(path, f), mode="w")
     frames = render_episode(adapter, config.goal)
     images = [Image.fromarray(np.asarray(fr)) for fr in frames[::2]]
     _atomic_write(directory / "episode.gif", lambda f: images[0].save(

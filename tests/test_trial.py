@@ -121,7 +121,21 @@ def test_artifacts(entries, tmp_path):
 
     with Image.open(tmp_path / "episode.gif") as gif:
         assert gif.n_frames > 1
+    path = json.loads((tmp_path / "trajectory.json").read_text())
+    assert len(path) > 1 and math.hypot(*path[0]) <= 3.0 + 1e-6  # starts in the start disc
     assert not list(tmp_path.glob(".*tmp"))
+
+
+@pytest.mark.parametrize("optimiser", ["cem", "sgd"])
+def test_eval_every_reports_success_during_training(entries, optimiser):
+    seen: list[tuple[int, dict]] = []
+    cfg = tiny("hard_switch", optimiser, iterations=4, eval_every=2, train_eval_episodes=3, epsilon=0.1)
+    run_trial(cfg, bases=entries, evaluator=fast_eval, report=lambda m, step: seen.append((step, m)))
+    evaluated = [step for step, m in seen if "eval/success_rate" in m]
+    assert evaluated == [2, 4]
+    assert all("eval/switch_rate" in m for step, m in seen if step in evaluated)
+    with pytest.raises(pydantic.ValidationError, match="eval_every"):
+        TrialConfig(target_class="obs_align", optimiser="cem", eval_every=0)
 
 
 @pytest.mark.parametrize("args,needle", [

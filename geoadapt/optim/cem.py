@@ -82,6 +82,8 @@ class CEM(Optimiser):
             metrics = {"train/loss": float(losses[0]), "train/elite_loss": float(losses.min()),
                        "train/sigma_mean": float(sigma.mean()), "train/iteration": float(it + 1)}
             result.history.append(metrics)
+            if torch.isfinite(mu).all():
+                adapter.set_flat(mu)  # the adapter holds the current mean, so a report can evaluate it
             context.emit(metrics, it + 1)
             result.iterations = it + 1
             if not torch.isfinite(mu).all():
