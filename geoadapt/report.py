@@ -238,9 +238,16 @@ def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[fl
     return _save(fig, path)
 
 
-def _by_epsilon(trials: Iterable[TrialRun]) -> dict[float, list[TrialRun]]:
-    return dict(sorted(_group([t for t in trials if t.target_class == "hard_switch"],
-                              lambda t: t.number("epsilon") or 0.0).items()))
+def _alpha(t: TrialRun) -> float:
+    """The switching loss's alpha (None in the params means the switching default, 0.9)."""
+    value = t.number("alpha")
+    return 0.9 if value is None else value
+
+
+def _by_epsilon(trials: Iterable[TrialRun], alpha: float | None = 0.9) -> dict[float, list[TrialRun]]:
+    """Hard-switching runs by epsilon, at one alpha (None: all alphas)."""
+    runs = [t for t in trials if t.target_class == "hard_switch" and (alpha is None or _alpha(t) == alpha)]
+    return dict(sorted(_group(runs, lambda t: t.number("epsilon") or 0.0).items()))
 
 
 def fig_switching_training(trials: Sequence[TrialRun], path: Path) -> Path:
@@ -260,7 +267,7 @@ def fig_switching_training(trials: Sequence[TrialRun], path: Path) -> Path:
     ax.set_xlabel("training iteration")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title("Hard switching: success during training, per ε (mean over seeds)", fontsize=10)
+    ax.set_title("Hard switching (α = 0.9): success during training, per ε (mean over seeds)", fontsize=10)
     if drawn:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -281,7 +288,7 @@ def fig_switch_rate(trials: Sequence[TrialRun], path: Path) -> Path:
         ax.axhline(float(np.mean(soft)), color="gray", linestyle="--", label="soft switching (argmax)")
     ax.set_xlabel("ε (hysteresis)")
     ax.set_ylabel("switches per step")
-    ax.set_title("Switch rate against ε (mean, 95% CI over seeds)", fontsize=10)
+    ax.set_title("Switch rate against ε, α = 0.9 (mean, 95% CI over seeds)", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -323,12 +330,12 @@ def results_table(runs: SweepRuns) -> str:
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
         lines += ["", f"PPO from scratch (no demos): success {mean:.3f} [{lo:.3f}, {hi:.3f}] "
                       f"after {steps:,} env steps."]
-    groups = _by_epsilon(complete)
+    groups = _by_epsilon(complete, alpha=None)
     if groups:
         lines += ["", "## Hard switching against ε", "", "| ε | α | optimiser | runs | success | switch rate |",
                   "| ---: | --- | --- | ---: | ---: | ---: |"]
         for eps, group in groups.items():
-            by_alpha_opt = _group(group, lambda t: (t.params.get("alpha", "None"), t.optimiser))
+            by_alpha_opt = _group(group, lambda t: (f"{_alpha(t):g}", t.optimiser))
             for (alpha, opt), sub in sorted(by_alpha_opt.items()):
                 success = np.mean([t.metrics[SUCCESS] for t in sub])
                 switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
