@@ -32,7 +32,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="geoadapt", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="geoadapt", description="Adapt frozen base policies to a new goal from a few "
+                     "demonstrations, and run tracked sweeps that say which method to trust.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
