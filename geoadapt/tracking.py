@@ -1,4 +1,5 @@
-"""The one MLflow seam: a parent run per sweep, exactly one child run per trial, batched writes.
+"""The one MLflow seam: a parent run per sweep, exactly one child run per trial (and, for a seed-group trial,
+exactly one grandchild run per seed under it), batched writes.
 
 Only the sweep driver writes (one writer per store: simpler and, measured here, faster than workers writing).
 The trial -> run map lives in the sweep's directory (``mlflow_runs.json``, written atomically at every change),
@@ -145,13 +146,14 @@ class SweepTracker:
     def parent_run_id(self) -> str | None:
         return self.state["parent_run_id"]
 
-    def start_sweep(self, name: str, spec_text: str, spec_hash: str, params: Mapping[str, Any]) -> str:
+    def start_sweep(self, name: str, spec_text: str, spec_hash: str, params: Mapping[str, Any],
+                    tags: Mapping[str, str] | None = None) -> str:
         """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact."""
         if self.state["parent_run_id"] is not None:
             self.client.update_run(self.state["parent_run_id"], status="RUNNING")
             return self.state["parent_run_id"]
         tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version(),
-                "geoadapt.role": "sweep"}
+                "geoadapt.role": "sweep", **(tags or {})}
         run = self.client.create_run(self._experiment_id(), run_name=name, tags=tags)
         run_id = run.info.run_id
         self._log_params(run_id, flatten_params(params))
@@ -191,12 +193,49 @@ class SweepTracker:
         self._log_params(run_id, flatten_params(params))
         return run_id
 
-    def log_steps(self, key: str, rows: Iterable[tuple[str, float, int]]) -> int:
-        """Per-iteration metrics ``(name, value, step)`` in batches; steps already logged (a retried or resumed
-        trial reports them again) are skipped. Returns how many values were written."""
+    def _entry(self, key: str, seed: int | None = None) -> dict:
+        entry = self.state["trials"][key]
+        return entry if seed is None else entry["seeds"][str(seed)]
+
+    def start_seeds(self, key: str, seeds: list[int], params: Mapping[str, Any]) -> list[str]:
+        """The seed runs of seed-group trial ``key``, children of its group run: created once each (recorded in
+        the run map before their params), continued on a retry or resume. Each carries the group's params with
+        its own ``seed`` and ``seed_index``."""
+        group = self.state["trials"][key]
+        runs = group.setdefault("seeds", {})
+        ids = []
+        for i, seed in enumerate(seeds):
+            entry = runs.get(str(i))
+            if entry is None:
+                tags = {"mlflow.parentRunId": group["run_id"], "geoadapt.trial_key": key, "geoadapt.role": "seed",
+                        "geoadapt.seed_index": str(i), "geoadapt.sweep_run_id": self.state["parent_run_id"]}
+                run = self.client.create_run(self._experiment_id(), run_name=f"{group['name']}-seed{seed}", tags=tags)
+                entry = runs[str(i)] = {"run_id": run.info.run_id, "seed": seed, "status": "RUNNING", "last_step": -1}
+                self.save()
+                self._log_params(entry["run_id"], flatten_params({**params, "seed": seed, "seed_index": i,
+                                                                  "group_run_id": group["run_id"]}))
+            elif entry["status"] != "FINISHED":
+                self.client.update_run(entry["run_id"], status="RUNNING")
+                entry["status"] = "RUNNING"
+                self.save()
+            ids.append(entry["run_id"])
+        return ids
+
+    def end_seeds(self, key: str, status: str, finals: Mapping[str, Mapping[str, float]] | None = None) -> None:
+        """Final metrics (by seed index) and the terminal status of a group's unfinished seed runs."""
+        for index, entry in self.state["trials"][key].get("seeds", {}).items():
+            if entry["status"] == "FINISHED":
+                continue
+            metrics = (finals or {}).get(index)
+            self._end(entry, "FINISHED" if status == "FINISHED" and metrics is not None else status, metrics)
+
+    def log_steps(self, key: str, rows: Iterable[tuple[str, float, int]], seed: int | None = None) -> int:
+        """Per-iteration metrics ``(name, value, step)`` in batches (of the seed run ``seed`` of a group when
+        given); steps already logged (a retried or resumed trial reports them again) are skipped. Returns how
+        many values were written."""
         from mlflow.entities import Metric
 
-        entry = self.state["trials"][key]
+        entry = self._entry(key, seed)
         last = entry["last_step"]
         now = int(time.time() * 1000)
         metrics = [Metric(k, float(v), now, int(s)) for k, v, s in rows if s > last]
@@ -221,6 +260,10 @@ class SweepTracker:
         entry = self.state["trials"][key]
         if entry["status"] == "FINISHED":
             return
+        self._end(entry, status, metrics, artifacts_dir, tags)
+
+    def _end(self, entry: dict, status: str, metrics: Mapping[str, float] | None = None,
+             artifacts_dir: str | Path | None = None, tags: Mapping[str, str] | None = None) -> None:
         run_id = entry["run_id"]
         from mlflow.entities import Metric, RunTag
 
@@ -242,11 +285,19 @@ class SweepTracker:
         """Mark runs left RUNNING (by a dead or interrupted driver) as KILLED, except those about to continue."""
         keep = set(keep)
         killed = []
+        changed = False
         for key, entry in self.state["trials"].items():
-            if entry["status"] == "RUNNING" and key not in keep:
+            if key in keep:
+                continue
+            for seed_entry in entry.get("seeds", {}).values():
+                if seed_entry["status"] == "RUNNING":
+                    self.client.set_terminated(seed_entry["run_id"], status="KILLED")
+                    seed_entry["status"] = "KILLED"
+                    changed = True
+            if entry["status"] == "RUNNING":
                 self.client.set_terminated(entry["run_id"], status="KILLED")
                 entry["status"] = "KILLED"
                 killed.append(key)
-        if killed:
+        if killed or changed:
             self.save()
         return killed

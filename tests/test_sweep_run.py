@@ -303,8 +303,11 @@ early_stopping: {{metric: train/loss, mode: min, max_t: 20, grace_period: 2}}
 
 
 def test_model_based_repeats_resume_from_the_seed_checkpoint(tmp_path, ray_local, mlflow_server):
-    """Under Optuna one trial runs all its seeds (metrics averaged) and checkpoints after each: a fault in the
-    second seed retries from that checkpoint, so the first seed's iterations are reported once only."""
+    """Under Optuna one trial runs all its seeds in lock step (metrics averaged, iterations reported once across
+    seeds) and checkpoints each seed as it finishes: a fault in the second seed retries the trial, whose run keeps
+    each iteration once, and its final metric is the mean of the two seeds' values."""
+    from geoadapt.sweep.trainable import noop_score
+
     body = """\
 name: repeats
 trial_fn: noop
@@ -316,7 +319,8 @@ repeats: 2
 failure: {max_retries: 1}
 """
     (tmp_path / "r.yaml").write_text(body)
-    faults = (FaultPlan({"target_class": "hard_switch"}, str(tmp_path / "m"), mode="raise", after_reports=6),)
+    faults = (FaultPlan({"target_class": "hard_switch", "seed": 1}, str(tmp_path / "m"), mode="raise",
+                        after_reports=3),)
     outcome = run_sweep(load_spec(tmp_path / "r.yaml"), tracking_uri=mlflow_server, storage=tmp_path, faults=faults,
                         progress=False)
     assert outcome.finished == 2 and outcome.failed == 0
@@ -324,8 +328,11 @@ failure: {max_retries: 1}
     children = _children(client, outcome.parent_run_id)
     assert len(children) == 2
     for child in children:
-        assert child.data.metrics["repeats/n"] == 2 and child.data.tags["geoadapt.retries"] == "1"
-    for result in outcome.sweep_dir.glob("tune/trial_*/result.json"):
-        steps = [json.loads(x).get("step") for x in result.read_text().splitlines() if '"train/loss"' in x
-                 and "trial_done" not in x]
-        assert steps.count(0) == 1 and steps.count(4) == 2  # seed 0 once; seed 1 (steps 4..7) twice
+        assert child.data.metrics["seeds/n"] == 2 and child.data.tags["geoadapt.retries"] == "1"
+        assert _children(client, child.info.run_id) == []  # plain repeats: no seed runs
+        steps = [m.step for m in client.get_metric_history(child.info.run_id, "train/loss")]
+        assert sorted(set(steps)) == [0, 1, 2, 3] and len(steps) == 5  # each iteration once, plus the final
+        cfg = json.loads((outcome.sweep_dir / DONE_DIR / f"{child.data.tags['geoadapt.trial_key']}.json").read_text())
+        scores = [noop_score(TrialConfig.model_validate({**cfg["config"], "seed": s}).model_dump(mode="json"))
+                  for s in (0, 1)]
+        assert child.data.metrics["eval/success_rate"] == pytest.approx(sum(scores) / 2)

@@ -80,6 +80,20 @@ BAD_SPECS = {
     "cycle": (GOOD.replace("search: {algorithm: grid}", "search: {algorithm: random}")
               + "  alpha: {choice: [0.1, 0.2], when: {epsilon: 0.1}}\n"
               + "  epsilon: {choice: [0.1, 0.2], when: {alpha: 0.1}}\n", ["cycle"]),
+    "seeds_and_repeats": (GOOD + "repeats: 2\nseeds: {per_trial: 3}\n", ["seeds", "repeats", "line 8"]),
+    "seeds_bad_aggregate": (GOOD + "seeds: {per_trial: 3, aggregate: median}\n", ["seeds.aggregate", "line 7"]),
+    "seeds_zero": (GOOD + "seeds: {per_trial: 0}\n", ["seeds.per_trial", "line 7"]),
+    "seed_searched_with_seeds": (GOOD + "  seed: {grid: [1, 2]}\nseeds: {per_trial: 2}\n", ["space.seed", "seeds",
+                                                                                           "line 7"]),
+    "bad_metric_reduction": (GOOD + "metric_reduction: median\n", ["metric_reduction", "line 7"]),
+    "configs_and_space": (GOOD + "configs: [{epsilon: 0.1}]\n", ["configs", "space", "line 7"]),
+    "configs_unknown_field": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\nconfigs:\n"
+                              "  - {iterations: 2}\n  - {iteratons: 3}\n",
+                              ["configs[1].iteratons", "unknown trial field", "line 5"]),
+    "configs_with_tpe": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\nconfigs: [{iterations: 2}]\n"
+                         "search: {algorithm: tpe, num_samples: 2}\n", ["configs", "grid"]),
+    "configs_bad_value": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\nconfigs:\n"
+                          "  - {iterations: 0}\n", ["configs[0].iterations", ">= 1"]),
 }
 
 
@@ -251,3 +265,19 @@ def test_existing_sweep_and_unknown_resume_exit_2(tmp_path, capsys, monkeypatch)
     err = capsys.readouterr().err
     assert "nosuch" in err and "not a sweep directory" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "mlflow.db").exists()
+
+
+def test_explicit_configs_and_seed_groups_plan():
+    text = ("name: t\nfixed: {target_class: hard_switch, optimiser: sgd, demo_timesteps: 100}\n"
+            "targets: [[10, 20]]\nconfigs:\n  - {epsilon: 0.1, iterations: 2}\n  - {epsilon: 0.3, optim: {lr: 0.01}}\n"
+            "seeds: {per_trial: 3, aggregate: iqm}\n")
+    spec = parse_spec(text).spec
+    plan = plan_trials(spec)
+    assert [t.config.get("epsilon") for t in plan.trials] == [0.1, 0.3]  # one trial per config: seeds inside it
+    assert plan.trials[1].config["optim"] == {"lr": 0.01} and plan.trials[0].config["goal"] == (10.0, 20.0)
+    assert spec.seeds_per_trial == 3 and spec.aggregate == "iqm" and spec.metric_reduction == "last"
+    assert "epsilon=0.1" in plan.trials[0].name
+    # repeats under model-based search are a seed group of means (one Optuna value per config)
+    tpe = parse_spec(GOOD.replace("algorithm: grid", "algorithm: tpe, num_samples: 2") + "repeats: 2\n").spec
+    assert tpe.seeds_per_trial == 2 and tpe.aggregate == "mean"
+    assert parse_spec(GOOD + "repeats: 2\n").spec.seeds_per_trial == 1  # plain repeats: a trial per seed

@@ -1,10 +1,12 @@
-"""``geoadapt sweep run SPEC`` / ``geoadapt sweep resume NAME_OR_PATH``: tracked hyperparameter sweeps.
+"""``geoadapt sweep run SPEC`` / ``resume NAME_OR_PATH`` / ``diff A B`` / ``best NAME_OR_PATH``: tracked sweeps.
 
 ``run`` validates the spec (any error: one line naming the field, exit 2, before Ray starts), then runs it on
 an in-process Ray bound to 127.0.0.1 (or the cluster at ``--address`` / ``RAY_ADDRESS``), tracking every trial in
 MLflow (``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else ``sqlite:///./mlflow.db``).
 ``--dry-run`` prints the trial count and the first trials' configs and starts nothing. ``resume`` finishes a
-sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run.
+sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run. ``diff`` prints what
+differs between two sweeps' specs and recorded versions; ``best`` writes the best configs as a runnable spec and,
+with ``--reevaluate N``, re-runs them on N fresh seeds beside the sweep's estimate.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import argparse
 import json
 import sys
 
-from geoadapt.commands._args import positive_int
+from geoadapt.commands._args import positive_int, writable_file
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,6 +33,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("sweep", metavar="NAME_OR_PATH", help="sweep directory, or a sweep name under ./sweep_runs")
     s.add_argument("--address", metavar="ADDR", help="Ray cluster to join (default: RAY_ADDRESS, else in-process)")
     s.add_argument("--quiet", action="store_true", help="no live progress on stderr")
+    d = sub.add_parser("diff", help="what differs between two sweeps' specs and versions",
+                       description="print what differs between two sweeps: spec fields (defaults filled in, "
+                       "flattened) and recorded code and package versions")
+    d.add_argument("a", metavar="A", help="sweep directory, or a sweep name under ./sweep_runs")
+    d.add_argument("b", metavar="B", help="sweep directory, or a sweep name under ./sweep_runs")
+    d.add_argument("--json", action="store_true", help="print JSON")
+    b = sub.add_parser("best", help="the best configs of a sweep as a runnable spec",
+                       description="write a complete, runnable spec for a sweep's best configs; --reevaluate runs "
+                       "them again on fresh seeds at full budget and prints the result beside the sweep's estimate")
+    b.add_argument("sweep", metavar="NAME_OR_PATH", help="sweep directory, or a sweep name under ./sweep_runs")
+    b.add_argument("--top", type=positive_int, default=1, metavar="K", help="how many configs (default 1)")
+    b.add_argument("--out", type=writable_file, metavar="FILE", help="write the spec here (default: print it)")
+    b.add_argument("--name", metavar="NAME", help="name of the written spec (default: <sweep>-best)")
+    b.add_argument("--reevaluate", type=positive_int, metavar="N", help="re-run the configs on N fresh seeds")
+    b.add_argument("--address", metavar="ADDR", help="Ray cluster to join for --reevaluate")
+    b.add_argument("--quiet", action="store_true", help="no live progress on stderr")
+
+
+def _best(args: argparse.Namespace) -> int:
+    from geoadapt.errors import UsageError
+    from geoadapt.sweep.records import best_document, best_text, load_sweep, rank_configs, reevaluate, write_atomic
+    from geoadapt.sweep.spec import parse_spec
+
+    sweep = load_sweep(args.sweep)
+    ranked = rank_configs(sweep)
+    if not ranked:
+        raise UsageError(f"{args.sweep}: no finished trial with a value of {sweep.spec.metric}")
+    best = ranked[:args.top]
+    doc = best_document(sweep, best, args.name)
+    text = best_text(sweep, best, doc)
+    parse_spec(text, args.out)  # what is written validates as a spec
+    if args.out is not None:
+        write_atomic(args.out, text)
+    summary = {"sweep": str(sweep.path), "out": str(args.out) if args.out else None, "metric": sweep.spec.metric,
+               "configs": [{"rank": i + 1, "name": b.name, "value": b.value, "trials": b.trials, "seeds": b.seeds}
+                           for i, b in enumerate(best)]}
+    if args.reevaluate:
+        if args.address:
+            import os
+
+            os.environ["RAY_ADDRESS"] = args.address
+        result = reevaluate(sweep, best, doc, args.reevaluate, progress=not args.quiet)
+        print(json.dumps({**summary, "reevaluation": result}, default=str))
+        return 130 if result["interrupted"] else 0
+    if args.out is None:
+        print(text, end="")
+    else:
+        print(json.dumps(summary, default=str))
+    return 0
 
 
 def _dry_run(loaded, show: int) -> dict:
@@ -38,17 +89,19 @@ def _dry_run(loaded, show: int) -> dict:
     from geoadapt.sweep.spec import OPTUNA_ALGORITHMS
 
     spec = loaded.spec
-    out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash}
+    out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash,
+                 "seeds_per_trial": spec.seeds_per_trial, "seeds_aggregate": spec.aggregate,
+                 "metric_reduction": spec.metric_reduction}
     if spec.search.algorithm in OPTUNA_ALGORITHMS:
         import optuna
 
         from geoadapt.sweep.space import DefineByRun
 
         space = DefineByRun(spec)
-        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=spec.search.seed))
         optuna.logging.set_verbosity(optuna.logging.WARNING)
+        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=spec.search.seed))
         first = [space(study.ask())["trial"] for _ in range(min(show, spec.search.num_samples or 0))]
-        out.update({"trials": spec.search.num_samples, "seeds_per_trial": spec.repeats,
+        out.update({"trials": spec.search.num_samples,
                     "note": "configs are sampled by the sampler as results arrive; shown: random draws",
                     "first": first})
     else:
@@ -66,6 +119,14 @@ def _resume_hint(outcome) -> None:
 def run(args: argparse.Namespace) -> int:
     from geoadapt.sweep.spec import load_spec
 
+    if args.sweep_command == "diff":
+        from geoadapt.sweep.records import format_diff, sweep_diff
+
+        diff = sweep_diff(args.a, args.b)
+        print(json.dumps(diff, default=str) if args.json else format_diff(diff))
+        return 0
+    if args.sweep_command == "best":
+        return _best(args)
     if args.sweep_command == "run":
         loaded = load_spec(args.spec)
         if args.dry_run:

@@ -22,7 +22,7 @@ from geoadapt.tracking import SweepTracker
 
 _FLUSH_ROWS = 200
 _FLUSH_S = 2.0
-_SKIP = {"step", "trial_done", "trial_replayed", "trial_info"}
+_SKIP = {"step", "trial_done", "trial_replayed", "trial_info", "seed_rows", "seed_finals"}
 
 
 def trial_key(trial: Any) -> str:
@@ -42,23 +42,28 @@ class TrackingCallback(Callback):
     """Per trial: one MLflow run (created or continued at start), per-iteration metrics batched with their step,
     final metrics, artifacts from the final checkpoint, status. Progress on stderr."""
 
-    def __init__(self, sweep_dir: str, metric: str, mode: str, total: int | None, progress: bool = True) -> None:
+    def __init__(self, sweep_dir: str, metric: str, mode: str, total: int | None, progress: bool = True,
+                 seeds_per_trial: int = 1, seed_runs: bool = False, aggregate: str = "mean") -> None:
         self.sweep_dir = sweep_dir
         self.metric = metric
         self.mode = mode
         self.total = total
         self.progress = progress
+        self.seeds_per_trial = seeds_per_trial
+        self.seed_runs = seed_runs  # a seed group: one MLflow run per seed under the trial's (group) run
+        self.aggregate = aggregate
         self._init_runtime()
 
     def _init_runtime(self) -> None:
         self._tracker: SweepTracker | None = None
-        self._rows: dict[str, list[tuple[str, float, int]]] = {}
+        self._rows: dict[tuple[str, int | None], list[tuple[str, float, int]]] = {}  # (trial key, seed index)
         self._last_flush = time.monotonic()
         self._last_print = 0.0
         self._last_line = ""
 
     def __getstate__(self) -> dict:
-        return {k: getattr(self, k) for k in ("sweep_dir", "metric", "mode", "total", "progress")}
+        return {k: getattr(self, k) for k in ("sweep_dir", "metric", "mode", "total", "progress", "seeds_per_trial",
+                                              "seed_runs", "aggregate")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -81,23 +86,36 @@ class TrackingCallback(Callback):
         from geoadapt.trial import TrialConfig
 
         params = {**TrialConfig.model_validate(cfg).model_dump(mode="json"), "trial_key": trial_key(trial)}
-        self.tracker.start_trial(trial_key(trial), name, params, tags={"geoadapt.tune_trial_id": trial.trial_id})
+        tags = {"geoadapt.tune_trial_id": trial.trial_id}
+        if self.seeds_per_trial > 1:
+            seed0 = int(params["seed"])
+            seeds = [seed0 + i for i in range(self.seeds_per_trial)]
+            params.update({"seeds": seeds, "seeds_per_trial": self.seeds_per_trial, "seeds_aggregate": self.aggregate})
+            tags["geoadapt.role"] = "group" if self.seed_runs else "trial"
+        self.tracker.start_trial(trial_key(trial), name, params, tags=tags)
+        if self.seed_runs and self.seeds_per_trial > 1:
+            self.tracker.start_seeds(trial_key(trial), seeds, params)
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
         if result.get("trial_done"):
             return
         step = int(result.get("step", result.get("training_iteration", 0)))
-        rows = self._rows.setdefault(trial_key(trial), [])
+        key = trial_key(trial)
+        rows = self._rows.setdefault((key, None), [])
         rows.extend((k, v, step) for k, v in trial_metrics(result).items())
+        if result.get("seed_rows") and self.tracker.trial(key).get("seeds"):
+            for index, metrics in json.loads(result["seed_rows"]).items():
+                self._rows.setdefault((key, int(index)), []).extend(
+                    (k, float(v), step) for k, v in metrics.items() if "/" in k)
         if sum(map(len, self._rows.values())) >= _FLUSH_ROWS or time.monotonic() - self._last_flush > _FLUSH_S:
             self.flush()
 
     def flush(self, key: str | None = None) -> None:
-        keys = [key] if key is not None else list(self._rows)
+        keys = [k for k in self._rows if key is None or k[0] == key]
         for k in keys:
             rows = self._rows.pop(k, [])
             if rows:
-                self.tracker.log_steps(k, rows)
+                self.tracker.log_steps(k[0], rows, seed=k[1])
         self._last_flush = time.monotonic()
 
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -111,9 +129,10 @@ class TrackingCallback(Callback):
         result = trial.last_result or {}
         done_path = Path(self.sweep_dir) / DONE_DIR / f"{key}.json"
         tags: dict[str, str] = {"geoadapt.retries": str(trial.run_metadata.num_failures)}
+        seed_finals = json.loads(result["seed_finals"]) if result.get("seed_finals") else None
         if result.get("trial_replayed") and done_path.is_file():  # finished before a resume
             done = json.loads(done_path.read_text())
-            final, artifacts = done["metrics"], done.get("artifacts")
+            final, artifacts, seed_finals = done["metrics"], done.get("artifacts"), done.get("seeds")
         else:
             final = trial_metrics(result)
             artifacts = None
@@ -123,7 +142,8 @@ class TrackingCallback(Callback):
                 done_path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = done_path.with_name(f".{key}.tmp")
                 tmp.write_text(json.dumps({"metrics": final, "artifacts": artifacts, "step": result.get("step", 0),
-                                           "info": result.get("trial_info")}))
+                                           "info": result.get("trial_info"), "config": payload(trial.config)["trial"],
+                                           "name": payload(trial.config).get("name"), "seeds": seed_finals}))
                 tmp.replace(done_path)
             else:
                 tags["geoadapt.early_stopped"] = "true"
@@ -133,6 +153,7 @@ class TrackingCallback(Callback):
             tags["geoadapt.diverged"] = "true"
         if any(math.isnan(v) for v in final.values()):
             tags["geoadapt.nan_metrics"] = ",".join(k for k, v in final.items() if math.isnan(v))
+        self.tracker.end_seeds(key, "FINISHED", seed_finals)
         self.tracker.end_trial(key, "FINISHED", final, artifacts_dir=artifacts, tags=tags)
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -141,6 +162,7 @@ class TrackingCallback(Callback):
         error = ""
         if trial.error_file and Path(trial.error_file).is_file():
             error = Path(trial.error_file).read_text()[-4000:]
+        self.tracker.end_seeds(key, "FAILED")
         self.tracker.end_trial(key, "FAILED", tags={"geoadapt.error": error or "trial failed",
                                                    "geoadapt.retries": str(trial.run_metadata.num_failures)})
 

@@ -3,7 +3,8 @@
 With no address and no ``RAY_ADDRESS`` the sweep starts an in-process Ray bound to 127.0.0.1 with 2 CPUs;
 otherwise it joins the cluster. A sweep's directory is ``<storage>/<name>`` (storage: the spec's ``storage``,
 default ``./sweep_runs``); it holds ``tune/`` (Tune's experiment state, trial directories and checkpoints),
-``sweep.json`` (the spec text and tracking URI), ``mlflow_runs.json`` (the trial -> run map) and ``done/``
+``sweep.json`` (the spec text, tracking URI, metric and its reductions, artifact cache, code and package
+versions), ``mlflow_runs.json`` (the trial -> run map) and ``done/``
 (finished trials' final metrics).
 """
 
@@ -84,17 +85,33 @@ def _tune_env() -> None:
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no Tune tables (the callback shows progress)
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+    os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")  # stdout is the command's JSON
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "3")
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "30")
 
 
-def _context(spec: SweepSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...]) -> SweepContext:
+def cache_dir_for(sweep_dir: Path) -> str:
+    """The artifact cache the sweep's trials share: ``GEOADAPT_CACHE_DIR`` if the driver has it, else ``cache/``
+    beside the sweep directories (the storage root), so that later sweeps under the same root reuse it."""
+    from geoadapt.cache import CACHE_ENV
+
+    return os.environ.get(CACHE_ENV) or str(sweep_dir.parent / "cache")
+
+
+def _context(spec: SweepSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
+             ) -> SweepContext:
     from geoadapt.sweep.actors import rollout_names
 
+    es = spec.early_stopping
     return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies,
                         rollout_workers=rollout_names(spec.name, spec.rollout_workers),
-                        repeats_in_trial=spec.repeats if spec.search.algorithm in OPTUNA_ALGORITHMS else 1,
-                        trial_fn=spec.trial_fn, faults=tuple(faults))
+                        repeats_in_trial=spec.seeds_per_trial, trial_fn=spec.trial_fn, faults=tuple(faults),
+                        metric=spec.metric, mode=spec.mode, aggregate=spec.aggregate,
+                        metric_reduction=spec.metric_reduction,
+                        step_metric=(es.metric or spec.metric) if es is not None else None,
+                        step_mode=(es.mode or spec.mode) if es is not None else spec.mode,
+                        seed_runs=spec.seeds is not None and spec.seeds.per_trial > 1,
+                        cache_dir=cache_dir or cache_dir_for(sweep_dir))
 
 
 def _trainable(spec: SweepSpec, ctx: SweepContext):
@@ -164,7 +181,8 @@ def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, progress:
         scheduler = ASHAScheduler(time_attr="training_iteration", metric=es.metric or spec.metric,
                                   mode=es.mode or spec.mode, max_t=es.max_t, grace_period=es.grace_period,
                                   reduction_factor=es.reduction_factor)
-    callback = TrackingCallback(str(sweep_dir), spec.metric, spec.mode, total_trials(spec), progress=progress)
+    callback = TrackingCallback(str(sweep_dir), spec.metric, spec.mode, total_trials(spec), progress=progress,
+                                seeds_per_trial=ctx.repeats_in_trial, seed_runs=ctx.seed_runs, aggregate=ctx.aggregate)
     run_config = tune.RunConfig(
         name=TUNE_DIR, storage_path=str(sweep_dir), verbose=0, callbacks=[callback],
         failure_config=tune.FailureConfig(max_failures=spec.failure.max_retries),
@@ -181,14 +199,22 @@ def _trial_name(trial: Any) -> str:
     return f"trial_{trial.trial_id}"
 
 
-def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None) -> SweepTracker:
+def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None,
+                    prov: dict[str, Any] | None = None) -> SweepTracker:
+    from geoadapt.sweep.provenance import provenance, provenance_tags
+
     spec = loaded.spec
     tracker = SweepTracker(sweep_dir, tracking_uri, spec.experiment)
+    prov = prov if prov is not None else provenance()
     params = {"sweep": spec.name, "algorithm": spec.search.algorithm, "num_samples": spec.search.num_samples,
-              "repeats": spec.repeats, "metric": spec.metric, "mode": spec.mode,
-              "max_concurrent_trials": spec.max_concurrent_trials, "trials": total_trials(spec)}
+              "search_seed": spec.search.seed, "repeats": spec.repeats, "metric": spec.metric, "mode": spec.mode,
+              "metric_reduction": spec.metric_reduction, "seeds_per_trial": spec.seeds_per_trial,
+              "seeds_aggregate": spec.aggregate, "seed_groups": spec.seeds is not None,
+              "max_concurrent_trials": spec.max_concurrent_trials, "trials": total_trials(spec),
+              "git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"],
+              **{f"version.{k}": v for k, v in prov["packages"].items()}}
     try:
-        tracker.start_sweep(spec.name, loaded.text, loaded.hash, params)
+        tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov))
     except Exception as exc:  # an unreachable server or a bad URI: one line, before Ray starts
         if isinstance(exc, UsageError):
             raise
@@ -208,13 +234,19 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
                          f"`geoadapt sweep resume {sweep_dir}`, or give the spec another name")
     uri = resolve_tracking_uri(tracking_uri, spec.tracking.uri)
     _tune_env()
+    from geoadapt.sweep.provenance import provenance
+
+    prov = provenance()
     sweep_dir.mkdir(parents=True, exist_ok=True)
     try:
-        _start_tracking(loaded, sweep_dir, uri)
+        _start_tracking(loaded, sweep_dir, uri, prov)
     except UsageError:
         shutil.rmtree(sweep_dir, ignore_errors=True)  # nothing half-written
         raise
-    meta = {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""), "tracking_uri": uri}
+    meta = {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""), "tracking_uri": uri,
+            "spec_hash": loaded.hash, "metric": spec.metric, "mode": spec.mode,
+            "metric_reduction": spec.metric_reduction, "seeds_per_trial": spec.seeds_per_trial,
+            "seeds_aggregate": spec.aggregate, "cache_dir": cache_dir_for(sweep_dir), "provenance": prov}
     tmp = sweep_dir / f".{SWEEP_FILE}.tmp"
     tmp.write_text(json.dumps(meta, indent=1))
     os.replace(tmp, sweep_dir / SWEEP_FILE)
@@ -254,7 +286,8 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
     try:
         from ray import tune
 
-        ctx = _context(spec, sweep_dir, faults)
+        meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
+        ctx = _context(spec, sweep_dir, faults, meta.get("cache_dir"))
         pool = _start_actors(spec, ctx)  # noqa: F841 (held until the sweep ends)
         if restore:
             tuner = tune.Tuner.restore(str(sweep_dir / TUNE_DIR), trainable=_trainable(spec, ctx),

@@ -170,7 +170,8 @@ def config_key(cfg: dict[str, Any]) -> str:
 def run_name(cfg: dict[str, Any], spec: SweepSpec) -> str:
     """A readable run name from the config: class, optimiser, the searched fields, the seed."""
     parts = [str(cfg.get("target_class")), str(cfg.get("optimiser"))]
-    for name in searched(spec):
+    listed = [k for entry in spec.configs or [] for k in entry]
+    for name in dict.fromkeys([*searched(spec), *listed]):
         if name in ("target_class", "optimiser", "seed"):
             continue
         value = _get(cfg, name)
@@ -193,7 +194,15 @@ def plan_trials(spec: SweepSpec, where=None) -> Plan:
     order = _order(space, where)
     cfg0 = base_config(spec)
     _fixed_goal(spec, cfg0)
-    points = _enumerate(space, order, cfg0, lambda p: p.grid)
+    if spec.configs is not None:  # an explicit trial list, each entry over the fixed fields
+        points = []
+        for entry in spec.configs:
+            point = copy.deepcopy(cfg0)
+            for name, value in entry.items():
+                _set(point, name, value)
+            points.append(point)
+    else:
+        points = _enumerate(space, order, cfg0, lambda p: p.grid)
     plan = Plan()
     samples = spec.search.num_samples or 1
     seed0 = int(cfg0.get("seed", 0))
@@ -305,6 +314,9 @@ def _source(spec: SweepSpec, field_name: str) -> tuple:
         optim_keys = [k for k in space if k.startswith("optim.")]
         if optim_keys:
             return ("space", optim_keys[0])
+    for i, entry in enumerate(spec.configs or []):
+        if field_name in entry:
+            return ("configs", i, field_name)
     if field_name in spec.fixed:
         return ("fixed", field_name)
     if field_name == "goal":
@@ -324,6 +336,29 @@ def _trial_error(spec: SweepSpec, exc: ValidationError, cfg: dict[str, Any], whe
             return SpecError(f"{where(_source(spec, name))}: {msg}")
     summary = ", ".join(f"{k}={v}" for k, v in cfg.items() if k in ("target_class", "optimiser"))
     return SpecError(f"{where(('space',))}: trial {summary}: {msg}")
+
+
+def _check_configs(spec: SweepSpec, fields: set[str], where) -> None:
+    """``configs``: an explicit trial list for the grid algorithm, no space beside it, trial fields only."""
+    if spec.space is not None:
+        raise SpecError(f"{where(('configs',))}: configs (an explicit trial list) and space both given; use one")
+    if spec.search.algorithm != "grid":
+        raise SpecError(f"{where(('configs',))}: configs run with the grid algorithm, not {spec.search.algorithm}")
+    if spec.targets is not None and len(spec.targets) > 1:
+        raise SpecError(f"{where(('configs',))}: configs with several targets; give each config its goal")
+    for i, entry in enumerate(spec.configs or []):
+        for key, value in entry.items():
+            loc = ("configs", i, key)
+            if key == "base_policies":
+                raise SpecError(f"{where(loc)}: set with the top-level key 'base_policies'")
+            if key.startswith("optim."):
+                continue
+            if key not in fields:
+                raise SpecError(f"{where(loc)}: unknown trial field (known: {', '.join(sorted(fields))})")
+            if key == "seed" and (spec.repeats > 1 or spec.seeds is not None):
+                raise SpecError(f"{where(loc)}: seed in a config and repeats/seeds; use one of them")
+            if key == "goal" and (not isinstance(value, list) or len(value) != 2):
+                raise SpecError(f"{where(loc)}: goal is [x, y] (got {value!r})")
 
 
 def check_space(loaded: LoadedSpec) -> None:
@@ -368,6 +403,13 @@ def check_space(loaded: LoadedSpec) -> None:
             raise SpecError(f"{where(loc)}: also set in fixed; give it in one place")
         if name == "seed" and spec.repeats > 1:
             raise SpecError(f"{where(loc)}: seed is searched and repeats > 1; use one of them")
+        if name == "seed" and spec.seeds is not None:
+            raise SpecError(f"{where(loc)}: seed is searched and seeds groups them; use one of them")
+    if spec.seeds is not None and spec.repeats > 1:
+        raise SpecError(f"{where(('seeds',))}: seeds (a seed group per trial) and repeats > 1 (a trial per seed) "
+                        "both given; use one of them")
+    if spec.configs is not None:
+        _check_configs(spec, fields, where)
     names = {"target_class": trial.TARGET_CLASSES, "optimiser": trial.OPTIMISERS}
     for name, known in names.items():
         if name in space:
@@ -384,6 +426,11 @@ def check_space(loaded: LoadedSpec) -> None:
             if spec.fixed[name] not in known:
                 raise SpecError(f"{where(('fixed', name))}: unknown {name} {spec.fixed[name]!r} "
                                 f"(known: {', '.join(known)})")
+        elif spec.configs is not None and all(name in c for c in spec.configs):
+            for i, c in enumerate(spec.configs):
+                if c[name] not in known:
+                    raise SpecError(f"{where(('configs', i, name))}: unknown {name} {c[name]!r} "
+                                    f"(known: {', '.join(known)})")
         else:
             raise SpecError(f"{where(('fixed',))}: {name} is required (in fixed or space)")
     for name, param in space.items():

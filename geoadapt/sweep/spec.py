@@ -1,8 +1,9 @@
 """Sweep specs: YAML files under ``sweeps/`` mapped onto typed models that reject unknown keys.
 
 A spec names the sweep, the base-policy store, the target goal(s), the fixed part of every trial's
-:class:`geoadapt.trial.TrialConfig`, a search space over any trial field, the search algorithm, repeats over
-seeds, the metric, early stopping, resources, concurrency, the failure policy and tracking. Every error is a
+:class:`geoadapt.trial.TrialConfig`, a search space over any trial field (or an explicit list of ``configs``), the
+search algorithm, repeats over seeds or seed groups (``seeds``), the metric and its reduction, early stopping,
+resources, concurrency, the failure policy and tracking. Every error is a
 :class:`SpecError` (a :class:`~geoadapt.errors.UsageError`) whose one-line message names the file, the field
 and, where the YAML parser knows it, the line. Nothing here imports Ray or MLflow.
 
@@ -146,6 +147,16 @@ class Failure(_Model):
     max_retries: Annotated[StrictInt, Field(ge=0)] = 1
 
 
+class Seeds(_Model):
+    """A seed group: each trial runs its config on ``per_trial`` seeds (the trial's ``seed``, ``seed + 1``, ...) in
+    lock step and reports ``aggregate`` over them (mean, iqm, lcb: :mod:`geoadapt.sweep.seeds`) under the sweep's
+    metric, so the searcher sees one value per config and early stopping acts on the per-iteration aggregate.
+    In MLflow each group is a child run of the sweep and each seed a child run of its group."""
+
+    per_trial: Annotated[StrictInt, Field(gt=0)]
+    aggregate: Literal["mean", "iqm", "lcb"] = "mean"
+
+
 class Tracking(_Model):
     experiment: StrictStr | None = None  # default: the sweep's name
     uri: StrictStr | None = None  # default: --tracking-uri, then MLFLOW_TRACKING_URI, then the embedded store
@@ -167,10 +178,13 @@ class SweepSpec(_Model):
     targets: Annotated[list[tuple[float, float]], Field(min_length=1)] | None = None
     fixed: dict[str, Any] = {}
     space: dict[str, Param] | None = None
+    configs: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = None  # explicit trials (grid only)
     search: Search = Search()
     repeats: Annotated[StrictInt, Field(gt=0)] = 1
+    seeds: Seeds | None = None
     metric: StrictStr = "eval/success_rate"
     mode: Literal["max", "min"] = "max"
+    metric_reduction: Literal["last", "best", "mean"] = "last"  # over one seed's evaluations of the metric
     early_stopping: EarlyStopping | None = None
     resources: Resources = Resources()
     max_concurrent_trials: Annotated[StrictInt, Field(gt=0)] = 2
@@ -183,6 +197,17 @@ class SweepSpec(_Model):
     @property
     def experiment(self) -> str:
         return self.tracking.experiment or self.name
+
+    @property
+    def seeds_per_trial(self) -> int:
+        """Seeds inside one trial: the seed group's, else ``repeats`` under model-based search (a mean)."""
+        if self.seeds is not None:
+            return self.seeds.per_trial
+        return self.repeats if self.search.algorithm in OPTUNA_ALGORITHMS else 1
+
+    @property
+    def aggregate(self) -> str:
+        return self.seeds.aggregate if self.seeds is not None else "mean"
 
     @property
     def rollout_workers(self) -> int:

@@ -2,10 +2,16 @@
 
 Every iteration's metrics go to ``tune.report`` with their ``step`` (the driver's tracking callback logs them to
 MLflow in batches); the last report carries the final metrics, ``trial_done`` and a checkpoint holding the
-trial's artifacts (adapter.npz, config.json, episode.gif) and ``state.json``. A trial that runs several seeds
-(``repeats`` under model-based search: one Optuna trial = one config over all its seeds, metrics averaged)
-checkpoints after each seed, so a retry resumes at the first unfinished seed. ``run_trial`` has no mid-run
-resume, so a retried seed reruns from its start (deterministic: same seed, same numbers).
+trial's artifacts (adapter.npz, config.json, episode.gif) and ``state.json``.
+
+A trial that runs several seeds (a seed group, ``seeds: {per_trial: N}``, or ``repeats`` under model-based
+search) runs them in lock step, one thread each: iteration ``s`` is reported once every running seed has passed
+it, aggregated over the seeds (:mod:`geoadapt.sweep.seeds`), so an early-stopping scheduler acts on the
+aggregate; the final report carries the group's aggregate under the sweep metric (and its spread), so the
+searcher sees one value per config. A seed group also reports each seed's rows (``seed_rows``, ``seed_finals``)
+for its seed runs in MLflow. The trial checkpoints each seed as it finishes, so a retry reruns only unfinished
+seeds. ``run_trial`` has no mid-run resume, so a retried seed reruns from its start (deterministic: same seed,
+same numbers).
 
 A trial the driver already recorded as finished (``<sweep>/done/<key>.json``, written by the driver) only
 reports that result again: after a resume, no finished trial is rerun.
@@ -13,11 +19,14 @@ reports that result again: after a resume, no finished trial is rerun.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import queue
 import shutil
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,9 +73,17 @@ class SweepContext:
     sweep_dir: str
     store: str | None
     rollout_workers: tuple[str, ...]
-    repeats_in_trial: int = 1
+    repeats_in_trial: int = 1  # seeds per trial (a seed group, or repeats under model-based search)
     trial_fn: str = "run_trial"
     faults: tuple[FaultPlan, ...] = ()
+    metric: str = "eval/success_rate"
+    mode: str = "max"
+    aggregate: str = "mean"  # over a trial's seeds (geoadapt.sweep.seeds)
+    metric_reduction: str = "last"  # over one seed's evaluations of the metric
+    step_metric: str | None = None  # the scheduler's per-iteration metric (aggregated like the sweep metric)
+    step_mode: str = "max"
+    seed_runs: bool = False  # per-seed rows for the seed runs in MLflow (seed groups)
+    cache_dir: str | None = None  # GEOADAPT_CACHE_DIR of every trial
 
 
 def payload(config: dict[str, Any]) -> dict[str, Any]:
@@ -77,7 +94,8 @@ def payload(config: dict[str, Any]) -> dict[str, Any]:
 
 def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None):
     """A trial that does no adaptation (``trial_fn: noop``): it reports its iterations and returns at once.
-    Used to measure the sweep service's own per-trial overhead."""
+    Used to measure the sweep service's own per-trial overhead and to test the service on a budget of nothing;
+    ``info["cache_dir"]`` is the artifact cache the trial was given."""
     from geoadapt.trial import TrialConfig, TrialResult
 
     cfg = TrialConfig.model_validate(config)
@@ -89,8 +107,16 @@ def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=Non
     if artifacts_dir is not None:
         Path(artifacts_dir).mkdir(parents=True, exist_ok=True)
         (Path(artifacts_dir) / "config.json").write_text(json.dumps({"config": cfg.model_dump(mode="json")}))
-    return TrialResult(metrics={"eval/success_rate": 0.0, "train/loss": 1.0 / iterations,
-                                "time/wall_s": time.perf_counter() - start}, info={"noop": True})
+    return TrialResult(metrics={"eval/success_rate": noop_score(cfg.model_dump(mode="json")),
+                                "train/loss": 1.0 / iterations, "time/wall_s": time.perf_counter() - start},
+                       info={"noop": True, "cache_dir": os.environ.get("GEOADAPT_CACHE_DIR")})
+
+
+def noop_score(config: dict[str, Any]) -> float:
+    """The no-op trial's ``eval/success_rate``: a pseudo-score in [0, 1) from a hash of its config (seed included),
+    so that searchers, seed aggregates and ``sweep best`` have distinct, reproducible values to rank."""
+    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).digest()
+    return int.from_bytes(digest[:4], "big") / 2**32
 
 
 def _trial_fn(name: str):
@@ -101,28 +127,24 @@ def _trial_fn(name: str):
     return run_trial
 
 
-def _mean(values: list[float]) -> float:
-    finite = [v for v in values if not math.isnan(v)]
-    return float(sum(values) / len(values)) if len(finite) == len(values) else math.nan
-
-
-def _aggregate(units: list[dict[str, float]]) -> dict[str, float]:
-    if len(units) == 1:
-        return dict(units[0])
-    keys = [k for k in units[0] if all(k in u for u in units)]
-    out = {k: _mean([float(u[k]) for u in units]) for k in keys}
-    out["repeats/n"] = float(len(units))
-    return out
+class _Stopped(Exception):
+    """Raised inside a seed's thread when its group stops (another seed failed)."""
 
 
 def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     """Run one trial (module docstring)."""
     import torch
     from ray import tune
+    from ray.tune import Checkpoint
 
     from geoadapt.sweep.actors import PoolEvaluator, frozen_bases
+    from geoadapt.sweep.seeds import group_metrics, reduce_evaluations, step_metrics
 
     torch.set_num_threads(1)
+    if ctx.cache_dir:
+        from geoadapt.cache import CACHE_ENV
+
+        os.environ[CACHE_ENV] = ctx.cache_dir  # demo sets and other artifacts shared by every trial and sweep
     entry = payload(config)
     cfg = dict(entry["trial"])
     key = entry.get("key") or tune.get_context().get_trial_id()
@@ -132,7 +154,7 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
         tune.report({**record["metrics"], "step": record["step"], "trial_done": 1, "trial_replayed": 1})
         return
 
-    state: dict[str, Any] = {"units": [], "infos": [], "step": 0}
+    state: dict[str, Any] = {"units": {}, "infos": {}, "rows": {}, "emitted": -1}
     workdir = Path(tempfile.mkdtemp(prefix="geoadapt-trial-"))
     checkpoint = tune.get_checkpoint()
     if checkpoint is not None:
@@ -140,71 +162,125 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
         if (workdir / STATE).is_file():
             state = json.loads((workdir / STATE).read_text())
     if state.get("final") is not None:  # finished before the worker died: report it again
-        from ray.tune import Checkpoint
-
-        info = state["infos"][0] if state["infos"] else {}
-        tune.report({**state["final"], "trial_done": 1, "step": max(state["step"] - 1, 0),
-                     "trial_info": json.dumps(info, default=str)},
-                    checkpoint=Checkpoint.from_directory(str(workdir)))
+        tune.report({**state["final"], "trial_done": 1, "step": max(state["emitted"], 0),
+                     "trial_info": json.dumps(state["infos"].get("0", {}), default=str),
+                     **_seed_finals(ctx, state)}, checkpoint=Checkpoint.from_directory(str(workdir)))
         shutil.rmtree(workdir, ignore_errors=True)
         return
 
-    faults = [f for f in ctx.faults if f.applies(cfg)]
-    diverge = any(f.mode == "nan" for f in faults)
     setup_start = time.perf_counter()
     bases = frozen_bases(ctx.store) if ctx.trial_fn == "run_trial" else None
     setup_s = time.perf_counter() - setup_start
-    trial_s = 0.0
     evaluator = PoolEvaluator(ctx.rollout_workers) if ctx.rollout_workers else None
     trial_fn = _trial_fn(ctx.trial_fn)
+    n = ctx.repeats_in_trial
     seed0 = int(cfg.get("seed", 0))
-    reports = 0
+    seeds = [seed0 + i for i in range(n)]
+    pending = [i for i in range(n) if str(i) not in state["units"]]
+    events: queue.Queue = queue.Queue()
+    stop = threading.Event()
+    scratch = Path(tempfile.mkdtemp(prefix="geoadapt-seeds-"))
 
-    for unit in range(len(state["units"]), ctx.repeats_in_trial):
-        unit_cfg = {**cfg, "seed": seed0 + unit} if ctx.repeats_in_trial > 1 else cfg
-        base_step = state["step"]
-        last = [base_step - 1]
+    def run_seed(i: int) -> None:
+        unit_cfg = {**cfg, "seed": seeds[i]} if n > 1 else cfg
+        faults = [f for f in ctx.faults if f.applies(unit_cfg)]
+        diverge = any(f.mode == "nan" for f in faults)
+        count = 0
 
-        def report(metrics: dict[str, float], step: int, base_step: int = base_step, last: list = last) -> None:
-            nonlocal reports
-            s = base_step + int(step)
-            last[0] = max(last[0], s)
-            values = {k: (math.nan if diverge else float(v)) for k, v in metrics.items()}
-            tune.report({**values, "step": s})
-            reports += 1
+        def report(metrics: dict[str, float], step: int) -> None:
+            nonlocal count
+            if stop.is_set():
+                raise _Stopped()
+            events.put(("report", i, int(step), {k: (math.nan if diverge else float(v)) for k, v in metrics.items()}))
+            count += 1
             for fault in faults:
-                if reports >= fault.after_reports:
+                if count >= fault.after_reports:
                     fault.fire(key)
 
-        artifacts = workdir / "artifacts" if unit == 0 else workdir / f"unit{unit}"
-        unit_start = time.perf_counter()
-        result = trial_fn(unit_cfg, bases=bases, report=report, evaluator=evaluator, artifacts_dir=artifacts)
-        trial_s += time.perf_counter() - unit_start
-        if diverge:
-            result.metrics.update({k: math.nan for k in result.metrics if k.startswith(("eval/", "train/"))})
-            result.info["diverged"] = True
-        if unit > 0:
-            shutil.rmtree(artifacts, ignore_errors=True)  # the first seed's artifacts stand for the trial
-        state["units"].append({k: float(v) for k, v in result.metrics.items()})
-        state["infos"].append(result.info)
-        state["step"] = last[0] + 1
-        if unit + 1 < ctx.repeats_in_trial:
-            _write_state(workdir, state)
-            from ray.tune import Checkpoint
+        artifacts = scratch / f"unit{i}"  # outside the checkpointed directory, which only this trial's thread changes
+        try:
+            result = trial_fn(unit_cfg, bases=bases, report=report, evaluator=evaluator, artifacts_dir=artifacts)
+            if diverge:
+                result.metrics.update({k: math.nan for k in result.metrics if k.startswith(("eval/", "train/"))})
+                result.info["diverged"] = True
+            if i > 0:
+                shutil.rmtree(artifacts, ignore_errors=True)  # the first seed's artifacts stand for the trial
+            events.put(("done", i, result))
+        except _Stopped:
+            events.put(("stopped", i, None))
+        except BaseException as exc:  # handed to the trial's thread, which fails the trial with it
+            events.put(("error", i, exc))
 
-            tune.report({"step": state["step"] - 1, "repeats/done": float(unit + 1)},
-                        checkpoint=Checkpoint.from_directory(str(workdir)))
+    rows: dict[int, dict[int, dict[str, float]]] = {int(i): {int(s): r for s, r in v.items()}
+                                                    for i, v in state["rows"].items()}
+    high = {i: -1 for i in pending}
+    live = set(pending)
 
-    final = {**_aggregate(state["units"]), "time/trial_fn_s": trial_s, "time/bases_s": setup_s}
-    info = state["infos"][0] if state["infos"] else {}
+    def emit_ready() -> None:
+        """Report every iteration all running seeds have passed, aggregated over the seeds that reported it."""
+        bound = min((high[i] for i in live), default=math.inf)
+        steps = sorted({s for r in rows.values() for s in r if state["emitted"] < s <= bound})
+        for s in steps:
+            per = {i: r[s] for i, r in sorted(rows.items()) if s in r}
+            out: dict[str, Any] = {**step_metrics(per, ctx.step_metric, ctx.aggregate, ctx.step_mode), "step": s}
+            if ctx.seed_runs:
+                out["seed_rows"] = json.dumps({str(i): v for i, v in per.items()})
+            tune.report(out)
+            state["emitted"] = s
+
+    start = time.perf_counter()
+    threads = [threading.Thread(target=run_seed, args=(i,), daemon=True, name=f"seed{i}") for i in pending]
+    for t in threads:
+        t.start()
+    try:
+        while live:
+            kind, i, *rest = events.get()
+            if kind == "report":
+                step, metrics = rest
+                rows.setdefault(i, {})[step] = metrics
+                high[i] = max(high[i], step)
+                emit_ready()
+            elif kind == "done":
+                result = rest[0]
+                metrics = {k: float(v) for k, v in result.metrics.items()}
+                evaluations = [r[ctx.metric] for _, r in sorted(rows.get(i, {}).items()) if ctx.metric in r]
+                if ctx.metric in metrics:
+                    evaluations.append(metrics[ctx.metric])
+                if ctx.metric_reduction != "last" and evaluations:
+                    metrics[f"{ctx.metric}/last"] = evaluations[-1]
+                    metrics[ctx.metric] = reduce_evaluations(evaluations, ctx.metric_reduction, ctx.mode)
+                if i == 0 and (scratch / "unit0").is_dir():  # the first seed's artifacts stand for the trial
+                    shutil.move(str(scratch / "unit0"), str(workdir / "artifacts"))
+                state["units"][str(i)] = metrics
+                state["infos"][str(i)] = result.info
+                state["rows"][str(i)] = {str(s): r for s, r in rows.get(i, {}).items()}
+                live.discard(i)
+                emit_ready()
+                if live:  # a retry resumes with this seed done
+                    _write_state(workdir, state)
+                    tune.report({"step": max(state["emitted"], 0), "seeds/done": float(len(state["units"]))},
+                                checkpoint=Checkpoint.from_directory(str(workdir)))
+            elif kind == "error":
+                raise rest[0]
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+        shutil.rmtree(scratch, ignore_errors=True)
+    units = [state["units"][str(i)] for i in range(n)]
+    final = {**group_metrics(units, ctx.metric, ctx.aggregate, ctx.mode),
+             "time/trial_fn_s": time.perf_counter() - start, "time/bases_s": setup_s}
     state["final"] = final
     _write_state(workdir, state)
-    from ray.tune import Checkpoint
-
-    tune.report({**final, "trial_done": 1, "step": max(state["step"] - 1, 0),
-                 "trial_info": json.dumps(info, default=str)},
+    tune.report({**final, "trial_done": 1, "step": max(state["emitted"], 0),
+                 "trial_info": json.dumps(state["infos"].get("0", {}), default=str), **_seed_finals(ctx, state)},
                 checkpoint=Checkpoint.from_directory(str(workdir)))
     shutil.rmtree(workdir, ignore_errors=True)  # report() has persisted the checkpoint to the sweep's storage
+
+
+def _seed_finals(ctx: SweepContext, state: dict[str, Any]) -> dict[str, str]:
+    """``seed_finals``: each seed's final metrics (for the seed runs), in the final report of a seed group."""
+    return {"seed_finals": json.dumps(state["units"])} if ctx.seed_runs else {}
 
 
 def _write_state(workdir: Path, state: dict[str, Any]) -> None:
