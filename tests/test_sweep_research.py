@@ -238,3 +238,23 @@ def test_best_and_diff_of_no_sweep_exit_2(tmp_path, capsys, monkeypatch):
     assert main(["sweep", "diff", "nosuch", "other"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all("nosuch" in e and "not a sweep directory" in e for e in err)
+
+
+def test_early_stopping_sees_the_seed_aggregate(tmp_path, ray_local, mlflow_server):
+    """ASHA's metric in every per-iteration result is the seed group's aggregate at that iteration: the no-op
+    trial's loss is (1 + seed mod 3) / (s + 1), so seeds 0, 1, 2 give 1, 2, 3 over (s + 1) and lcb (mode min) is
+    (2 + std/sqrt(3)) / (s + 1) with std = 1."""
+    from geoadapt.sweep.runner import run_sweep
+
+    body = NOOP.replace("iterations: 3", "iterations: 4") + (
+        "seeds: {per_trial: 3, aggregate: lcb}\n"
+        "early_stopping: {metric: train/loss, mode: min, max_t: 50, grace_period: 2}\n")
+    out = run_sweep(load_spec(_write(tmp_path, "asha", body)), tracking_uri=mlflow_server, storage=tmp_path,
+                    progress=False)
+    assert out.finished == 1
+    (result,) = out.sweep_dir.glob("tune/trial_*/result.json")
+    rows = [json.loads(x) for x in result.read_text().splitlines() if x.strip()]
+    losses = {r["step"]: r["train/loss"] for r in rows if "train/loss" in r and not r.get("trial_done")}
+    assert sorted(losses) == [0, 1, 2, 3]
+    for s, value in losses.items():
+        assert value == pytest.approx((2.0 + 1.0 / math.sqrt(3)) / (s + 1))

@@ -95,7 +95,8 @@ def payload(config: dict[str, Any]) -> dict[str, Any]:
 def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None):
     """A trial that does no adaptation (``trial_fn: noop``): it reports its iterations and returns at once.
     Used to measure the sweep service's own per-trial overhead and to test the service on a budget of nothing;
-    ``info["cache_dir"]`` is the artifact cache the trial was given."""
+    Its loss at iteration ``s`` is ``(1 + seed mod 3) / (s + 1)``; ``info["cache_dir"]`` is the artifact cache the
+    trial was given."""
     from geoadapt.trial import TrialConfig, TrialResult
 
     cfg = TrialConfig.model_validate(config)
@@ -103,12 +104,13 @@ def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=Non
     iterations = cfg.iterations or 1
     for step in range(iterations):
         if report is not None:
-            report({"train/loss": 1.0 / (step + 1)}, step)
+            report({"train/loss": (1.0 + cfg.seed % 3) / (step + 1)}, step)
     if artifacts_dir is not None:
         Path(artifacts_dir).mkdir(parents=True, exist_ok=True)
         (Path(artifacts_dir) / "config.json").write_text(json.dumps({"config": cfg.model_dump(mode="json")}))
     return TrialResult(metrics={"eval/success_rate": noop_score(cfg.model_dump(mode="json")),
-                                "train/loss": 1.0 / iterations, "time/wall_s": time.perf_counter() - start},
+                                "train/loss": (1.0 + cfg.seed % 3) / iterations,
+                                "time/wall_s": time.perf_counter() - start},
                        info={"noop": True, "cache_dir": os.environ.get("GEOADAPT_CACHE_DIR")})
 
 
