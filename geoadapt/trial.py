@@ -225,7 +225,7 @@ def run_trial(
         objective = default_objective(adapter, config.alpha)
         batch = demo_batch(demos, adapter) if demos is not None else None
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
-                             report=report, step_offset=step_offset)
+                             report=report, step_offset=step_offset, report_every=config.eval_every or 50)
         fit = optimiser.fit(adapter, context, budget)
         step_offset += fit.iterations
         env_steps_total += fit.env_steps

@@ -126,7 +126,7 @@ def test_artifacts(entries, tmp_path):
     assert not list(tmp_path.glob(".*tmp"))
 
 
-@pytest.mark.parametrize("optimiser", ["cem", "sgd"])
+@pytest.mark.parametrize("optimiser", ["cem", "sgd", "bc"])
 def test_eval_every_reports_success_during_training(entries, optimiser):
     seen: list[tuple[int, dict]] = []
     cfg = tiny("hard_switch", optimiser, iterations=4, eval_every=2, train_eval_episodes=3, epsilon=0.1)

@@ -48,6 +48,7 @@ class FitContext:
     seed: int
     report: Report | None = None
     step_offset: int = 0
+    report_every: int = 50  # optimisers with cheap iterations (bc) report every this many
 
     def emit(self, metrics: dict[str, float], step: int) -> None:
         if self.report is not None:

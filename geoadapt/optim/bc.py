@@ -57,7 +57,7 @@ class BC(Optimiser):
             loss.backward()
             opt.step()
             result.iterations = it + 1
-            if it % 50 == 0 or it == iterations - 1:
+            if it == 0 or (it + 1) % context.report_every == 0 or it == iterations - 1:
                 metrics = {"train/loss": float(loss.detach()), "train/iteration": float(it + 1)}
                 result.history.append(metrics)
                 context.emit(metrics, it + 1)
