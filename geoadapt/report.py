@@ -33,7 +33,7 @@ SUCCESS = "eval/success_rate"
 SWITCH_RATE = "eval/switch_rate"
 THRESHOLD = 0.9
 #: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
-NON_CONFIG_PARAMS = {"seed", "eval_episodes", "base_policies", "trial_key", "name"}
+NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "trial_key", "name"}
 
 
 @dataclass
