@@ -186,12 +186,15 @@ def _save(fig, path: Path) -> Path:
 
 def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    fig, ax = plt.subplots(figsize=(9.5, 4.8))
     curves = sample_efficiency(trials)
-    for method, points in curves.items():
+    colours = plt.get_cmap("tab20").colors
+    for i, (method, points) in enumerate(curves.items()):
         x = [p[0] for p in points]
-        ax.plot(x, [p[1] for p in points], marker="o", label=method)
-        ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.18)
+        colour = colours[i % len(colours)]
+        ax.plot(x, [p[1] for p in points], marker="o", label=method, color=colour,
+                linestyle="-" if i < len(colours) else "--")
+        ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.18, color=colour)
     scratch_ppo = [t for t in trials if t.method == "scratch + ppo"]
     if scratch_ppo:
         mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
@@ -209,7 +212,7 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     ax.set_ylim(-0.02, 1.02)
     ax.set_title("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)
     if curves:
-        ax.legend(fontsize=7, loc="lower right", ncol=2)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
