@@ -227,7 +227,10 @@ def test_best_writes_a_runnable_spec_that_reproduces_the_estimate(group_sweep, m
     diff = json.loads(capsys.readouterr().out)
     assert diff["spec"]["name"] == ["groups", "groups-best"]
     assert "space.epsilon.grid" in diff["spec"] and "seeds.per_trial" not in diff["spec"]
-    assert diff["versions"] == {}
+    metas = [json.loads((d / "sweep.json").read_text())["provenance"] for d in (outcome.sweep_dir, rerun.sweep_dir)]
+    assert set(diff["versions"]) <= {"git_commit", "git_dirty"}  # same packages; the shared tree may have moved on
+    assert diff["versions"] == {k: [metas[0][k], metas[1][k]] for k in ("git_commit", "git_dirty")
+                                if metas[0][k] != metas[1][k]}
     assert main(["sweep", "diff", str(outcome.sweep_dir), str(outcome.sweep_dir)]) == 0
     assert "spec: identical" in capsys.readouterr().out
 
@@ -258,3 +261,32 @@ def test_early_stopping_sees_the_seed_aggregate(tmp_path, ray_local, mlflow_serv
     assert sorted(losses) == [0, 1, 2, 3]
     for s, value in losses.items():
         assert value == pytest.approx((2.0 + 1.0 / math.sqrt(3)) / (s + 1))
+
+
+def test_real_seed_group_matches_sequential_trials(tmp_path, ray_local, mlflow_server, sweep_store):
+    """A seed group of real (tiny) adaptation trials, its seeds run side by side in threads, gives each seed the
+    numbers ``run_trial`` gives that seed alone, and the group the mean of them."""
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.policies.store import load_store
+    from geoadapt.sweep.runner import run_sweep
+    from geoadapt.trial import run_trial
+
+    body = (f"base_policies: {sweep_store}\n"
+            "fixed: {target_class: hard_switch, optimiser: sgd, epsilon: 0.2, demo_timesteps: 100, iterations: 2,"
+            " eval_episodes: 4}\nseeds: {per_trial: 2, aggregate: mean}\n")
+    out = run_sweep(load_spec(_write(tmp_path, "real", body)), tracking_uri=mlflow_server, storage=tmp_path,
+                    progress=False)
+    assert out.finished == 1
+    client = MlflowClient(mlflow_server)
+    (group,) = _children(client, out.parent_run_id)
+    seeds = sorted(_children(client, group.info.run_id), key=lambda r: int(r.data.params["seed"]))
+    bases = load_store(sweep_store)
+    alone = [run_trial({"target_class": "hard_switch", "optimiser": "sgd", "epsilon": 0.2, "demo_timesteps": 100,
+                        "iterations": 2, "eval_episodes": 4, "seed": s, "base_policies": str(sweep_store)},
+                       bases=bases).metrics for s in (0, 1)]
+    for run, ref in zip(seeds, alone, strict=True):
+        for k in ("eval/success_rate", "eval/mean_return", "train/loss"):
+            assert run.data.metrics[k] == pytest.approx(ref[k], rel=1e-6, abs=1e-9), k
+    mean_return = (alone[0]["eval/mean_return"] + alone[1]["eval/mean_return"]) / 2
+    assert group.data.metrics["eval/mean_return"] == pytest.approx(mean_return, rel=1e-6)

@@ -199,14 +199,14 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
                 if count >= fault.after_reports:
                     fault.fire(key)
 
-        artifacts = scratch / f"unit{i}"  # outside the checkpointed directory, which only this trial's thread changes
+        # the first seed's artifacts stand for the trial (no GIF rendered for the others); written outside the
+        # checkpointed directory, which only the trial's own thread changes
+        artifacts = scratch / "unit0" if i == 0 else None
         try:
             result = trial_fn(unit_cfg, bases=bases, report=report, evaluator=evaluator, artifacts_dir=artifacts)
             if diverge:
                 result.metrics.update({k: math.nan for k in result.metrics if k.startswith(("eval/", "train/"))})
                 result.info["diverged"] = True
-            if i > 0:
-                shutil.rmtree(artifacts, ignore_errors=True)  # the first seed's artifacts stand for the trial
             events.put(("done", i, result))
         except _Stopped:
             events.put(("stopped", i, None))
