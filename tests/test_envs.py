@@ -12,7 +12,6 @@ from gymnasium.utils.env_checker import check_env
 
 from geoadapt.envs import ENV_ID, CarGoalEnv, CarGoalVectorEnv, CarParams, RewardWeights
 from geoadapt.envs.cargoal import OBS_DIM, step_reward
-from geoadapt.expert import expert_action
 from geoadapt.tasks import BASE_GOALS, TARGET_GOAL
 
 RNG_ACTIONS = np.random.default_rng(123).uniform([-1, 0, 0], [1, 1, 1], size=(300, 3)).astype(np.float32)
@@ -237,14 +236,6 @@ def test_render_rgb_array_draws_goal_and_car():
 
 @pytest.mark.parametrize("goal", [*BASE_GOALS, TARGET_GOAL])
 def test_expert_succeeds_on_every_default_goal(goal):
-    episodes = 200
-    vec = gym.make_vec(ENV_ID, num_envs=episodes, goal=goal)
-    obs, _ = vec.reset(seed=0)
-    done = np.zeros(episodes, bool)
-    success = np.zeros(episodes, bool)
-    while not done.all():
-        obs, _, terminated, truncated, info = vec.step(expert_action(obs, np.asarray(goal)))
-        ended = (terminated | truncated) & ~done
-        success[ended] = info["is_success"][ended]
-        done |= terminated | truncated
-    assert success.mean() >= 0.99
+    from geoadapt.bench.env import expert_success
+
+    assert expert_success(goal, episodes=200, seed=0) >= 0.99

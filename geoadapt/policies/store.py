@@ -33,6 +33,7 @@ from typing import Any
 
 import torch
 
+from geoadapt.cache import file_sha256
 from geoadapt.errors import UsageError
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
 
@@ -110,13 +111,6 @@ def code_version() -> str:
     return f"geoadapt {geoadapt.__version__}"
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
 
 # -- saving -------------------------------------------------------------------------------------------------
 def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
@@ -161,7 +155,7 @@ def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
                 "mean_return": float(e.mean_return),
                 "code_version": version,
                 "weights": weights,
-                "sha256": _sha256(tmp / weights),
+                "sha256": file_sha256(tmp / weights),
                 **e.extra,
             })
         manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "policies": records}
@@ -248,7 +242,7 @@ def _load_policy(path: Path, entry: dict[str, Any]) -> BasePolicy:
     weights_path = path / entry["weights"]
     if not weights_path.is_file():
         raise StoreError(f"{weights_path}: weights file is missing")
-    if _sha256(weights_path) != entry["sha256"]:
+    if file_sha256(weights_path) != entry["sha256"]:
         raise StoreError(f"{weights_path}: sha256 does not match the manifest (corrupt or replaced file)")
     try:
         state = torch.load(weights_path, map_location="cpu", weights_only=True)
