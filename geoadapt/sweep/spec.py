@@ -125,8 +125,9 @@ class Search(_Model):
 class EarlyStopping(_Model):
     """ASHA (asynchronous successive halving) on a metric the trials report every iteration (e.g. ``train/loss``,
     mode ``min``; the final metrics exist only at the end). Time is Tune's ``training_iteration`` (one per
-    reported iteration, plus one for the final report): ``max_t`` must exceed a trial's iterations + 1, or
-    every trial is stopped before its final evaluation."""
+    reported iteration, plus one for the final report, plus one per seed of a seed group that finishes before its
+    last): ``max_t`` must exceed that, or every trial is stopped before its final evaluation. In a seed group the
+    per-iteration metric is aggregated over the seeds like the sweep metric (``seeds.aggregate``)."""
 
     scheduler: Literal["asha"] = "asha"
     metric: StrictStr | None = None  # default: the sweep's metric
