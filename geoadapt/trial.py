@@ -3,9 +3,11 @@
 ``run_trial(config)`` is what ``geoadapt adapt`` and every sweep trial call. Single-base classes
 (``obs_align``, ``action_align``, ``action_realign``, ``residual``) use the paper's ensemble: one adapter is
 fitted per base policy (same seed, same budget each; online optimisers split the env-step budget evenly)
-and the lowest-loss one is kept (``info["chosen_base"]``). Switching classes are fitted once over all bases,
-``scratch`` once with none. Evaluation: ``evaluator(actor, goal, episodes=eval_episodes)`` with the
-adapter's deterministic mode (:mod:`geoadapt.adapters.base`), the same for every class.
+and the lowest-loss one is kept (``info["chosen_base"]``). ``obs_align`` members start from the rigid prior
+(``info["member_priors"]``: the rigid motion each base was aligned with) unless ``prior: identity``.
+Switching classes are fitted once over all bases, ``scratch`` once with none. Evaluation:
+``evaluator(actor, goal, episodes=eval_episodes)`` with the adapter's deterministic mode
+(:mod:`geoadapt.adapters.base`), the same for every class.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pydantic
@@ -59,6 +61,9 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """hysteresis of hard_switch, in [0, 1] (default 0)"""
     alpha: float | None = None
     """weight of the posterior term of the switching loss, in [0, 1] (switching classes; default 0.9)"""
+    prior: Literal["identity", "rigid"] | None = None
+    """obs_align's initialisation: ``rigid`` (default) fits the rigid motion of the plane that best explains the
+    demos first (:mod:`geoadapt.adapters.rigid`), ``identity`` starts the optimiser from T = identity"""
     env_steps: int | None = None
     """env-step budget of awr / ppo (None: the optimiser's default)"""
     iterations: int | None = None
@@ -130,6 +135,8 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"epsilon applies to hard_switch only, not {self.target_class}")
         if self.alpha is not None and self.target_class not in SWITCHING:
             raise ValueError(f"alpha applies to the switching classes only, not {self.target_class}")
+        if self.prior is not None and self.target_class != "obs_align":
+            raise ValueError(f"prior applies to obs_align only, not {self.target_class}")
         reason = pair_reason(self.target_class, self.optimiser)
         if reason is not None:
             raise ValueError(f"target_class {self.target_class} with optimiser {self.optimiser} does not apply: "
@@ -174,6 +181,7 @@ def run_trial(
     import torch
 
     from geoadapt.adapters import ADAPTERS, build_adapter
+    from geoadapt.adapters.rigid import fit_rigid_prior
     from geoadapt.adapters.scratch import Scratch
     from geoadapt.cache import cached_demos
     from geoadapt.evaluation import evaluate
@@ -213,6 +221,8 @@ def run_trial(
     fit_start = time.perf_counter()
     best = None
     member_losses: dict[str, float] = {}
+    member_priors: dict[str, dict[str, float]] = {}
+    rigid = config.target_class == "obs_align" and (config.prior or "rigid") == "rigid" and demos is not None
     env_steps_total = 0
     iterations_total = 0
     any_diverged = False
@@ -224,14 +234,18 @@ def run_trial(
             adapter.obs_norm.update(torch.as_tensor(demos.obs))  # offline data sets the scratch normaliser
         objective = default_objective(adapter, config.alpha)
         batch = demo_batch(demos, adapter) if demos is not None else None
+        label = names[member] if member is not None else config.target_class
+        if rigid:
+            gen = torch.Generator().manual_seed(int(config.seed))
+            member_priors[label] = fit_rigid_prior(adapter, objective, batch, gen).as_info()
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
-                             report=report, step_offset=step_offset, report_every=config.eval_every or 50)
+                             report=report, step_offset=step_offset, report_every=config.eval_every or 50,
+                             prior_fitted=rigid)
         fit = optimiser.fit(adapter, context, budget)
         step_offset += fit.iterations
         env_steps_total += fit.env_steps
         iterations_total += fit.iterations
         any_diverged |= fit.diverged
-        label = names[member] if member is not None else config.target_class
         member_losses[label] = fit.selection_loss
         key = fit.selection_loss
         if best is None or key < best[0]:
@@ -259,6 +273,7 @@ def run_trial(
         "chosen_base": names[member] if member is not None else None,
         "chosen_base_index": member,
         "member_losses": member_losses,
+        **({"member_priors": member_priors} if member_priors else {}),
         "n_trainable_params": adapter.num_params,
         "diverged": bool(fit.diverged),
         "any_member_diverged": bool(any_diverged),

@@ -8,8 +8,10 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
+from geoadapt.adapters.rigid import rigid_affine
 from geoadapt.envs import ENV_ID, CarGoalEnv, CarGoalVectorEnv, CarParams, RewardWeights
 from geoadapt.envs.cargoal import OBS_DIM, step_reward
 from geoadapt.tasks import BASE_GOALS, TARGET_GOAL
@@ -109,14 +111,8 @@ def _rigid(state, rot: float, shift=(0.0, 0.0)):
 
 
 def _obs_transform(rot: float, shift=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    c, s = math.cos(rot), math.sin(rot)
-    r = np.array([[c, -s], [s, c]])
-    a = np.eye(OBS_DIM)
-    for i in (0, 2, 4):
-        a[i:i + 2, i:i + 2] = r
-    b = np.zeros(OBS_DIM)
-    b[:2] = shift
-    return a, b
+    a, b = rigid_affine(torch.tensor([[rot, *shift]], dtype=torch.float64))  # the obs_align prior's own map
+    return a[0].numpy(), b[0].numpy()
 
 
 @pytest.mark.parametrize("rot,shift", [(math.pi / 4, (0.0, 0.0)), (2.0, (0.0, 0.0)), (-1.0, (3.0, -4.0))])

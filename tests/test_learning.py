@@ -23,11 +23,23 @@ def mean_success(store, seeds=SEEDS, **cfg) -> float:
 
 
 def test_action_realign_sgd_one_seed(store):
-    """A regression guard on the shipped store (measured 0.74 for seed 0), not the paper's bar (below)."""
+    """A regression guard on the shipped store (measured 0.93 for seed 0), not the paper's bar (below)."""
     result = run_trial({"target_class": "action_realign", "optimiser": "sgd", "demo_timesteps": 2000, "seed": 0},
                        bases=store)
-    assert result.metrics["eval/success_rate"] >= 0.6
+    assert result.metrics["eval/success_rate"] >= 0.85
     assert result.info["chosen_base"] in {b.name for b in store}
+
+
+def test_obs_align_cem_one_seed_finds_each_bases_rigid_re_alignment(store):
+    """The rigid prior aligns every base with the exact rotation of its goal onto the target (the target is the
+    base goals turned by -45, 45 and 135 degrees); the trial then succeeds (measured 0.97 for seed 1)."""
+    result = run_trial({"target_class": "obs_align", "optimiser": "cem", "demo_timesteps": 2000, "seed": 1},
+                       bases=store)
+    exact = {"goal_30_0": -45.0, "goal_0_30": 45.0, "goal_m30_0": 135.0}
+    found = {name: prior["theta_deg"] for name, prior in result.info["member_priors"].items()}
+    assert found.keys() == exact.keys()
+    assert all(abs(found[n] - exact[n]) < 5.0 for n in exact), found
+    assert result.metrics["eval/success_rate"] >= 0.9
 
 
 def test_identity_adapters_fail_and_alignment_beats_them(store):
@@ -41,6 +53,13 @@ def test_identity_adapters_fail_and_alignment_beats_them(store):
 @pytest.mark.parametrize("target_class,optimiser", [("obs_align", "cem"), ("action_realign", "sgd")])
 def test_paper_bar_2000_demos(store, target_class, optimiser):
     assert mean_success(store, target_class=target_class, optimiser=optimiser, demo_timesteps=2000) >= 0.9
+
+
+@pytest.mark.learning
+@pytest.mark.parametrize("target_class,optimiser,demos", [("obs_align", "cem", 500), ("action_realign", "sgd", 1000)])
+def test_fewest_demos_measured_at_the_bar(store, target_class, optimiser, demos):
+    """The lowest demo counts of {250, 500, 1000, 2000} measured at >= 90% on the 5-seed mean."""
+    assert mean_success(store, target_class=target_class, optimiser=optimiser, demo_timesteps=demos) >= 0.9
 
 
 @pytest.mark.learning

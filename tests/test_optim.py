@@ -107,6 +107,17 @@ def test_sgd_step_size_adapts_instead_of_diverging(bases):
     assert not result.diverged and math.isfinite(result.loss) and result.loss < before
 
 
+def test_sgd_stops_once_converged_and_tol_zero_uses_the_whole_budget(bases):
+    runs = {}
+    for tol in (0.25, 0.0):
+        adapter = build_adapter("soft_switch", bases, seed=0)
+        runs[tol] = _fit("sgd", adapter, teacher_batch(adapter), 400, tol=tol)[1]
+    assert runs[0.0].iterations == 400
+    assert 100 < runs[0.25].iterations < 400  # stopped at a window boundary, after the first window
+    assert runs[0.25].iterations % 100 == 1
+    assert runs[0.25].loss >= runs[0.0].loss - 1e-6
+
+
 def test_bc_divergence_is_reported_not_raised(bases):
     adapter = build_adapter("scratch", [], seed=0)
     batch = teacher_batch(build_adapter("obs_align", bases, 0))

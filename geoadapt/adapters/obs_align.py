@@ -12,14 +12,15 @@ class ObsAlign(SingleBaseAdapter):
     """T(s) = A s + b on the raw observation, then the frozen base (its own normaliser sits after T).
 
     Trainable: A (obs_dim x obs_dim), b (obs_dim), initialised to the identity, so the untrained adapter is the
-    base policy. The action std is the base's.
+    base policy. The action std is the base's. With demos, a trial first sets T to the rigid motion that fits
+    them best (the geometric prior, :mod:`geoadapt.adapters.rigid`; ``prior: identity`` skips it) and the
+    optimiser refines the full affine T from there.
 
     BC loss: the squared error of the executed (box-clipped) mean action, ``mse_executed``. The exact rigid
     re-alignment drives to the target with 100% success from every shipped base, yet the base's own style
     differs from the expert's; a likelihood under the base's small std then prefers distorted T's that copy
-    the expert's steering on demo states and drive badly. Measured with CEM, 2,000 demo timesteps, 5 seeds:
-    0.53 mean success with this loss vs 0.17 with the censored NLL on the shipped store, 0.96 vs 0.97 on an
-    earlier store.
+    the expert's steering on demo states and drive badly (CEM from the identity, 2,000 demo timesteps, 5 seeds,
+    shipped store: 0.53 mean success with this loss vs 0.17 with the censored NLL).
     """
 
     name = "obs_align"
@@ -28,6 +29,15 @@ class ObsAlign(SingleBaseAdapter):
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__(base)
         self.A, self.b = identity_affine(base.config.obs_dim)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.A.shape[0]
+
+    def pack(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Flat parameter vectors [P, D*D + D] of ``P`` maps (A [P, D, D], b [P, D]), in :meth:`get_flat`'s
+        order (A row-major, then b)."""
+        return torch.cat([a.reshape(len(a), -1), b], 1)
 
     def transform(self, obs: torch.Tensor) -> torch.Tensor:
         return obs @ self.A.T + self.b

@@ -46,6 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epsilon", type=unit_float, default=None, metavar="E", help="hard_switch hysteresis in [0, 1]")
     p.add_argument("--alpha", type=unit_float, default=None, metavar="A",
                    help="switching-loss weight of the posterior term in [0, 1] (default 0.9)")
+    p.add_argument("--prior", choices=("rigid", "identity"), default=None,
+                   help="obs_align's initialisation: the rigid motion fitted to the demos (default) or the identity")
     p.add_argument("--env-steps", type=non_negative_int, default=None, metavar="N", help="env-step budget (awr, ppo)")
     p.add_argument("--iterations", type=positive_int, default=None, metavar="N", help="optimiser iterations")
     p.add_argument("--eval-episodes", type=positive_int, default=100, metavar="N")
@@ -73,7 +75,8 @@ def build_config(args: argparse.Namespace):
 
     fields: dict[str, Any] = {
         "target_class": args.target_class, "optimiser": args.optimiser, "demo_timesteps": args.demo_timesteps,
-        "seed": args.seed, "epsilon": args.epsilon, "alpha": args.alpha, "env_steps": args.env_steps,
+        "seed": args.seed, "epsilon": args.epsilon, "alpha": args.alpha, "prior": args.prior,
+        "env_steps": args.env_steps,
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
         "base_policies": args.base_policies,
     }

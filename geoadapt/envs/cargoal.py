@@ -26,6 +26,9 @@ OBS_X, OBS_Y, OBS_COS, OBS_SIN, OBS_VX, OBS_VY, OBS_OMEGA, OBS_STEER = range(8)
 OBS_NAMES = ("x", "y", "cos_heading", "sin_heading", "vx", "vy", "yaw_rate", "steer_angle")
 OBS_DIM = len(OBS_NAMES)
 ACT_DIM = 3
+#: What a rigid motion of the plane moves: the position, and the planar vectors (heading, velocity) it rotates.
+OBS_POSITION = (OBS_X, OBS_Y)
+OBS_PLANAR_VECTORS = ((OBS_COS, OBS_SIN), (OBS_VX, OBS_VY))
 
 
 @dataclass(frozen=True)

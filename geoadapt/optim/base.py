@@ -49,6 +49,7 @@ class FitContext:
     report: Report | None = None
     step_offset: int = 0
     report_every: int = 50  # optimisers with cheap iterations (bc) report every this many
+    prior_fitted: bool = False  # the adapter starts from a prior's fit (searches stay near it), not the identity
 
     def emit(self, metrics: dict[str, float], step: int) -> None:
         if self.report is not None:

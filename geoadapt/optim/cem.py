@@ -7,9 +7,9 @@ timesteps, and refits mu and sigma to the ``elite_frac`` best, smoothed with the
     mu <- (1 - s) mean(elites) + s mu,    sigma <- max((1 - s) std(elites) + s sigma, noise_floor)
 
 The floor keeps the search from collapsing early (a population of 64 with 10% elites and no floor stalled on
-CarGoal's observation alignment). Defaults (population 256, 10% elites, sigma0 0.5, no smoothing, 256 demo
-rows per iteration, 30 iterations) were chosen on obs_align with the shipped store (5-seed mean success
-0.95-0.97). The result is mu after the last iteration; its loss on all the demos is the ensemble's selection
+CarGoal's observation alignment). Defaults: population 256, 10% elites, sigma0 0.5 from the identity (
+around a prior's fit, which the search should refine, not leave), no smoothing, 256 demo rows per iteration,
+30 iterations. The result is mu after the last iteration; its loss on all the demos is the ensemble's selection
 criterion. One iteration = one population evaluation.
 """
 
@@ -25,6 +25,8 @@ from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settin
 from geoadapt.optim.population import population_losses
 
 DEFAULT_ITERATIONS = 30
+IDENTITY_INIT_STD = 0.5
+PRIOR_INIT_STD = 0.02
 MAX_PARAMS = 2000
 
 
@@ -33,8 +35,9 @@ class CEMSettings(Settings):
     """samples per iteration"""
     elite_frac: float = pydantic.Field(0.1, gt=0.0, le=0.5)
     """fraction of the population refitted to"""
-    init_std: float = pydantic.Field(0.5, gt=0.0)
-    """initial sigma around the adapter's current (identity) parameters"""
+    init_std: float | None = pydantic.Field(None, gt=0.0)
+    """initial sigma around the adapter's current parameters (None: 0.5 from the identity, 0.02 around a
+    prior's fit, e.g. obs_align's rigid T)"""
     smoothing: float = pydantic.Field(0.0, ge=0.0, lt=1.0)
     """weight of the previous distribution in the refit (0: none; 0.1 was worse on obs_align, 5 seeds)"""
     noise_floor: float = pydantic.Field(0.01, ge=0.0)
@@ -64,7 +67,8 @@ class CEM(Optimiser):
         iterations = budget.iterations or DEFAULT_ITERATIONS
         gen = torch.Generator().manual_seed(int(context.seed))
         mu = adapter.get_flat()
-        sigma = torch.full_like(mu, s.init_std)
+        init_std = s.init_std or (PRIOR_INIT_STD if context.prior_fitted else IDENTITY_INIT_STD)
+        sigma = torch.full_like(mu, init_std)
         n_elite = max(2, math.ceil(s.elite_frac * s.population))
         chunk = s.chunk_size or None
         n = len(batch)

@@ -4,7 +4,10 @@ Every iteration takes the gradient on all demo timesteps (plus a small proximal 
 identity adapter) and a heavy-ball step. The step size adapts
 ("bold driver"): if the loss rose, the step is undone and the rate halved (momentum cleared); otherwise the
 rate grows by ``lr_growth``. That makes the default work across adapters whose loss scales differ by orders
-of magnitude (an NLL under a base's small std vs. a cross-entropy). One iteration = one full-batch gradient.
+of magnitude (an NLL under a base's small std vs. a cross-entropy). It stops after ``iterations`` (3,000: action
+re-alignment's least-squares head is still improving its closed-loop success at 500, 0.78 vs 0.95 at 3,000 on
+the shipped store) or once 100 iterations gained less than ``tol`` of the loss. One iteration = one
+full-batch gradient.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from geoadapt.adapters.base import Adapter
 from geoadapt.losses import Objective
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 
-DEFAULT_ITERATIONS = 500
+DEFAULT_ITERATIONS = 3000
+TOL_WINDOW = 100
 
 
 class SGDSettings(Settings):
@@ -32,6 +36,8 @@ class SGDSettings(Settings):
     weight_decay: float = pydantic.Field(1e-3, ge=0.0)
     """proximal L2 term ``weight_decay / 2 * ||theta - theta_0||^2`` towards the initial (identity) adapter, i.e.
     towards the base policy; for action re-alignment this is ridge regression on pi_-1 features"""
+    tol: float = pydantic.Field(1e-4, ge=0.0)
+    """stop once ``TOL_WINDOW`` (100) iterations lowered the loss by less than this fraction (0: never)"""
     loss: Literal["default", "nll", "nll_raw", "mse", "mse_executed"] = "default"
     """offline loss minimised (and reported): the class's default, or BC NLL censored / raw, or MSE of the mean"""
 
@@ -65,6 +71,7 @@ class SGD(Optimiser):
             return loss + 0.5 * s.weight_decay * prox
 
         result = FitResult(loss=float("nan"))
+        window_start = math.inf
         for it in range(iterations):
             result.iterations = it + 1  # a rejected step uses up its iteration too
             loss = total(objective(adapter, context.batch))
@@ -80,6 +87,10 @@ class SGD(Optimiser):
                     break
                 continue
             prev_loss = value
+            if it % TOL_WINDOW == 0:
+                if s.tol and math.isfinite(window_start) and window_start - value < s.tol * abs(window_start):
+                    break  # converged
+                window_start = value
             grads = torch.autograd.grad(loss, params)
             with torch.no_grad():
                 for p, g, v, old in zip(params, grads, velocity, prev_params, strict=True):

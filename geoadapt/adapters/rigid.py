@@ -1,0 +1,97 @@
+"""The geometric prior of observation alignment: T(s) as a rigid motion of the plane.
+
+The paper restricts T to affine maps "to exploit simple geometric priors such as rigid transformation"
+(section 5). In CarGoal a rigid motion x -> R(theta) x + t moves the position to R p + t, rotates the heading
+and the velocity, and leaves yaw rate and steering alone (:data:`geoadapt.envs.cargoal.OBS_POSITION`,
+:data:`~geoadapt.envs.cargoal.OBS_PLANAR_VECTORS`), so the dynamics are equivariant and a base policy composed
+with the right rigid T drives to the rotated goal. :func:`fit_rigid_prior` finds that T from the demos alone:
+a global grid over theta (no shift), then a small CEM over (theta, t_x, t_y), all on the adapter's own offline
+loss and with every candidate evaluated in one batched call. The optimiser then refines the full affine T
+from there.
+
+Measured on the shipped store, target (21.2, 21.2), 2,000 demo timesteps, 5 seeds: the prior alone finds
+theta within 3 degrees of the exact re-alignment for every base (-45, 45 and 135 degrees), and each of those
+rigid T's alone succeeds in 100% of episodes. From the identity, CEM's affine T for the 135-degree base
+succeeded in 13-79% of episodes, and the lowest-loss rule often chose it (0.53 mean success over 5 seeds,
+against 0.95 from the prior).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from geoadapt.envs.cargoal import OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION
+from geoadapt.losses import DemoBatch, Objective
+
+
+def rigid_affine(params: torch.Tensor, obs_dim: int = OBS_DIM, position: tuple[int, int] = OBS_POSITION,
+                 vectors: tuple[tuple[int, int], ...] = OBS_PLANAR_VECTORS) -> tuple[torch.Tensor, torch.Tensor]:
+    """``params`` [P, 3] = (theta, t_x, t_y) -> the observation's affine map (A [P, D, D], b [P, D]) of the
+    rigid motion x -> R(theta) x + t: position and planar vectors rotated, the position shifted by t."""
+    theta, shift = params[:, 0], params[:, 1:3]
+    c, s = torch.cos(theta), torch.sin(theta)
+    a = torch.eye(obs_dim, dtype=params.dtype).repeat(len(params), 1, 1)
+    for i, j in (position, *vectors):
+        a[:, i, i], a[:, i, j], a[:, j, i], a[:, j, j] = c, -s, s, c
+    b = torch.zeros(len(params), obs_dim, dtype=params.dtype)
+    b[:, position[0]], b[:, position[1]] = shift[:, 0], shift[:, 1]
+    return a, b
+
+
+@dataclass(frozen=True)
+class RigidPrior:
+    """The rigid motion found: ``theta`` (radians), ``shift`` (metres) and its loss on all the demos."""
+
+    theta: float
+    shift: tuple[float, float]
+    loss: float
+
+    def as_info(self) -> dict[str, float]:
+        return {"theta_deg": round(math.degrees(self.theta), 2), "shift_x": round(self.shift[0], 3),
+                "shift_y": round(self.shift[1], 3), "loss": self.loss}
+
+
+@dataclass(frozen=True)
+class RigidSearch:
+    """``grid`` angles, then ``iterations`` of CEM with ``population`` and ``elites`` around the best angle
+    (initial std ``theta_std`` radians, ``shift_std`` metres), on at most ``rows`` demo timesteps."""
+
+    grid: int = 72
+    iterations: int = 15
+    population: int = 64
+    elites: int = 8
+    theta_std: float = 0.2
+    shift_std: float = 3.0
+    rows: int = 1024
+
+
+def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: torch.Generator,
+                    search: RigidSearch = RigidSearch()) -> RigidPrior:
+    """Set ``adapter`` (an :class:`~geoadapt.adapters.obs_align.ObsAlign`) to the rigid T of lowest
+    ``objective`` on ``batch`` (module docstring) and return it."""
+    from geoadapt.optim.population import population_losses
+
+    rows = batch if len(batch) <= search.rows else batch.rows(
+        torch.randperm(len(batch), generator=generator)[: search.rows])
+
+    def losses(params: torch.Tensor) -> torch.Tensor:
+        flat = adapter.pack(*rigid_affine(params, adapter.obs_dim))
+        return torch.nan_to_num(population_losses(adapter, objective, rows, flat), nan=math.inf)
+
+    theta = torch.arange(search.grid, dtype=torch.float32) * (2 * math.pi / search.grid) - math.pi
+    grid = torch.stack([theta, torch.zeros_like(theta), torch.zeros_like(theta)], 1)
+    mu = grid[losses(grid).argmin()].clone()
+    std = torch.tensor([search.theta_std, search.shift_std, search.shift_std])
+    for _ in range(search.iterations):
+        pop = torch.cat([mu[None], mu + std * torch.randn((search.population - 1, 3), generator=generator)])
+        elites = pop[torch.topk(losses(pop), search.elites, largest=False).indices]
+        mu, std = elites.mean(0), elites.std(0).clamp(min=1e-3)
+    a, b = rigid_affine(mu[None], adapter.obs_dim)
+    adapter.set_flat(adapter.pack(a, b)[0])
+    with torch.no_grad():
+        loss = float(objective(adapter, batch))
+    theta_wrapped = math.remainder(float(mu[0]), 2 * math.pi)
+    return RigidPrior(theta_wrapped, (float(mu[1]), float(mu[2])), loss)
