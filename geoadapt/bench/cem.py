@@ -3,6 +3,12 @@ Python loop over the population: the same losses, and the time of each.
 
 The base policy is a freshly initialised GaussianMLPPolicy (weights do not change the cost), the demos are
 the expert's on the default target goal; one thread unless ``--threads`` says otherwise.
+
+``one_pass_s`` is the loss of all population x minibatch rows in one call with a single parameter set: the
+arithmetic a batched evaluation cannot avoid when nothing is shared between members (obs_align: every member
+runs the base network on its own transformed states). ``speedup_ceiling_unshared`` = ``loop_s / one_pass_s``
+is then the most any batching can gain over the loop; classes whose members share work (action_realign's
+features, the switching classes' base actions) can exceed it.
 """
 
 from __future__ import annotations
@@ -80,11 +86,16 @@ def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict
     looped = population_losses_loop(adapter, objective, rows, pop)
     t_batched = _best_time(lambda: population_losses(adapter, objective, rows, pop), args.repeats)
     t_loop = _best_time(lambda: population_losses_loop(adapter, objective, rows, pop), args.repeats)
+    stacked = rows.rows(torch.arange(len(rows)).repeat(len(pop)))  # every member's rows, one parameter set
+    with torch.no_grad():
+        t_pass = _best_time(lambda: objective(adapter, stacked), args.repeats)
     return {
         "params_per_member": adapter.num_params,
         "batched_s": t_batched,
         "loop_s": t_loop,
         "speedup": t_loop / t_batched,
+        "one_pass_s": t_pass,
+        "speedup_ceiling_unshared": t_loop / t_pass,
         "max_abs_diff": float((batched - looped).abs().max()),
         "same_numbers": bool(torch.allclose(batched, looped, rtol=1e-4, atol=1e-4)),
     }
