@@ -4,10 +4,10 @@ Every iteration takes the gradient on all demo timesteps (plus a small proximal 
 identity adapter) and a heavy-ball step. The step size adapts
 ("bold driver"): if the loss rose, the step is undone and the rate halved (momentum cleared); otherwise the
 rate grows by ``lr_growth``. That makes the default work across adapters whose loss scales differ by orders
-of magnitude (an NLL under a base's small std vs. a cross-entropy). It stops after ``iterations`` (3,000: action
-re-alignment's least-squares head is still improving its closed-loop success at 500, 0.78 vs 0.95 at 3,000 on
-the shipped store) or once 100 iterations gained less than ``tol`` of the loss. One iteration = one
-full-batch gradient.
+of magnitude (an NLL under a base's small std vs. a cross-entropy). It stops after ``iterations`` (3,000) or once 100
+iterations gained less than ``tol`` (0.1%) of the loss. Action re-alignment's least-squares head needs that
+long: 0.78 mean success after 500 iterations, 0.96 when it stops by ``tol`` (about 1,500 per base; shipped
+store, 2,000 demo timesteps, 5 seeds). One iteration = one full-batch gradient.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class SGDSettings(Settings):
     weight_decay: float = pydantic.Field(1e-3, ge=0.0)
     """proximal L2 term ``weight_decay / 2 * ||theta - theta_0||^2`` towards the initial (identity) adapter, i.e.
     towards the base policy; for action re-alignment this is ridge regression on pi_-1 features"""
-    tol: float = pydantic.Field(1e-4, ge=0.0)
+    tol: float = pydantic.Field(1e-3, ge=0.0)
     """stop once ``TOL_WINDOW`` (100) iterations lowered the loss by less than this fraction (0: never)"""
     loss: Literal["default", "nll", "nll_raw", "mse", "mse_executed"] = "default"
     """offline loss minimised (and reported): the class's default, or BC NLL censored / raw, or MSE of the mean"""
