@@ -4,8 +4,8 @@ Every iteration takes the gradient on all demo timesteps (plus a small proximal 
 identity adapter) and a heavy-ball step. The step size adapts
 ("bold driver"): if the loss rose, the step is undone and the rate halved (momentum cleared); otherwise the
 rate grows by ``lr_growth``. That makes the default work across adapters whose loss scales differ by orders
-of magnitude (an NLL under a base's small std vs. a cross-entropy). It stops after ``iterations`` (3,000) or once 100
-iterations gained less than ``tol`` (0.1%) of the loss. Action re-alignment's least-squares head needs that
+of magnitude (an NLL under a base's small std vs. a cross-entropy). It stops after ``iterations`` (3,000) or
+once 100 iterations gained less than ``tol`` (0.1%) of the loss. Action re-alignment's least-squares head needs that
 long: 0.78 mean success after 500 iterations, 0.96 when it stops by ``tol`` (about 1,500 per base; shipped
 store, 2,000 demo timesteps, 5 seeds). One iteration = one full-batch gradient.
 """
