@@ -56,7 +56,7 @@ def test_paper_bar_2000_demos(store, target_class, optimiser):
 
 
 @pytest.mark.learning
-@pytest.mark.parametrize("target_class,optimiser,demos", [("obs_align", "cem", 500), ("action_realign", "sgd", 1000)])
+@pytest.mark.parametrize("target_class,optimiser,demos", [("obs_align", "cem", 250), ("action_realign", "sgd", 1000)])
 def test_fewest_demos_measured_at_the_bar(store, target_class, optimiser, demos):
     """The lowest demo counts of {250, 500, 1000, 2000} measured at >= 90% on the 5-seed mean."""
     assert mean_success(store, target_class=target_class, optimiser=optimiser, demo_timesteps=demos) >= 0.9
