@@ -148,3 +148,15 @@ def test_same_seed_same_init_and_switching_weights_start_near_uniform(bases):
     s1, s2 = build_adapter("scratch", [], seed=7), build_adapter("scratch", [], seed=7)
     assert torch.equal(s1.get_flat(), s2.get_flat())
     assert not torch.equal(s1.get_flat(), build_adapter("scratch", [], seed=8).get_flat())
+
+
+def test_action_realign_reuses_features_only_for_the_same_unmodified_tensor(bases):
+    adapter = build_adapter("action_realign", bases, 0)
+    obs = random_obs(32)
+    first = adapter.mean_log_std(obs)[0]
+    assert adapter.features(obs) is adapter.features(obs)  # the same demo tensor: computed once
+    torch.testing.assert_close(adapter.mean_log_std(obs)[0], first)
+    torch.testing.assert_close(adapter.features(obs), bases[0].features(obs))
+    obs.mul_(2.0)  # modified in place: recomputed
+    torch.testing.assert_close(adapter.features(obs), bases[0].features(obs))
+    assert adapter.features(obs.clone()) is not adapter.features(obs)

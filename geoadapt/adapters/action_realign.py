@@ -28,6 +28,18 @@ class ActionRealign(SingleBaseAdapter):
         super().__init__(base)
         self.A = nn.Parameter(base.mean_head.weight.detach().clone())
         self.b = nn.Parameter(base.mean_head.bias.detach().clone())
+        self._features: tuple[torch.Tensor, int, torch.Tensor] | None = None
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """h = pi_-1(obs). The base is frozen, so h of the last observation tensor is kept and reused while that
+        same tensor comes back unmodified: full-batch fits (sgd) pass the same demo tensor every iteration."""
+        cached = self._features
+        if cached is not None and cached[0] is obs and cached[1] == obs._version:
+            return cached[2]
+        with torch.no_grad():
+            h = self.base.features(obs)
+        self._features = (obs, obs._version, h)
+        return h
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.base.features(obs) @ self.A.T + self.b, self.base.log_std
+        return self.features(obs) @ self.A.T + self.b, self.base.log_std
