@@ -298,7 +298,12 @@ def fig_switch_rate(trials: Sequence[TrialRun], path: Path) -> Path:
 
 
 # -- the table --------------------------------------------------------------------------------------------
-def _fmt_config(params: dict[str, str]) -> str:
+def _fmt_config(trial: TrialRun) -> str:
+    """The trial's config as ``k=v`` pairs; demo timesteps as the trial used them (ppo uses none)."""
+    params = dict(trial.params)
+    used = trial.metrics.get("data/demo_timesteps")
+    if used is not None and "demo_timesteps" in params:
+        params["demo_timesteps"] = str(int(used)) if used else "None"
     keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal"}
             and v not in ("None", "{}")}
     return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
@@ -317,7 +322,7 @@ def results_table(runs: SweepRuns) -> str:
         values = [t.metrics[SUCCESS] for t in best]
         mean, lo, hi = mean_ci(values)
         switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
-        lines.append(f"| {cls} | {_fmt_config(best[0].params)} | {len(best)} | {mean:.3f} [{lo:.3f}, {hi:.3f}] | "
+        lines.append(f"| {cls} | {_fmt_config(best[0])} | {len(best)} | {mean:.3f} [{lo:.3f}, {hi:.3f}] | "
                      f"{iqm(values):.3f} | {switch:.4f} |")
     lines += ["", f"## Demo timesteps needed for >= {THRESHOLD:.0%} mean success", "",
               "| class + optimiser | demo timesteps tried | success at each (mean over seeds) | needed |",
@@ -347,7 +352,7 @@ def results_table(runs: SweepRuns) -> str:
     if runs.incomplete:
         lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
         for t in sorted(runs.incomplete, key=lambda t: t.name):
-            lines.append(f"| {t.name} | {t.status} | {t.method}, {_fmt_config(t.params)} | {t.params.get('seed')} |")
+            lines.append(f"| {t.name} | {t.status} | {t.method}, {_fmt_config(t)} | {t.params.get('seed')} |")
     else:
         lines.append("None: every trial run finished with its metrics.")
     return "\n".join(lines) + "\n"

@@ -110,3 +110,15 @@ def test_write_report_direct(store, tmp_path):
     _, client, _ = store
     summary = write_report(client, "rep", tmp_path / "r", log_to_parent=False)
     assert summary["complete"] == 9
+
+
+def test_best_configuration_shows_the_demo_timesteps_a_trial_used():
+    from geoadapt.report import TrialRun, _fmt_config
+
+    params = {"target_class": "scratch", "optimiser": "ppo", "demo_timesteps": "2000", "env_steps": "200000",
+              "seed": "0"}
+    ppo = TrialRun("r1", "scratch-ppo", "FINISHED", params, {"data/demo_timesteps": 0.0})
+    assert "demo_timesteps" not in _fmt_config(ppo) and "env_steps=200000" in _fmt_config(ppo)
+    bc = TrialRun("r2", "scratch-bc", "FINISHED", {**params, "optimiser": "bc", "demo_timesteps": "500"},
+                  {"data/demo_timesteps": 500.0})
+    assert "demo_timesteps=500" in _fmt_config(bc)
