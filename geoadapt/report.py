@@ -185,36 +185,47 @@ def _save(fig, path: Path) -> Path:
 
 
 def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
+    """One panel per optimiser, one line per target class (the same colour in every panel), 95% bands."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(9.5, 4.8))
     curves = sample_efficiency(trials)
-    colours = plt.get_cmap("tab20").colors
-    for i, (method, points) in enumerate(curves.items()):
-        x = [p[0] for p in points]
-        colour = colours[i % len(colours)]
-        ax.plot(x, [p[1] for p in points], marker="o", label=method, color=colour,
-                linestyle="-" if i < len(colours) else "--")
-        ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.18, color=colour)
+    by_opt: dict[str, dict[str, list]] = {}
+    for method, points in curves.items():
+        cls, _, opt = method.partition(" + ")
+        by_opt.setdefault(opt, {})[cls] = points
+    classes = sorted({cls for panel in by_opt.values() for cls in panel})
+    colours = dict(zip(classes, plt.get_cmap("tab10").colors, strict=False))
+    n = max(1, len(by_opt))
+    fig, axes = plt.subplots(1, n, figsize=(2.6 * n + 2.2, 3.8), sharey=True, squeeze=False)
     scratch_ppo = [t for t in trials if t.method == "scratch + ppo"]
-    if scratch_ppo:
-        mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
-        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
-        ax.axhline(mean, color="k", linestyle="--", linewidth=1)
-        ax.annotate(f"PPO from scratch: {mean:.0%} after {steps:,} env steps", (0.01, mean), xycoords=("axes fraction",
-                    "data"), xytext=(0, 4), textcoords="offset points", fontsize=8)
-    ax.set_xscale("log")
     ticks = sorted({p[0] for points in curves.values() for p in points if p[0] > 0})
-    if ticks:
-        ax.set_xticks(ticks, [str(t) for t in ticks])
-        ax.minorticks_off()
-    ax.set_xlabel("demo timesteps")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)
-    if curves:
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
+    for ax, (opt, panel) in zip(axes[0], sorted(by_opt.items()), strict=False):
+        for cls, points in sorted(panel.items()):
+            x = [p[0] for p in points]
+            ax.plot(x, [p[1] for p in points], marker="o", markersize=3, label=cls, color=colours[cls])
+            ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.15, color=colours[cls])
+        if scratch_ppo:
+            ax.axhline(mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0], color="k", linestyle="--", linewidth=1)
+        ax.set_xscale("log")
+        if ticks:
+            ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=7)
+            ax.minorticks_off()
+        ax.set_title(opt, fontsize=10)
+        ax.set_xlabel("demo timesteps", fontsize=8)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success rate")
+    handles = [plt.Line2D([], [], color=colours[c], marker="o", markersize=3, label=c) for c in classes]
+    if scratch_ppo:
+        mean = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0]
+        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
+        handles.append(plt.Line2D([], [], color="k", linestyle="--", label=f"PPO from scratch:\n{mean:.0%} after "
+                                  f"{steps:,}\nenv steps"))
+    fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
+    fig.suptitle("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1 - 2.0 / (2.6 * n + 2.2), 1))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[float, float], path: Path,
