@@ -197,14 +197,15 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     n = max(1, len(by_opt))
     fig, axes = plt.subplots(1, n, figsize=(2.6 * n + 2.2, 3.8), sharey=True, squeeze=False)
     scratch_ppo = [t for t in trials if t.method == "scratch + ppo"]
+    ppo_mean = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0] if scratch_ppo else None
     ticks = sorted({p[0] for points in curves.values() for p in points if p[0] > 0})
     for ax, (opt, panel) in zip(axes[0], sorted(by_opt.items()), strict=False):
         for cls, points in sorted(panel.items()):
             x = [p[0] for p in points]
             ax.plot(x, [p[1] for p in points], marker="o", markersize=3, label=cls, color=colours[cls])
             ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.15, color=colours[cls])
-        if scratch_ppo:
-            ax.axhline(mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0], color="k", linestyle="--", linewidth=1)
+        if ppo_mean is not None:
+            ax.axhline(ppo_mean, color="k", linestyle="--", linewidth=1)
         ax.set_xscale("log")
         if ticks:
             ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=7)
@@ -215,10 +216,9 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("success rate")
     handles = [plt.Line2D([], [], color=colours[c], marker="o", markersize=3, label=c) for c in classes]
-    if scratch_ppo:
-        mean = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0]
+    if ppo_mean is not None:
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
-        handles.append(plt.Line2D([], [], color="k", linestyle="--", label=f"PPO from scratch:\n{mean:.0%} after "
+        handles.append(plt.Line2D([], [], color="k", linestyle="--", label=f"PPO from scratch:\n{ppo_mean:.0%} after "
                                   f"{steps:,}\nenv steps"))
     fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
     fig.suptitle("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)

@@ -181,7 +181,6 @@ def run_trial(
     import torch
 
     from geoadapt.adapters import ADAPTERS, build_adapter
-    from geoadapt.adapters.rigid import fit_rigid_prior
     from geoadapt.adapters.scratch import Scratch
     from geoadapt.cache import cached_demos
     from geoadapt.evaluation import evaluate
@@ -222,7 +221,7 @@ def run_trial(
     best = None
     member_losses: dict[str, float] = {}
     member_priors: dict[str, dict[str, float]] = {}
-    rigid = config.target_class == "obs_align" and (config.prior or "rigid") == "rigid" and demos is not None
+    use_prior = config.prior != "identity" and demos is not None
     env_steps_total = 0
     iterations_total = 0
     any_diverged = False
@@ -235,12 +234,14 @@ def run_trial(
         objective = default_objective(adapter, config.alpha)
         batch = demo_batch(demos, adapter) if demos is not None else None
         label = names[member] if member is not None else config.target_class
-        if rigid:
-            gen = torch.Generator().manual_seed(int(config.seed))
-            member_priors[label] = fit_rigid_prior(adapter, objective, batch, gen).as_info()
+        prior = None
+        if use_prior:  # the class's prior from the demos (obs_align: the rigid T), before the optimiser
+            prior = adapter.fit_prior(objective, batch, torch.Generator().manual_seed(int(config.seed)))
+        if prior is not None:
+            member_priors[label] = prior
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
                              report=report, step_offset=step_offset, report_every=config.eval_every or 50,
-                             prior_fitted=rigid)
+                             prior_fitted=prior is not None)
         fit = optimiser.fit(adapter, context, budget)
         step_offset += fit.iterations
         env_steps_total += fit.env_steps

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -134,6 +134,11 @@ class Adapter(nn.Module):
         """Episode starts for the cars in ``mask``; stateless classes have nothing to reset."""
 
     # --- one flat-vector view of the trainable parameters ------------------------------------------------
+    def fit_prior(self, objective: Any, batch: Any, generator: torch.Generator) -> dict[str, float] | None:
+        """Initialise from the demos before the optimiser runs (the class's prior, e.g. obs_align's rigid T) and
+        describe what was found; None: the class has no prior and stays at its identity."""
+        return None
+
     def trainable(self) -> list[tuple[str, nn.Parameter]]:
         return [(n, p) for n, p in self.named_parameters() if p.requires_grad]
 

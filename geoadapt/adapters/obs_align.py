@@ -39,6 +39,12 @@ class ObsAlign(SingleBaseAdapter):
         order (A row-major, then b)."""
         return torch.cat([a.reshape(len(a), -1), b], 1)
 
+    def fit_prior(self, objective, batch, generator: torch.Generator) -> dict[str, float]:
+        """The rigid motion of the plane that best explains the demos (:mod:`geoadapt.adapters.rigid`)."""
+        from geoadapt.adapters.rigid import fit_rigid_prior
+
+        return fit_rigid_prior(self, objective, batch, generator).as_info()
+
     def transform(self, obs: torch.Tensor) -> torch.Tensor:
         return obs @ self.A.T + self.b
 

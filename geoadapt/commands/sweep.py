@@ -17,6 +17,8 @@ import sys
 
 from geoadapt.commands._args import positive_int, writable_file
 
+SWEEP_HELP = "sweep directory, or a sweep name under ./sweep_runs"
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="sweep_command", required=True, metavar="ACTION", parser_class=type(p))
@@ -30,19 +32,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--show", type=positive_int, default=5, metavar="N", help="configs the dry run prints")
     r.add_argument("--quiet", action="store_true", help="no live progress on stderr")
     s = sub.add_parser("resume", help="finish a stopped sweep", description="finish a stopped sweep")
-    s.add_argument("sweep", metavar="NAME_OR_PATH", help="sweep directory, or a sweep name under ./sweep_runs")
+    s.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
     s.add_argument("--address", metavar="ADDR", help="Ray cluster to join (default: RAY_ADDRESS, else in-process)")
     s.add_argument("--quiet", action="store_true", help="no live progress on stderr")
     d = sub.add_parser("diff", help="what differs between two sweeps' specs and versions",
                        description="print what differs between two sweeps: spec fields (defaults filled in, "
                        "flattened) and recorded code and package versions")
-    d.add_argument("a", metavar="A", help="sweep directory, or a sweep name under ./sweep_runs")
-    d.add_argument("b", metavar="B", help="sweep directory, or a sweep name under ./sweep_runs")
+    d.add_argument("a", metavar="A", help=SWEEP_HELP)
+    d.add_argument("b", metavar="B", help=SWEEP_HELP)
     d.add_argument("--json", action="store_true", help="print JSON")
     b = sub.add_parser("best", help="the best configs of a sweep as a runnable spec",
                        description="write a complete, runnable spec for a sweep's best configs; --reevaluate runs "
                        "them again on fresh seeds at full budget and prints the result beside the sweep's estimate")
-    b.add_argument("sweep", metavar="NAME_OR_PATH", help="sweep directory, or a sweep name under ./sweep_runs")
+    b.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
     b.add_argument("--top", type=positive_int, default=1, metavar="K", help="how many configs (default 1)")
     b.add_argument("--out", type=writable_file, metavar="FILE", help="write the spec here (default: print it)")
     b.add_argument("--name", metavar="NAME", help="name of the written spec (default: <sweep>-best)")
