@@ -150,13 +150,18 @@ def test_same_seed_same_init_and_switching_weights_start_near_uniform(bases):
     assert not torch.equal(s1.get_flat(), build_adapter("scratch", [], seed=8).get_flat())
 
 
-def test_action_realign_reuses_features_only_for_the_same_unmodified_tensor(bases):
-    adapter = build_adapter("action_realign", bases, 0)
+@pytest.mark.parametrize(("name", "cache", "direct"), [
+    ("action_realign", "features", lambda base, obs: base.features(obs)),
+    ("residual", "base_part", lambda base, obs: (base(obs), base.obs_norm(obs))),
+])
+def test_frozen_base_outputs_are_reused_only_for_the_same_unmodified_tensor(bases, name, cache, direct):
+    adapter = build_adapter(name, bases, 0)
+    frozen = getattr(adapter, cache)
     obs = random_obs(32)
     first = adapter.mean_log_std(obs)[0]
-    assert adapter.features(obs) is adapter.features(obs)  # the same demo tensor: computed once
+    assert frozen(obs) is frozen(obs)  # the same demo tensor: computed once
     torch.testing.assert_close(adapter.mean_log_std(obs)[0], first)
-    torch.testing.assert_close(adapter.features(obs), bases[0].features(obs))
+    torch.testing.assert_close(frozen(obs), direct(bases[0], obs))
     obs.mul_(2.0)  # modified in place: recomputed
-    torch.testing.assert_close(adapter.features(obs), bases[0].features(obs))
-    assert adapter.features(obs.clone()) is not adapter.features(obs)
+    torch.testing.assert_close(frozen(obs), direct(bases[0], obs))
+    assert frozen(obs.clone()) is not frozen(obs)

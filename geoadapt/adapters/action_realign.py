@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from geoadapt.adapters.base import SingleBaseAdapter
+from geoadapt.adapters.base import FrozenOf, SingleBaseAdapter
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 
@@ -28,18 +28,8 @@ class ActionRealign(SingleBaseAdapter):
         super().__init__(base)
         self.A = nn.Parameter(base.mean_head.weight.detach().clone())
         self.b = nn.Parameter(base.mean_head.bias.detach().clone())
-        self._features: tuple[torch.Tensor, int, torch.Tensor] | None = None
-
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
-        """h = pi_-1(obs). The base is frozen, so h of the last observation tensor is kept and reused while that
-        same tensor comes back unmodified: full-batch fits (sgd) pass the same demo tensor every iteration."""
-        cached = self._features
-        if cached is not None and cached[0] is obs and cached[1] == obs._version:
-            return cached[2]
-        with torch.no_grad():
-            h = self.base.features(obs)
-        self._features = (obs, obs._version, h)
-        return h
+        #: h = pi_-1(obs), reused for the same unmodified demo tensor (the base is frozen)
+        self.features = FrozenOf(base.features)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.features(obs) @ self.A.T + self.b, self.base.log_std

@@ -14,7 +14,7 @@ with epsilon = 0, is the same argmax). ``last_choice`` records which base acted,
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -71,6 +71,25 @@ def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
 def identity_affine(dim: int) -> tuple[nn.Parameter, nn.Parameter]:
     """``A = I``, ``b = 0``: the affine T the alignments start from."""
     return nn.Parameter(torch.eye(dim)), nn.Parameter(torch.zeros(dim))
+
+
+class FrozenOf:
+    """``fn(obs)`` of a frozen base, kept for the last observation tensor and reused while that same tensor comes
+    back unmodified (same object, same in-place version): full-batch fits (sgd) and CEM pass the same demo tensor
+    every iteration, so the base's part of the computation is done once. Any other tensor is computed afresh."""
+
+    def __init__(self, fn: Callable[[torch.Tensor], Any]) -> None:
+        self.fn = fn
+        self._last: tuple[torch.Tensor, int, Any] | None = None
+
+    def __call__(self, obs: torch.Tensor) -> Any:
+        last = self._last
+        if last is not None and last[0] is obs and last[1] == obs._version:
+            return last[2]
+        with torch.no_grad():
+            value = self.fn(obs)
+        self._last = (obs, obs._version, value)
+        return value
 
 
 class Adapter(nn.Module):

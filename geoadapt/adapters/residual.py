@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from geoadapt.adapters.base import SingleBaseAdapter
+from geoadapt.adapters.base import FrozenOf, SingleBaseAdapter
 from geoadapt.adapters.switch_net import small_mlp
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
@@ -21,7 +21,13 @@ class Residual(SingleBaseAdapter):
         super().__init__(base)
         c = base.config
         self.f = small_mlp(c.obs_dim, RESIDUAL_HIDDEN, c.act_dim, generator, last_gain=0.0)
+        #: (mu_base(s), the normalised s), reused for the same unmodified demo tensor (the base is frozen)
+        self.base_part = FrozenOf(self._base_part)
+
+    def _base_part(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.base(obs), self.base.obs_norm(obs)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.base(obs) + self.f(self.base.obs_norm(obs)), self.base.log_std
+        base_mean, normalised = self.base_part(obs)
+        return base_mean + self.f(normalised), self.base.log_std
 

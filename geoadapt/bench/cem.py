@@ -4,7 +4,8 @@ Python loop over the population: the same losses, and the time of each.
 The base policy is a freshly initialised GaussianMLPPolicy (weights do not change the cost), the demos are
 the expert's on the default target goal; one thread unless ``--threads`` says otherwise.
 
-``one_pass_s`` is the loss of all population x minibatch rows in one call with a single parameter set: the
+``one_pass_s`` is the loss of all population x minibatch rows with a single parameter set, in chunks of the
+batched call's size (:data:`~geoadapt.optim.population.ROWS_PER_CHUNK` rows) and without ``vmap``: the
 arithmetic a batched evaluation cannot avoid when nothing is shared between members (obs_align: every member
 runs the base network on its own transformed states). ``speedup_ceiling_unshared`` = ``loop_s / one_pass_s``
 is then the most any batching can gain over the loop; classes whose members share work (action_realign's
@@ -75,7 +76,7 @@ def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict
 
     from geoadapt.adapters import build_adapter
     from geoadapt.losses import default_objective, demo_batch
-    from geoadapt.optim.population import population_losses, population_losses_loop
+    from geoadapt.optim.population import ROWS_PER_CHUNK, population_losses, population_losses_loop
 
     adapter = build_adapter(name, bases, 0, seed=args.seed)
     batch = demo_batch(demos, adapter)
@@ -86,9 +87,12 @@ def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict
     looped = population_losses_loop(adapter, objective, rows, pop)
     t_batched = _best_time(lambda: population_losses(adapter, objective, rows, pop), args.repeats)
     t_loop = _best_time(lambda: population_losses_loop(adapter, objective, rows, pop), args.repeats)
-    stacked = rows.rows(torch.arange(len(rows)).repeat(len(pop)))  # every member's rows, one parameter set
+    # every member's rows under one parameter set, chunked as the batched call is
+    members_per_chunk = max(1, ROWS_PER_CHUNK // len(rows))
+    chunks = [rows.rows(torch.arange(len(rows)).repeat(min(members_per_chunk, len(pop) - i)))
+              for i in range(0, len(pop), members_per_chunk)]
     with torch.no_grad():
-        t_pass = _best_time(lambda: objective(adapter, stacked), args.repeats)
+        t_pass = _best_time(lambda: [objective(adapter, c) for c in chunks], args.repeats)
     return {
         "params_per_member": adapter.num_params,
         "batched_s": t_batched,
