@@ -120,23 +120,29 @@ class ArtifactCache:
 EXPERT_VERSION = "pursuit-speed-v1"
 
 
-def demo_recipe(goal: tuple[float, float], timesteps: int, seed: int, env_kwargs: Mapping[str, Any] | None = None
-                ) -> dict[str, Any]:
+def demo_recipe(goal: tuple[float, float], timesteps: int, seed: int, env_kwargs: Mapping[str, Any] | None = None,
+                noise: float = 0.0) -> dict[str, Any]:
+    """``noise`` (the demonstrator's DART noise) enters the recipe only when > 0: noise-free demo sets keep their
+    keys."""
     from geoadapt.demos import FORMAT_VERSION
 
-    return {"kind": "demos", "goal": [float(goal[0]), float(goal[1])], "timesteps": int(timesteps), "seed": int(seed),
-            "expert": EXPERT_VERSION, "env": dict(sorted((env_kwargs or {}).items())), "format": FORMAT_VERSION}
+    recipe = {"kind": "demos", "goal": [float(goal[0]), float(goal[1])], "timesteps": int(timesteps),
+              "seed": int(seed), "expert": EXPERT_VERSION, "env": dict(sorted((env_kwargs or {}).items())),
+              "format": FORMAT_VERSION}
+    if noise:
+        recipe["noise"] = float(noise)
+    return recipe
 
 
 def cached_demos(goal: tuple[float, float], timesteps: int, seed: int, cache: ArtifactCache | None = None,
-                 **env_kwargs: Any):
-    """Expert demos for (goal, size, seed), built once and shared through the cache."""
+                 noise: float = 0.0, **env_kwargs: Any):
+    """Expert demos for (goal, size, seed, noise), built once and shared through the cache."""
     from geoadapt.demos import generate_demos, load_demos, save_demos
 
     cache = cache or ArtifactCache()
 
     def build(tmp: Path) -> None:
-        save_demos(generate_demos(goal, timesteps, seed, **env_kwargs), tmp)
+        save_demos(generate_demos(goal, timesteps, seed, noise=noise, **env_kwargs), tmp)
 
-    path = cache.get_or_build(demo_recipe(goal, timesteps, seed, env_kwargs), build, suffix=".npz")
+    path = cache.get_or_build(demo_recipe(goal, timesteps, seed, env_kwargs, noise=noise), build, suffix=".npz")
     return load_demos(path)

@@ -14,7 +14,13 @@ truncated      (N,)      bool    the episode was cut here (time limit, or the fi
 episode        (N,)      int64   episode index, 0, 1, ... in order
 goal           (2,)      float64 the goal the expert drove to
 meta           (3,)      int64   format version, seed, frame_skip
+noise          ()        float64 optional: std of the demonstrator's action noise (absent: 0)
 ============== ========= ======= ===========================================================
+
+With ``noise`` > 0 the demonstrator is noise-injected as in DART (Laskey et al. 2017): the env executes the
+expert's action plus Gaussian noise of that std on every action dimension (clipped to the action box), and
+``actions`` records the expert's own (noise-free) action at the state reached. The trajectories then visit the
+states a slightly-wrong learner drifts into, labelled with the expert's correction.
 
 Whole episodes are recorded in order; the last one is cut at exactly ``N`` timesteps (and marked
 truncated there).
@@ -69,6 +75,7 @@ class Demos:
     goal: Goal
     seed: int
     frame_skip: int = DEFAULT_FRAME_SKIP
+    noise: float = 0.0
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -92,19 +99,25 @@ class Demos:
             "episode": self.episode,
             "goal": np.asarray(self.goal, dtype=np.float64),
             "meta": np.array([FORMAT_VERSION, self.seed, self.frame_skip], dtype=np.int64),
+            **({"noise": np.float64(self.noise)} if self.noise else {}),
         }
 
 
-def generate_demos(goal: Goal, timesteps: int, seed: int, **env_kwargs) -> Demos:
+def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, **env_kwargs) -> Demos:
     """Roll the scripted expert for exactly ``timesteps`` timesteps of whole episodes (the last one cut).
 
     The first episode is reset with ``seed``, later ones continue the env's generator: the same goal,
-    count and seed always give the same demos.
+    count, seed and ``noise`` always give the same demos. ``noise`` > 0: DART noise injection (module
+    docstring), drawn from its own generator seeded with ``seed``.
     """
     if timesteps <= 0:
         raise ValueError(f"timesteps must be positive, got {timesteps}")
+    if not (noise >= 0.0 and np.isfinite(noise)):
+        raise ValueError(f"noise must be a finite std >= 0, got {noise}")
+    rng = np.random.default_rng([int(seed), 0xDA27])
     goal = as_goal(goal)
     env = gym.make(ENV_ID, goal=goal, **env_kwargs)
+    low, high = env.action_space.low, env.action_space.high
     frame_skip = env.unwrapped.frame_skip
     cols: dict[str, list] = {k: [] for k in ("obs", "actions", "next_obs", "rewards", "term", "trunc", "ep")}
     obs, _ = env.reset(seed=seed)
@@ -112,7 +125,10 @@ def generate_demos(goal: Goal, timesteps: int, seed: int, **env_kwargs) -> Demos
     goal_arr = np.asarray(goal)
     for t in range(timesteps):
         action = expert_action(obs, goal_arr)[0]
-        next_obs, reward, terminated, truncated, _ = env.step(action)
+        executed = action
+        if noise > 0.0:
+            executed = np.clip(action + noise * rng.standard_normal(ACT_DIM), low, high).astype(np.float32)
+        next_obs, reward, terminated, truncated, _ = env.step(executed)
         last = t == timesteps - 1
         cols["obs"].append(obs)
         cols["actions"].append(action)
@@ -138,6 +154,7 @@ def generate_demos(goal: Goal, timesteps: int, seed: int, **env_kwargs) -> Demos
         goal=goal,
         seed=int(seed),
         frame_skip=int(frame_skip),
+        noise=float(noise),
     )
 
 
@@ -198,4 +215,5 @@ def load_demos(path: str | os.PathLike) -> Demos:
         goal=as_goal(arrays["goal"]),
         seed=seed,
         frame_skip=frame_skip,
+        noise=float(arrays["noise"]) if "noise" in arrays else 0.0,
     )

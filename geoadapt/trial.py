@@ -13,6 +13,7 @@ Switching classes are fitted once over all bases, ``scratch`` once with none. Ev
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import time
@@ -30,6 +31,9 @@ TARGET_CLASSES = ("obs_align", "action_align", "action_realign", "soft_switch", 
 OPTIMISERS = ("cem", "sgd", "bc", "awr", "ppo")
 SWITCHING = ("soft_switch", "hard_switch")
 DEFAULT_ALPHA = 0.9
+#: The switching classes' demonstrator noise (DART, :mod:`geoadapt.demos`): W must learn the corrective switches
+#: of closed-loop driving, which noise-free expert demos never visit.
+DEFAULT_SWITCH_DEMO_NOISE = 0.5
 
 
 def pair_reason(target_class: str, optimiser: str) -> str | None:
@@ -57,6 +61,9 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """expert demo timesteps (>= 0; ignored, recorded as 0, by ppo)"""
     seed: int = 0
     """seed of the demos, the adapter's init and the optimiser"""
+    demo_noise: float | None = None
+    """std of the demonstrator's DART action noise (:mod:`geoadapt.demos`; None: 0.5 for the switching classes,
+    0 for every other class)"""
     epsilon: float | None = None
     """hysteresis of hard_switch, in [0, 1] (default 0)"""
     alpha: float | None = None
@@ -105,6 +112,19 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         if v < 0:
             raise ValueError(f"demo_timesteps must be >= 0, got {v}")
         return v
+
+    @pydantic.field_validator("demo_noise")
+    @classmethod
+    def _noise(cls, v: float | None) -> float | None:
+        if v is not None and not (v >= 0.0 and math.isfinite(v)):
+            raise ValueError(f"demo_noise must be a finite std >= 0, got {v}")
+        return v
+
+    @property
+    def effective_demo_noise(self) -> float:
+        if self.demo_noise is not None:
+            return float(self.demo_noise)
+        return DEFAULT_SWITCH_DEMO_NOISE if self.target_class in SWITCHING else 0.0
 
     @pydantic.field_validator("epsilon", "alpha")
     @classmethod
@@ -200,7 +220,8 @@ def run_trial(
 
     demo_steps = 0 if config.optimiser == "ppo" else config.demo_timesteps
     # Demo sets are content-addressed and built once per (goal, size, seed) for every trial and sweep.
-    demos = cached_demos(config.goal, demo_steps, config.seed) if demo_steps > 0 else None
+    demo_noise = config.effective_demo_noise if demo_steps > 0 else 0.0
+    demos = cached_demos(config.goal, demo_steps, config.seed, noise=demo_noise) if demo_steps > 0 else None
     evaluator = evaluator or evaluate
     current: list[Any] = []  # the adapter being fitted, for evaluations during training
     if config.eval_every is not None:
@@ -281,6 +302,7 @@ def run_trial(
         "objective": objective.kind,
         "alpha": objective.alpha if objective.kind == "switch" else None,
         "epsilon": (config.epsilon or 0.0) if config.target_class == "hard_switch" else None,
+        "demo_noise": demo_noise,
     }
     result = TrialResult(metrics=metrics, info=info, adapter_state=adapter.adapter_state())
     if artifacts_dir is not None:

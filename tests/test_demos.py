@@ -119,3 +119,22 @@ def test_demos_cli_unwritable_out(tmp_path):
     proc = run_cli("demos", "--goal", "1,2", "--timesteps", "10", "--out", str(out))
     assert proc.returncode == 2 and "--out" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not out.parent.exists()
+
+
+def test_dart_noise_demos_are_seeded_and_label_the_expert_action():
+    from geoadapt.expert import expert_action
+
+    a = generate_demos(TARGET_GOAL, 200, seed=1, noise=0.5)
+    b = generate_demos(TARGET_GOAL, 200, seed=1, noise=0.5)
+    clean = generate_demos(TARGET_GOAL, 200, seed=1)
+    assert np.array_equal(a.obs, b.obs) and a.noise == 0.5 and clean.noise == 0.0
+    assert not np.allclose(a.obs, clean.obs)  # the noise moves the car off the expert's own path
+    np.testing.assert_allclose(a.actions, expert_action(a.obs, np.asarray(TARGET_GOAL)), atol=1e-6)
+
+
+def test_dart_noise_round_trips_and_noise_free_keeps_its_cache_key(tmp_path):
+    from geoadapt.cache import demo_recipe
+
+    back = load_demos(save_demos(generate_demos(TARGET_GOAL, 50, seed=0, noise=0.3), tmp_path / "n.npz"))
+    assert back.noise == 0.3
+    assert "noise" not in demo_recipe(TARGET_GOAL, 50, 0) and demo_recipe(TARGET_GOAL, 50, 0, noise=0.3)["noise"] == 0.3

@@ -42,6 +42,17 @@ def test_obs_align_cem_one_seed_finds_each_bases_rigid_re_alignment(store):
     assert result.metrics["eval/success_rate"] >= 0.9
 
 
+def test_soft_switching_from_dart_demos_one_seed(store):
+    """W learned from the demos alone drives to the target: the posterior of each base's executed action on
+    noise-injected demos (measured 1.00 for seed 1; 0.22 mean before, from clean demos and the censored
+    posterior)."""
+    result = run_trial({"target_class": "soft_switch", "optimiser": "bc", "demo_timesteps": 2000, "seed": 1},
+                       bases=store)
+    assert result.info["demo_noise"] == 0.5
+    assert result.metrics["eval/success_rate"] >= 0.9
+    assert result.metrics["eval/switch_rate"] > 0.0  # it does switch: no single base reaches the target
+
+
 def test_identity_adapters_fail_and_alignment_beats_them(store):
     """Sanity: the untrained (identity) adapter drives to the base goal, not the target."""
     result = run_trial({"target_class": "action_realign", "optimiser": "sgd", "demo_timesteps": 64, "iterations": 1,
@@ -72,3 +83,4 @@ def test_hard_switching_switch_rate_falls_with_epsilon(store):
         success.append(np.mean([m["eval/success_rate"] for m in runs]))
     assert all(a > b for a, b in zip(rates, rates[1:], strict=False)), rates
     assert success[-1] >= success[0] - 0.05, success
+    assert success[0] >= 0.9, success  # and switching from demos succeeds (0.224 before DART demos)

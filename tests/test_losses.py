@@ -96,3 +96,13 @@ def test_nll_and_mse_by_hand():
     assert mse_loss(sat, obs, on_bounds).item() == pytest.approx((4 + 1 + 1 + 3.5**2 + 1 + 1) / 2, rel=1e-6)
     weights = torch.tensor([0.0, 2.0])
     assert nll_loss(adapter, obs, actions, weights).item() == pytest.approx(3 * per_dim + 0.5, rel=1e-6)
+
+
+def test_switch_posterior_ties_bases_saturated_beyond_the_same_bound():
+    from geoadapt.adapters.base import executed_log_prob
+
+    # two bases whose steer means (2.0 and 3.5) both execute +1, a third executing -1; the demo steers +1
+    mean = torch.tensor([[[2.0, 0.5, 0.0], [3.5, 0.5, 0.0], [-2.0, 0.5, 0.0]]])
+    log_std = torch.zeros_like(mean)
+    lp = executed_log_prob(mean, log_std, torch.tensor([[[1.0, 0.5, 0.0]]]))
+    assert lp[0, 0] == pytest.approx(float(lp[0, 1])) and lp[0, 2] < lp[0, 0] - 1.0

@@ -68,6 +68,19 @@ def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     return out.sum(-1)
 
 
+def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Gaussian log density of ``actions`` around the *executed* mean: the mean clipped to the action box.
+
+    A deterministic policy executes its box-clipped mean, so two bases whose means are saturated beyond the same
+    bound execute the same action and score the same; the raw (or censored) density instead ranks them by how
+    far beyond the bound their unexecuted means lie. Summed over the last axis; closed form, usable under
+    ``vmap``.
+    """
+    low = torch.tensor(ACTION_LOW, dtype=mean.dtype)
+    high = torch.tensor(ACTION_HIGH, dtype=mean.dtype)
+    return gaussian_log_prob(torch.minimum(torch.maximum(mean, low), high), log_std, actions)
+
+
 def identity_affine(dim: int) -> tuple[nn.Parameter, nn.Parameter]:
     """``A = I``, ``b = 0``: the affine T the alignments start from."""
     return nn.Parameter(torch.eye(dim)), nn.Parameter(torch.zeros(dim))

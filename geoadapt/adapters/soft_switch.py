@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
 
-from geoadapt.adapters.base import Adapter, censored_log_prob, gaussian_log_prob
+from geoadapt.adapters.base import Adapter, censored_log_prob, executed_log_prob, gaussian_log_prob
 from geoadapt.adapters.switch_net import small_mlp
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
@@ -55,10 +55,12 @@ class SoftSwitch(Adapter):
     def base_log_stds(self) -> torch.Tensor:
         return torch.stack([b.log_std for b in self.bases], dim=0)
 
-    def base_log_probs(self, obs: torch.Tensor, actions: torch.Tensor, censored: bool = False) -> torch.Tensor:
-        """log pi_base,tau(a | s) for every base, shape [n, num_bases] (``censored``: of executed actions)."""
+    def base_log_probs(self, obs: torch.Tensor, actions: torch.Tensor, censored: bool = False,
+                       executed: bool = False) -> torch.Tensor:
+        """log pi_base,tau(a | s) for every base, shape [n, num_bases] (``censored``: of executed actions under
+        the clipped Gaussian; ``executed``: around each base's box-clipped mean, :func:`executed_log_prob`)."""
         means = self.base_means(obs)
-        fn = censored_log_prob if censored else gaussian_log_prob
+        fn = executed_log_prob if executed else censored_log_prob if censored else gaussian_log_prob
         return fn(means, self.base_log_stds().expand_as(means), actions.unsqueeze(-2))
 
     def log_prob(self, obs: torch.Tensor, actions: torch.Tensor, censored: bool = False) -> torch.Tensor:

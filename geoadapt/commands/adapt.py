@@ -11,7 +11,7 @@ import json
 import math
 from typing import Any
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, unit_float
+from geoadapt.commands._args import goal_arg, noise_std, non_negative_int, positive_int, unit_float
 from geoadapt.errors import UsageError
 from geoadapt.trial import OPTIMISERS, TARGET_CLASSES
 
@@ -43,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
                    help="expert demo timesteps (ignored by ppo)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
+    p.add_argument("--demo-noise", type=noise_std, default=None, metavar="STD",
+                   help="std of the demonstrator's DART action noise (default: 0.5 for switching classes, else 0)")
     p.add_argument("--epsilon", type=unit_float, default=None, metavar="E", help="hard_switch hysteresis in [0, 1]")
     p.add_argument("--alpha", type=unit_float, default=None, metavar="A",
                    help="switching-loss weight of the posterior term in [0, 1] (default 0.9)")
@@ -75,8 +77,8 @@ def build_config(args: argparse.Namespace):
 
     fields: dict[str, Any] = {
         "target_class": args.target_class, "optimiser": args.optimiser, "demo_timesteps": args.demo_timesteps,
-        "seed": args.seed, "epsilon": args.epsilon, "alpha": args.alpha, "prior": args.prior,
-        "env_steps": args.env_steps,
+        "seed": args.seed, "demo_noise": args.demo_noise, "epsilon": args.epsilon, "alpha": args.alpha,
+        "prior": args.prior, "env_steps": args.env_steps,
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
         "base_policies": args.base_policies,
     }
