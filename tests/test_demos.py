@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import zipfile
@@ -138,3 +139,18 @@ def test_dart_noise_round_trips_and_noise_free_keeps_its_cache_key(tmp_path):
     back = load_demos(save_demos(generate_demos(TARGET_GOAL, 50, seed=0, noise=0.3), tmp_path / "n.npz"))
     assert back.noise == 0.3
     assert "noise" not in demo_recipe(TARGET_GOAL, 50, 0) and demo_recipe(TARGET_GOAL, 50, 0, noise=0.3)["noise"] == 0.3
+
+
+@pytest.mark.parametrize("bad", ["-0.5", "nan", "loud"])
+def test_demos_cli_rejects_a_bad_noise_std(tmp_path, bad):
+    out = tmp_path / "x.npz"
+    proc = run_cli("demos", "--goal", "1,2", "--timesteps", "10", "--noise", bad, "--out", str(out))
+    assert proc.returncode == 2 and "--noise" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_demos_cli_writes_noisy_demos(tmp_path):
+    out = tmp_path / "noisy.npz"
+    proc = run_cli("demos", "--goal", "1,2", "--timesteps", "30", "--noise", "0.3", "--out", str(out))
+    assert proc.returncode == 0 and json.loads(proc.stdout)["noise"] == 0.3
+    assert load_demos(out).noise == 0.3
