@@ -1,7 +1,8 @@
 # The paper's Figs. 3 and 4: hard switching over epsilon in {0, 0.05, 0.1, 0.2, 0.3, 0.5} with alpha = 0.9, alpha in
 # {0.5, 1.0} at epsilon = 0.1 (alpha = 0.9 is in the first set), soft switching as the reference; 5 seeds each,
 # trained by BC on 2,000 demo timesteps of the default target goal (outside the base goals' convex hull), with
-# success measured every 100 of BC's 1,000 iterations during training (Fig. 3). 45 trials; 13 min on 2 cores.
+# DART demos (the switching classes' default demonstrator noise, std 0.5) and success measured every 100 of BC's 1,000
+# iterations during training (Fig. 3). 45 trials; 2 min 21 s on 2 cores.
 #   geoadapt sweep run sweeps/switching.yaml && geoadapt report --experiment switching
 name: switching
 description: hard switching over epsilon and alpha, soft switching reference, 5 seeds
