@@ -153,6 +153,7 @@ def test_same_seed_same_init_and_switching_weights_start_near_uniform(bases):
 @pytest.mark.parametrize(("name", "cache", "direct"), [
     ("action_realign", "features", lambda base, obs: base.features(obs)),
     ("residual", "base_part", lambda base, obs: (base(obs), base.obs_norm(obs))),
+    ("action_align", "base_mean", lambda base, obs: base(obs)),
 ])
 def test_frozen_base_outputs_are_reused_only_for_the_same_unmodified_tensor(bases, name, cache, direct):
     adapter = build_adapter(name, bases, 0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from geoadapt.adapters.base import SingleBaseAdapter, identity_affine
+from geoadapt.adapters.base import FrozenOf, SingleBaseAdapter, affine, identity_affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 
@@ -20,6 +20,8 @@ class ActionAlign(SingleBaseAdapter):
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__(base)
         self.A, self.b = identity_affine(base.config.act_dim)
+        #: mu_base(obs), reused for the same unmodified demo tensor (the base is frozen)
+        self.base_mean = FrozenOf(base)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.base(obs) @ self.A.T + self.b, self.base.log_std
+        return affine(self.base_mean(obs), self.A, self.b), self.base.log_std

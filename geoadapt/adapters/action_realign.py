@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from geoadapt.adapters.base import FrozenOf, SingleBaseAdapter
+from geoadapt.adapters.base import FrozenOf, SingleBaseAdapter, affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 
@@ -32,4 +32,4 @@ class ActionRealign(SingleBaseAdapter):
         self.features = FrozenOf(base.features)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.features(obs) @ self.A.T + self.b, self.base.log_std
+        return affine(self.features(obs), self.A, self.b), self.base.log_std

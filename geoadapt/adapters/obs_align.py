@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from geoadapt.adapters.base import SingleBaseAdapter, identity_affine
+from geoadapt.adapters.base import SingleBaseAdapter, affine, identity_affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 
@@ -46,7 +46,7 @@ class ObsAlign(SingleBaseAdapter):
         return fit_rigid_prior(self, objective, batch, generator).as_info()
 
     def transform(self, obs: torch.Tensor) -> torch.Tensor:
-        return obs @ self.A.T + self.b
+        return affine(obs, self.A, self.b)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.base(self.transform(obs)), self.base.log_std
