@@ -5,7 +5,8 @@
 fitted per base policy (same seed, same budget each; online optimisers split the env-step budget evenly)
 and the lowest-loss one is kept (``info["chosen_base"]``). ``obs_align`` members start from the rigid prior
 (``info["member_priors"]``: the rigid motion each base was aligned with) unless ``prior: identity``.
-Switching classes are fitted once over all bases, ``scratch`` once with none. Evaluation:
+Switching classes are fitted once over all bases, from demos with DART noise in the demonstrator (``demo_noise``,
+default 0.5 for them and 0 for every other class: :mod:`geoadapt.demos`), ``scratch`` once with none. Evaluation:
 ``evaluator(actor, goal, episodes=eval_episodes)`` with the adapter's deterministic mode
 (:mod:`geoadapt.adapters.base`), the same for every class.
 """
