@@ -2,8 +2,8 @@
 # demo timesteps in {250, 500, 1000, 2000, 4000}, 5 seeds, on the default target goal; the baselines are in the
 # grid too: residual policy (pi_base + f(s)), BC from scratch (scratch + bc) and PPO from scratch (scratch + ppo).
 # Demo size is skipped for PPO, which learns from the target task's reward (200,000 env steps) and no demos.
-# Pairs that do not apply (scratch + cem) are skipped. 710 trials; 1 h 41 min on 2 cores (measured end to end,
-# interrupted once and resumed). Resumable: geoadapt sweep resume sweep_runs/sample_efficiency
+# Pairs that do not apply (scratch + cem) are skipped. 710 trials; 1 h 35 min on 2 cores (measured end to end,
+# with a CI run alongside for 12 minutes). Resumable: geoadapt sweep resume sweep_runs/sample_efficiency
 #   geoadapt sweep run sweeps/sample_efficiency.yaml && geoadapt report --experiment sample_efficiency
 name: sample_efficiency
 description: target class x optimiser x demo timesteps x 5 seeds, with the residual and from-scratch baselines
