@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from geoadapt.adapters.base import ACTION_HIGH, ACTION_LOW, Adapter
+from geoadapt.adapters.base import Adapter, clip_to_box
 from geoadapt.adapters.soft_switch import SoftSwitch
 from geoadapt.demos import Demos
 
@@ -115,7 +115,7 @@ def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor, execute
     else:
         mean = adapter.mean_log_std(obs)[0]
     if executed:
-        mean = torch.minimum(torch.maximum(mean, mean.new_tensor(ACTION_LOW)), mean.new_tensor(ACTION_HIGH))
+        mean = clip_to_box(mean)
     return (mean - actions).pow(2).sum(-1).mean()
 
 

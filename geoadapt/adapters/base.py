@@ -68,6 +68,11 @@ def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     return out.sum(-1)
 
 
+def clip_to_box(action: torch.Tensor) -> torch.Tensor:
+    """The action the env executes: clipped to the action box (elementwise, usable under ``vmap``)."""
+    return torch.minimum(torch.maximum(action, action.new_tensor(ACTION_LOW)), action.new_tensor(ACTION_HIGH))
+
+
 def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Gaussian log density of ``actions`` around the *executed* mean: the mean clipped to the action box.
 
@@ -76,9 +81,7 @@ def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     far beyond the bound their unexecuted means lie. Summed over the last axis; closed form, usable under
     ``vmap``.
     """
-    low = torch.tensor(ACTION_LOW, dtype=mean.dtype)
-    high = torch.tensor(ACTION_HIGH, dtype=mean.dtype)
-    return gaussian_log_prob(torch.minimum(torch.maximum(mean, low), high), log_std, actions)
+    return gaussian_log_prob(clip_to_box(mean), log_std, actions)
 
 
 def affine(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
