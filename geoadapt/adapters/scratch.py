@@ -4,7 +4,6 @@ with ``ppo``."""
 from __future__ import annotations
 
 import torch
-from torch import nn
 
 from geoadapt.adapters.base import Adapter
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig, RunningNorm
@@ -20,12 +19,7 @@ class Scratch(Adapter):
 
     def __init__(self, config: PolicyConfig | None = None, generator: torch.Generator | None = None) -> None:
         super().__init__([])
-        self.policy = GaussianMLPPolicy(config)
-        # Re-initialise from the generator (the policy's own init draws from the global generator).
-        for module in self.policy.body:
-            if isinstance(module, nn.Linear):
-                nn.init.orthogonal_(module.weight, gain=2**0.5, generator=generator)
-        nn.init.orthogonal_(self.policy.mean_head.weight, gain=0.01, generator=generator)
+        self.policy = GaussianMLPPolicy(config, generator=generator)
 
     @property
     def obs_norm(self) -> RunningNorm:

@@ -71,6 +71,14 @@ class RunningNorm(nn.Module):
         return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
 
 
+def init_linear_(layer: nn.Linear, gain: float, generator: torch.Generator) -> nn.Linear:
+    """Seeded orthogonal initialisation of one layer (weights with ``gain``, zero bias): the one initialisation
+    of every network in geoadapt, always from an explicit generator, never the global one."""
+    nn.init.orthogonal_(layer.weight, gain=gain, generator=generator)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
 def mlp(sizes: tuple[int, ...], activation: type[nn.Module] = nn.Tanh) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
@@ -81,7 +89,7 @@ def mlp(sizes: tuple[int, ...], activation: type[nn.Module] = nn.Tanh) -> nn.Seq
 class GaussianMLPPolicy(nn.Module):
     """Diagonal-Gaussian policy: ``obs -> norm -> tanh MLP (features) -> linear head (mean)``."""
 
-    def __init__(self, config: PolicyConfig | None = None) -> None:
+    def __init__(self, config: PolicyConfig | None = None, generator: torch.Generator | None = None) -> None:
         super().__init__()
         self.config = config or PolicyConfig()
         c = self.config
@@ -89,13 +97,16 @@ class GaussianMLPPolicy(nn.Module):
         self.body = mlp((c.obs_dim, *c.hidden))
         self.mean_head = nn.Linear(c.hidden[-1] if c.hidden else c.obs_dim, c.act_dim)
         self.log_std = nn.Parameter(torch.full((c.act_dim,), float(c.log_std_init)))
-        # Orthogonal init as in CleanRL: small final layer so the initial policy is near zero-mean.
+        self.reinit_(generator if generator is not None else torch.Generator().manual_seed(0))
+
+    def reinit_(self, generator: torch.Generator) -> GaussianMLPPolicy:
+        """Draw the weights from ``generator``: orthogonal as in CleanRL, gain sqrt(2) in the body and a small
+        final layer (0.01) so the initial policy is near zero-mean; zero biases."""
         for layer in self.body:
             if isinstance(layer, nn.Linear):
-                nn.init.orthogonal_(layer.weight, gain=2**0.5)
-                nn.init.zeros_(layer.bias)
-        nn.init.orthogonal_(self.mean_head.weight, gain=0.01)
-        nn.init.zeros_(self.mean_head.bias)
+                init_linear_(layer, 2**0.5, generator)
+        init_linear_(self.mean_head, 0.01, generator)
+        return self
 
     @property
     def feature_dim(self) -> int:

@@ -23,7 +23,6 @@ from typing import Any
 
 import gymnasium as gym
 import torch
-from torch import nn
 
 from geoadapt.envs import ENV_ID, MAX_EPISODE_STEPS
 from geoadapt.evaluation import PolicyActor, evaluate
@@ -41,13 +40,7 @@ EVAL_SEED = 10_000
 def init_policy_(policy: GaussianMLPPolicy, generator: torch.Generator) -> GaussianMLPPolicy:
     """Re-draw a :class:`GaussianMLPPolicy`'s weights from ``generator`` (same scheme as its constructor:
     orthogonal, gain sqrt(2) in the body and 0.01 at the head, zero biases), for seeded initialisation."""
-    for layer in policy.body:
-        if isinstance(layer, nn.Linear):
-            nn.init.orthogonal_(layer.weight, gain=2**0.5, generator=generator)
-            nn.init.zeros_(layer.bias)
-    nn.init.orthogonal_(policy.mean_head.weight, gain=0.01, generator=generator)
-    nn.init.zeros_(policy.mean_head.bias)
-    return policy
+    return policy.reinit_(generator)
 
 
 def seeded_policy(config: PolicyConfig | None, seed: int) -> GaussianMLPPolicy:

@@ -35,7 +35,7 @@ from gymnasium.vector import VectorEnv
 from torch import nn
 from torch.distributions import Distribution, Independent, Normal
 
-from geoadapt.policies.mlp import RunningNorm, mlp
+from geoadapt.policies.mlp import RunningNorm, init_linear_, mlp
 
 
 @dataclass(frozen=True)
@@ -129,12 +129,11 @@ class ValueNet(nn.Module):
         self.body = mlp((obs_dim, *hidden))
         self.out = nn.Linear(hidden[-1] if hidden else obs_dim, 1)
         # CleanRL's initialisation: orthogonal, gain sqrt(2) in the body, 1 at the output.
+        generator = generator if generator is not None else torch.Generator().manual_seed(0)
         for layer in self.body:
             if isinstance(layer, nn.Linear):
-                nn.init.orthogonal_(layer.weight, gain=2**0.5, generator=generator)
-                nn.init.zeros_(layer.bias)
-        nn.init.orthogonal_(self.out.weight, gain=1.0, generator=generator)
-        nn.init.zeros_(self.out.bias)
+                init_linear_(layer, 2**0.5, generator)
+        init_linear_(self.out, 1.0, generator)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.out(self.body(self.obs_norm(obs))).squeeze(-1)
