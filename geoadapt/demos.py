@@ -29,17 +29,19 @@ truncated there).
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from geoadapt.envs import ENV_ID
 from geoadapt.envs.cargoal import ACT_DIM, DEFAULT_FRAME_SKIP, OBS_DIM
 from geoadapt.expert import expert_action
+from geoadapt.files import atomic_open
+from geoadapt.rollout import Rollout
 from geoadapt.tasks import Goal, as_goal
 
 FORMAT_VERSION = 1
@@ -103,54 +105,54 @@ class Demos:
         }
 
 
+class _Demonstrator:
+    """The scripted expert as a rollout actor: it executes its action plus DART noise (drawn from ``rng``,
+    clipped to the action box) and records its own noise-free action, the label, at every step."""
+
+    def __init__(self, goal: Goal, noise: float, rng: np.random.Generator, low: np.ndarray, high: np.ndarray):
+        self.goal, self.noise, self.rng, self.low, self.high = np.asarray(goal), noise, rng, low, high
+        self.labels: list[np.ndarray] = []
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action = expert_action(obs, self.goal)
+        self.labels.append(action[0])
+        if self.noise > 0.0:
+            return np.clip(action + self.noise * self.rng.standard_normal(ACT_DIM), self.low, self.high).astype(
+                np.float32)
+        return action
+
+
 def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, **env_kwargs) -> Demos:
     """Roll the scripted expert for exactly ``timesteps`` timesteps of whole episodes (the last one cut).
 
     The first episode is reset with ``seed``, later ones continue the env's generator: the same goal,
     count, seed and ``noise`` always give the same demos. ``noise`` > 0: DART noise injection (module
-    docstring), drawn from its own generator seeded with ``seed``.
+    docstring), drawn from its own generator seeded with ``seed``. One car, in the single-car env (its
+    scalar physics, not the batched env's) stepped as a one-car vector env.
     """
     if timesteps <= 0:
         raise ValueError(f"timesteps must be positive, got {timesteps}")
     if not (noise >= 0.0 and np.isfinite(noise)):
         raise ValueError(f"noise must be a finite std >= 0, got {noise}")
-    rng = np.random.default_rng([int(seed), 0xDA27])
     goal = as_goal(goal)
-    env = gym.make(ENV_ID, goal=goal, **env_kwargs)
-    low, high = env.action_space.low, env.action_space.high
-    frame_skip = env.unwrapped.frame_skip
-    cols: dict[str, list] = {k: [] for k in ("obs", "actions", "next_obs", "rewards", "term", "trunc", "ep")}
-    obs, _ = env.reset(seed=seed)
-    episode = 0
-    goal_arr = np.asarray(goal)
-    for t in range(timesteps):
-        action = expert_action(obs, goal_arr)[0]
-        executed = action
-        if noise > 0.0:
-            executed = np.clip(action + noise * rng.standard_normal(ACT_DIM), low, high).astype(np.float32)
-        next_obs, reward, terminated, truncated, _ = env.step(executed)
-        last = t == timesteps - 1
-        cols["obs"].append(obs)
-        cols["actions"].append(action)
-        cols["next_obs"].append(next_obs)
-        cols["rewards"].append(reward)
-        cols["term"].append(terminated)
-        cols["trunc"].append(truncated or (last and not terminated))
-        cols["ep"].append(episode)
-        if terminated or truncated:
-            obs, _ = env.reset()
-            episode += 1
-        else:
-            obs = next_obs
-    env.close()
+    env = SyncVectorEnv([lambda: gym.make(ENV_ID, goal=goal, **env_kwargs)], autoreset_mode=AutoresetMode.SAME_STEP)
+    frame_skip = env.envs[0].unwrapped.frame_skip
+    rollout = Rollout(env, seed)
+    space = env.single_action_space
+    expert = _Demonstrator(goal, noise, np.random.default_rng([int(seed), 0xDA27]), space.low, space.high)
+    segment = rollout.collect(expert, timesteps)
+    rollout.close()
+    dones = segment.dones[:, 0]
+    truncated = segment.truncated[:, 0].copy()
+    truncated[-1] |= not segment.terminated[-1, 0]  # the file's N-step cut
     return Demos(
-        obs=np.asarray(cols["obs"], np.float32),
-        actions=np.asarray(cols["actions"], np.float32),
-        next_obs=np.asarray(cols["next_obs"], np.float32),
-        rewards=np.asarray(cols["rewards"], np.float32),
-        terminated=np.asarray(cols["term"], bool),
-        truncated=np.asarray(cols["trunc"], bool),
-        episode=np.asarray(cols["ep"], np.int64),
+        obs=np.asarray(segment.obs[:, 0], np.float32),
+        actions=np.asarray(expert.labels, np.float32),
+        next_obs=np.asarray(segment.next_obs[:, 0], np.float32),
+        rewards=np.asarray(segment.rewards[:, 0], np.float32),
+        terminated=np.asarray(segment.terminated[:, 0], bool),
+        truncated=truncated,
+        episode=np.concatenate([[0], np.cumsum(dones[:-1])]).astype(np.int64),
         goal=goal,
         seed=int(seed),
         frame_skip=int(frame_skip),
@@ -159,16 +161,10 @@ def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, **
 
 
 def save_demos(demos: Demos, path: str | os.PathLike) -> Path:
-    """Write atomically: a temporary file in the same directory, renamed into place when complete."""
+    """Write atomically (:func:`geoadapt.files.atomic_open`: complete or not at all, with the umask's mode)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **demos.arrays())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **demos.arrays())
     return path
 
 

@@ -22,10 +22,40 @@ import numpy as np
 import torch
 
 from geoadapt.envs import ENV_ID
+from geoadapt.rollout import Rollout, Segment
 
 
 class Actor(Protocol):
     def act(self, obs: torch.Tensor) -> torch.Tensor: ...
+
+
+class _Deterministic:
+    """The rollout actor of an evaluation: ``actor.act`` without gradients, recording ``last_choice`` per step."""
+
+    def __init__(self, actor: Any) -> None:
+        self.actor = actor
+        self.choices: list[np.ndarray | None] = []
+        if hasattr(actor, "reset"):
+            self.reset = actor.reset
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            actions = self.actor.act(torch.as_tensor(obs)).detach().cpu().numpy()
+        choice = getattr(self.actor, "last_choice", None)
+        self.choices.append(None if choice is None else np.asarray(choice).copy())
+        return actions
+
+
+def _switches(choices: list[np.ndarray | None], lengths: np.ndarray) -> int | None:
+    """Switches of the acting base within each car's scored episode (None: the actor reports no choice)."""
+    switches, prev = 0, None
+    for t, choice in enumerate(choices):
+        if choice is None:
+            continue
+        if prev is not None:
+            switches += int(((choice != prev) & (t < lengths) & (t > 0)).sum())
+        prev = choice
+    return None if prev is None else switches
 
 
 def evaluate(
@@ -38,50 +68,34 @@ def evaluate(
 ) -> dict[str, Any]:
     """Score ``actor`` on ``goal``: ``eval/success_rate``, ``eval/mean_return``, ``eval/switch_rate``,
     ``eval/mean_episode_length``. With ``record_trajectory``, also car 0's ``(x, y)`` path."""
-    env = gym.make_vec(ENV_ID, num_envs=episodes, goal=goal, **env_kwargs)
-    obs, _ = env.reset(seed=seed)
-    if hasattr(actor, "reset"):
-        actor.reset(np.ones(episodes, dtype=bool))
-    active = np.ones(episodes, dtype=bool)
-    returns = np.zeros(episodes)
-    lengths = np.zeros(episodes, dtype=np.int64)
-    success = np.zeros(episodes, dtype=bool)
-    switches = 0
-    prev_choice: np.ndarray | None = None
-    trajectory = [tuple(map(float, obs[0, :2]))] if record_trajectory else None
-    with torch.no_grad():
-        while active.any():
-            actions = actor.act(torch.as_tensor(obs)).detach().cpu().numpy()
-            choice = getattr(actor, "last_choice", None)
-            if choice is not None:
-                choice = np.asarray(choice).copy()
-                if prev_choice is not None:
-                    switches += int(((choice != prev_choice) & active & (lengths > 0)).sum())
-                prev_choice = choice
-            obs, reward, terminated, truncated, info = env.step(actions)
-            returns[active] += reward[active]
-            lengths[active] += 1
-            ended = (terminated | truncated) & active
-            success[ended] = info["is_success"][ended]
-            if trajectory is not None and active[0]:
-                final = info["final_obs"][0] if ended[0] else obs[0]
-                trajectory.append((float(final[0]), float(final[1])))
-            active &= ~ended
-            if ended.any() and hasattr(actor, "reset"):
-                actor.reset(ended)
-    env.close()
-    steps = int(lengths.sum())
-    decisions_after_first = max(steps - episodes, 1)
+    rollout = Rollout(gym.make_vec(ENV_ID, num_envs=episodes, goal=goal, **env_kwargs), seed)
+    start = rollout.obs[0, :2].copy()
+    wrapped = _Deterministic(actor)
+    segment = rollout.first_episodes(wrapped)
+    rollout.close()
+    scored = segment.episodes  # exactly one per car
+    returns, lengths, success = (np.empty(episodes, dtype=a.dtype) for a in (scored.returns, scored.lengths,
+                                                                              scored.success))
+    returns[scored.car], lengths[scored.car], success[scored.car] = scored.returns, scored.lengths, scored.success
+    switches = _switches(wrapped.choices, lengths)
+    decisions_after_first = max(int(lengths.sum()) - episodes, 1)
     result: dict[str, Any] = {
         "eval/success_rate": float(success.mean()),
         "eval/mean_return": float(returns.mean()),
-        "eval/switch_rate": float(switches / decisions_after_first) if prev_choice is not None else 0.0,
+        "eval/switch_rate": float(switches / decisions_after_first) if switches is not None else 0.0,
         "eval/mean_episode_length": float(lengths.mean()),
         "eval/episodes": int(episodes),
     }
-    if trajectory is not None:
-        result["trajectory"] = trajectory
+    if record_trajectory:
+        result["trajectory"] = _trajectory(start, segment, int(lengths[0]))
     return result
+
+
+def _trajectory(start: np.ndarray, segment: Segment, length: int) -> list[tuple[float, float]]:
+    """Car 0's ``(x, y)`` from its start to the last observation of its scored episode."""
+    path = [(float(start[0]), float(start[1]))]
+    path.extend((float(o[0]), float(o[1])) for o in segment.next_obs[:length, 0])
+    return path
 
 
 class PolicyActor:

@@ -23,6 +23,7 @@ from geoadapt.adapters.base import Adapter
 from geoadapt.losses import nll_loss
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.rollout import Roller, Transitions
+from geoadapt.rl.ppo import ValueNet
 
 DEFAULT_ENV_STEPS = 16_384
 OFFLINE_ITERATIONS = 5
@@ -77,6 +78,63 @@ def demo_transitions(context: FitContext) -> Transitions | None:
     return Transitions(d.obs, d.actions, d.rewards, d.next_obs, d.terminated.copy(), d.truncated & ~d.terminated)
 
 
+class _Learner:
+    """AWR's state through a fit: the buffer, the value net and both optimisers, and one generator for the
+    minibatches of both fits."""
+
+    def __init__(self, adapter: Adapter, settings: AWRSettings, buffer: Transitions | None, seed: int) -> None:
+        self.adapter, self.s, self.buffer = adapter, settings, buffer
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.value = ValueNet(adapter.bases[0].config.obs_dim if adapter.bases else 8,
+                              generator=torch.Generator().manual_seed(int(seed) + 1))
+        if buffer is not None:
+            self.value.obs_norm.update(torch.as_tensor(buffer.obs))
+        self.v_opt = torch.optim.Adam(self.value.parameters(), lr=settings.value_lr)
+        self.p_opt = torch.optim.Adam([p for _, p in adapter.trainable()], lr=settings.lr)
+
+    def add(self, fresh: Transitions) -> None:
+        if self.buffer is None:
+            self.value.obs_norm.update(torch.as_tensor(fresh.obs))
+        buffer = fresh if self.buffer is None else Transitions.concat([self.buffer, fresh])
+        self.buffer = buffer.tail(self.s.buffer) if len(buffer) > self.s.buffer else buffer
+
+    def fit(self) -> tuple[dict[str, float], bool]:
+        """One round on the buffer: TD(lambda) returns, the value fit, the weighted-likelihood policy fit.
+        Returns its metrics and whether the policy loss went non-finite."""
+        s, buffer, value = self.s, self.buffer, self.value
+        self.obs, self.act = torch.as_tensor(buffer.obs), torch.as_tensor(buffer.actions)
+        with torch.no_grad():
+            v_now = value(self.obs).numpy()
+            v_next = value(torch.as_tensor(buffer.next_obs)).numpy()
+        ret = torch.as_tensor(lambda_returns(buffer, v_now, v_next, s.gamma, s.lam), dtype=torch.float32)
+        n = len(buffer)
+        for _ in range(s.value_steps):
+            idx = torch.randint(0, n, (min(s.batch_size, n),), generator=self.gen)
+            v_loss = (value(self.obs[idx]) - ret[idx]).pow(2).mean()
+            self.v_opt.zero_grad(set_to_none=True)
+            v_loss.backward()
+            self.v_opt.step()
+        with torch.no_grad():
+            adv = ret - value(self.obs)
+            self.weights = torch.exp(adv / s.beta).clamp(max=s.max_weight)
+        diverged = False
+        for _ in range(s.policy_steps):
+            idx = torch.randint(0, n, (min(s.batch_size, n),), generator=self.gen)
+            loss = nll_loss(self.adapter, self.obs[idx], self.act[idx], self.weights[idx])
+            if not torch.isfinite(loss):
+                diverged = True
+                break
+            self.p_opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.p_opt.step()
+        return {"train/loss": float(loss.detach()), "train/value_loss": float(v_loss.detach()),
+                "train/mean_weight": float(self.weights.mean())}, diverged
+
+    def final_nll(self) -> float:
+        with torch.no_grad():
+            return float(nll_loss(self.adapter, self.obs, self.act, self.weights))
+
+
 class AWR(Optimiser):
     name = "awr"
     settings_model = AWRSettings
@@ -84,8 +142,6 @@ class AWR(Optimiser):
     uses_env = True
 
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
-        from geoadapt.rl.ppo import ValueNet
-
         s: AWRSettings = self.settings  # type: ignore[assignment]
         env_budget = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
         per_rollout = s.num_envs * s.num_steps
@@ -94,15 +150,8 @@ class AWR(Optimiser):
         buffer = demo_transitions(context)
         if buffer is None and online_iters == 0:
             raise ValueError("awr needs demonstrations or an env-step budget")
-        gen = torch.Generator().manual_seed(int(context.seed))
-        value = ValueNet(adapter.bases[0].config.obs_dim if adapter.bases else 8,
-                         generator=torch.Generator().manual_seed(int(context.seed) + 1))
-        if buffer is not None:
-            value.obs_norm.update(torch.as_tensor(buffer.obs))
-        v_opt = torch.optim.Adam(value.parameters(), lr=s.value_lr)
-        params = [p for _, p in adapter.trainable()]
-        p_opt = torch.optim.Adam(params, lr=s.lr)
-        roller = Roller(context.goal, s.num_envs, context.seed) if online_iters else None
+        learner = _Learner(adapter, s, buffer, context.seed)
+        roller = Roller(context.open_rollouts(s.num_envs, context.seed), context.seed) if online_iters else None
         result = FitResult(loss=float("nan"))
         last_returns: list[float] = []
         try:
@@ -111,49 +160,19 @@ class AWR(Optimiser):
                 if roller is not None and result.env_steps + per_rollout <= env_budget:
                     fresh, rets, succ = roller.collect(adapter, s.num_steps)
                     result.env_steps += per_rollout
-                    if buffer is None:
-                        value.obs_norm.update(torch.as_tensor(fresh.obs))
-                    buffer = fresh if buffer is None else Transitions.concat([buffer, fresh])
-                    if len(buffer) > s.buffer:
-                        buffer = buffer.tail(s.buffer)
+                    learner.add(fresh)
                     if rets:
                         last_returns = rets
                         metrics["train/episode_return"] = float(np.mean(rets))
                         metrics["train/success_rate"] = float(np.mean(succ))
-                obs = torch.as_tensor(buffer.obs)
-                act = torch.as_tensor(buffer.actions)
-                with torch.no_grad():
-                    v_now = value(obs).numpy()
-                    v_next = value(torch.as_tensor(buffer.next_obs)).numpy()
-                ret = torch.as_tensor(lambda_returns(buffer, v_now, v_next, s.gamma, s.lam), dtype=torch.float32)
-                n = len(buffer)
-                for _ in range(s.value_steps):
-                    idx = torch.randint(0, n, (min(s.batch_size, n),), generator=gen)
-                    v_loss = (value(obs[idx]) - ret[idx]).pow(2).mean()
-                    v_opt.zero_grad(set_to_none=True)
-                    v_loss.backward()
-                    v_opt.step()
-                with torch.no_grad():
-                    adv = ret - value(obs)
-                    weights = torch.exp(adv / s.beta).clamp(max=s.max_weight)
-                for _ in range(s.policy_steps):
-                    idx = torch.randint(0, n, (min(s.batch_size, n),), generator=gen)
-                    loss = nll_loss(adapter, obs[idx], act[idx], weights[idx])
-                    if not torch.isfinite(loss):
-                        result.diverged = True
-                        break
-                    p_opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    p_opt.step()
-                metrics.update({"train/loss": float(loss.detach()), "train/value_loss": float(v_loss.detach()),
-                                "train/mean_weight": float(weights.mean()), "train/env_steps": float(result.env_steps)})
+                fitted, result.diverged = learner.fit()
+                metrics.update({**fitted, "train/env_steps": float(result.env_steps)})
                 result.history.append(metrics)
                 context.emit(metrics, it + 1)
                 result.iterations = it + 1
                 if result.diverged:
                     break
-            with torch.no_grad():
-                final_nll = float(nll_loss(adapter, obs, act, weights))
+            final_nll = learner.final_nll()
         finally:
             if roller is not None:
                 roller.close()

@@ -21,6 +21,7 @@ import pydantic
 from geoadapt.adapters.base import Adapter
 from geoadapt.demos import Demos
 from geoadapt.losses import DemoBatch, Objective
+from geoadapt.rollout import LocalRollouts, RolloutSource, RolloutStream
 from geoadapt.tasks import Goal
 
 Report = Callable[[dict[str, float], int], None]
@@ -39,7 +40,7 @@ class Budget:
 @dataclass
 class FitContext:
     """Everything an optimiser may use besides the adapter: the target goal, the demos (None for PPO), the
-    offline objective, a seed and a per-iteration report callback."""
+    offline objective, a seed, a per-iteration report callback, and where env rollouts come from."""
 
     goal: Goal
     demos: Demos | None
@@ -50,6 +51,11 @@ class FitContext:
     step_offset: int = 0
     report_every: int = 50  # optimisers with cheap iterations (bc) report every this many
     prior_fitted: bool = False  # the adapter starts from a prior's fit (searches stay near it), not the identity
+    rollouts: RolloutSource | None = None  # the source of training rollouts (None: a local vector env)
+
+    def open_rollouts(self, num_envs: int, seed: int, **env_kwargs: Any) -> RolloutStream:
+        """A rollout stream on the target goal from the injected source (:mod:`geoadapt.rollout`)."""
+        return (self.rollouts or LocalRollouts()).open(self.goal, num_envs, seed, **env_kwargs)
 
     def emit(self, metrics: dict[str, float], step: int) -> None:
         if self.report is not None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -17,6 +16,9 @@ import pydantic
 from geoadapt.adapters.base import Adapter
 from geoadapt.envs import ENV_ID
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+from geoadapt.rl.base_policies import BASE_PPO_CONFIG, TRAIN_MAX_EPISODE_STEPS
+from geoadapt.rl.ppo import PPOConfig, train_ppo
+from geoadapt.rollout import RolloutStream
 from geoadapt.tasks import Goal
 
 DEFAULT_ENV_STEPS = 200_000
@@ -40,19 +42,25 @@ class PPOSettings(Settings):
     """training episodes are cut (and bootstrapped) here; None: the base policies' value (200)"""
 
 
-def ppo_config(settings: PPOSettings, env_steps: int) -> Any:
+def ppo_config(settings: PPOSettings, env_steps: int) -> PPOConfig:
     """The base policies' PPO config with ``settings`` applied and ``env_steps`` as the budget."""
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG
-
     overrides = {k: v for k, v in settings.model_dump().items() if v is not None and k != "train_max_episode_steps"}
     return replace(BASE_PPO_CONFIG, total_env_steps=max(1, int(env_steps)), **overrides)
 
 
-def make_train_env(goal: Goal, settings: PPOSettings, num_envs: int) -> gym.vector.VectorEnv:
-    from geoadapt.rl.base_policies import TRAIN_MAX_EPISODE_STEPS
+def train_episode_limit(settings: PPOSettings) -> int:
+    """Training episodes are cut (and bootstrapped) here."""
+    return settings.train_max_episode_steps or TRAIN_MAX_EPISODE_STEPS
 
-    limit = settings.train_max_episode_steps or TRAIN_MAX_EPISODE_STEPS
-    return gym.make_vec(ENV_ID, num_envs=num_envs, goal=goal, max_episode_steps=limit)
+
+def make_train_env(goal: Goal, settings: PPOSettings, num_envs: int) -> gym.vector.VectorEnv:
+    """The training vector env built here (for callers that hold their own env)."""
+    return gym.make_vec(ENV_ID, num_envs=num_envs, goal=goal, max_episode_steps=train_episode_limit(settings))
+
+
+def open_train_rollouts(context: FitContext, settings: PPOSettings, num_envs: int) -> RolloutStream:
+    """The training rollouts on the target goal from the context's rollout source, reset with its seed."""
+    return context.open_rollouts(num_envs, context.seed, max_episode_steps=train_episode_limit(settings))
 
 
 class _Diverged(Exception):
@@ -66,14 +74,12 @@ class PPO(Optimiser):
     uses_env = True
 
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
-        from geoadapt.rl.ppo import train_ppo
-
         s: PPOSettings = self.settings  # type: ignore[assignment]
         env_steps = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
         config = ppo_config(s, env_steps)
         if budget.iterations is not None:
             config = replace(config, total_env_steps=min(config.total_env_steps, budget.iterations * config.batch_size))
-        env = make_train_env(context.goal, s, config.num_envs)
+        stream = open_train_rollouts(context, s, config.num_envs)
         result = FitResult(loss=float("nan"))
 
         def on_update(metrics: dict[str, float], steps: int) -> None:
@@ -85,12 +91,12 @@ class PPO(Optimiser):
                 raise _Diverged
 
         try:
-            ppo_result = train_ppo(adapter, env, config, context.seed, on_update=on_update)
+            ppo_result = train_ppo(adapter, stream, config, context.seed, on_update=on_update)
             result.env_steps = ppo_result.env_steps
         except _Diverged:
             result.diverged = True
         finally:
-            env.close()
+            stream.close()
         returns = [h["train/episode_return"] for h in result.history[-SELECTION_UPDATES:]
                    if math.isfinite(h.get("train/episode_return", float("nan")))]
         result.selection = -float(np.mean(returns)) if returns else float("nan")

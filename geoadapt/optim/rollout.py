@@ -1,17 +1,16 @@
-"""Stochastic rollouts of an adapter in the target env, as flat per-car time series (for AWR)."""
+"""Stochastic rollouts of an adapter in the target env, as flat per-car time series (for AWR), taken from a
+rollout stream (:mod:`geoadapt.rollout`: a local vector env or a remote worker's)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from geoadapt.adapters.base import Adapter
-from geoadapt.envs import ENV_ID
 from geoadapt.envs.cargoal import clip_action
-from geoadapt.tasks import Goal
+from geoadapt.rollout import RolloutStream, Segment
 
 
 @dataclass
@@ -39,47 +38,47 @@ class Transitions:
                            self.terminal[-n:], self.cut[-n:])
 
 
-class Roller:
-    """A vector env on the target goal that keeps running across calls (episodes continue between rollouts)."""
+class ClippedSampler:
+    """AWR's rollout actor: one action per car sampled from the adapter with ``generator``, clipped to the action
+    box (the executed action is stored, for the censored likelihood). Picklable for remote sources."""
 
-    def __init__(self, goal: Goal, num_envs: int, seed: int) -> None:
-        self.env = gym.make_vec(ENV_ID, num_envs=num_envs, goal=goal)
-        self.obs, _ = self.env.reset(seed=int(seed))
-        self.num_envs = num_envs
-        self.ep_return = np.zeros(num_envs)
+    def __init__(self, adapter: Adapter, generator: torch.Generator) -> None:
+        self.adapter, self.generator = adapter, generator
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action = self.adapter.sample(torch.as_tensor(obs, dtype=torch.float32), self.generator).numpy()
+        return clip_action(action).astype(np.float32)
+
+
+def segment_transitions(segment: Segment) -> Transitions:
+    """A rollout as per-car sequences, car-major, so that each car's segment is contiguous in time; the last
+    step of every car is a cut unless its episode terminated there."""
+    cut = segment.cut.copy()
+    cut[-1] |= ~segment.dones[-1]
+
+    def flat(a: np.ndarray) -> np.ndarray:  # [T, N, ...] -> [N * T, ...]
+        return np.swapaxes(a, 0, 1).reshape(a.shape[0] * a.shape[1], *a.shape[2:])
+
+    return Transitions(flat(segment.obs).astype(np.float32), flat(segment.actions).astype(np.float32),
+                       flat(segment.rewards).astype(np.float32), flat(segment.next_obs).astype(np.float32),
+                       flat(segment.terminated).astype(bool), flat(cut).astype(bool))
+
+
+class Roller:
+    """Stochastic rollouts of an adapter on a stream that keeps running across calls (episodes continue between
+    rollouts); actions are drawn from a generator seeded with ``seed + 7``."""
+
+    def __init__(self, stream: RolloutStream, seed: int) -> None:
+        self.stream = stream
+        self.num_envs = stream.num_envs
         self.gen = torch.Generator().manual_seed(int(seed) + 7)
 
     def collect(self, adapter: Adapter, steps: int) -> tuple[Transitions, list[float], list[bool]]:
         """``steps`` decisions per car with actions sampled from the adapter; also finished episodes'
         returns and successes."""
-        n = self.num_envs
-        cols = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminal", "cut")}
-        returns: list[float] = []
-        successes: list[bool] = []
-        for t in range(steps):
-            action = adapter.sample(torch.as_tensor(self.obs, dtype=torch.float32), self.gen).numpy()
-            action = clip_action(action).astype(np.float32)  # store the executed action (censored likelihood)
-            next_obs, reward, terminated, truncated, info = self.env.step(action)
-            done = terminated | truncated
-            nxt = next_obs.copy()
-            if done.any():
-                nxt[done] = info["final_obs"][done]
-            cut = (truncated & ~terminated) | (~done if t == steps - 1 else np.zeros(n, bool))
-            for k, v in (("obs", self.obs), ("actions", action), ("rewards", reward), ("next_obs", nxt),
-                         ("terminal", terminated), ("cut", cut)):
-                cols[k].append(np.asarray(v))
-            self.ep_return += reward
-            for i in np.flatnonzero(done):
-                returns.append(float(self.ep_return[i]))
-                successes.append(bool(info["is_success"][i]))
-            self.ep_return[done] = 0.0
-            self.obs = next_obs
-        # [T, N, ...] -> per-car sequences, car-major, so that each segment is contiguous in time.
-        arrays = {k: np.swapaxes(np.stack(v), 0, 1).reshape(n * steps, *np.stack(v).shape[2:])
-                  for k, v in cols.items()}
-        return Transitions(arrays["obs"].astype(np.float32), arrays["actions"].astype(np.float32),
-                           arrays["rewards"].astype(np.float32), arrays["next_obs"].astype(np.float32),
-                           arrays["terminal"].astype(bool), arrays["cut"].astype(bool)), returns, successes
+        segment = self.stream.collect(ClippedSampler(adapter, self.gen), steps)
+        episodes = segment.episodes
+        return segment_transitions(segment), [float(r) for r in episodes.returns], [bool(s) for s in episodes.success]
 
     def close(self) -> None:
-        self.env.close()
+        self.stream.close()

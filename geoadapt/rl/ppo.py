@@ -36,6 +36,7 @@ from torch import nn
 from torch.distributions import Distribution, Independent, Normal
 
 from geoadapt.policies.mlp import RunningNorm, init_linear_, mlp
+from geoadapt.rollout import Episodes, Rollout, RolloutStream
 
 
 @dataclass(frozen=True)
@@ -264,9 +265,143 @@ def _no_distribution_validation() -> Iterator[None]:
         Distribution.set_default_validate_args(previous)
 
 
+class PolicySampler:
+    """PPO's rollout actor: one action per car drawn from ``policy.distribution`` with ``generator``
+    (:func:`sample_action`), without gradients or distribution argument checks. Picklable, so that a remote
+    rollout source can run it (``generator`` is the state it carries back)."""
+
+    def __init__(self, policy: nn.Module, generator: torch.Generator) -> None:
+        self.policy, self.generator = policy, generator
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad(), _no_distribution_validation():
+            dist = self.policy.distribution(torch.as_tensor(obs, dtype=torch.float32))
+            return sample_action(dist, self.generator).numpy()
+
+
+@dataclass
+class RolloutBatch:
+    """One PPO rollout, time-major ``[T, N]``: observations, actions, their log-probs under the rollout's policy,
+    values, rewards (time-limit cuts already bootstrapped), dones, the values after the rollout, and the
+    episodes that ended."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logp: torch.Tensor
+    values: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    last_values: np.ndarray
+    episodes: Episodes
+
+    @property
+    def size(self) -> int:
+        return int(self.rewards.size)
+
+
+def collect_rollout(stream: RolloutStream, actor: PolicySampler, value_net: nn.Module, steps: int,
+                    gamma: float) -> RolloutBatch:
+    """``steps`` decisions per car, then the values and log-probs of the whole rollout in one batched pass each
+    (the policy and value net do not change during the rollout, so this equals computing them step by step).
+    An episode cut by the time limit is bootstrapped: ``r += gamma * V(s_final)``."""
+    with torch.no_grad():
+        segment = stream.collect(actor, steps)
+        num_steps, num_envs = segment.rewards.shape
+        batch = num_steps * num_envs
+        obs = torch.as_tensor(segment.obs, dtype=torch.float32)
+        actions = torch.as_tensor(segment.actions, dtype=torch.float32)
+        flat_obs = obs.reshape(batch, -1)
+        cut_t, cut_i = np.nonzero(segment.cut)  # by step, then car
+        n_cut = len(cut_t)
+        extra = [torch.as_tensor(segment.next_obs[cut_t, cut_i], dtype=torch.float32)] if n_cut else []
+        last = torch.as_tensor(segment.last_obs, dtype=torch.float32)
+        all_values = value_net(torch.cat([flat_obs, *extra, last])).numpy().astype(np.float64)
+        rewards = segment.rewards.copy()
+        if n_cut:
+            rewards[cut_t, cut_i] += gamma * all_values[batch:batch + n_cut]
+        logp = actor.policy.distribution(flat_obs).log_prob(actions.reshape(batch, *actions.shape[2:]))
+    return RolloutBatch(obs=obs, actions=actions, logp=logp.reshape(num_steps, num_envs),
+                        values=all_values[:batch].reshape(num_steps, num_envs), rewards=rewards,
+                        dones=segment.dones, last_values=all_values[batch + n_cut:], episodes=segment.episodes)
+
+
+@dataclass
+class UpdateStats:
+    """What one update did: the minibatch means of the loss parts, the last gradient norm, the minibatches
+    skipped as non-finite, and whether the target KL stopped it early."""
+
+    means: dict[str, float]
+    grad_norm: float
+    skipped: int
+    stopped_early: bool
+
+
+def ppo_update(policy: nn.Module, value_net: nn.Module, optimizer: torch.optim.Optimizer,
+               params: list[nn.Parameter], rollout: RolloutBatch, advantages: np.ndarray, returns: np.ndarray,
+               generator: torch.Generator, config: PPOConfig) -> UpdateStats:
+    """``config.epochs`` passes of ``config.minibatches`` minibatches of the clipped objective (:func:`ppo_loss`)
+    over the flattened rollout, with gradient-norm clipping; a non-finite minibatch keeps the weights."""
+    batch = rollout.size
+    minibatch = batch // config.minibatches
+    b_obs = rollout.obs.reshape(batch, -1)
+    b_act = rollout.actions.reshape(batch, *rollout.actions.shape[2:])
+    b_logp = rollout.logp.reshape(batch)
+    b_val = torch.as_tensor(rollout.values.reshape(batch), dtype=torch.float32)
+    b_adv = torch.as_tensor(advantages.reshape(batch), dtype=torch.float32)
+    b_ret = torch.as_tensor(returns.reshape(batch), dtype=torch.float32)
+    sums: dict[str, float] = {}
+    n_minibatches, grad_norm, skipped, stopped_early = 0, 0.0, 0, False
+    for _ in range(config.epochs):
+        perm = torch.randperm(batch, generator=generator)
+        for start in range(0, batch, minibatch):
+            idx = perm[start:start + minibatch]
+            dist = policy.distribution(b_obs[idx])
+            new_logp = dist.log_prob(b_act[idx])
+            loss, parts = ppo_loss(new_logp, b_logp[idx], b_adv[idx], value_net(b_obs[idx]), b_val[idx],
+                                   b_ret[idx], _entropy(dist, new_logp), config)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = float(nn.utils.clip_grad_norm_(params, config.max_grad_norm))
+            if math.isfinite(grad_norm):
+                optimizer.step()
+            else:  # a diverged minibatch: keep the weights, report it, never crash
+                skipped += 1
+            for key, value in (("loss", loss), *parts.items()):
+                sums[key] = sums.get(key, 0.0) + float(value.detach())
+            n_minibatches += 1
+        if config.target_kl is not None and float(parts["approx_kl"]) > config.target_kl:
+            stopped_early = True
+            break
+    return UpdateStats({k: v / n_minibatches for k, v in sums.items()}, grad_norm, skipped, stopped_early)
+
+
+def _mean(values: np.ndarray) -> float:
+    return float(np.mean(values)) if len(values) else float("nan")
+
+
+def update_metrics(rollout: RolloutBatch, returns: np.ndarray, stats: UpdateStats, lr: float) -> dict[str, float]:
+    """The ``train/...`` metrics of one update: its losses, the value fit, and the rollout's episodes."""
+    b_ret = torch.as_tensor(returns.reshape(rollout.size), dtype=torch.float32)
+    b_val = torch.as_tensor(rollout.values.reshape(rollout.size), dtype=torch.float32)
+    var_ret = float(b_ret.var())
+    explained = float("nan") if var_ret == 0 else 1.0 - float((b_ret - b_val).var()) / var_ret
+    episodes = rollout.episodes
+    metrics = {f"train/{k}": v for k, v in stats.means.items()}
+    metrics.update({
+        "train/explained_variance": explained,
+        "train/grad_norm": stats.grad_norm,
+        "train/lr": lr,
+        "train/episodes": float(len(episodes)),
+        "train/episode_return": _mean(episodes.returns),
+        "train/episode_length": _mean(episodes.lengths),
+        "train/success_rate": _mean(episodes.success),
+    })
+    return metrics
+
+
 def train_ppo(
     policy: nn.Module,
-    env: VectorEnv,
+    env: VectorEnv | RolloutStream,
     config: PPOConfig,
     seed: int,
     *,
@@ -275,166 +410,73 @@ def train_ppo(
 ) -> PPOResult:
     """Train ``policy`` in place with PPO on ``env`` for ``config.total_env_steps`` env steps.
 
-    ``env`` is a vector env with ``SAME_STEP`` autoreset (``info["final_obs"]``); its ``num_envs`` sets the
-    rollout width (``config.num_envs`` is what callers build it with). ``on_update(metrics, env_steps)`` is
-    called after every update with ``train/...`` metrics. Returns a :class:`PPOResult`.
+    ``env`` is a vector env with ``SAME_STEP`` autoreset (``info["final_obs"]``), reset here with ``seed``, or a
+    rollout stream already opened with ``seed`` (:mod:`geoadapt.rollout`: a local or remote source); its
+    ``num_envs`` sets the rollout width (``config.num_envs`` is what callers build it with).
+    ``on_update(metrics, env_steps)`` is called after every update with ``train/...`` metrics. Returns a
+    :class:`PPOResult`.
     """
+    stream = Rollout(env, seed) if isinstance(env, VectorEnv) else env
     with _no_distribution_validation():
-        return _train(policy, env, config, seed, value_net, on_update)
+        return _train(policy, stream, config, seed, value_net, on_update)
+
+
+def _iterations(config: PPOConfig, num_envs: int) -> int:
+    batch = num_envs * config.num_steps
+    if batch % config.minibatches:
+        raise ValueError(f"minibatches={config.minibatches} must divide num_envs * num_steps = {batch}")
+    iterations = config.total_env_steps // batch  # whole rollouts within the budget, never beyond it
+    if iterations < 1:
+        raise ValueError(f"total_env_steps={config.total_env_steps} is less than one rollout ({batch} env steps)")
+    return iterations
+
+
+def _obs_norms(*modules: nn.Module) -> list[RunningNorm]:
+    norms = [m.obs_norm for m in modules if isinstance(getattr(m, "obs_norm", None), RunningNorm)]
+    return list({id(n): n for n in norms}.values())
 
 
 def _train(
     policy: nn.Module,
-    env: VectorEnv,
+    stream: RolloutStream,
     config: PPOConfig,
     seed: int,
     value_net: nn.Module | None,
     on_update: Callable[[dict[str, float], int], None] | None,
 ) -> PPOResult:
     start_time, start_cpu = time.perf_counter(), time.process_time()
-    num_envs = int(env.num_envs)
-    num_steps = config.num_steps
-    batch = num_envs * num_steps
-    if batch % config.minibatches:
-        raise ValueError(f"minibatches={config.minibatches} must divide num_envs * num_steps = {batch}")
-    minibatch = batch // config.minibatches
-    iterations = config.total_env_steps // batch  # whole rollouts within the budget, never beyond it
-    if iterations < 1:
-        raise ValueError(f"total_env_steps={config.total_env_steps} is less than one rollout ({batch} env steps)")
+    iterations = _iterations(config, stream.num_envs)
     gen = torch.Generator().manual_seed(int(seed))
-    obs_dim = int(np.prod(env.single_observation_space.shape))
     if value_net is None:
-        value_net = ValueNet(obs_dim, generator=torch.Generator().manual_seed(int(seed) + 1))
+        value_net = ValueNet(int(np.prod(stream.obs_shape)), generator=torch.Generator().manual_seed(int(seed) + 1))
     params = _trainable((policy, value_net))
     if not params:
         raise ValueError("the policy and value net have no trainable parameters")
     optimizer = _adam(params, config)
-    norms = [m.obs_norm for m in (policy, value_net) if isinstance(getattr(m, "obs_norm", None), RunningNorm)]
-    norms = list({id(n): n for n in norms}.values())
-
-    obs_buf = torch.zeros((num_steps, num_envs, obs_dim))
-    act_shape = env.single_action_space.shape
-    act_buf = torch.zeros((num_steps, num_envs, *act_shape))
-    logp_buf = torch.zeros((num_steps, num_envs))
-    val_buf = np.zeros((num_steps, num_envs))
-    rew_buf = np.zeros((num_steps, num_envs))
-    done_buf = np.zeros((num_steps, num_envs), dtype=bool)
-
-    obs_np, _ = env.reset(seed=int(seed))
-    obs = torch.as_tensor(obs_np, dtype=torch.float32)
-    ep_return = np.zeros(num_envs)
-    ep_length = np.zeros(num_envs, dtype=np.int64)
+    norms = _obs_norms(policy, value_net)
+    actor = PolicySampler(policy, gen)
     result = PPOResult(env_steps=0)
     for iteration in range(iterations):
         lr_now = config.lr * (1.0 - iteration / iterations) if config.anneal_lr else config.lr
         for group in optimizer.param_groups:
             group["lr"] = lr_now
-
-        # -- rollout: batched inference, SAME_STEP autoreset ---------------------------------------------
-        finished_returns: list[float] = []
-        finished_lengths: list[int] = []
-        finished_success: list[bool] = []
         rollout_start = time.perf_counter()
-        cut_t: list[int] = []  # (step, car) of time-limit cuts, and the episodes' last observations
-        cut_i: list[np.ndarray] = []
-        cut_obs: list[np.ndarray] = []
-        with torch.no_grad():
-            for t in range(num_steps):
-                obs_buf[t] = obs
-                action = sample_action(policy.distribution(obs), gen)
-                act_buf[t] = action
-                next_np, reward, terminated, truncated, info = env.step(action.numpy())
-                reward = np.asarray(reward, dtype=np.float64)
-                done = np.logical_or(terminated, truncated)
-                ep_return += reward
-                ep_length += 1
-                if done.any():
-                    cut = np.logical_and(truncated, np.logical_not(terminated))
-                    if cut.any():
-                        idx = np.flatnonzero(cut)
-                        cut_t.extend([t] * len(idx))
-                        cut_i.append(idx)
-                        cut_obs.append(np.asarray(info["final_obs"])[idx])
-                    success = np.asarray(info.get("is_success", np.zeros(num_envs, bool)), dtype=bool)
-                    for i in np.flatnonzero(done):
-                        finished_returns.append(float(ep_return[i]))
-                        finished_lengths.append(int(ep_length[i]))
-                        finished_success.append(bool(success[i]))
-                    ep_return[done] = 0.0
-                    ep_length[done] = 0
-                rew_buf[t] = reward
-                done_buf[t] = done
-                obs = torch.as_tensor(next_np, dtype=torch.float32)
-            # Values and log-probs of the whole rollout in one batched pass each (the policy and value net are
-            # unchanged during the rollout, so this equals computing them step by step).
-            flat_obs = obs_buf.reshape(batch, obs_dim)
-            n_cut = len(cut_t)
-            extra = [torch.as_tensor(np.concatenate(cut_obs), dtype=torch.float32)] if n_cut else []
-            all_values = value_net(torch.cat([flat_obs, *extra, obs])).numpy().astype(np.float64)
-            val_buf[:] = all_values[:batch].reshape(num_steps, num_envs)
-            last_values = all_values[batch + n_cut:]
-            if n_cut:  # time-limit cut: bootstrap from the value of the episode's last observation
-                rew_buf[np.array(cut_t), np.concatenate(cut_i)] += config.gamma * all_values[batch:batch + n_cut]
-            logp_buf[:] = policy.distribution(flat_obs).log_prob(act_buf.reshape(batch, *act_shape)).reshape(
-                num_steps, num_envs)
+        rollout = collect_rollout(stream, actor, value_net, config.num_steps, config.gamma)
         rollout_s = time.perf_counter() - rollout_start
-        result.env_steps += batch
-
-        advantages, returns = compute_gae(rew_buf, val_buf, done_buf, last_values, config.gamma, config.gae_lambda)
-
-        # -- update: epochs x minibatches of the clipped objective ------------------------------------------
-        b_obs = obs_buf.reshape(batch, obs_dim)
-        b_act = act_buf.reshape(batch, *act_shape)
-        b_logp = logp_buf.reshape(batch)
-        b_val = torch.as_tensor(val_buf.reshape(batch), dtype=torch.float32)
-        b_adv = torch.as_tensor(advantages.reshape(batch), dtype=torch.float32)
-        b_ret = torch.as_tensor(returns.reshape(batch), dtype=torch.float32)
-        sums: dict[str, float] = {}
-        n_minibatches = 0
-        grad_norm = 0.0
-        skipped = 0
-        stopped_early = False
-        for _ in range(config.epochs):
-            perm = torch.randperm(batch, generator=gen)
-            for start in range(0, batch, minibatch):
-                idx = perm[start:start + minibatch]
-                dist = policy.distribution(b_obs[idx])
-                new_logp = dist.log_prob(b_act[idx])
-                loss, parts = ppo_loss(new_logp, b_logp[idx], b_adv[idx], value_net(b_obs[idx]), b_val[idx],
-                                       b_ret[idx], _entropy(dist, new_logp), config)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norm = float(nn.utils.clip_grad_norm_(params, config.max_grad_norm))
-                if math.isfinite(grad_norm):
-                    optimizer.step()
-                else:  # a diverged minibatch: keep the weights, report it, never crash
-                    skipped += 1
-                for key, value in (("loss", loss), *parts.items()):
-                    sums[key] = sums.get(key, 0.0) + float(value.detach())
-                n_minibatches += 1
-            if config.target_kl is not None and float(parts["approx_kl"]) > config.target_kl:
-                stopped_early = True
-                break
+        result.env_steps += rollout.size
+        advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, rollout.last_values,
+                                          config.gamma, config.gae_lambda)
+        stats = ppo_update(policy, value_net, optimizer, params, rollout, advantages, returns, gen, config)
         if config.update_obs_norm:
             # After the update, so that each update's ratio starts at exactly 1 (the rollout's normaliser).
             for norm in norms:
-                norm.update(b_obs)
-
-        var_ret = float(b_ret.var())
-        explained = float("nan") if var_ret == 0 else 1.0 - float((b_ret - b_val).var()) / var_ret
-        metrics = {f"train/{k}": v / n_minibatches for k, v in sums.items()}
+                norm.update(rollout.obs.reshape(rollout.size, -1))
+        metrics = update_metrics(rollout, returns, stats, lr_now)
         metrics.update({
-            "train/explained_variance": explained,
-            "train/grad_norm": grad_norm,
-            "train/lr": lr_now,
-            "train/episodes": float(len(finished_returns)),
-            "train/episode_return": float(np.mean(finished_returns)) if finished_returns else float("nan"),
-            "train/episode_length": float(np.mean(finished_lengths)) if finished_lengths else float("nan"),
-            "train/success_rate": float(np.mean(finished_success)) if finished_success else float("nan"),
             "train/env_steps": float(result.env_steps),
             "train/iteration": float(iteration + 1),
-            "train/early_stop": float(stopped_early),
-            "train/skipped_nonfinite": float(skipped),
+            "train/early_stop": float(stats.stopped_early),
+            "train/skipped_nonfinite": float(stats.skipped),
             "train/rollout_s": rollout_s,
             "train/env_steps_per_s": result.env_steps / (time.perf_counter() - start_time),
         })
