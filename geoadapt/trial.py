@@ -198,7 +198,10 @@ def run_trial(
     artifacts_dir: str | Path | None = None,
 ) -> TrialResult:
     """Run one trial (module docstring). ``bases``: pre-loaded store entries (``BasePolicy``); ``report``:
-    called with every iteration's metrics and a step counting iterations across ensemble members."""
+    called with every iteration's metrics and a step counting iterations across ensemble members (a
+    :class:`geoadapt.metrics.MetricsSink` is one); ``evaluator``: replaces :func:`geoadapt.evaluation.evaluate`,
+    and an evaluator that also serves training rollouts carries them as ``evaluator.rollouts`` (a
+    :class:`geoadapt.rollout.RolloutSource`, e.g. the sweep's rollout-worker pool), which AWR and PPO then use."""
     import torch
 
     from geoadapt.adapters import ADAPTERS, build_adapter
@@ -263,7 +266,7 @@ def run_trial(
             member_priors[label] = prior
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
                              report=report, step_offset=step_offset, report_every=config.eval_every or 50,
-                             prior_fitted=prior is not None)
+                             prior_fitted=prior is not None, rollouts=getattr(evaluator, "rollouts", None))
         fit = optimiser.fit(adapter, context, budget)
         step_offset += fit.iterations
         env_steps_total += fit.env_steps

@@ -13,6 +13,7 @@ from typing import Any
 
 from geoadapt.commands._args import goal_arg, noise_std, non_negative_int, positive_int, unit_float
 from geoadapt.errors import UsageError
+from geoadapt.metrics import ConsoleWriter, MetricsSink
 from geoadapt.trial import OPTIMISERS, TARGET_CLASSES
 
 
@@ -58,6 +59,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
     p.add_argument("--artifacts", default=None, metavar="DIR", help="write adapter.npz, config.json, episode.gif")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--progress", action="store_true",
+                   help="per-iteration metrics and an ETA on stderr (stdout stays one JSON object)")
 
 
 def _jsonable(value: Any) -> Any:
@@ -95,6 +98,19 @@ def build_config(args: argparse.Namespace):
         raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None
 
 
+def _planned_iterations(config) -> int | None:
+    """The steps ``run_trial`` reports, for the progress ETA: iterations x ensemble members when the trial fixes
+    its iterations (None: unknown, the progress line shows the rate only)."""
+    from geoadapt.adapters import ADAPTERS  # torch: kept out of the CLI's start-up like run_trial below
+    from geoadapt.policies.store import load_store
+
+    if config.iterations is None:
+        return None
+    cls = ADAPTERS[config.target_class]
+    members = 1 if cls.multi_base or not cls.uses_bases else len(load_store(config.base_policies))
+    return config.iterations * members
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
@@ -102,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
 
     config = build_config(args)
     torch.set_num_threads(1)
-    result = run_trial(config, artifacts_dir=args.artifacts)
+    sink = MetricsSink([ConsoleWriter(total=_planned_iterations(config))]) if args.progress else None
+    result = run_trial(config, report=sink, artifacts_dir=args.artifacts)
     doc = {**result.metrics, **result.info, "config": config.model_dump(mode="json")}
     print(json.dumps(_jsonable(doc)) if args.json else json.dumps(_jsonable(doc), indent=2))
     return 0

@@ -6,7 +6,9 @@
 * :class:`RolloutWorker`: a CarGoal evaluator in its own process. :class:`PoolEvaluator` is the
   ``evaluator`` hook of :func:`geoadapt.trial.run_trial`: it splits an evaluation's episodes into contiguous
   chunks over the pool (chunk ``j`` starting at car ``k`` uses seed ``seed + k``, exactly the start states the
-  single vector env gives those cars) and combines the chunks' metrics, weighted by episodes.
+  single vector env gives those cars) and combines the chunks' metrics, weighted by episodes. The workers also serve
+  AWR's and PPO's training rollouts: ``PoolEvaluator.rollouts`` is a :class:`geoadapt.rollout.RemoteRollouts` whose
+  streams live in the workers' :class:`geoadapt.rollout.StreamServer` (``RolloutWorker.stream``).
 
 Sizing on this machine (2 cores): trials take 1 CPU each, ``max_concurrent_trials`` 2, and the pool has one
 worker per concurrent trial with 0 logical CPUs: a trial blocks while its evaluation runs, so at most two
@@ -20,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import ray
+
+from geoadapt.rollout import RemoteRollouts, StreamServer
 
 NAMESPACE = "geoadapt"
 BASE_ACTOR = "geoadapt-base-policies"
@@ -87,6 +91,11 @@ class RolloutWorker:
         import torch
 
         torch.set_num_threads(1)
+        self._streams = StreamServer()
+
+    def stream(self, op: str, *args: Any) -> Any:
+        """Serve a training rollout stream (:class:`geoadapt.rollout.StreamServer`: open, collect, close)."""
+        return getattr(self._streams, op)(*args)
 
     def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
                  kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -160,6 +169,14 @@ class PoolEvaluator:
         if self._workers is None:
             self._workers = [ray.get_actor(n, namespace=NAMESPACE) for n in self.names]
         return self._workers
+
+    @property
+    def rollouts(self) -> Any:
+        """The pool as the source of AWR's and PPO's training rollouts (``run_trial`` hands it to the optimiser)."""
+        return RemoteRollouts(self._stream_call, len(self.names))
+
+    def _stream_call(self, worker: int, op: str, *args: Any) -> Any:
+        return ray.get(self.workers()[worker].stream.remote(op, *args))
 
     def __call__(self, actor: Any, goal: tuple[float, float], episodes: int = 100, seed: int = 10_000,
                  record_trajectory: bool = False, **env_kwargs: Any) -> dict[str, Any]:
