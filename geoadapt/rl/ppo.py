@@ -1,10 +1,11 @@
 """Proximal Policy Optimisation (clipped surrogate, GAE) over a vectorised CarGoal, for any policy module.
 
-The whole update reads top to bottom in :func:`train_ppo`, in the manner of CleanRL's
-``ppo_continuous_action.py``: collect ``num_envs x num_steps`` timesteps with batched inference, compute
-generalised advantage estimates (:func:`compute_gae`), then run ``epochs`` passes of ``minibatches``
-minibatches of the clipped objective (:func:`ppo_loss`) with a value loss and an entropy bonus, Adam and
-gradient-norm clipping.
+One iteration reads top to bottom in ``_train``, in the manner of CleanRL's ``ppo_continuous_action.py``:
+:func:`collect_rollout` takes ``num_envs x num_steps`` timesteps from a rollout stream (:mod:`geoadapt.rollout`:
+the vector env here, or a remote worker's) with :class:`PolicySampler` and computes values and log-probs in one
+batched pass, :func:`compute_gae` gives the generalised advantage estimates, and :func:`ppo_update` runs
+``epochs`` passes of ``minibatches`` minibatches of the clipped objective (:func:`ppo_loss`) with a value loss and
+an entropy bonus, Adam and gradient-norm clipping; :func:`update_metrics` reports it.
 
 The policy is any ``nn.Module`` with ``distribution(obs) -> torch.distributions.Distribution``; only its
 parameters with ``requires_grad=True`` are optimised, so frozen base policies inside an adapter stay frozen;
