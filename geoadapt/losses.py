@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from geoadapt.adapters.base import Adapter, clip_to_box
-from geoadapt.adapters.soft_switch import SoftSwitch
+from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
 from geoadapt.demos import Demos
 
 LossKind = Literal["nll", "nll_raw", "mse", "mse_executed", "switch"]
@@ -48,25 +48,13 @@ def adjacent_pairs(episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return nxt, has_next
 
 
-def base_posterior(base_log_probs: torch.Tensor) -> torch.Tensor:
-    """p(tau | s, a) = pi_tau(a | s) / sum_tau' pi_tau'(a | s) (uniform prior over the bases), [n, K]."""
-    return torch.softmax(base_log_probs, dim=-1)
-
-
 def demo_batch(demos: Demos, adapter: Adapter | None = None) -> DemoBatch:
-    """Tensors of ``demos``; with a switching ``adapter``, the bases' posterior of every demo action."""
+    """Tensors of ``demos``; with a switching ``adapter``, the bases' posterior of every demo action
+    (``Adapter.demo_posterior``)."""
     obs = torch.as_tensor(demos.obs, dtype=torch.float32)
     actions = torch.as_tensor(demos.actions, dtype=torch.float32)
     nxt, has_next = adjacent_pairs(demos.episode)
-    posterior = None
-    if isinstance(adapter, SoftSwitch):
-        # Which base's *executed* action explains the demo action: the likelihood around each base's box-clipped
-        # mean with its own std. Deterministic switching acts with a base's clipped mean, so bases saturated
-        # beyond the same bound tie. (The censored likelihood used before ranks saturated bases by how far
-        # beyond the bound their raw means lie and by their stds: its argmax matched the base whose executed
-        # action is nearest the expert's on only 61% of demo states, this one on 95%.)
-        with torch.no_grad():
-            posterior = base_posterior(adapter.base_log_probs(obs, actions, executed=True))
+    posterior = adapter.demo_posterior(obs, actions) if adapter is not None else None
     return DemoBatch(obs, actions, obs[torch.as_tensor(nxt)], torch.as_tensor(has_next), posterior)
 
 
@@ -110,10 +98,7 @@ def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor, execute
     (``mse_executed``): of the action the env executes, the mean clipped to the action box, so a base mean
     saturated beyond the bound a demo action sits on costs nothing (no std enters: bases with different
     stds compare fairly in the ensemble)."""
-    if isinstance(adapter, SoftSwitch):
-        mean = (adapter.log_weights(obs).exp().unsqueeze(-1) * adapter.base_means(obs)).sum(-2)
-    else:
-        mean = adapter.mean_log_std(obs)[0]
+    mean = adapter.mean_action(obs)
     if executed:
         mean = clip_to_box(mean)
     return (mean - actions).pow(2).sum(-1).mean()
@@ -124,7 +109,7 @@ class Objective:
     """The offline loss an optimiser minimises: ``nll`` (BC), ``mse``, or ``switch`` (with ``alpha``)."""
 
     kind: LossKind = "nll"
-    alpha: float = 0.9
+    alpha: float = DEFAULT_ALPHA
 
     def __call__(self, adapter: Adapter, batch: DemoBatch) -> torch.Tensor:
         if self.kind in ("nll", "nll_raw"):
@@ -132,16 +117,16 @@ class Objective:
         if self.kind in ("mse", "mse_executed"):
             return mse_loss(adapter, batch.obs, batch.actions, executed=self.kind == "mse_executed")
         if self.kind == "switch":
-            if not isinstance(adapter, SoftSwitch) or batch.posterior is None:
+            if batch.posterior is None:
                 raise ValueError("the switching loss needs a switching adapter and the bases' posterior")
+            # Adapter.log_weights: a class that does not switch refuses, naming the switching loss
             return switching_loss(adapter.log_weights(batch.obs), adapter.log_weights(batch.obs_next),
                                   batch.posterior, batch.has_next, self.alpha)
         raise ValueError(f"unknown loss {self.kind!r}")
 
 
 def default_objective(adapter: Adapter, alpha: float | None) -> Objective:
-    """Switching classes: the switching loss (alpha default 0.9); every other class: BC, with the
-    likelihood its class declares (``Adapter.bc_loss``)."""
-    if isinstance(adapter, SoftSwitch):
-        return Objective("switch", 0.9 if alpha is None else float(alpha))
-    return Objective(adapter.bc_loss)
+    """The loss the adapter's class declares (``Adapter.default_loss``): the switching loss for the switching
+    classes (``alpha``; None: :data:`~geoadapt.adapters.soft_switch.DEFAULT_ALPHA`), BC with the class's
+    likelihood (``Adapter.bc_loss``) for every other class."""
+    return Objective(adapter.default_loss(), DEFAULT_ALPHA if alpha is None else float(alpha))

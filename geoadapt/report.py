@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import tempfile
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
@@ -27,13 +26,24 @@ from typing import Any
 
 import numpy as np
 
+from geoadapt.adapters import ADAPTERS, Adapter
+from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
+from geoadapt.envs import CarParams
+from geoadapt.envs.render import render_frame
 from geoadapt.errors import UsageError
+from geoadapt.files import atomic_open
+from geoadapt.optim import OPTIMISERS, Optimiser
+from geoadapt.stats import iqm
+from geoadapt.tasks import BASE_GOALS
 
 SUCCESS = "eval/success_rate"
 SWITCH_RATE = "eval/switch_rate"
 THRESHOLD = 0.9
 #: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
 NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "trial_key", "name"}
+#: Tag of a trial run listing the params its class's defaults filled in (``TrialConfig.defaulted``): the table
+#: shows a configuration as it was given, so those are left out as the ``None`` of older runs are.
+DEFAULTED_TAG = "geoadapt.defaulted"
 
 
 @dataclass
@@ -46,6 +56,8 @@ class TrialRun:
     params: dict[str, str]
     metrics: dict[str, float]
     history: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
+    defaulted: frozenset[str] = frozenset()
+    """params filled in from the class's defaults (not given in the trial's config)"""
 
     @property
     def target_class(self) -> str:
@@ -58,6 +70,40 @@ class TrialRun:
     @property
     def method(self) -> str:
         return f"{self.target_class} + {self.optimiser}"
+
+    # -- traits of the run's class and optimiser, looked up in the registries by the params' names ---------------
+    @property
+    def adapter_class(self) -> type[Adapter] | None:
+        """The run's target class (None: a name no longer registered)."""
+        return ADAPTERS.get(self.target_class)
+
+    @property
+    def optimiser_class(self) -> type[Optimiser] | None:
+        return OPTIMISERS.get(self.optimiser)
+
+    def has_field(self, name: str) -> bool:
+        """Whether the run's class has the trial field ``name`` of its own (e.g. ``epsilon``)."""
+        cls = self.adapter_class
+        return cls is not None and name in cls.fields_model.model_fields
+
+    @property
+    def learns_from_demos(self) -> bool:
+        """The run's optimiser learns from demos (an unknown one is counted as if it did)."""
+        opt = self.optimiser_class
+        return opt is None or opt.learns_from_demos
+
+    @property
+    def drawn_first(self) -> bool:
+        """Fig. 2 draws a trajectory of the classes that ask for it first (``Adapter.report_trajectory_first``)."""
+        cls = self.adapter_class
+        return cls is not None and cls.report_trajectory_first
+
+    @property
+    def from_scratch_online(self) -> bool:
+        """A class with no base trained by an optimiser with an env-step budget and no demos (PPO from scratch):
+        the reference line of Fig. 1."""
+        cls, opt = self.adapter_class, self.optimiser_class
+        return cls is not None and opt is not None and not cls.uses_bases and opt.uses_env and not opt.learns_from_demos
 
     def number(self, key: str) -> float | None:
         value = self.params.get(key)
@@ -110,8 +156,9 @@ def load_sweep_runs(client: Any, experiment: str) -> SweepRuns:
             status=r.info.status,
             params=dict(r.data.params),
             metrics=dict(r.data.metrics),
+            defaulted=frozenset(n for n in r.data.tags.get(DEFAULTED_TAG, "").split(",") if n),
         )
-        if trial.target_class == "hard_switch":
+        if trial.has_field("epsilon"):  # Fig. 3: success over training, per epsilon
             trial.history[SUCCESS] = [(m.step, m.value) for m in client.get_metric_history(trial.run_id, SUCCESS)]
         trials.append(trial)
     if not trials:
@@ -133,14 +180,6 @@ def mean_ci(values: Sequence[float], seed: int = 0) -> tuple[float, float, float
     return mean, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def iqm(values: Sequence[float]) -> float:
-    """Interquartile mean: the mean of the middle 50% (rliable's robust aggregate)."""
-    x = np.sort(np.asarray(values, dtype=float))
-    n = len(x)
-    lo, hi = int(np.floor(0.25 * n)), int(np.ceil(0.75 * n))
-    return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
-
-
 def _group(trials: Iterable[TrialRun], key) -> dict[Any, list[TrialRun]]:
     groups: dict[Any, list[TrialRun]] = defaultdict(list)
     for t in trials:
@@ -149,9 +188,10 @@ def _group(trials: Iterable[TrialRun], key) -> dict[Any, list[TrialRun]]:
 
 
 def sample_efficiency(trials: Sequence[TrialRun]) -> dict[str, list[tuple[int, float, float, float, int]]]:
-    """Per method: ``(demo_timesteps, mean, ci_low, ci_high, n_seeds)`` sorted by demo timesteps (demo users)."""
+    """Per method: ``(demo_timesteps, mean, ci_low, ci_high, n_seeds)`` sorted by demo timesteps (the runs whose
+    optimiser learns from demos)."""
     out: dict[str, list] = {}
-    demo_users = [t for t in trials if t.optimiser != "ppo"]
+    demo_users = [t for t in trials if t.learns_from_demos]
     for method, runs in sorted(_group(demo_users, lambda t: t.method).items()):
         points = []
         for demos, group in sorted(_group(runs, lambda t: int(t.number("demo_timesteps") or 0)).items()):
@@ -196,7 +236,7 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     colours = dict(zip(classes, plt.get_cmap("tab10").colors, strict=False))
     n = max(1, len(by_opt))
     fig, axes = plt.subplots(1, n, figsize=(2.6 * n + 2.2, 3.8), sharey=True, squeeze=False)
-    scratch_ppo = [t for t in trials if t.method == "scratch + ppo"]
+    scratch_ppo = [t for t in trials if t.from_scratch_online]
     ppo_mean = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0] if scratch_ppo else None
     ticks = sorted({p[0] for points in curves.values() for p in points if p[0] > 0})
     for ax, (opt, panel) in zip(axes[0], sorted(by_opt.items()), strict=False):
@@ -230,10 +270,6 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
 
 def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[float, float], path: Path,
                 label: str = "") -> Path:
-    from geoadapt.envs import CarParams
-    from geoadapt.envs.render import render_frame
-    from geoadapt.tasks import BASE_GOALS
-
     traj = list(trajectory or [(0.0, 0.0)])
     x, y = traj[-1]
     if len(traj) > 1:
@@ -253,14 +289,19 @@ def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[fl
 
 
 def _alpha(t: TrialRun) -> float:
-    """The switching loss's alpha (None in the params means the switching default, 0.9)."""
+    """The switching loss's alpha: the param (recorded since the values used are), else the class's default (older
+    runs recorded None for it)."""
     value = t.number("alpha")
-    return 0.9 if value is None else value
+    if value is not None:
+        return value
+    cls = t.adapter_class
+    default = cls.fields_model.model_fields["alpha"].default if t.has_field("alpha") and cls else DEFAULT_ALPHA
+    return float(default)
 
 
-def _by_epsilon(trials: Iterable[TrialRun], alpha: float | None = 0.9) -> dict[float, list[TrialRun]]:
-    """Hard-switching runs by epsilon, at one alpha (None: all alphas)."""
-    runs = [t for t in trials if t.target_class == "hard_switch" and (alpha is None or _alpha(t) == alpha)]
+def _by_epsilon(trials: Iterable[TrialRun], alpha: float | None = DEFAULT_ALPHA) -> dict[float, list[TrialRun]]:
+    """The runs of the classes with an epsilon (hard switching) by epsilon, at one alpha (None: all alphas)."""
+    runs = [t for t in trials if t.has_field("epsilon") and (alpha is None or _alpha(t) == alpha)]
     return dict(sorted(_group(runs, lambda t: t.number("epsilon") or 0.0).items()))
 
 
@@ -281,7 +322,8 @@ def fig_switching_training(trials: Sequence[TrialRun], path: Path) -> Path:
     ax.set_xlabel("training iteration")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title("Hard switching (α = 0.9): success during training, per ε (mean over seeds)", fontsize=10)
+    ax.set_title(f"Hard switching (α = {DEFAULT_ALPHA:g}): success during training, per ε (mean over seeds)",
+                 fontsize=10)
     if drawn:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -297,12 +339,14 @@ def fig_switch_rate(trials: Sequence[TrialRun], path: Path) -> Path:
     if eps:
         ax.errorbar(eps, [s[0] for s in stats], yerr=[[s[0] - s[1] for s in stats], [s[2] - s[0] for s in stats]],
                     marker="o", capsize=3, label="hard switching")
-    soft = [t.metrics[SWITCH_RATE] for t in trials if t.target_class == "soft_switch" and SWITCH_RATE in t.metrics]
+    # the reference: switching classes with no hysteresis (soft switching acts with the argmax)
+    soft = [t.metrics[SWITCH_RATE] for t in trials if t.adapter_class is not None and t.adapter_class.multi_base
+            and not t.has_field("epsilon") and SWITCH_RATE in t.metrics]
     if soft:
         ax.axhline(float(np.mean(soft)), color="gray", linestyle="--", label="soft switching (argmax)")
     ax.set_xlabel("ε (hysteresis)")
     ax.set_ylabel("switches per step")
-    ax.set_title("Switch rate against ε, α = 0.9 (mean, 95% CI over seeds)", fontsize=10)
+    ax.set_title(f"Switch rate against ε, α = {DEFAULT_ALPHA:g} (mean, 95% CI over seeds)", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -310,13 +354,14 @@ def fig_switch_rate(trials: Sequence[TrialRun], path: Path) -> Path:
 
 # -- the table --------------------------------------------------------------------------------------------
 def _fmt_config(trial: TrialRun) -> str:
-    """The trial's config as ``k=v`` pairs; demo timesteps as the trial used them (ppo uses none)."""
+    """The trial's config as given, as ``k=v`` pairs (no class default filled in); demo timesteps as the trial used
+    them (an optimiser that learns from no demos uses none)."""
     params = dict(trial.params)
     used = trial.metrics.get("data/demo_timesteps")
     if used is not None and "demo_timesteps" in params:
         params["demo_timesteps"] = str(int(used)) if used else "None"
     keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal"}
-            and v not in ("None", "{}")}
+            and k not in trial.defaulted and v not in ("None", "{}")}
     return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
 
 
@@ -343,7 +388,7 @@ def results_table(runs: SweepRuns) -> str:
         tried = ", ".join(str(p[0]) for p in curve)
         rates = ", ".join(f"{p[1]:.2f}" for p in curve)
         lines.append(f"| {method} | {tried} | {rates} | {needed if needed is not None else 'not reached'} |")
-    scratch_ppo = [t for t in complete if t.method == "scratch + ppo"]
+    scratch_ppo = [t for t in complete if t.from_scratch_online]
     if scratch_ppo:
         mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
@@ -371,9 +416,9 @@ def results_table(runs: SweepRuns) -> str:
 
 # -- the command's work -----------------------------------------------------------------------------------
 def _trajectory_of(client: Any, trials: Sequence[TrialRun]) -> tuple[list | None, TrialRun | None]:
-    """The evaluation trajectory artifact of the best complete run that has one (alignment classes first)."""
-    ranked = sorted(trials, key=lambda t: (t.target_class not in ("obs_align", "action_realign"),
-                                           -t.metrics.get(SUCCESS, 0.0)))
+    """The evaluation trajectory artifact of the best complete run that has one (the classes that ask to be drawn
+    first, ``Adapter.report_trajectory_first``: the alignments)."""
+    ranked = sorted(trials, key=lambda t: (not t.drawn_first, -t.metrics.get(SUCCESS, 0.0)))
     for trial in ranked[:20]:
         try:
             names = {a.path for a in client.list_artifacts(trial.run_id)}
@@ -405,10 +450,8 @@ def write_report(client: Any, experiment: str, out: Path, log_to_parent: bool = 
         fig_switch_rate(complete, out / "fig4_switch_rate.png"),
     ]
     table = out / "results.md"
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".results.")
-    with os.fdopen(fd, "w") as f:
+    with atomic_open(table) as f:
         f.write(results_table(runs))
-    os.replace(tmp, table)
     files.append(table)
     if log_to_parent:
         for parent in runs.parent_run_ids:

@@ -1,79 +1,118 @@
 """One adaptation trial: bases -> demos -> fit -> evaluation, with no Ray and no MLflow.
 
-``run_trial(config)`` is what ``geoadapt adapt`` and every sweep trial call. Single-base classes
-(``obs_align``, ``action_align``, ``action_realign``, ``residual``) use the paper's ensemble: one adapter is
-fitted per base policy (same seed, same budget each; online optimisers split the env-step budget evenly)
-and the lowest-loss one is kept (``info["chosen_base"]``). ``obs_align`` members start from the rigid prior
-(``info["member_priors"]``: the rigid motion each base was aligned with) unless ``prior: identity``.
-Switching classes are fitted once over all bases, from demos with DART noise in the demonstrator (``demo_noise``,
-default 0.5 for them and 0 for every other class: :mod:`geoadapt.demos`), ``scratch`` once with none. Evaluation:
-``evaluator(actor, goal, episodes=eval_episodes)`` with the adapter's deterministic mode
-(:mod:`geoadapt.adapters.base`), the same for every class.
+``run_trial(config)`` is what ``geoadapt adapt`` and every sweep trial call. What a trial does with a target class
+and an optimiser it asks them (their traits, declared in their own files; the registries
+:data:`geoadapt.adapters.ADAPTERS` and :data:`geoadapt.optim.OPTIMISERS` are the only lists of names):
+
+* members (``Adapter.members``): a single-base class uses the paper's ensemble: one adapter is fitted per base
+  policy (same seed, same budget each; online optimisers split the env-step budget evenly) and the lowest-loss
+  one is kept (``info["chosen_base"]``). Switching classes are fitted once over all bases, a class with no base
+  once with none.
+* the class's own fields (``Adapter.fields_model``): ``epsilon``, ``alpha``, ``prior`` and ``demo_noise`` apply to
+  the classes whose model declares them and take its defaults when None (:meth:`TrialConfig.resolved`). The
+  switching classes learn from demos with DART noise in the demonstrator (``demo_noise`` 0.5 for them, 0 for
+  every other class: :mod:`geoadapt.demos`). A class's prior (obs_align's rigid motion,
+  ``info["member_priors"]``) is fitted from the demos before the optimiser runs.
+* demos (``Optimiser.learns_from_demos``): an optimiser that learns from env steps alone gets none and records 0.
+
+Evaluation: ``evaluator(actor, goal, episodes=eval_episodes)`` with the adapter's deterministic mode
+(:mod:`geoadapt.adapters.base`), the same for every class. A diverged fit is not evaluated: it reports every
+evaluation metric (:data:`EVAL_METRICS`) as NaN.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import gymnasium as gym
 import numpy as np
 import pydantic
+import torch
+from PIL import Image
 
+from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
+from geoadapt.cache import cached_demos
+from geoadapt.demos import Demos
+from geoadapt.envs import ENV_ID
+from geoadapt.evaluation import evaluate
+from geoadapt.files import atomic_open
+from geoadapt.losses import Objective, default_objective, demo_batch
+from geoadapt.optim import OPTIMISERS
+from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
+from geoadapt.policies.store import load_store
 from geoadapt.tasks import TARGET_GOAL, as_goal
 
-TARGET_CLASSES = ("obs_align", "action_align", "action_realign", "soft_switch", "hard_switch", "residual", "scratch")
-OPTIMISERS = ("cem", "sgd", "bc", "awr", "ppo")
-SWITCHING = ("soft_switch", "hard_switch")
-DEFAULT_ALPHA = 0.9
-#: The switching classes' demonstrator noise (DART, :mod:`geoadapt.demos`): W must learn the corrective switches
-#: of closed-loop driving, which noise-free expert demos never visit.
-DEFAULT_SWITCH_DEMO_NOISE = 0.5
+#: The trial's flat fields that belong to a target class (``Adapter.fields_model``): each applies to the classes
+#: whose fields model declares it.
+CLASS_FIELDS = ("demo_noise", "epsilon", "alpha", "prior")
+#: What an evaluation reports (:func:`geoadapt.evaluation.evaluate`); a diverged trial reports the same keys as
+#: NaN, so that seed groups (which keep the keys every seed has) never lose one.
+EVAL_METRICS = ("eval/success_rate", "eval/mean_return", "eval/switch_rate", "eval/mean_episode_length",
+                "eval/episodes")
+
+Report = Callable[[dict[str, float], int], None]
+
+
+def target_classes() -> tuple[str, ...]:
+    """The registered target classes' names (:data:`geoadapt.adapters.ADAPTERS`), in registry order."""
+    return tuple(ADAPTERS)
+
+
+def optimisers() -> tuple[str, ...]:
+    """The registered optimisers' names (:data:`geoadapt.optim.OPTIMISERS`), in registry order."""
+    return tuple(OPTIMISERS)
+
+
+def _known(names: tuple[str, ...]) -> str:
+    return ", ".join(names)
+
+
+def _owners(field_name: str) -> str:
+    """The registered classes that have ``field_name`` among their own fields, for a message."""
+    owners = [n for n, c in ADAPTERS.items() if field_name in c.fields_model.model_fields]
+    return " and ".join([", ".join(owners[:-1]), owners[-1]] if len(owners) > 1 else owners) or "no class"
 
 
 def pair_reason(target_class: str, optimiser: str) -> str | None:
     """Why ``optimiser`` cannot train ``target_class`` (None when the pair applies)."""
-    from geoadapt.adapters import ADAPTERS
-    from geoadapt.optim import OPTIMISERS as OPTIM_REGISTRY
-
     if target_class not in ADAPTERS:
-        return f"unknown target class {target_class!r} (known: {', '.join(TARGET_CLASSES)})"
-    if optimiser not in OPTIM_REGISTRY:
-        return f"unknown optimiser {optimiser!r} (known: {', '.join(OPTIMISERS)})"
-    return OPTIM_REGISTRY[optimiser].pair_reason(ADAPTERS[target_class])
+        return f"unknown target class {target_class!r} (known: {_known(target_classes())})"
+    if optimiser not in OPTIMISERS:
+        return f"unknown optimiser {optimiser!r} (known: {_known(optimisers())})"
+    return OPTIMISERS[optimiser].pair_reason(ADAPTERS[target_class])
 
 
 class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """One trial. Every field is validated; an error names the field and the reason."""
 
     target_class: str
-    """target policy class, one of TARGET_CLASSES"""
+    """target policy class, a name in :data:`geoadapt.adapters.ADAPTERS`"""
     optimiser: str
-    """optimiser, one of OPTIMISERS"""
+    """optimiser, a name in :data:`geoadapt.optim.OPTIMISERS`"""
     goal: tuple[float, float] = TARGET_GOAL
     """target goal (x, y) in metres"""
     demo_timesteps: int = 2000
-    """expert demo timesteps (>= 0; ignored, recorded as 0, by ppo)"""
+    """expert demo timesteps (>= 0; ignored, recorded as 0, by an optimiser that learns from no demos)"""
     seed: int = 0
     """seed of the demos, the adapter's init and the optimiser"""
     demo_noise: float | None = None
-    """std of the demonstrator's DART action noise (:mod:`geoadapt.demos`; None: 0.5 for the switching classes,
-    0 for every other class)"""
+    """std of the demonstrator's DART action noise (:mod:`geoadapt.demos`; None: the class's default, 0.5 for the
+    switching classes, 0 for every other class)"""
     epsilon: float | None = None
-    """hysteresis of hard_switch, in [0, 1] (default 0)"""
+    """hysteresis of hard_switch, in [0, 1] (None: its default, 0)"""
     alpha: float | None = None
-    """weight of the posterior term of the switching loss, in [0, 1] (switching classes; default 0.9)"""
+    """weight of the posterior term of the switching loss, in [0, 1] (switching classes; None: their default, 0.9)"""
     prior: Literal["identity", "rigid"] | None = None
     """obs_align's initialisation: ``rigid`` (default) fits the rigid motion of the plane that best explains the
     demos first (:mod:`geoadapt.adapters.rigid`), ``identity`` starts the optimiser from T = identity"""
     env_steps: int | None = None
-    """env-step budget of awr / ppo (None: the optimiser's default)"""
+    """env-step budget of an optimiser that steps the env (awr, ppo; None: the optimiser's default)"""
     iterations: int | None = None
     """optimiser iterations (None: the optimiser's default)"""
     optim: dict[str, float | int | str | bool] = {}
@@ -91,15 +130,15 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     @pydantic.field_validator("target_class")
     @classmethod
     def _known_class(cls, v: str) -> str:
-        if v not in TARGET_CLASSES:
-            raise ValueError(f"unknown target class {v!r} (known: {', '.join(TARGET_CLASSES)})")
+        if v not in ADAPTERS:
+            raise ValueError(f"unknown target class {v!r} (known: {_known(target_classes())})")
         return v
 
     @pydantic.field_validator("optimiser")
     @classmethod
     def _known_optimiser(cls, v: str) -> str:
         if v not in OPTIMISERS:
-            raise ValueError(f"unknown optimiser {v!r} (known: {', '.join(OPTIMISERS)})")
+            raise ValueError(f"unknown optimiser {v!r} (known: {_known(optimisers())})")
         return v
 
     @pydantic.field_validator("goal")
@@ -120,12 +159,6 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         if v is not None and not (v >= 0.0 and math.isfinite(v)):
             raise ValueError(f"demo_noise must be a finite std >= 0, got {v}")
         return v
-
-    @property
-    def effective_demo_noise(self) -> float:
-        if self.demo_noise is not None:
-            return float(self.demo_noise)
-        return DEFAULT_SWITCH_DEMO_NOISE if self.target_class in SWITCHING else 0.0
 
     @pydantic.field_validator("epsilon", "alpha")
     @classmethod
@@ -150,30 +183,70 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
 
     @pydantic.model_validator(mode="after")
     def _consistent(self) -> TrialConfig:
-        from geoadapt.optim import OPTIMISERS as OPTIM_REGISTRY
-
-        if self.epsilon is not None and self.target_class != "hard_switch":
-            raise ValueError(f"epsilon applies to hard_switch only, not {self.target_class}")
-        if self.alpha is not None and self.target_class not in SWITCHING:
-            raise ValueError(f"alpha applies to the switching classes only, not {self.target_class}")
-        if self.prior is not None and self.target_class != "obs_align":
-            raise ValueError(f"prior applies to obs_align only, not {self.target_class}")
+        own = self.adapter_class.fields_model.model_fields
+        for name in CLASS_FIELDS:
+            if getattr(self, name) is not None and name not in own:
+                raise ValueError(f"{name} applies to {_owners(name)} only, not {self.target_class}")
+        try:
+            self.class_fields()
+        except pydantic.ValidationError as exc:
+            err = exc.errors()[0]
+            raise ValueError(f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']} ({self.target_class})") from None
         reason = pair_reason(self.target_class, self.optimiser)
         if reason is not None:
             raise ValueError(f"target_class {self.target_class} with optimiser {self.optimiser} does not apply: "
                              f"{reason}")
-        opt = OPTIM_REGISTRY[self.optimiser]
-        if opt.needs_demos and self.demo_timesteps == 0:
-            raise ValueError(f"demo_timesteps must be > 0 for {self.optimiser} (it learns from demos)")
-        if self.optimiser == "awr" and self.demo_timesteps == 0 and self.env_steps == 0:
-            raise ValueError("awr needs demo_timesteps > 0 or env_steps > 0")
+        reason = self.optimiser_class.budget_reason(self.demo_timesteps, self.env_steps)
+        if reason is not None:
+            raise ValueError(reason)
         try:
-            opt.settings_model(**self.optim)
+            self.optimiser_class.settings_model(**self.optim)
         except pydantic.ValidationError as exc:
             err = exc.errors()[0]
             where = ".".join(str(p) for p in err["loc"])
             raise ValueError(f"optim.{where}: {err['msg']}") from None
         return self
+
+    # -- what the trial uses, from the class's and the optimiser's own declarations ---------------------------
+    @property
+    def adapter_class(self) -> type[Adapter]:
+        return ADAPTERS[self.target_class]
+
+    @property
+    def optimiser_class(self) -> type[Optimiser]:
+        return OPTIMISERS[self.optimiser]
+
+    def class_fields(self) -> ClassFields:
+        """The target class's own fields: the flat fields it declares, its defaults where they are None."""
+        own = self.adapter_class.fields_model
+        given = {n: getattr(self, n) for n in CLASS_FIELDS if n in own.model_fields and getattr(self, n) is not None}
+        return own(**given)
+
+    @property
+    def demo_steps(self) -> int:
+        """The demo timesteps the trial builds and records (0 for an optimiser that learns from no demos)."""
+        return self.optimiser_class.demo_timesteps_used(self.demo_timesteps)
+
+    @property
+    def effective_demo_noise(self) -> float:
+        """The demonstrator's noise std the demos are built with (0 when there are no demos)."""
+        return float(self.class_fields().demo_noise) if self.demo_steps > 0 else 0.0
+
+    def resolved(self) -> dict[str, Any]:
+        """The config as JSON values with what was used filled in (what a sweep records as MLflow params): the
+        class's own fields with its defaults where they were None. A field the class does not have stays None,
+        and so does ``demo_noise`` when there are no demos (the optimiser learns from none, or demo_timesteps 0)."""
+        out = self.model_dump(mode="json")
+        used = self.class_fields().model_dump(mode="json")
+        for name in CLASS_FIELDS:
+            if name in used and not (name == "demo_noise" and self.demo_steps == 0):
+                out[name] = used[name]
+        return out
+
+    def defaulted(self) -> list[str]:
+        """The fields :meth:`resolved` filled in from the class's defaults (None in this config)."""
+        filled = self.resolved()
+        return [n for n in CLASS_FIELDS if getattr(self, n) is None and filled[n] is not None]
 
 
 @dataclass
@@ -183,142 +256,157 @@ class TrialResult:
     adapter_state: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def _load_bases(config: TrialConfig) -> list[Any]:
-    from geoadapt.policies.store import load_store
+@dataclass
+class Member:
+    """One fitted ensemble member: its base index (None: over all bases or none), label, adapter and fit."""
 
-    return load_store(config.base_policies)
+    index: int | None
+    label: str
+    adapter: Adapter
+    fit: FitResult
+
+
+@dataclass
+class Ensemble:
+    """Every member's fit, reduced to what the metrics and info report; ``best`` is the lowest-loss member."""
+
+    best: Member
+    objective: Objective
+    member_losses: dict[str, float]
+    member_priors: dict[str, dict[str, float]]
+    env_steps: int
+    iterations: int
+    any_diverged: bool
+
+
+def trial_demos(config: TrialConfig) -> Demos | None:
+    """The trial's demos (None when it uses none). Demo sets are content-addressed and built once per (goal,
+    size, seed, noise) for every trial and sweep."""
+    if config.demo_steps == 0:
+        return None
+    return cached_demos(config.goal, config.demo_steps, config.seed, noise=config.effective_demo_noise)
+
+
+def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, report: Report | None,
+                 current: list[Adapter]) -> Ensemble:
+    """Fit every member (``Adapter.members``) with the same seed and budget, and keep the lowest-loss one.
+    ``current`` holds the adapter being fitted, for evaluations during training."""
+    policies = [e.policy for e in entries]
+    members = config.adapter_class.members(len(policies))
+    opt_cls = config.optimiser_class
+    optimiser = opt_cls(config.optim)
+    env_budget = config.env_steps
+    if env_budget is not None and opt_cls.uses_env and len(members) > 1:
+        env_budget = env_budget // len(members)
+    budget = Budget(demo_timesteps=config.demo_steps, env_steps=env_budget, iterations=config.iterations)
+    fields = config.class_fields()
+    best: Member | None = None
+    losses: dict[str, float] = {}
+    priors: dict[str, dict[str, float]] = {}
+    env_steps = iterations = 0
+    any_diverged = False
+    for index in members:
+        adapter = build_adapter(config.target_class, policies, index, seed=config.seed, fields=fields)
+        current[:] = [adapter]
+        label = entries[index].name if index is not None else config.target_class
+        # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
+        objective = default_objective(adapter, getattr(fields, "alpha", None))
+        batch, prior = _prepare(adapter, objective, demos, config.seed)
+        if prior is not None:
+            priors[label] = prior
+        context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
+                             report=report, step_offset=iterations, report_every=config.eval_every or 50,
+                             prior_fitted=prior is not None)
+        fit = optimiser.fit(adapter, context, budget)
+        env_steps += fit.env_steps
+        iterations += fit.iterations
+        any_diverged |= fit.diverged
+        losses[label] = fit.selection_loss
+        if best is None or fit.selection_loss < best.fit.selection_loss:
+            best = Member(index, label, adapter, fit)
+    assert best is not None
+    return Ensemble(best, objective, losses, priors, env_steps, iterations, any_diverged)
+
+
+def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, seed: int) -> tuple[Any, Any]:
+    """The member's demo batch, and its class's prior fitted from the demos before the optimiser (None: no prior,
+    or no demos)."""
+    if demos is None:
+        return None, None
+    adapter.observe_demos(torch.as_tensor(demos.obs))
+    batch = demo_batch(demos, adapter)
+    return batch, adapter.fit_prior(objective, batch, torch.Generator().manual_seed(int(seed)))
+
+
+def evaluate_best(best: Member, config: TrialConfig, evaluator: Callable[..., dict]) -> dict[str, float]:
+    """The kept member's evaluation scores; NaN for every evaluation metric when its fit diverged."""
+    adapter = best.adapter
+    if best.fit.diverged or not all(torch.isfinite(p).all() for p in adapter.parameters()):
+        return dict.fromkeys(EVAL_METRICS, math.nan)
+    adapter.eval()
+    scores = evaluator(adapter, config.goal, episodes=config.eval_episodes)
+    return {k: float(v) for k, v in scores.items() if isinstance(v, int | float)}
+
+
+def trial_info(config: TrialConfig, ensemble: Ensemble) -> dict[str, Any]:
+    """What the trial chose and used, beside its metrics."""
+    best, used = ensemble.best, config.resolved()
+    return {
+        "chosen_base": best.label if best.index is not None else None,
+        "chosen_base_index": best.index,
+        "member_losses": ensemble.member_losses,
+        **({"member_priors": ensemble.member_priors} if ensemble.member_priors else {}),
+        "n_trainable_params": best.adapter.num_params,
+        "diverged": bool(best.fit.diverged),
+        "any_member_diverged": bool(ensemble.any_diverged),
+        "objective": ensemble.objective.kind,
+        "alpha": ensemble.objective.alpha if ensemble.objective.kind == "switch" else None,
+        "epsilon": used["epsilon"],
+        "demo_noise": config.effective_demo_noise,
+    }
 
 
 def run_trial(
     config: TrialConfig | dict,
     *,
     bases: list[Any] | None = None,
-    report: Callable[[dict[str, float], int], None] | None = None,
+    report: Report | None = None,
     evaluator: Callable[..., dict] | None = None,
     artifacts_dir: str | Path | None = None,
 ) -> TrialResult:
     """Run one trial (module docstring). ``bases``: pre-loaded store entries (``BasePolicy``); ``report``:
     called with every iteration's metrics and a step counting iterations across ensemble members."""
-    import torch
-
-    from geoadapt.adapters import ADAPTERS, build_adapter
-    from geoadapt.adapters.scratch import Scratch
-    from geoadapt.cache import cached_demos
-    from geoadapt.evaluation import evaluate
-    from geoadapt.losses import default_objective, demo_batch
-    from geoadapt.optim import OPTIMISERS as OPTIM_REGISTRY
-    from geoadapt.optim.base import Budget, FitContext
-
     start = time.perf_counter()
     if not isinstance(config, TrialConfig):
         config = TrialConfig.model_validate(config)
-    entries = bases if bases is not None else _load_bases(config)
-    policies = [e.policy for e in entries]
-    names = [e.name for e in entries]
-    cls = ADAPTERS[config.target_class]
-    opt_cls = OPTIM_REGISTRY[config.optimiser]
-    optimiser = opt_cls(config.optim)
-
-    demo_steps = 0 if config.optimiser == "ppo" else config.demo_timesteps
-    # Demo sets are content-addressed and built once per (goal, size, seed) for every trial and sweep.
-    demo_noise = config.effective_demo_noise if demo_steps > 0 else 0.0
-    demos = cached_demos(config.goal, demo_steps, config.seed, noise=demo_noise) if demo_steps > 0 else None
+    entries = bases if bases is not None else load_store(config.base_policies)
+    demos = trial_demos(config)
     evaluator = evaluator or evaluate
-    current: list[Any] = []  # the adapter being fitted, for evaluations during training
+    current: list[Adapter] = []  # the adapter being fitted, for evaluations during training
     if config.eval_every is not None:
         report = _evaluating_report(report, current, config, evaluator)
-
-    if config.target_class == "scratch":
-        members: list[int | None] = [None]
-    elif cls.multi_base:
-        members = [None]
-    else:
-        members = list(range(len(policies)))
-    env_budget = config.env_steps
-    if env_budget is not None and opt_cls.uses_env and len(members) > 1:
-        env_budget = env_budget // len(members)
-    budget = Budget(demo_timesteps=demo_steps, env_steps=env_budget, iterations=config.iterations)
-
     fit_start = time.perf_counter()
-    best = None
-    member_losses: dict[str, float] = {}
-    member_priors: dict[str, dict[str, float]] = {}
-    use_prior = config.prior != "identity" and demos is not None
-    env_steps_total = 0
-    iterations_total = 0
-    any_diverged = False
-    step_offset = 0
-    for member in members:
-        adapter = build_adapter(config.target_class, policies, member, config.epsilon, config.seed)
-        current[:] = [adapter]
-        if isinstance(adapter, Scratch) and demos is not None:
-            adapter.obs_norm.update(torch.as_tensor(demos.obs))  # offline data sets the scratch normaliser
-        objective = default_objective(adapter, config.alpha)
-        batch = demo_batch(demos, adapter) if demos is not None else None
-        label = names[member] if member is not None else config.target_class
-        prior = None
-        if use_prior:  # the class's prior from the demos (obs_align: the rigid T), before the optimiser
-            prior = adapter.fit_prior(objective, batch, torch.Generator().manual_seed(int(config.seed)))
-        if prior is not None:
-            member_priors[label] = prior
-        context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
-                             report=report, step_offset=step_offset, report_every=config.eval_every or 50,
-                             prior_fitted=prior is not None)
-        fit = optimiser.fit(adapter, context, budget)
-        step_offset += fit.iterations
-        env_steps_total += fit.env_steps
-        iterations_total += fit.iterations
-        any_diverged |= fit.diverged
-        member_losses[label] = fit.selection_loss
-        key = fit.selection_loss
-        if best is None or key < best[0]:
-            best = (key, member, adapter, fit)
-    assert best is not None
-    _, member, adapter, fit = best
+    ensemble = fit_ensemble(config, entries, demos, report, current)
     fit_s = time.perf_counter() - fit_start
-
-    if fit.diverged or not all(torch.isfinite(p).all() for p in adapter.parameters()):
-        scores = {"eval/success_rate": float("nan"), "eval/mean_return": float("nan"),
-                  "eval/switch_rate": float("nan")}
-    else:
-        adapter.eval()
-        scores = evaluator(adapter, config.goal, episodes=config.eval_episodes)
-    metrics: dict[str, float] = {k: float(v) for k, v in scores.items() if isinstance(v, int | float)}
+    metrics = evaluate_best(ensemble.best, config, evaluator)
     metrics.update({
-        "data/demo_timesteps": float(demo_steps),
-        "data/env_steps": float(env_steps_total),
-        "train/loss": float(fit.loss),
-        "train/iterations": float(iterations_total),
+        "data/demo_timesteps": float(config.demo_steps),
+        "data/env_steps": float(ensemble.env_steps),
+        "train/loss": float(ensemble.best.fit.loss),
+        "train/iterations": float(ensemble.iterations),
         "time/fit_s": fit_s,
         "time/wall_s": time.perf_counter() - start,
     })
-    info: dict[str, Any] = {
-        "chosen_base": names[member] if member is not None else None,
-        "chosen_base_index": member,
-        "member_losses": member_losses,
-        **({"member_priors": member_priors} if member_priors else {}),
-        "n_trainable_params": adapter.num_params,
-        "diverged": bool(fit.diverged),
-        "any_member_diverged": bool(any_diverged),
-        "objective": objective.kind,
-        "alpha": objective.alpha if objective.kind == "switch" else None,
-        "epsilon": (config.epsilon or 0.0) if config.target_class == "hard_switch" else None,
-        "demo_noise": demo_noise,
-    }
-    result = TrialResult(metrics=metrics, info=info, adapter_state=adapter.adapter_state())
+    adapter = ensemble.best.adapter
+    result = TrialResult(metrics=metrics, info=trial_info(config, ensemble), adapter_state=adapter.adapter_state())
     if artifacts_dir is not None:
         write_artifacts(Path(artifacts_dir), config, result, adapter)
     return result
 
 
-def _evaluating_report(
-    report: Callable[[dict[str, float], int], None] | None,
-    current: list[Any],
-    config: TrialConfig,
-    evaluator: Callable[..., dict],
-) -> Callable[[dict[str, float], int], None]:
+def _evaluating_report(report: Report | None, current: list[Adapter], config: TrialConfig,
+                       evaluator: Callable[..., dict]) -> Report:
     """Wrap ``report`` so that every ``eval_every`` iterations the adapter being fitted is evaluated too."""
-    import torch
 
     def wrapped(metrics: dict[str, float], step: int) -> None:
         if step % int(config.eval_every) == 0 and current:
@@ -336,24 +424,8 @@ def _evaluating_report(
     return wrapped
 
 
-def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def render_episode(actor: Any, goal: tuple[float, float], seed: int = 10_000, max_frames: int = 400) -> list:
     """One deterministic evaluation episode (the first evaluation car's start) as RGB frames."""
-    import gymnasium as gym
-    import torch
-
-    from geoadapt.envs import ENV_ID
-
     env = gym.make(ENV_ID, goal=goal, render_mode="rgb_array")
     obs, _ = env.reset(seed=seed)
     if hasattr(actor, "reset"):
@@ -372,18 +444,17 @@ def render_episode(actor: Any, goal: tuple[float, float], seed: int = 10_000, ma
 
 def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any) -> None:
     """adapter.npz (the adapter's own state), config.json (config, metrics, info), episode.gif and
-    trajectory.json (the (x, y) path of that same first evaluation episode)."""
-    from PIL import Image
-
-    from geoadapt.evaluation import evaluate
-
+    trajectory.json (the (x, y) path of that same first evaluation episode), each written atomically."""
     directory.mkdir(parents=True, exist_ok=True)
-    _atomic_write(directory / "adapter.npz", lambda f: np.savez(f, **result.adapter_state))
+    with atomic_open(directory / "adapter.npz", "wb") as f:
+        np.savez(f, **result.adapter_state)
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
-    _atomic_write(directory / "config.json", lambda f: json.dump(doc, f, indent=2, default=str), mode="w")
+    with atomic_open(directory / "config.json") as f:
+        json.dump(doc, f, indent=2, default=str)
     path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True)["trajectory"]
-    _atomic_write(directory / "trajectory.json", lambda f: json.dump(path, f), mode="w")
+    with atomic_open(directory / "trajectory.json") as f:
+        json.dump(path, f)
     frames = render_episode(adapter, config.goal)
     images = [Image.fromarray(np.asarray(fr)) for fr in frames[::2]]
-    _atomic_write(directory / "episode.gif", lambda f: images[0].save(
-        f, format="GIF", save_all=True, append_images=images[1:], duration=80, loop=0))
+    with atomic_open(directory / "episode.gif", "wb") as f:
+        images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=80, loop=0)

@@ -10,15 +10,8 @@ import torch
 from adapt_fixtures import one_thread, random_base  # noqa: F401 (one_thread: autouse fixture)
 
 from geoadapt.adapters import build_adapter
-from geoadapt.losses import (
-    DemoBatch,
-    Objective,
-    adjacent_pairs,
-    base_posterior,
-    mse_loss,
-    nll_loss,
-    switching_loss,
-)
+from geoadapt.adapters.soft_switch import base_posterior
+from geoadapt.losses import DemoBatch, Objective, adjacent_pairs, mse_loss, nll_loss, switching_loss
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 

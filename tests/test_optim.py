@@ -11,7 +11,8 @@ import torch
 from adapt_fixtures import one_thread, random_base, random_obs  # noqa: F401 (one_thread: autouse fixture)
 
 from geoadapt.adapters import ADAPTERS, build_adapter
-from geoadapt.losses import DemoBatch, Objective, base_posterior, default_objective
+from geoadapt.adapters.soft_switch import base_posterior
+from geoadapt.losses import DemoBatch, Objective, default_objective
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.awr import lambda_returns
 from geoadapt.optim.base import Budget, FitContext

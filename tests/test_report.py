@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
-from geoadapt.report import demos_needed, iqm, load_sweep_runs, mean_ci, results_table, write_report
+from geoadapt.report import demos_needed, load_sweep_runs, mean_ci, results_table, write_report
+from geoadapt.stats import iqm
 
 
 def test_iqm_and_mean_ci_by_hand():

@@ -13,9 +13,9 @@ import pydantic
 import pytest
 from adapt_fixtures import one_thread, random_entries  # noqa: F401 (one_thread: autouse fixture)
 
-from geoadapt.trial import OPTIMISERS, TARGET_CLASSES, TrialConfig, pair_reason, run_trial
+from geoadapt.trial import TrialConfig, optimisers, pair_reason, run_trial, target_classes
 
-PAIRS = [(c, o) for c, o in itertools.product(TARGET_CLASSES, OPTIMISERS) if pair_reason(c, o) is None]
+PAIRS = [(c, o) for c, o in itertools.product(target_classes(), optimisers()) if pair_reason(c, o) is None]
 TINY_OPTIM = {
     "cem": {"population": 16, "minibatch": 64},
     "awr": {"num_envs": 4, "num_steps": 16, "policy_steps": 3, "value_steps": 3},
@@ -42,7 +42,7 @@ def fast_eval(actor, goal, episodes):
 
 
 def test_every_class_has_an_optimiser_and_only_scratch_cem_is_refused():
-    refused = [(c, o) for c, o in itertools.product(TARGET_CLASSES, OPTIMISERS) if pair_reason(c, o)]
+    refused = [(c, o) for c, o in itertools.product(target_classes(), optimisers()) if pair_reason(c, o)]
     assert refused == [("scratch", "cem")]
 
 
@@ -93,7 +93,7 @@ def test_hard_switch_switch_rate_is_measured(entries):
     ({"epsilon": 0.1}, "epsilon applies to hard_switch only"),
     ({"target_class": "hard_switch", "epsilon": 1.5}, "epsilon must be in"),
     ({"target_class": "soft_switch", "alpha": -0.1}, "alpha must be in"),
-    ({"alpha": 0.5}, "alpha applies to the switching classes only"),
+    ({"alpha": 0.5}, "alpha applies to soft_switch and hard_switch only, not obs_align"),
     ({"demo_timesteps": -1}, "demo_timesteps must be >= 0"),
     ({"demo_timesteps": 0}, "demo_timesteps must be > 0 for cem"),
     ({"optim": {"population": 1}}, "optim.population"),

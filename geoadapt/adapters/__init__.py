@@ -1,8 +1,9 @@
-"""Target policy classes of the paper (section 3) and the baselines, by name.
+"""Target policy classes of the paper (section 3) and the baselines, by name: :data:`ADAPTERS` is the only list.
 
-``build_adapter(name, bases, base_index, epsilon, seed)``: single-base classes use ``bases[base_index]``,
-switching classes all bases, ``scratch`` none. Deterministic evaluation mode: see
-:mod:`geoadapt.adapters.base`.
+``build_adapter(name, bases, base_index, epsilon, seed)``: each class builds itself (``Adapter.build``):
+single-base classes use ``bases[base_index]``, switching classes all bases, a class with no base none.
+Deterministic evaluation mode: see :mod:`geoadapt.adapters.base`. A new class is one file and one
+:func:`register` call (or a line in :data:`ADAPTERS`).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import torch
 
 from geoadapt.adapters.action_align import ActionAlign
 from geoadapt.adapters.action_realign import ActionRealign
-from geoadapt.adapters.base import Adapter, SingleBaseAdapter
+from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter
 from geoadapt.adapters.hard_switch import HardSwitch, hysteresis
 from geoadapt.adapters.obs_align import ObsAlign
 from geoadapt.adapters.residual import Residual
@@ -32,26 +33,30 @@ ADAPTERS: dict[str, type[Adapter]] = {
 }
 
 
+def register(cls: type[Adapter]) -> type[Adapter]:
+    """Add a target class to :data:`ADAPTERS` under its ``name`` (usable as a class decorator); trials, sweep
+    specs and the report then know it. A name taken by another class is refused."""
+    if not (isinstance(cls, type) and issubclass(cls, Adapter)) or not cls.name:
+        raise ValueError(f"{cls!r} is not a named Adapter subclass")
+    if ADAPTERS.get(cls.name, cls) is not cls:
+        raise ValueError(f"target class {cls.name!r} is already registered ({ADAPTERS[cls.name].__name__})")
+    ADAPTERS[cls.name] = cls
+    return cls
+
+
 def build_adapter(name: str, bases: Sequence[GaussianMLPPolicy], base_index: int | None = None,
-                  epsilon: float | None = None, seed: int = 0) -> Adapter:
-    """A fresh (identity-initialised where the class has an identity) adapter of class ``name``."""
+                  epsilon: float | None = None, seed: int = 0, fields: ClassFields | None = None) -> Adapter:
+    """A fresh (identity-initialised where the class has an identity) adapter of class ``name``. ``fields``: the
+    class's own fields (None: its defaults, with ``epsilon`` where the class has one)."""
     if name not in ADAPTERS:
         raise ValueError(f"unknown target class {name!r}; known: {', '.join(ADAPTERS)}")
     cls = ADAPTERS[name]
-    gen = torch.Generator().manual_seed(int(seed))
-    if cls is Scratch:
-        config = bases[0].config if bases else None
-        return Scratch(config, generator=gen)
-    if not bases:
+    if cls.uses_bases and not bases:
         raise ValueError(f"{name} needs base policies")
-    if cls is HardSwitch:
-        return HardSwitch(bases, epsilon=0.0 if epsilon is None else epsilon, generator=gen)
-    if cls is SoftSwitch:
-        return SoftSwitch(bases, generator=gen)
-    base = bases[0 if base_index is None else base_index]
-    if cls is Residual:
-        return Residual(base, generator=gen)
-    return cls(base)
+    if fields is None:
+        given = {"epsilon": epsilon} if epsilon is not None else {}
+        fields = cls.fields_model(**{k: v for k, v in given.items() if k in cls.fields_model.model_fields})
+    return cls.build(bases, base_index, fields, torch.Generator().manual_seed(int(seed)))
 
 
-__all__ = ["ADAPTERS", "Adapter", "SingleBaseAdapter", "build_adapter", "hysteresis"]
+__all__ = ["ADAPTERS", "Adapter", "ClassFields", "SingleBaseAdapter", "build_adapter", "hysteresis", "register"]

@@ -23,6 +23,7 @@ class ActionRealign(SingleBaseAdapter):
 
     name = "action_realign"
     bc_loss = "nll_raw"
+    report_trajectory_first = True
 
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__(base)

@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
+import pydantic
 import torch
 from torch import nn
 from torch.distributions import Distribution, Independent, Normal
@@ -115,22 +116,58 @@ class FrozenOf:
         return value
 
 
+class ClassFields(pydantic.BaseModel, extra="forbid", frozen=True):
+    """A target class's own trial fields, validated. A class with fields of its own subclasses this in its own
+    file; a trial's flat field of the same name (``epsilon``, ``alpha``, ``prior``, ``demo_noise``) sets one,
+    and a flat field no class model declares does not apply to that class."""
+
+    demo_noise: float = pydantic.Field(0.0, ge=0.0, allow_inf_nan=False)
+    """std of the demonstrator's DART action noise (:mod:`geoadapt.demos`): none unless a class needs it"""
+
+
 class Adapter(nn.Module):
     """A target policy class over frozen base policies (see the module docstring).
 
     Subclasses implement :meth:`log_prob`, :meth:`distribution` and :meth:`act`; unimodal ones implement
-    :meth:`mean_log_std` and inherit the other three.
+    :meth:`mean_log_std` and inherit the other three. What a trial and the report need to know of a class
+    (its traits, its own fields, how it is built) it declares here, in its own file, so that no other file
+    names it.
     """
 
     name: ClassVar[str] = ""
     #: True for the classes built over all bases at once (switching); False for one base (the ensemble fits
-    #: one adapter per base) and for ``scratch`` (no base).
+    #: one adapter per base) and for a class that uses no base.
     multi_base: ClassVar[bool] = False
+    #: False for a class with no base policy at all (``scratch``): one adapter, built without bases.
     uses_bases: ClassVar[bool] = True
+    #: the class's own trial fields (:class:`ClassFields`: their defaults and ranges)
+    fields_model: ClassVar[type[ClassFields]] = ClassFields
+    #: the report draws this class's trajectory first (the paper's Fig. 2 shows a base re-used by alignment)
+    report_trajectory_first: ClassVar[bool] = False
     #: the BC loss of the class (:class:`geoadapt.losses.Objective`): "nll" (likelihood censored to the action
     #: box: a saturated base mean is no error), "nll_raw" (the plain Gaussian density: the mean itself is pulled
     #: onto the demo action) or "mse_executed" (squared error of the box-clipped mean)
     bc_loss: ClassVar[str] = "nll"
+
+    @classmethod
+    def members(cls, n_bases: int) -> list[int | None]:
+        """The adapters a trial fits, by base index: one per base for a single-base class (the paper's ensemble
+        keeps the lowest-loss one), a single one (None) over all bases or over none."""
+        if cls.uses_bases and not cls.multi_base:
+            return list(range(n_bases))
+        return [None]
+
+    @classmethod
+    def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
+              generator: torch.Generator) -> Adapter:
+        """A fresh (identity-initialised where the class has an identity) adapter: over ``bases[base_index]``
+        for a single-base class, all ``bases`` otherwise; ``generator`` draws any random initialisation."""
+        raise NotImplementedError(f"{cls.__name__} does not say how it is built")
+
+    @classmethod
+    def default_loss(cls) -> str:
+        """The kind of :class:`geoadapt.losses.Objective` a trial minimises: the class's BC loss."""
+        return cls.bc_loss
 
     def __init__(self, bases: Sequence[GaussianMLPPolicy]) -> None:
         super().__init__()
@@ -167,6 +204,20 @@ class Adapter(nn.Module):
         """The deterministic action (same as :meth:`act` for stateless classes)."""
         return self.mean_log_std(obs)[0]
 
+    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """The mean of the action distribution (what the MSE loss fits; usable under ``vmap``)."""
+        return self.mean_log_std(obs)[0]
+
+    def log_weights(self, obs: torch.Tensor) -> torch.Tensor:
+        """log W(s, tau) over the bases, for the switching loss; a class that does not switch has none."""
+        raise ValueError(f"the switching loss needs a switching adapter; {type(self).__name__} has no weights W")
+
+    @torch.no_grad()
+    def demo_posterior(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor | None:
+        """p(tau | s, a) over the bases for every demo timestep (what the switching loss fits W to); None for a
+        class that does not switch."""
+        return None
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic action of the evaluation mode (module docstring)."""
@@ -176,6 +227,10 @@ class Adapter(nn.Module):
         """Episode starts for the cars in ``mask``; stateless classes have nothing to reset."""
 
     # --- one flat-vector view of the trainable parameters ------------------------------------------------
+    def observe_demos(self, obs: torch.Tensor) -> None:
+        """See the demo states before fitting. Classes over frozen bases use the bases' normalisers and ignore
+        them; a class with its own normaliser sets it from the offline data."""
+
     def fit_prior(self, objective: Any, batch: Any, generator: torch.Generator) -> dict[str, float] | None:
         """Initialise from the demos before the optimiser runs (the class's prior, e.g. obs_align's rigid T) and
         describe what was found; None: the class has no prior and stays at its identity."""
@@ -217,6 +272,11 @@ class Adapter(nn.Module):
 
 class SingleBaseAdapter(Adapter):
     """An adapter over exactly one base policy (the paper's ensemble fits one per base)."""
+
+    @classmethod
+    def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
+              generator: torch.Generator) -> Adapter:
+        return cls(bases[0 if base_index is None else base_index])
 
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__([base])

@@ -14,10 +14,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import pydantic
 import torch
 
-from geoadapt.adapters.soft_switch import SoftSwitch, _as_mask
+from geoadapt.adapters.base import Adapter, ClassFields
+from geoadapt.adapters.soft_switch import SoftSwitch, SwitchFields, _as_mask
 from geoadapt.policies.mlp import GaussianMLPPolicy
+
+
+class HardSwitchFields(SwitchFields):
+    """Soft switching's fields and the hysteresis."""
+
+    epsilon: float = pydantic.Field(0.0, ge=0.0, le=1.0)
+    """hysteresis on the weights W (0: the argmax at every step)"""
 
 
 def hysteresis(weights: torch.Tensor, current: torch.Tensor, epsilon: float) -> torch.Tensor:
@@ -39,6 +48,13 @@ class HardSwitch(SoftSwitch):
     """Soft switching's W acting through :func:`hysteresis` with ``epsilon`` (stateful per car)."""
 
     name = "hard_switch"
+    fields_model = HardSwitchFields
+
+    @classmethod
+    def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
+              generator: torch.Generator) -> Adapter:
+        assert isinstance(fields, HardSwitchFields)
+        return cls(bases, epsilon=fields.epsilon, generator=generator)
 
     def __init__(self, bases: Sequence[GaussianMLPPolicy], epsilon: float = 0.0,
                  generator: torch.Generator | None = None) -> None:

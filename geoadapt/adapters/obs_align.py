@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Literal
+
 import torch
 
-from geoadapt.adapters.base import SingleBaseAdapter, affine, identity_affine
+from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter, affine, identity_affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
+
+
+class ObsAlignFields(ClassFields):
+    """Observation alignment's own field."""
+
+    prior: Literal["identity", "rigid"] = "rigid"
+    """initialisation: ``rigid`` fits the rigid motion of the plane that best explains the demos first
+    (:mod:`geoadapt.adapters.rigid`), ``identity`` starts the optimiser from T = identity"""
 
 
 class ObsAlign(SingleBaseAdapter):
@@ -25,10 +36,19 @@ class ObsAlign(SingleBaseAdapter):
 
     name = "obs_align"
     bc_loss = "mse_executed"
+    fields_model = ObsAlignFields
+    report_trajectory_first = True
 
-    def __init__(self, base: GaussianMLPPolicy) -> None:
+    @classmethod
+    def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
+              generator: torch.Generator) -> Adapter:
+        assert isinstance(fields, ObsAlignFields)
+        return cls(bases[0 if base_index is None else base_index], prior=fields.prior)
+
+    def __init__(self, base: GaussianMLPPolicy, prior: Literal["identity", "rigid"] = "rigid") -> None:
         super().__init__(base)
         self.A, self.b = identity_affine(base.config.obs_dim)
+        self.prior = prior
 
     @property
     def obs_dim(self) -> int:
@@ -39,8 +59,12 @@ class ObsAlign(SingleBaseAdapter):
         order (A row-major, then b)."""
         return torch.cat([a.reshape(len(a), -1), b], 1)
 
-    def fit_prior(self, objective, batch, generator: torch.Generator) -> dict[str, float]:
-        """The rigid motion of the plane that best explains the demos (:mod:`geoadapt.adapters.rigid`)."""
+    def fit_prior(self, objective, batch, generator: torch.Generator) -> dict[str, float] | None:
+        """The rigid motion of the plane that best explains the demos (:mod:`geoadapt.adapters.rigid`); None
+        with ``prior: identity`` (T stays the identity)."""
+        if self.prior == "identity":
+            return None
+        # imported here: rigid builds on geoadapt.losses, which imports this package (a cycle at module level)
         from geoadapt.adapters.rigid import fit_rigid_prior
 
         return fit_rigid_prior(self, objective, batch, generator).as_info()

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
-from geoadapt.adapters.base import FrozenOf, SingleBaseAdapter
+from geoadapt.adapters.base import Adapter, ClassFields, FrozenOf, SingleBaseAdapter
 from geoadapt.adapters.switch_net import small_mlp
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
@@ -16,6 +18,11 @@ class Residual(SingleBaseAdapter):
     adapter is the base policy. Std: the base's."""
 
     name = "residual"
+
+    @classmethod
+    def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
+              generator: torch.Generator) -> Adapter:
+        return cls(bases[0 if base_index is None else base_index], generator=generator)
 
     def __init__(self, base: GaussianMLPPolicy, generator: torch.Generator | None = None) -> None:
         super().__init__(base)

@@ -3,9 +3,11 @@ with ``ppo``."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
-from geoadapt.adapters.base import Adapter
+from geoadapt.adapters.base import Adapter, ClassFields
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig, RunningNorm
 
 
@@ -17,6 +19,12 @@ class Scratch(Adapter):
     name = "scratch"
     uses_bases = False
 
+    @classmethod
+    def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
+              generator: torch.Generator) -> Adapter:
+        """The bases (if any are given) only lend their architecture."""
+        return cls(bases[0].config if bases else None, generator=generator)
+
     def __init__(self, config: PolicyConfig | None = None, generator: torch.Generator | None = None) -> None:
         super().__init__([])
         self.policy = GaussianMLPPolicy(config, generator=generator)
@@ -24,6 +32,10 @@ class Scratch(Adapter):
     @property
     def obs_norm(self) -> RunningNorm:
         return self.policy.obs_norm
+
+    def observe_demos(self, obs: torch.Tensor) -> None:
+        """The offline data sets the normaliser (PPO updates it from its rollouts instead)."""
+        self.obs_norm.update(obs)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.policy(obs), self.policy.log_std

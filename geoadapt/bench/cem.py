@@ -18,12 +18,23 @@ import argparse
 import time
 
 from geoadapt.commands._args import positive_int
+from geoadapt.errors import UsageError
 
-CLASSES = ("obs_align", "action_align", "action_realign", "residual", "soft_switch")
+
+def cem_classes() -> tuple[str, ...]:
+    """The registered classes CEM searches, in registry order; a subclass with its parent's trainable parameters
+    and loss (hard switching's W is soft switching's) evaluates the same population loss and is timed once."""
+    from geoadapt.adapters import ADAPTERS
+    from geoadapt.optim.cem import CEM
+
+    fits = [c for c in ADAPTERS.values() if CEM.pair_reason(c) is None]
+    return tuple(c.name for c in fits if not any(
+        p is not c and issubclass(c, p) and p.default_loss() == c.default_loss() for p in fits))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--target-class", choices=(*CLASSES, "all"), default="all")
+    p.add_argument("--target-class", default="all", metavar="NAME",
+                   help="a class CEM searches (default: all of them)")
     p.add_argument("--population", type=positive_int, default=256)
     p.add_argument("--demo-timesteps", type=positive_int, default=2000)
     p.add_argument("--minibatch", type=positive_int, default=256, help="demo rows per evaluation (CEM's default)")
@@ -43,6 +54,7 @@ def _best_time(fn, repeats: int) -> float:
 
 
 def run(args: argparse.Namespace) -> dict:
+    # imported here: the command line imports every bench module to build its parser, which must stay light
     import torch
 
     from geoadapt.demos import generate_demos
@@ -59,7 +71,11 @@ def run(args: argparse.Namespace) -> dict:
                 p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
         bases.append(base.freeze())
     demos = generate_demos(TARGET_GOAL, args.demo_timesteps, args.seed)
-    classes = CLASSES if args.target_class == "all" else (args.target_class,)
+    known = cem_classes()
+    if args.target_class != "all" and args.target_class not in known:
+        raise UsageError(f"--target-class: {args.target_class!r} is not a class CEM searches (known: "
+                         f"{', '.join(known)}, all)")
+    classes = known if args.target_class == "all" else (args.target_class,)
     results = {name: _bench_class(name, bases, demos, gen, args) for name in classes}
     return {
         "population": args.population,

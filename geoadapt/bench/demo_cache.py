@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    # imported here: the command line imports every bench module to build its parser, which must stay light
     import torch
 
     from geoadapt.cache import ArtifactCache, cached_demos
@@ -36,8 +37,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     sets: Counter = Counter()
     for t in plan_trials(spec).trials:
         cfg = TrialConfig.model_validate(t.config)
-        if cfg.optimiser != "ppo" and cfg.demo_timesteps > 0:
-            sets[(cfg.goal, cfg.demo_timesteps, cfg.seed)] += 1
+        if cfg.demo_steps > 0:  # the trials whose optimiser learns from demos
+            sets[(cfg.goal, cfg.demo_steps, cfg.seed)] += 1
     rows = []
     for (goal, steps, seed), trials in sorted(sets.items()):
         builds, reads = [], []

@@ -11,9 +11,10 @@ import json
 import math
 from typing import Any
 
+import pydantic
+
 from geoadapt.commands._args import goal_arg, noise_std, non_negative_int, positive_int, unit_float
 from geoadapt.errors import UsageError
-from geoadapt.trial import OPTIMISERS, TARGET_CLASSES
 
 
 def _setting(text: str) -> tuple[str, Any]:
@@ -34,14 +35,16 @@ def _setting(text: str) -> tuple[str, Any]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--target-class", required=True, choices=TARGET_CLASSES, metavar="NAME",
-                   help=f"target policy class: {', '.join(TARGET_CLASSES)}")
-    p.add_argument("--optimiser", required=True, choices=OPTIMISERS, metavar="NAME",
-                   help=f"optimiser: {', '.join(OPTIMISERS)}")
+    # The names are checked against the registries when the config is built (an unknown one: exit 2 naming the
+    # flag and the known names), so that building the parser imports no torch.
+    p.add_argument("--target-class", required=True, metavar="NAME",
+                   help="target policy class (geoadapt.adapters.ADAPTERS): obs_align, hard_switch, scratch, ...")
+    p.add_argument("--optimiser", required=True, metavar="NAME",
+                   help="optimiser (geoadapt.optim.OPTIMISERS): cem, sgd, bc, awr, ppo, ...")
     p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
                    help="target goal in metres (default: the task family's target, 45 deg at 30 m)")
     p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
-                   help="expert demo timesteps (ignored by ppo)")
+                   help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--demo-noise", type=noise_std, default=None, metavar="STD",
                    help="std of the demonstrator's DART action noise (default: 0.5 for switching classes, else 0)")
@@ -71,8 +74,8 @@ def _jsonable(value: Any) -> Any:
 
 
 def build_config(args: argparse.Namespace):
-    import pydantic
-
+    # imported here: the trial pulls in torch and the registries, which building the parser must not
+    from geoadapt.optim import OPTIMISERS
     from geoadapt.trial import TrialConfig
 
     fields: dict[str, Any] = {
@@ -84,18 +87,21 @@ def build_config(args: argparse.Namespace):
     }
     if args.goal is not None:
         fields["goal"] = args.goal
-    if args.optimiser == "ppo":
-        fields["demo_timesteps"] = 0
+    if args.optimiser in OPTIMISERS:  # the config records the demo timesteps the optimiser uses (none: 0)
+        fields["demo_timesteps"] = OPTIMISERS[args.optimiser].demo_timesteps_used(args.demo_timesteps)
     try:
         return TrialConfig(**fields)
     except pydantic.ValidationError as exc:
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"]) or "config"
         msg = str(err["msg"]).removeprefix("Value error, ")
+        if loc in ("target_class", "optimiser"):
+            loc = f"--{loc.replace('_', '-')}"
         raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here, as in build_config: the command line's other commands need no torch
     import torch
 
     from geoadapt.trial import run_trial

@@ -83,6 +83,12 @@ class AWR(Optimiser):
     needs_demos = False
     uses_env = True
 
+    @classmethod
+    def budget_reason(cls, demo_timesteps: int, env_steps: int | None) -> str | None:
+        if demo_timesteps == 0 and env_steps == 0:
+            return "awr needs demo_timesteps > 0 or env_steps > 0"
+        return None
+
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         from geoadapt.rl.ppo import ValueNet
 

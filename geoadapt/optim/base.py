@@ -78,13 +78,18 @@ class Settings(pydantic.BaseModel, extra="forbid", frozen=True):
 
 
 class Optimiser(ABC):
-    """An optimiser by name; ``Settings`` validates the trial's ``optim`` dict."""
+    """An optimiser by name; ``Settings`` validates the trial's ``optim`` dict. What a trial and the report need
+    to know of an optimiser (what it learns from, its budget checks, what it can train) it declares here, in
+    its own file, so that no other file names it."""
 
     name: ClassVar[str]
     settings_model: ClassVar[type[Settings]] = Settings
-    #: needs demonstrations (offline loss)
+    #: learns from demonstrations: a trial builds the demos it asks for and records their timesteps (False: it
+    #: ignores ``demo_timesteps`` and records 0)
+    learns_from_demos: ClassVar[bool] = True
+    #: needs demonstrations (offline loss): ``demo_timesteps`` must be > 0
     needs_demos: ClassVar[bool] = True
-    #: interacts with the target env (counts env steps)
+    #: interacts with the target env: it has an env-step budget and counts env steps
     uses_env: ClassVar[bool] = False
 
     def __init__(self, settings: Mapping[str, Any] | None = None) -> None:
@@ -95,9 +100,19 @@ class Optimiser(ABC):
         """Why this optimiser does not apply to ``adapter_cls`` (None: it applies)."""
         return None
 
+    @classmethod
+    def demo_timesteps_used(cls, requested: int) -> int:
+        """The demo timesteps a trial builds and records for this optimiser."""
+        return requested if cls.learns_from_demos else 0
+
+    @classmethod
+    def budget_reason(cls, demo_timesteps: int, env_steps: int | None) -> str | None:
+        """Why a trial's budget leaves this optimiser nothing to learn from (None: it has enough).
+        ``env_steps`` None: the optimiser's default."""
+        if cls.needs_demos and demo_timesteps == 0:
+            return f"demo_timesteps must be > 0 for {cls.name} (it learns from demos)"
+        return None
+
     @abstractmethod
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult: ...
 
-
-def is_finite(x: float) -> bool:
-    return math.isfinite(float(x))

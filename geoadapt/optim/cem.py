@@ -54,9 +54,9 @@ class CEM(Optimiser):
 
     @classmethod
     def pair_reason(cls, adapter_cls: type[Adapter]) -> str | None:
-        if adapter_cls.name == "scratch":
-            return (f"cem searches low-dimensional adapters (<= {MAX_PARAMS} numbers); scratch is a whole MLP "
-                    "policy (thousands of parameters): use bc, sgd, awr or ppo")
+        if not adapter_cls.uses_bases:
+            return (f"cem searches low-dimensional adapters (<= {MAX_PARAMS} numbers); {adapter_cls.name} is a "
+                    "whole MLP policy (thousands of parameters): use bc, sgd, awr or ppo")
         return None
 
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:

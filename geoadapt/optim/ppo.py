@@ -62,6 +62,7 @@ class _Diverged(Exception):
 class PPO(Optimiser):
     name = "ppo"
     settings_model = PPOSettings
+    learns_from_demos = False
     needs_demos = False
     uses_env = True
 

@@ -85,8 +85,9 @@ class TrackingCallback(Callback):
         name = entry.get("name") or trial_key(trial)
         from geoadapt.trial import TrialConfig
 
-        params = {**TrialConfig.model_validate(cfg).model_dump(mode="json"), "trial_key": trial_key(trial)}
-        tags = {"geoadapt.tune_trial_id": trial.trial_id}
+        config = TrialConfig.model_validate(cfg)  # params: the values used, the class's defaults filled in
+        params = {**config.resolved(), "trial_key": trial_key(trial)}
+        tags = {"geoadapt.tune_trial_id": trial.trial_id, "geoadapt.defaulted": ",".join(config.defaulted())}
         if self.seeds_per_trial > 1:
             seed0 = int(params["seed"])
             seeds = [seed0 + i for i in range(self.seeds_per_trial)]

@@ -410,7 +410,7 @@ def check_space(loaded: LoadedSpec) -> None:
                         "both given; use one of them")
     if spec.configs is not None:
         _check_configs(spec, fields, where)
-    names = {"target_class": trial.TARGET_CLASSES, "optimiser": trial.OPTIMISERS}
+    names = {"target_class": trial.target_classes(), "optimiser": trial.optimisers()}
     for name, known in names.items():
         if name in space:
             param = space[name]
