@@ -14,6 +14,8 @@ from geoadapt.adapters.soft_switch import base_posterior
 from geoadapt.losses import DemoBatch, Objective, adjacent_pairs, mse_loss, nll_loss, switching_loss
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
+pytestmark = pytest.mark.exact
+
 
 def constant_base(mean: list[float], log_std: float) -> GaussianMLPPolicy:
     """A base whose action distribution is N(mean, exp(log_std)^2) in every state."""

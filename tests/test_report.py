@@ -14,6 +14,7 @@ from geoadapt.report import demos_needed, load_sweep_runs, mean_ci, results_tabl
 from geoadapt.stats import iqm
 
 
+@pytest.mark.exact
 def test_iqm_and_mean_ci_by_hand():
     assert iqm([0.0, 1.0, 2.0, 3.0]) == pytest.approx(1.5)  # middle two of four
     assert iqm([0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0]) == pytest.approx(1.0)
@@ -24,8 +25,9 @@ def test_iqm_and_mean_ci_by_hand():
     assert demos_needed([(250, 0.5, 0, 0, 5)]) is None
 
 
-def _log_trial(client, exp, parent, name, params, metrics, status="FINISHED", history=()):
-    run = client.create_run(exp, run_name=name, tags={"mlflow.parentRunId": parent, "geoadapt.role": "trial"})
+def _log_trial(client, exp, parent, name, params, metrics, status="FINISHED", history=(), tags=None):
+    run = client.create_run(exp, run_name=name, tags={"mlflow.parentRunId": parent, "geoadapt.role": "trial",
+                                                      **(tags or {})})
     for k, v in params.items():
         client.log_param(run.info.run_id, k, v)
     for step, value in history:
@@ -63,6 +65,7 @@ def store(tmp_path):
     return uri, client, parent
 
 
+@pytest.mark.smoke
 def test_table_from_runs(store):
     _, client, _ = store
     runs = load_sweep_runs(client, "rep")
@@ -75,6 +78,7 @@ def test_table_from_runs(store):
     assert "| 0.2 | 0.9 | sgd | 2 | 0.800 | 0.0500 |" in table
 
 
+@pytest.mark.smoke
 def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
     uri, client, parent = store
     out = tmp_path / "report"
@@ -95,6 +99,7 @@ def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
     assert "report/results.md" in logged and "report/fig1_sample_efficiency.png" in logged
 
 
+@pytest.mark.smoke
 def test_report_refuses_unknown_or_empty_experiment(store, tmp_path):
     uri, client, _ = store
     client.create_experiment("empty", artifact_location=(tmp_path / "e").as_uri())
@@ -107,12 +112,14 @@ def test_report_refuses_unknown_or_empty_experiment(store, tmp_path):
         assert not (tmp_path / name).exists()
 
 
+@pytest.mark.smoke
 def test_write_report_direct(store, tmp_path):
     _, client, _ = store
     summary = write_report(client, "rep", tmp_path / "r", log_to_parent=False)
     assert summary["complete"] == 9
 
 
+@pytest.mark.exact
 def test_best_configuration_shows_the_demo_timesteps_a_trial_used():
     from geoadapt.report import TrialRun, _fmt_config
 
@@ -123,3 +130,33 @@ def test_best_configuration_shows_the_demo_timesteps_a_trial_used():
     bc = TrialRun("r2", "scratch-bc", "FINISHED", {**params, "optimiser": "bc", "demo_timesteps": "500"},
                   {"data/demo_timesteps": 500.0})
     assert "demo_timesteps=500" in _fmt_config(bc)
+
+
+@pytest.mark.smoke
+def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_path):
+    """Runs logged when the params said None for a class default, and runs logged with the values used (and the
+    tag naming the defaulted ones), give the same table: a configuration is shown as it was given."""
+    from geoadapt.tracking import flatten_params
+    from geoadapt.trial import TrialConfig
+
+    trials = [("hard_switch", "sgd", {"epsilon": 0.1}, 0.8, 0.05), ("hard_switch", "sgd", {"alpha": 0.5}, 0.7, 0.2),
+              ("soft_switch", "bc", {}, 0.9, 0.1), ("obs_align", "cem", {}, 0.95, 0.0),
+              ("obs_align", "cem", {"prior": "identity"}, 0.5, 0.0), ("scratch", "ppo", {}, 0.6, 0.0)]
+    tables = []
+    for style in ("none", "used"):
+        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / style}.db")
+        exp = client.create_experiment("same", artifact_location=(tmp_path / style).as_uri())
+        parent = client.create_run(exp, run_name="same", tags={"geoadapt.role": "sweep"}).info.run_id
+        for i, (cls, opt, given, rate, switch) in enumerate(trials):
+            for seed in (0, 1):
+                config = TrialConfig(target_class=cls, optimiser=opt, demo_timesteps=500, seed=seed, **given)
+                params = config.model_dump(mode="json") if style == "none" else config.resolved()
+                tags = {"geoadapt.defaulted": ",".join(config.defaulted())} if style == "used" else {}
+                _log_trial(client, exp, parent, f"t{i}-{seed}", flatten_params(params),
+                           {"eval/success_rate": rate + 0.01 * seed, "eval/switch_rate": switch,
+                            "data/demo_timesteps": float(config.demo_steps), "data/env_steps": 0.0}, tags=tags)
+        tables.append(results_table(load_sweep_runs(client, "same")))
+    assert tables[0] == tables[1]
+    assert "| hard_switch | demo_timesteps=500, epsilon=0.1, optimiser=sgd | 2 |" in tables[0]
+    assert "| 0 | 0.5 | sgd | 2 | 0.705 | 0.2000 |" in tables[0] and "| 0.1 | 0.9 | sgd | 2 |" in tables[0]
+    assert "PPO from scratch (no demos): success 0.605" in tables[0]

@@ -41,11 +41,13 @@ def fast_eval(actor, goal, episodes):
     return evaluate(actor, goal, episodes=episodes, max_episode_steps=40)
 
 
+@pytest.mark.exact
 def test_every_class_has_an_optimiser_and_only_scratch_cem_is_refused():
     refused = [(c, o) for c, o in itertools.product(target_classes(), optimisers()) if pair_reason(c, o)]
     assert refused == [("scratch", "cem")]
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("target_class,optimiser", PAIRS)
 def test_every_pair_runs_on_a_tiny_budget(target_class, optimiser, entries):
     seen: list[int] = []
@@ -69,6 +71,7 @@ def test_every_pair_runs_on_a_tiny_budget(target_class, optimiser, entries):
                                                                            if "obs_norm" not in k)
 
 
+@pytest.mark.smoke
 def test_same_seed_same_numbers_and_ensemble_keeps_lowest_loss(entries):
     cfg = tiny("obs_align", "cem", iterations=3)
     a, b = run_trial(cfg, bases=entries, evaluator=fast_eval), run_trial(cfg, bases=entries, evaluator=fast_eval)
@@ -80,12 +83,14 @@ def test_same_seed_same_numbers_and_ensemble_keeps_lowest_loss(entries):
     assert a.info["chosen_base"] == min(losses, key=losses.get) and a.metrics["train/loss"] == min(losses.values())
 
 
+@pytest.mark.smoke
 def test_hard_switch_switch_rate_is_measured(entries):
     result = run_trial(tiny("hard_switch", "bc", epsilon=0.0), bases=entries)
     assert 0.0 <= result.metrics["eval/switch_rate"] <= 1.0
     assert result.info["epsilon"] == 0.0 and result.info["alpha"] == 0.9
 
 
+@pytest.mark.exact
 @pytest.mark.parametrize("fields,match", [
     ({"target_class": "nope"}, "unknown target class"),
     ({"optimiser": "adam"}, "unknown optimiser"),
@@ -105,12 +110,75 @@ def test_bad_config_names_the_field(fields, match):
         TrialConfig(**{"target_class": "obs_align", "optimiser": "cem", **fields})
 
 
+@pytest.mark.smoke
 def test_diverged_fit_reports_nan_and_returns(entries):
     result = run_trial(tiny("scratch", "bc", optim={"lr": 1e12}, iterations=30), bases=entries)
     assert result.info["diverged"] is True
     assert math.isnan(result.metrics["eval/success_rate"])
 
 
+@pytest.mark.smoke
+def test_a_diverged_trial_reports_the_metric_keys_of_a_normal_one(entries):
+    """A seed group keeps only the keys every seed has: a diverged seed must not drop one for its group."""
+    normal = run_trial(tiny("scratch", "bc"), bases=entries, evaluator=fast_eval)
+    diverged = run_trial(tiny("scratch", "bc", optim={"lr": 1e12}, iterations=30), bases=entries,
+                         evaluator=fast_eval)
+    assert diverged.info["diverged"] and not normal.info["diverged"]
+    assert set(diverged.metrics) == set(normal.metrics)
+    evaluation = [k for k in normal.metrics if k.startswith("eval/")]
+    assert "eval/mean_episode_length" in evaluation
+    assert all(math.isnan(diverged.metrics[k]) for k in evaluation)
+    assert all(math.isfinite(normal.metrics[k]) for k in evaluation)
+
+
+@pytest.mark.exact
+def test_resolved_config_records_the_values_a_trial_uses():
+    hard = TrialConfig(target_class="hard_switch", optimiser="bc")
+    used = hard.resolved()
+    assert (used["epsilon"], used["alpha"], used["demo_noise"], used["prior"]) == (0.0, 0.9, 0.5, None)
+    assert hard.defaulted() == ["demo_noise", "epsilon", "alpha"]
+    assert hard.model_dump()["alpha"] is None  # the config itself keeps what was given
+    obs = TrialConfig(target_class="obs_align", optimiser="cem").resolved()
+    assert (obs["epsilon"], obs["alpha"], obs["demo_noise"], obs["prior"]) == (None, None, 0.0, "rigid")
+    soft = TrialConfig(target_class="soft_switch", optimiser="sgd", alpha=0.3, demo_noise=0.1)
+    assert (soft.resolved()["alpha"], soft.resolved()["demo_noise"], soft.resolved()["epsilon"]) == (0.3, 0.1, None)
+    assert soft.defaulted() == []
+    online = TrialConfig(target_class="hard_switch", optimiser="ppo", epsilon=0.2).resolved()
+    assert (online["epsilon"], online["alpha"], online["demo_noise"]) == (0.2, 0.9, None)  # no demos: no noise
+
+
+@pytest.mark.smoke
+def test_resolved_values_are_what_the_trial_used(entries):
+    config = TrialConfig(**tiny("hard_switch", "bc"))
+    info = run_trial(config, bases=entries, evaluator=fast_eval).info
+    used = config.resolved()
+    assert (info["alpha"], info["epsilon"], info["demo_noise"]) == (used["alpha"], used["epsilon"], used["demo_noise"])
+
+
+@pytest.mark.smoke
+def test_a_sweep_trial_run_records_the_values_used_as_params(tmp_path):
+    """The sweep's one MLflow writer logs ``resolved()`` (file-backed sqlite store, no server, no Ray started)."""
+    from types import SimpleNamespace
+
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.sweep.callback import TrackingCallback
+    from geoadapt.tracking import SweepTracker
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    SweepTracker(tmp_path / "sweep", uri, "exp").start_sweep("s", "name: s\n", "hash", {})
+    callback = TrackingCallback(str(tmp_path / "sweep"), "eval/success_rate", "max", total=1, progress=False)
+    callback.setup()
+    trial = SimpleNamespace(trial_id="t0", config={"t": {"key": "k0", "name": "hard-0", "trial": {
+        "target_class": "hard_switch", "optimiser": "bc", "demo_timesteps": 500}}})
+    callback.on_trial_start(0, [trial], trial)
+    run = MlflowClient(tracking_uri=uri).get_run(callback.tracker.trial("k0")["run_id"])
+    params = run.data.params
+    assert (params["alpha"], params["epsilon"], params["demo_noise"], params["prior"]) == ("0.9", "0.0", "0.5", "None")
+    assert run.data.tags["geoadapt.defaulted"] == "demo_noise,epsilon,alpha"
+
+
+@pytest.mark.smoke
 def test_artifacts(entries, tmp_path):
     result = run_trial(tiny("action_realign", "sgd"), bases=entries, evaluator=fast_eval, artifacts_dir=tmp_path)
     with np.load(tmp_path / "adapter.npz", allow_pickle=False) as z:
@@ -126,6 +194,7 @@ def test_artifacts(entries, tmp_path):
     assert not list(tmp_path.glob(".*tmp"))
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("optimiser", ["cem", "sgd", "bc"])
 def test_eval_every_reports_success_during_training(entries, optimiser):
     seen: list[tuple[int, dict]] = []
@@ -138,6 +207,7 @@ def test_eval_every_reports_success_during_training(entries, optimiser):
         TrialConfig(target_class="obs_align", optimiser="cem", eval_every=0)
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("args,needle", [
     (["--target-class", "warp", "--optimiser", "cem"], "--target-class"),
     (["--target-class", "obs_align", "--optimiser", "newton"], "--optimiser"),
@@ -159,6 +229,7 @@ def test_cli_bad_input_is_one_line_exit_2(args, needle):
     assert proc.stdout == ""
 
 
+@pytest.mark.smoke
 def test_cli_prints_one_json_object_on_the_shipped_store(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", "--target-class", "action_realign",
                            "--optimiser", "sgd", "--demo-timesteps", "300", "--seed", "1", "--eval-episodes", "10",
