@@ -226,7 +226,7 @@ class Adapter(nn.Module):
     def reset(self, mask: np.ndarray) -> None:
         """Episode starts for the cars in ``mask``; stateless classes have nothing to reset."""
 
-    # --- one flat-vector view of the trainable parameters ------------------------------------------------
+    # --- before the optimiser: the demos ---------------------------------------------------------------------
     def observe_demos(self, obs: torch.Tensor) -> None:
         """See the demo states before fitting. Classes over frozen bases use the bases' normalisers and ignore
         them; a class with its own normaliser sets it from the offline data."""
@@ -236,6 +236,7 @@ class Adapter(nn.Module):
         describe what was found; None: the class has no prior and stays at its identity."""
         return None
 
+    # --- one flat-vector view of the trainable parameters ------------------------------------------------
     def trainable(self) -> list[tuple[str, nn.Parameter]]:
         return [(n, p) for n, p in self.named_parameters() if p.requires_grad]
 

@@ -25,6 +25,7 @@ import torch
 
 from geoadapt.envs.cargoal import OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION
 from geoadapt.losses import DemoBatch, Objective
+from geoadapt.optim.population import population_losses
 
 
 def rigid_affine(params: torch.Tensor, obs_dim: int = OBS_DIM, position: tuple[int, int] = OBS_POSITION,
@@ -72,8 +73,6 @@ def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: 
                     search: RigidSearch = RigidSearch()) -> RigidPrior:
     """Set ``adapter`` (an :class:`~geoadapt.adapters.obs_align.ObsAlign`) to the rigid T of lowest
     ``objective`` on ``batch`` (module docstring) and return it."""
-    from geoadapt.optim.population import population_losses
-
     rows = batch if len(batch) <= search.rows else batch.rows(
         torch.randperm(len(batch), generator=generator)[: search.rows])
 

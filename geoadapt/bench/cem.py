@@ -24,6 +24,7 @@ from geoadapt.errors import UsageError
 def cem_classes() -> tuple[str, ...]:
     """The registered classes CEM searches, in registry order; a subclass with its parent's trainable parameters
     and loss (hard switching's W is soft switching's) evaluates the same population loss and is timed once."""
+    # imported here, as in run (module docstring of geoadapt.commands.bench: the parser imports this module)
     from geoadapt.adapters import ADAPTERS
     from geoadapt.optim.cem import CEM
 
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict:
-    import torch
+    import torch  # imported here, as in run
 
     from geoadapt.adapters import build_adapter
     from geoadapt.losses import default_objective, demo_batch
