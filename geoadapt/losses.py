@@ -1,7 +1,8 @@
 """Training losses of the paper (section 4): behavioural cloning and the switching loss.
 
-All are written on closed-form log-likelihoods so that CEM can evaluate a whole population with
-``torch.func.vmap`` over ``functional_call``.
+All are written on closed-form log-likelihoods so that a whole population of flat parameter vectors is
+evaluated in one ``torch.func.vmap`` over ``functional_call`` (:meth:`Objective.population_losses`: CEM and
+the rigid prior of observation alignment reach it through the objective they are given).
 """
 
 from __future__ import annotations
@@ -11,12 +12,18 @@ from typing import Literal
 
 import numpy as np
 import torch
+from torch import nn
+from torch.func import functional_call, vmap
 
 from geoadapt.adapters.base import Adapter, clip_to_box
 from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
 from geoadapt.demos import Demos
 
 LossKind = Literal["nll", "nll_raw", "mse", "mse_executed", "switch"]
+
+#: rows (members x demo timesteps) per vmapped chunk: large enough to amortise Python overhead, small enough
+#: that the activations stay in cache (one huge batch is memory-bound and slower than a loop).
+ROWS_PER_CHUNK = 16_384
 
 
 @dataclass(frozen=True)
@@ -123,6 +130,48 @@ class Objective:
             return switching_loss(adapter.log_weights(batch.obs), adapter.log_weights(batch.obs_next),
                                   batch.posterior, batch.has_next, self.alpha)
         raise ValueError(f"unknown loss {self.kind!r}")
+
+    @torch.no_grad()
+    def population_losses(self, adapter: Adapter, batch: DemoBatch, population: torch.Tensor,
+                          chunk_size: int | None = None) -> torch.Tensor:
+        """Loss of every row of ``population`` [P, D] (flat parameter vectors of ``adapter``) on ``batch``, in
+        one vmapped call: [P].
+
+        ``chunk_size`` members per vectorised chunk (None: about :data:`ROWS_PER_CHUNK` rows per chunk)."""
+        if chunk_size is None:
+            chunk_size = max(1, ROWS_PER_CHUNK // max(1, len(batch)))
+        if chunk_size >= len(population):
+            chunk_size = None
+        return vmap(_member_loss(adapter, self, batch), chunk_size=chunk_size)(population)
+
+    @torch.no_grad()
+    def population_losses_loop(self, adapter: Adapter, batch: DemoBatch, population: torch.Tensor) -> torch.Tensor:
+        """The same numbers with a Python loop over the population (the baseline of ``geoadapt bench cem``)."""
+        loss = _member_loss(adapter, self, batch)
+        return torch.stack([loss(p) for p in population])
+
+
+class _LossOf(nn.Module):
+    """``objective(adapter, batch)`` as a module, so ``functional_call`` can swap the adapter's parameters."""
+
+    def __init__(self, adapter: Adapter, objective: Objective) -> None:
+        super().__init__()
+        self.adapter = adapter
+        self.objective = objective
+
+    def forward(self, batch: DemoBatch) -> torch.Tensor:
+        return self.objective(self.adapter, batch)
+
+
+def _member_loss(adapter: Adapter, objective: Objective, batch: DemoBatch):
+    """The loss of one flat parameter vector of ``adapter`` on ``batch`` (the adapter's own tensors untouched)."""
+    wrapper = _LossOf(adapter, objective)
+
+    def loss(flat: torch.Tensor) -> torch.Tensor:
+        params = {f"adapter.{k}": v for k, v in adapter.unflatten(flat).items()}
+        return functional_call(wrapper, params, (batch,))
+
+    return loss
 
 
 def default_objective(adapter: Adapter, alpha: float | None) -> Objective:

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 from adapt_fixtures import one_thread, random_base, random_obs  # noqa: F401 (one_thread: autouse fixture)
 
+from geoadapt import adapters
 from geoadapt.adapters import ADAPTERS, build_adapter, hysteresis
 from geoadapt.adapters.hard_switch import HardSwitch
 from geoadapt.adapters.soft_switch import SoftSwitch
@@ -168,3 +172,33 @@ def test_frozen_base_outputs_are_reused_only_for_the_same_unmodified_tensor(base
     obs.mul_(2.0)  # modified in place: recomputed
     torch.testing.assert_close(frozen(obs), direct(bases[0], obs))
     assert frozen(obs.clone()) is not frozen(obs)
+
+
+def _run_time_imports(tree: ast.Module) -> list[str]:
+    """The modules a file imports when it runs: every import but those under ``if TYPE_CHECKING:``."""
+    found = []
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.Import):
+            found.extend(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            found.append(node.module)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def test_adapters_import_neither_losses_nor_optimisers():
+    """The arrows run one way: losses and optimisers build on the adapters, never the reverse (the rigid prior
+    reaches the population loss through the objective it is given)."""
+    package = Path(adapters.__file__).parent
+    wrong = {f"{path.name}: {m}" for path in package.glob("*.py")
+             for m in _run_time_imports(ast.parse(path.read_text()))
+             if m.startswith(("geoadapt.losses", "geoadapt.optim"))}
+    assert not wrong

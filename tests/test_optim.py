@@ -16,7 +16,6 @@ from geoadapt.losses import DemoBatch, Objective, default_objective
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.awr import lambda_returns
 from geoadapt.optim.base import Budget, FitContext
-from geoadapt.optim.population import population_losses, population_losses_loop
 from geoadapt.optim.rollout import Transitions
 from geoadapt.tasks import TARGET_GOAL
 
@@ -52,9 +51,9 @@ def test_batched_population_equals_python_loop(name, bases):
     batch = teacher_batch(adapter, 64)
     objective = default_objective(adapter, None)
     pop = adapter.get_flat() + 0.1 * torch.randn((9, adapter.num_params), generator=torch.Generator().manual_seed(0))
-    batched = population_losses(adapter, objective, batch, pop)
-    looped = population_losses_loop(adapter, objective, batch, pop)
-    chunked = population_losses(adapter, objective, batch, pop, chunk_size=4)
+    batched = objective.population_losses(adapter, batch, pop)
+    looped = objective.population_losses_loop(adapter, batch, pop)
+    chunked = objective.population_losses(adapter, batch, pop, chunk_size=4)
     assert batched.shape == (9,)
     assert torch.allclose(batched, looped, rtol=1e-5, atol=1e-5)
     assert torch.allclose(chunked, looped, rtol=1e-5, atol=1e-5)

@@ -8,6 +8,7 @@ from typing import Literal
 import torch
 
 from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter, affine, identity_affine
+from geoadapt.adapters.rigid import fit_rigid_prior
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 
@@ -64,9 +65,6 @@ class ObsAlign(SingleBaseAdapter):
         with ``prior: identity`` (T stays the identity)."""
         if self.prior == "identity":
             return None
-        # imported here: rigid builds on geoadapt.losses, which imports this package (a cycle at module level)
-        from geoadapt.adapters.rigid import fit_rigid_prior
-
         return fit_rigid_prior(self, objective, batch, generator).as_info()
 
     def transform(self, obs: torch.Tensor) -> torch.Tensor:

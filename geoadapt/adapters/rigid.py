@@ -6,8 +6,9 @@ and the velocity, and leaves yaw rate and steering alone (:data:`geoadapt.envs.c
 :data:`~geoadapt.envs.cargoal.OBS_PLANAR_VECTORS`), so the dynamics are equivariant and a base policy composed
 with the right rigid T drives to the rotated goal. :func:`fit_rigid_prior` finds that T from the demos alone:
 a global grid over theta (no shift), then a small CEM over (theta, t_x, t_y), all on the adapter's own offline
-loss and with every candidate evaluated in one batched call. The optimiser then refines the full affine T
-from there.
+loss and with every candidate evaluated in one batched call (the objective's
+:meth:`~geoadapt.losses.Objective.population_losses`: this module needs the objective it is given, never the
+losses module itself). The optimiser then refines the full affine T from there.
 
 Measured on the shipped store, target (21.2, 21.2), 2,000 demo timesteps, 5 seeds: the prior alone finds
 theta within 3 degrees of the exact re-alignment for every base (-45, 45 and 135 degrees), and each of those
@@ -20,12 +21,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
 from geoadapt.envs.cargoal import OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION
-from geoadapt.losses import DemoBatch, Objective
-from geoadapt.optim.population import population_losses
+
+if TYPE_CHECKING:  # annotations only: geoadapt.losses builds on the adapters package
+    from geoadapt.losses import DemoBatch, Objective
 
 
 def rigid_affine(params: torch.Tensor, obs_dim: int = OBS_DIM, position: tuple[int, int] = OBS_POSITION,
@@ -78,7 +81,7 @@ def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: 
 
     def losses(params: torch.Tensor) -> torch.Tensor:
         flat = adapter.pack(*rigid_affine(params, adapter.obs_dim))
-        return torch.nan_to_num(population_losses(adapter, objective, rows, flat), nan=math.inf)
+        return torch.nan_to_num(objective.population_losses(adapter, rows, flat), nan=math.inf)
 
     theta = torch.arange(search.grid, dtype=torch.float32) * (2 * math.pi / search.grid) - math.pi
     grid = torch.stack([theta, torch.zeros_like(theta), torch.zeros_like(theta)], 1)

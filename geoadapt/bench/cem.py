@@ -5,7 +5,7 @@ The base policy is a freshly initialised GaussianMLPPolicy (weights do not chang
 the expert's on the default target goal; one thread unless ``--threads`` says otherwise.
 
 ``one_pass_s`` is the loss of all population x minibatch rows with a single parameter set, in chunks of the
-batched call's size (:data:`~geoadapt.optim.population.ROWS_PER_CHUNK` rows) and without ``vmap``: the
+batched call's size (:data:`~geoadapt.losses.ROWS_PER_CHUNK` rows) and without ``vmap``: the
 arithmetic a batched evaluation cannot avoid when nothing is shared between members (obs_align: every member
 runs the base network on its own transformed states). ``speedup_ceiling_unshared`` = ``loop_s / one_pass_s``
 is then the most any batching can gain over the loop; classes whose members share work (action_realign's
@@ -92,18 +92,17 @@ def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict
     import torch  # imported here, as in run
 
     from geoadapt.adapters import build_adapter
-    from geoadapt.losses import default_objective, demo_batch
-    from geoadapt.optim.population import ROWS_PER_CHUNK, population_losses, population_losses_loop
+    from geoadapt.losses import ROWS_PER_CHUNK, default_objective, demo_batch
 
     adapter = build_adapter(name, bases, 0, seed=args.seed)
     batch = demo_batch(demos, adapter)
     rows = batch.rows(torch.randperm(len(batch), generator=gen)[: args.minibatch])
     objective = default_objective(adapter, None)
     pop = adapter.get_flat() + 0.3 * torch.randn((args.population, adapter.num_params), generator=gen)
-    batched = population_losses(adapter, objective, rows, pop)
-    looped = population_losses_loop(adapter, objective, rows, pop)
-    t_batched = _best_time(lambda: population_losses(adapter, objective, rows, pop), args.repeats)
-    t_loop = _best_time(lambda: population_losses_loop(adapter, objective, rows, pop), args.repeats)
+    batched = objective.population_losses(adapter, rows, pop)
+    looped = objective.population_losses_loop(adapter, rows, pop)
+    t_batched = _best_time(lambda: objective.population_losses(adapter, rows, pop), args.repeats)
+    t_loop = _best_time(lambda: objective.population_losses_loop(adapter, rows, pop), args.repeats)
     # every member's rows under one parameter set, chunked as the batched call is
     members_per_chunk = max(1, ROWS_PER_CHUNK // len(rows))
     chunks = [rows.rows(torch.arange(len(rows)).repeat(min(members_per_chunk, len(pop) - i)))

@@ -1,7 +1,7 @@
 """Cross-entropy method (Rubinstein 1997) over an adapter's flat parameter vector, on the offline loss.
 
 Each iteration samples ``population`` vectors from a diagonal Gaussian N(mu, sigma^2), evaluates all of them
-in one batched call (:func:`~geoadapt.optim.population.population_losses`) on the same minibatch of demo
+in one batched call (:meth:`~geoadapt.losses.Objective.population_losses`) on the same minibatch of demo
 timesteps, and refits mu and sigma to the ``elite_frac`` best, smoothed with the previous distribution:
 
     mu <- (1 - s) mean(elites) + s mu,    sigma <- max((1 - s) std(elites) + s sigma, noise_floor)
@@ -22,7 +22,6 @@ import torch
 
 from geoadapt.adapters.base import Adapter
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
-from geoadapt.optim.population import population_losses
 
 DEFAULT_ITERATIONS = 30
 IDENTITY_INIT_STD = 0.5
@@ -78,7 +77,7 @@ class CEM(Optimiser):
                 torch.randperm(n, generator=gen)[: s.minibatch])
             noise = torch.randn((s.population - 1, mu.numel()), generator=gen)
             pop = torch.cat([mu.unsqueeze(0), mu + sigma * noise])  # the current mean competes too
-            losses = population_losses(adapter, objective, rows, pop, chunk)
+            losses = objective.population_losses(adapter, rows, pop, chunk)
             losses = torch.nan_to_num(losses, nan=float("inf"))
             elites = pop[torch.topk(losses, n_elite, largest=False).indices]
             mu = (1 - s.smoothing) * elites.mean(0) + s.smoothing * mu
