@@ -1,7 +1,8 @@
 """Training losses of the paper (section 4): behavioural cloning and the switching loss.
 
-All are written on closed-form log-likelihoods so that CEM can evaluate a whole population with
-``torch.func.vmap`` over ``functional_call``.
+All are written on closed-form log-likelihoods so that a whole population of flat parameter vectors is
+evaluated in one ``torch.func.vmap`` over ``functional_call`` (:meth:`Objective.population_losses`: CEM and
+the rigid prior of observation alignment reach it through the objective they are given).
 """
 
 from __future__ import annotations
@@ -11,12 +12,18 @@ from typing import Literal
 
 import numpy as np
 import torch
+from torch import nn
+from torch.func import functional_call, vmap
 
 from geoadapt.adapters.base import Adapter, clip_to_box
-from geoadapt.adapters.soft_switch import SoftSwitch
+from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
 from geoadapt.demos import Demos
 
 LossKind = Literal["nll", "nll_raw", "mse", "mse_executed", "switch"]
+
+#: rows (members x demo timesteps) per vmapped chunk: large enough to amortise Python overhead, small enough
+#: that the activations stay in cache (one huge batch is memory-bound and slower than a loop).
+ROWS_PER_CHUNK = 16_384
 
 
 @dataclass(frozen=True)
@@ -48,25 +55,13 @@ def adjacent_pairs(episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return nxt, has_next
 
 
-def base_posterior(base_log_probs: torch.Tensor) -> torch.Tensor:
-    """p(tau | s, a) = pi_tau(a | s) / sum_tau' pi_tau'(a | s) (uniform prior over the bases), [n, K]."""
-    return torch.softmax(base_log_probs, dim=-1)
-
-
 def demo_batch(demos: Demos, adapter: Adapter | None = None) -> DemoBatch:
-    """Tensors of ``demos``; with a switching ``adapter``, the bases' posterior of every demo action."""
+    """Tensors of ``demos``; with a switching ``adapter``, the bases' posterior of every demo action
+    (``Adapter.demo_posterior``)."""
     obs = torch.as_tensor(demos.obs, dtype=torch.float32)
     actions = torch.as_tensor(demos.actions, dtype=torch.float32)
     nxt, has_next = adjacent_pairs(demos.episode)
-    posterior = None
-    if isinstance(adapter, SoftSwitch):
-        # Which base's *executed* action explains the demo action: the likelihood around each base's box-clipped
-        # mean with its own std. Deterministic switching acts with a base's clipped mean, so bases saturated
-        # beyond the same bound tie. (The censored likelihood used before ranks saturated bases by how far
-        # beyond the bound their raw means lie and by their stds: its argmax matched the base whose executed
-        # action is nearest the expert's on only 61% of demo states, this one on 95%.)
-        with torch.no_grad():
-            posterior = base_posterior(adapter.base_log_probs(obs, actions, executed=True))
+    posterior = adapter.demo_posterior(obs, actions) if adapter is not None else None
     return DemoBatch(obs, actions, obs[torch.as_tensor(nxt)], torch.as_tensor(has_next), posterior)
 
 
@@ -110,10 +105,7 @@ def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor, execute
     (``mse_executed``): of the action the env executes, the mean clipped to the action box, so a base mean
     saturated beyond the bound a demo action sits on costs nothing (no std enters: bases with different
     stds compare fairly in the ensemble)."""
-    if isinstance(adapter, SoftSwitch):
-        mean = (adapter.log_weights(obs).exp().unsqueeze(-1) * adapter.base_means(obs)).sum(-2)
-    else:
-        mean = adapter.mean_log_std(obs)[0]
+    mean = adapter.mean_action(obs)
     if executed:
         mean = clip_to_box(mean)
     return (mean - actions).pow(2).sum(-1).mean()
@@ -124,7 +116,7 @@ class Objective:
     """The offline loss an optimiser minimises: ``nll`` (BC), ``mse``, or ``switch`` (with ``alpha``)."""
 
     kind: LossKind = "nll"
-    alpha: float = 0.9
+    alpha: float = DEFAULT_ALPHA
 
     def __call__(self, adapter: Adapter, batch: DemoBatch) -> torch.Tensor:
         if self.kind in ("nll", "nll_raw"):
@@ -132,16 +124,58 @@ class Objective:
         if self.kind in ("mse", "mse_executed"):
             return mse_loss(adapter, batch.obs, batch.actions, executed=self.kind == "mse_executed")
         if self.kind == "switch":
-            if not isinstance(adapter, SoftSwitch) or batch.posterior is None:
+            if batch.posterior is None:
                 raise ValueError("the switching loss needs a switching adapter and the bases' posterior")
+            # Adapter.log_weights: a class that does not switch refuses, naming the switching loss
             return switching_loss(adapter.log_weights(batch.obs), adapter.log_weights(batch.obs_next),
                                   batch.posterior, batch.has_next, self.alpha)
         raise ValueError(f"unknown loss {self.kind!r}")
 
+    @torch.no_grad()
+    def population_losses(self, adapter: Adapter, batch: DemoBatch, population: torch.Tensor,
+                          chunk_size: int | None = None) -> torch.Tensor:
+        """Loss of every row of ``population`` [P, D] (flat parameter vectors of ``adapter``) on ``batch``, in
+        one vmapped call: [P].
+
+        ``chunk_size`` members per vectorised chunk (None: about :data:`ROWS_PER_CHUNK` rows per chunk)."""
+        if chunk_size is None:
+            chunk_size = max(1, ROWS_PER_CHUNK // max(1, len(batch)))
+        if chunk_size >= len(population):
+            chunk_size = None
+        return vmap(_member_loss(adapter, self, batch), chunk_size=chunk_size)(population)
+
+    @torch.no_grad()
+    def population_losses_loop(self, adapter: Adapter, batch: DemoBatch, population: torch.Tensor) -> torch.Tensor:
+        """The same numbers with a Python loop over the population (the baseline of ``geoadapt bench cem``)."""
+        loss = _member_loss(adapter, self, batch)
+        return torch.stack([loss(p) for p in population])
+
+
+class _LossOf(nn.Module):
+    """``objective(adapter, batch)`` as a module, so ``functional_call`` can swap the adapter's parameters."""
+
+    def __init__(self, adapter: Adapter, objective: Objective) -> None:
+        super().__init__()
+        self.adapter = adapter
+        self.objective = objective
+
+    def forward(self, batch: DemoBatch) -> torch.Tensor:
+        return self.objective(self.adapter, batch)
+
+
+def _member_loss(adapter: Adapter, objective: Objective, batch: DemoBatch):
+    """The loss of one flat parameter vector of ``adapter`` on ``batch`` (the adapter's own tensors untouched)."""
+    wrapper = _LossOf(adapter, objective)
+
+    def loss(flat: torch.Tensor) -> torch.Tensor:
+        params = {f"adapter.{k}": v for k, v in adapter.unflatten(flat).items()}
+        return functional_call(wrapper, params, (batch,))
+
+    return loss
+
 
 def default_objective(adapter: Adapter, alpha: float | None) -> Objective:
-    """Switching classes: the switching loss (alpha default 0.9); every other class: BC, with the
-    likelihood its class declares (``Adapter.bc_loss``)."""
-    if isinstance(adapter, SoftSwitch):
-        return Objective("switch", 0.9 if alpha is None else float(alpha))
-    return Objective(adapter.bc_loss)
+    """The loss the adapter's class declares (``Adapter.default_loss``): the switching loss for the switching
+    classes (``alpha``; None: :data:`~geoadapt.adapters.soft_switch.DEFAULT_ALPHA`), BC with the class's
+    likelihood (``Adapter.bc_loss``) for every other class."""
+    return Objective(adapter.default_loss(), DEFAULT_ALPHA if alpha is None else float(alpha))

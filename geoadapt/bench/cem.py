@@ -5,7 +5,7 @@ The base policy is a freshly initialised GaussianMLPPolicy (weights do not chang
 the expert's on the default target goal; one thread unless ``--threads`` says otherwise.
 
 ``one_pass_s`` is the loss of all population x minibatch rows with a single parameter set, in chunks of the
-batched call's size (:data:`~geoadapt.optim.population.ROWS_PER_CHUNK` rows) and without ``vmap``: the
+batched call's size (:data:`~geoadapt.losses.ROWS_PER_CHUNK` rows) and without ``vmap``: the
 arithmetic a batched evaluation cannot avoid when nothing is shared between members (obs_align: every member
 runs the base network on its own transformed states). ``speedup_ceiling_unshared`` = ``loop_s / one_pass_s``
 is then the most any batching can gain over the loop; classes whose members share work (action_realign's
@@ -18,12 +18,24 @@ import argparse
 import time
 
 from geoadapt.commands._args import positive_int
+from geoadapt.errors import UsageError
 
-CLASSES = ("obs_align", "action_align", "action_realign", "residual", "soft_switch")
+
+def cem_classes() -> tuple[str, ...]:
+    """The registered classes CEM searches, in registry order; a subclass with its parent's trainable parameters
+    and loss (hard switching's W is soft switching's) evaluates the same population loss and is timed once."""
+    # imported here, as in run (module docstring of geoadapt.commands.bench: the parser imports this module)
+    from geoadapt.adapters import ADAPTERS
+    from geoadapt.optim.cem import CEM
+
+    fits = [c for c in ADAPTERS.values() if CEM.pair_reason(c) is None]
+    return tuple(c.name for c in fits if not any(
+        p is not c and issubclass(c, p) and p.default_loss() == c.default_loss() for p in fits))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--target-class", choices=(*CLASSES, "all"), default="all")
+    p.add_argument("--target-class", default="all", metavar="NAME",
+                   help="a class CEM searches (default: all of them)")
     p.add_argument("--population", type=positive_int, default=256)
     p.add_argument("--demo-timesteps", type=positive_int, default=2000)
     p.add_argument("--minibatch", type=positive_int, default=256, help="demo rows per evaluation (CEM's default)")
@@ -43,6 +55,7 @@ def _best_time(fn, repeats: int) -> float:
 
 
 def run(args: argparse.Namespace) -> dict:
+    # imported here: the command line imports every bench module to build its parser, which must stay light
     import torch
 
     from geoadapt.demos import generate_demos
@@ -59,7 +72,11 @@ def run(args: argparse.Namespace) -> dict:
                 p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
         bases.append(base.freeze())
     demos = generate_demos(TARGET_GOAL, args.demo_timesteps, args.seed)
-    classes = CLASSES if args.target_class == "all" else (args.target_class,)
+    known = cem_classes()
+    if args.target_class != "all" and args.target_class not in known:
+        raise UsageError(f"--target-class: {args.target_class!r} is not a class CEM searches (known: "
+                         f"{', '.join(known)}, all)")
+    classes = known if args.target_class == "all" else (args.target_class,)
     results = {name: _bench_class(name, bases, demos, gen, args) for name in classes}
     return {
         "population": args.population,
@@ -72,21 +89,20 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict:
-    import torch
+    import torch  # imported here, as in run
 
     from geoadapt.adapters import build_adapter
-    from geoadapt.losses import default_objective, demo_batch
-    from geoadapt.optim.population import ROWS_PER_CHUNK, population_losses, population_losses_loop
+    from geoadapt.losses import ROWS_PER_CHUNK, default_objective, demo_batch
 
     adapter = build_adapter(name, bases, 0, seed=args.seed)
     batch = demo_batch(demos, adapter)
     rows = batch.rows(torch.randperm(len(batch), generator=gen)[: args.minibatch])
     objective = default_objective(adapter, None)
     pop = adapter.get_flat() + 0.3 * torch.randn((args.population, adapter.num_params), generator=gen)
-    batched = population_losses(adapter, objective, rows, pop)
-    looped = population_losses_loop(adapter, objective, rows, pop)
-    t_batched = _best_time(lambda: population_losses(adapter, objective, rows, pop), args.repeats)
-    t_loop = _best_time(lambda: population_losses_loop(adapter, objective, rows, pop), args.repeats)
+    batched = objective.population_losses(adapter, rows, pop)
+    looped = objective.population_losses_loop(adapter, rows, pop)
+    t_batched = _best_time(lambda: objective.population_losses(adapter, rows, pop), args.repeats)
+    t_loop = _best_time(lambda: objective.population_losses_loop(adapter, rows, pop), args.repeats)
     # every member's rows under one parameter set, chunked as the batched call is
     members_per_chunk = max(1, ROWS_PER_CHUNK // len(rows))
     chunks = [rows.rows(torch.arange(len(rows)).repeat(min(members_per_chunk, len(pop) - i)))

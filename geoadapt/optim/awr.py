@@ -141,6 +141,12 @@ class AWR(Optimiser):
     needs_demos = False
     uses_env = True
 
+    @classmethod
+    def budget_reason(cls, demo_timesteps: int, env_steps: int | None) -> str | None:
+        if demo_timesteps == 0 and env_steps == 0:
+            return "awr needs demo_timesteps > 0 or env_steps > 0"
+        return None
+
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         s: AWRSettings = self.settings  # type: ignore[assignment]
         env_budget = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
