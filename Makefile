@@ -1,11 +1,11 @@
-# The two entry points the README gives: `make quickstart` (the main job) and `make test`.
+# The entry points the README gives: `make quickstart` (the main job), `make test` (CI) and `make test-fast`.
 # Both create .venv with the CPU build of torch first, so no CUDA build is ever pulled.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 export RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER := 0
 
-.PHONY: setup quickstart test lint
+.PHONY: setup quickstart test test-fast lint
 
 setup: $(VENV)/.installed
 
@@ -23,9 +23,15 @@ quickstart: setup
 	else $(BIN)/geoadapt sweep run sweeps/quickstart.yaml; fi
 	$(BIN)/geoadapt report --experiment quickstart
 
+# Test tiers (pyproject.toml; every test carries exactly one): exact, smoke, integration, learning.
+# CI: ruff, then every tier but learning (which trains to success thresholds: $(BIN)/pytest -m learning).
 test: setup
 	$(BIN)/ruff check geoadapt tests
 	$(BIN)/pytest -m "not learning"
+
+# The fast tiers alone (no Ray, no servers, no browser): hand-computed values and tiny-budget runs.
+test-fast: setup
+	$(BIN)/pytest -m "exact or smoke"
 
 lint: setup
 	$(BIN)/ruff check geoadapt tests

@@ -16,12 +16,14 @@ import fcntl
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Callable, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from geoadapt.demos import FORMAT_VERSION, generate_demos, load_demos, save_demos
+from geoadapt.files import atomic_build, atomic_write
 
 CACHE_ENV = "GEOADAPT_CACHE_DIR"
 
@@ -96,20 +98,15 @@ class ArtifactCache:
                 self.stats.hits += 1
                 self.stats.events.append(f"hit:{path.name}")
                 return path
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-            os.close(fd)
-            try:
-                build(Path(tmp))
-                digest = file_sha256(Path(tmp))
-                os.replace(tmp, path)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
-            meta = {"recipe": recipe, "sha256": digest}
-            fd, tmp_meta = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.json.")
-            with os.fdopen(fd, "w") as f:
-                json.dump(meta, f, sort_keys=True, default=str)
-            os.replace(tmp_meta, path.with_name(path.name + ".json"))
+            digest: list[str] = []
+
+            def build_and_hash(tmp: Path) -> None:
+                build(tmp)
+                digest.append(file_sha256(tmp))
+
+            atomic_build(path, build_and_hash, suffix=suffix)
+            atomic_write(path.with_name(path.name + ".json"),
+                         json.dumps({"recipe": recipe, "sha256": digest[0]}, sort_keys=True, default=str))
             self.stats.builds += 1
             self.stats.events.append(f"build:{path.name}")
             return path
@@ -124,8 +121,6 @@ def demo_recipe(goal: tuple[float, float], timesteps: int, seed: int, env_kwargs
                 noise: float = 0.0) -> dict[str, Any]:
     """``noise`` (the demonstrator's DART noise) enters the recipe only when > 0: noise-free demo sets keep their
     keys."""
-    from geoadapt.demos import FORMAT_VERSION
-
     recipe = {"kind": "demos", "goal": [float(goal[0]), float(goal[1])], "timesteps": int(timesteps),
               "seed": int(seed), "expert": EXPERT_VERSION, "env": dict(sorted((env_kwargs or {}).items())),
               "format": FORMAT_VERSION}
@@ -137,8 +132,6 @@ def demo_recipe(goal: tuple[float, float], timesteps: int, seed: int, env_kwargs
 def cached_demos(goal: tuple[float, float], timesteps: int, seed: int, cache: ArtifactCache | None = None,
                  noise: float = 0.0, **env_kwargs: Any):
     """Expert demos for (goal, size, seed, noise), built once and shared through the cache."""
-    from geoadapt.demos import generate_demos, load_demos, save_demos
-
     cache = cache or ArtifactCache()
 
     def build(tmp: Path) -> None:

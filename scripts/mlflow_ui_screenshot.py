@@ -47,6 +47,8 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+from geoadapt.files import atomic_build
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -293,17 +295,11 @@ def local_storage(exp_id: str, page_state: dict[str, Any]) -> dict[str, str]:
 
 # -- the browser ----------------------------------------------------------------------------------------------
 def _atomic_png(page: Any, out: Path, **kwargs: Any) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".png", dir=out.resolve().parent)
-    os.close(fd)
-    try:
-        page.screenshot(path=tmp, **kwargs)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_build(out, lambda tmp: page.screenshot(path=tmp, **kwargs), suffix=".png")
 
 
 def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argparse.Namespace) -> None:
+    # playwright is optional (the test extra): imported here so that argument errors are reported without it
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 

@@ -90,3 +90,20 @@ def sweep_store(tmp_path_factory) -> Path:
         entries.append(StoreEntry(name=f"base{i}", goal=goal, seed=i, policy=policy.freeze(), env={}, ppo={},
                                   env_steps=0, success_rate=0.0, eval_episodes=0, mean_return=0.0))
     return save_store(tmp_path_factory.mktemp("store") / "bases", entries)
+
+
+# -- test tiers ------------------------------------------------------------------------------------------------
+#: Every test carries exactly one of these markers (registered in pyproject.toml), so each tier can be run alone.
+TIERS = ("exact", "smoke", "integration", "learning")
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects anything: every collected test is checked
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    wrong = []
+    for item in items:
+        tiers = sorted({m.name for m in item.iter_markers() if m.name in TIERS})
+        if len(tiers) != 1:
+            wrong.append(f"  {item.nodeid}: {', '.join(tiers) if tiers else 'no tier'}")
+    if wrong:
+        raise pytest.UsageError(f"{len(wrong)} test(s) need exactly one tier marker ({', '.join(TIERS)}; "
+                                "pytestmark = pytest.mark.<tier> for a whole file):\n" + "\n".join(wrong))

@@ -11,6 +11,8 @@ from geoadapt.adapters import ADAPTERS, build_adapter, hysteresis
 from geoadapt.adapters.hard_switch import HardSwitch
 from geoadapt.adapters.soft_switch import SoftSwitch
 
+pytestmark = pytest.mark.exact
+
 SINGLE = ("obs_align", "action_align", "action_realign", "residual")
 
 

@@ -24,12 +24,14 @@ def compose(*args: str) -> subprocess.CompletedProcess:
 
 
 @needs_compose
+@pytest.mark.integration
 def test_config_validates_with_the_example_env_file():
     proc = compose("--env-file", ".env.example", "-f", "docker-compose.yml", "config", "-q")
     assert proc.returncode == 0, proc.stderr
 
 
 @needs_compose
+@pytest.mark.integration
 def test_secrets_are_required_not_defaulted(tmp_path):
     empty = tmp_path / "empty.env"
     empty.write_text("")
@@ -38,6 +40,7 @@ def test_secrets_are_required_not_defaulted(tmp_path):
 
 
 @needs_compose
+@pytest.mark.integration
 def test_resolved_stack_shape():
     proc = compose("--env-file", ".env.example", "-f", "docker-compose.yml", "--profile", "launch", "config")
     assert proc.returncode == 0, proc.stderr
@@ -63,6 +66,7 @@ def test_resolved_stack_shape():
     assert "--app-name basic-auth" in (ROOT / "services/mlflow/entrypoint.sh").read_text()
 
 
+@pytest.mark.exact
 def test_no_secret_committed():
     assert not (ROOT / ".env").exists() or ".env" in (ROOT / ".gitignore").read_text().split()
     example = (ROOT / ".env.example").read_text()

@@ -14,6 +14,7 @@ from geoadapt.demos import DemoFileError, generate_demos, load_demos, save_demos
 from geoadapt.tasks import TARGET_GOAL
 
 
+@pytest.mark.exact
 def test_exactly_n_timesteps_of_whole_episodes():
     demos = generate_demos(TARGET_GOAL, 500, seed=3)
     assert len(demos) == 500
@@ -27,6 +28,7 @@ def test_exactly_n_timesteps_of_whole_episodes():
     assert demos.rewards[demos.terminated].min() > 0.5
 
 
+@pytest.mark.exact
 def test_deterministic_for_a_seed():
     a, b = generate_demos((30.0, 0.0), 200, seed=1), generate_demos((30.0, 0.0), 200, seed=1)
     c = generate_demos((30.0, 0.0), 200, seed=2)
@@ -34,6 +36,7 @@ def test_deterministic_for_a_seed():
     assert not np.array_equal(a.obs, c.obs)
 
 
+@pytest.mark.exact
 def test_round_trip(tmp_path):
     demos = generate_demos((0.0, 30.0), 150, seed=4)
     path = save_demos(demos, tmp_path / "d.npz")
@@ -65,6 +68,7 @@ def _write(path, **overrides):
         ({"episode": np.arange(50, dtype=np.int64) * 2}, "'episode' must count"),
     ],
 )
+@pytest.mark.exact
 def test_loader_rejects_mis_shaped_files(tmp_path, overrides, message):
     path = _write(tmp_path / "bad.npz", **overrides)
     with pytest.raises(DemoFileError, match=message) as info:
@@ -72,6 +76,7 @@ def test_loader_rejects_mis_shaped_files(tmp_path, overrides, message):
     assert str(path) in str(info.value)
 
 
+@pytest.mark.exact
 def test_loader_rejects_corrupt_and_missing_files(tmp_path):
     path = save_demos(generate_demos((30.0, 0.0), 50, seed=0), tmp_path / "d.npz")
     data = path.read_bytes()
@@ -91,6 +96,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "geoadapt.cli", *args], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.smoke
 def test_demos_cli_writes_file(tmp_path):
     out = tmp_path / "demos.npz"
     proc = run_cli("demos", "--goal", "21.2,21.2", "--timesteps", "120", "--seed", "5", "--out", str(out))
@@ -107,6 +113,7 @@ def test_demos_cli_writes_file(tmp_path):
         (["--goal", "1,2", "--timesteps", "-3"], "--timesteps"),
     ],
 )
+@pytest.mark.smoke
 def test_demos_cli_bad_input_is_one_line_exit_2(tmp_path, args, name):
     out = tmp_path / "x.npz"
     proc = run_cli("demos", *args, "--out", str(out))
@@ -115,6 +122,7 @@ def test_demos_cli_bad_input_is_one_line_exit_2(tmp_path, args, name):
     assert not out.exists()
 
 
+@pytest.mark.smoke
 def test_demos_cli_unwritable_out(tmp_path):
     out = tmp_path / "missing_dir" / "x.npz"
     proc = run_cli("demos", "--goal", "1,2", "--timesteps", "10", "--out", str(out))
@@ -122,6 +130,7 @@ def test_demos_cli_unwritable_out(tmp_path):
     assert not out.parent.exists()
 
 
+@pytest.mark.exact
 def test_dart_noise_demos_are_seeded_and_label_the_expert_action():
     from geoadapt.expert import expert_action
 
@@ -133,6 +142,7 @@ def test_dart_noise_demos_are_seeded_and_label_the_expert_action():
     np.testing.assert_allclose(a.actions, expert_action(a.obs, np.asarray(TARGET_GOAL)), atol=1e-6)
 
 
+@pytest.mark.exact
 def test_dart_noise_round_trips_and_noise_free_keeps_its_cache_key(tmp_path):
     from geoadapt.cache import demo_recipe
 
@@ -142,6 +152,7 @@ def test_dart_noise_round_trips_and_noise_free_keeps_its_cache_key(tmp_path):
 
 
 @pytest.mark.parametrize("bad", ["-0.5", "nan", "loud"])
+@pytest.mark.smoke
 def test_demos_cli_rejects_a_bad_noise_std(tmp_path, bad):
     out = tmp_path / "x.npz"
     proc = run_cli("demos", "--goal", "1,2", "--timesteps", "10", "--noise", bad, "--out", str(out))
@@ -149,6 +160,7 @@ def test_demos_cli_rejects_a_bad_noise_std(tmp_path, bad):
     assert not out.exists()
 
 
+@pytest.mark.smoke
 def test_demos_cli_writes_noisy_demos(tmp_path):
     out = tmp_path / "noisy.npz"
     proc = run_cli("demos", "--goal", "1,2", "--timesteps", "30", "--noise", "0.3", "--out", str(out))

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.integration
+
 INITDB = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
 
 

@@ -30,10 +30,12 @@ def rollout(env: gym.Env, seed: int, actions: np.ndarray) -> np.ndarray:
     return np.concatenate([np.ravel(o) for o in out])
 
 
+@pytest.mark.exact
 def test_check_env_passes():
     check_env(gym.make(ENV_ID).unwrapped, skip_render_check=False)
 
 
+@pytest.mark.exact
 def test_registered_with_time_limit_and_vector_entry_point():
     spec = gym.spec(ENV_ID)
     assert spec.max_episode_steps == 1000
@@ -41,6 +43,7 @@ def test_registered_with_time_limit_and_vector_entry_point():
     assert isinstance(gym.make_vec(ENV_ID, num_envs=3, goal=(1.0, 2.0)), CarGoalVectorEnv)
 
 
+@pytest.mark.exact
 def test_spaces():
     env = gym.make(ENV_ID)
     assert env.action_space.shape == (3,)
@@ -52,6 +55,7 @@ def test_spaces():
     assert info["is_success"] is False
 
 
+@pytest.mark.exact
 def test_same_seed_same_trajectory_and_different_seed_differs():
     a = rollout(gym.make(ENV_ID), 7, RNG_ACTIONS)
     b = rollout(gym.make(ENV_ID), 7, RNG_ACTIONS)
@@ -60,6 +64,7 @@ def test_same_seed_same_trajectory_and_different_seed_differs():
     assert a.shape != c.shape or not np.array_equal(a, c)
 
 
+@pytest.mark.exact
 def test_pickle_round_trip_continues_identically():
     env = gym.make(ENV_ID, goal=TARGET_GOAL)
     env.reset(seed=3)
@@ -72,6 +77,7 @@ def test_pickle_round_trip_continues_identically():
         assert r1[1:4] == r2[1:4]
 
 
+@pytest.mark.exact
 def test_single_and_vector_env_give_the_same_trajectories():
     n, seed, goals = 4, 11, [BASE_GOALS[0], BASE_GOALS[1], TARGET_GOAL, (5.0, -5.0)]
     vec = gym.make_vec(ENV_ID, num_envs=n, goals=goals)
@@ -93,6 +99,7 @@ def test_single_and_vector_env_give_the_same_trajectories():
             np.testing.assert_allclose(vobs[i], obs, atol=1e-4)
 
 
+@pytest.mark.exact
 def test_goal_is_not_observed():
     a, b = CarGoalEnv(goal=(30.0, 0.0)), CarGoalEnv(goal=(-10.0, 25.0))
     a.reset(seed=5)
@@ -116,6 +123,7 @@ def _obs_transform(rot: float, shift=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray
 
 
 @pytest.mark.parametrize("rot,shift", [(math.pi / 4, (0.0, 0.0)), (2.0, (0.0, 0.0)), (-1.0, (3.0, -4.0))])
+@pytest.mark.exact
 def test_rigid_motion_transforms_observation_affinely_and_dynamics_are_equivariant(rot, shift):
     env, moved = CarGoalEnv(), CarGoalEnv()
     env.reset(seed=0)
@@ -129,6 +137,7 @@ def test_rigid_motion_transforms_observation_affinely_and_dynamics_are_equivaria
         np.testing.assert_allclose(moved.step(act)[0], a @ obs + b, atol=2e-3)
 
 
+@pytest.mark.exact
 def test_reward_terms_have_the_documented_signs():
     w = RewardWeights()
     base = step_reward(w, 10.0, 10.0, 30.0, 0.0, False, False)
@@ -139,6 +148,7 @@ def test_reward_terms_have_the_documented_signs():
     assert step_reward(w, 10.0, 10.0, 30.0, 0.0, False, True) == pytest.approx(base - 1.0)
 
 
+@pytest.mark.exact
 def test_truncation_at_1000_steps():
     env = gym.make(ENV_ID)
     env.reset(seed=0)
@@ -150,6 +160,7 @@ def test_truncation_at_1000_steps():
     assert info["is_success"] is False
 
 
+@pytest.mark.exact
 def test_vector_truncation_and_autoreset():
     vec = gym.make_vec(ENV_ID, num_envs=2)
     vec.reset(seed=0)
@@ -162,6 +173,7 @@ def test_vector_truncation_and_autoreset():
     assert np.linalg.norm(obs[:, :2], axis=1).max() <= 3.0 + 1e-6  # the new episodes start in the start disc
 
 
+@pytest.mark.exact
 def test_success_terminates_with_is_success():
     env = gym.make(ENV_ID, goal=(10.0, 0.0))
     env.reset(seed=0)
@@ -171,6 +183,7 @@ def test_success_terminates_with_is_success():
     assert reward > 0.9
 
 
+@pytest.mark.exact
 def test_leaving_the_arena_terminates_as_failure():
     env = gym.make(ENV_ID)
     env.reset(seed=0)
@@ -179,6 +192,7 @@ def test_leaving_the_arena_terminates_as_failure():
     assert terminated and info["is_success"] is False and reward < -0.9
 
 
+@pytest.mark.exact
 def test_start_distribution_is_documented_disc_with_spread_headings():
     vec = gym.make_vec(ENV_ID, num_envs=400)
     obs, _ = vec.reset(seed=1)
@@ -198,6 +212,7 @@ def _yaw_rate_at_full_lock(speed: float) -> tuple[float, float]:
     return float(obs[6]), float(math.hypot(obs[4], obs[5]))
 
 
+@pytest.mark.exact
 def test_tyres_grip_at_low_speed_and_slide_past_the_friction_limit():
     """At walking pace the car turns as the kinematic bicycle says; at speed the tyres saturate, so the yaw
     rate is capped by the friction limit (lateral acceleration <= mu * g) and the car understeers wide."""
@@ -209,6 +224,7 @@ def test_tyres_grip_at_low_speed_and_slide_past_the_friction_limit():
     assert yaw < 0.2 * speed * math.tan(p.max_steer) / p.wheelbase
 
 
+@pytest.mark.exact
 def test_car_params_override_through_make_and_reject_unknown():
     env = gym.make(ENV_ID, friction=0.5, engine_force=3000.0)
     assert env.unwrapped.params.friction == 0.5 and env.unwrapped.params.engine_force == 3000.0
@@ -219,6 +235,7 @@ def test_car_params_override_through_make_and_reject_unknown():
         gym.make(ENV_ID, frame_skip=0)
 
 
+@pytest.mark.exact
 def test_render_rgb_array_draws_goal_and_car():
     env = gym.make(ENV_ID, goal=(30.0, 0.0), render_mode="rgb_array")
     env.reset(seed=0)
@@ -231,6 +248,7 @@ def test_render_rgb_array_draws_goal_and_car():
 
 
 @pytest.mark.parametrize("goal", [*BASE_GOALS, TARGET_GOAL])
+@pytest.mark.smoke
 def test_expert_succeeds_on_every_default_goal(goal):
     from geoadapt.bench.env import expert_success
 

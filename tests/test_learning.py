@@ -1,5 +1,6 @@
-"""Learning tests on the shipped base-policy store (the paper's claims). The fast subset runs in CI; the
-full bars (5 seeds, 100 evaluation episodes each) are marked ``learning``."""
+"""Learning tests on the shipped base-policy store (the paper's claims): one-seed regression guards, then the
+full bars (5 seeds, 100 evaluation episodes each). Every test here trains to a success threshold, so the whole
+file is the ``learning`` tier (``pytest -m learning``; ``make test`` leaves it out)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from adapt_fixtures import one_thread  # noqa: F401 (autouse fixture)
 
 from geoadapt.policies.store import load_store
 from geoadapt.trial import run_trial
+
+pytestmark = pytest.mark.learning
 
 SEEDS = range(5)
 
@@ -54,26 +57,26 @@ def test_soft_switching_from_dart_demos_one_seed(store):
 
 
 def test_identity_adapters_fail_and_alignment_beats_them(store):
-    """Sanity: the untrained (identity) adapter drives to the base goal, not the target."""
-    result = run_trial({"target_class": "action_realign", "optimiser": "sgd", "demo_timesteps": 64, "iterations": 1,
-                        "seed": 0, "eval_episodes": 20}, bases=store)
-    assert result.metrics["eval/success_rate"] <= 0.2
+    """The untrained (identity) adapter drives to its base goal, not the target; the same class aligned on 2,000
+    demo timesteps reaches the target, on the same evaluation episodes (measured IDENTITY_AND_ALIGNED for seed 0)."""
+    same = {"target_class": "action_realign", "optimiser": "sgd", "seed": 0, "eval_episodes": 20}
+    identity = run_trial({**same, "demo_timesteps": 64, "iterations": 1}, bases=store).metrics["eval/success_rate"]
+    aligned = run_trial({**same, "demo_timesteps": 2000}, bases=store).metrics["eval/success_rate"]
+    assert identity <= 0.2, identity
+    assert aligned >= 0.85 and aligned - identity >= 0.6, (identity, aligned)
 
 
-@pytest.mark.learning
 @pytest.mark.parametrize("target_class,optimiser", [("obs_align", "cem"), ("action_realign", "sgd")])
 def test_paper_bar_2000_demos(store, target_class, optimiser):
     assert mean_success(store, target_class=target_class, optimiser=optimiser, demo_timesteps=2000) >= 0.9
 
 
-@pytest.mark.learning
 @pytest.mark.parametrize("target_class,optimiser,demos", [("obs_align", "cem", 250), ("action_realign", "sgd", 1000)])
 def test_fewest_demos_measured_at_the_bar(store, target_class, optimiser, demos):
     """The lowest demo counts of {250, 500, 1000, 2000} measured at >= 90% on the 5-seed mean."""
     assert mean_success(store, target_class=target_class, optimiser=optimiser, demo_timesteps=demos) >= 0.9
 
 
-@pytest.mark.learning
 def test_hard_switching_switch_rate_falls_with_epsilon(store):
     rates, success = [], []
     for eps in (0.0, 0.1, 0.2, 0.4):

@@ -21,6 +21,8 @@ from geoadapt.losses import (
 )
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
+pytestmark = pytest.mark.exact
+
 
 def constant_base(mean: list[float], log_std: float) -> GaussianMLPPolicy:
     """A base whose action distribution is N(mean, exp(log_std)^2) in every state."""

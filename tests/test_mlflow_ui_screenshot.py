@@ -38,6 +38,7 @@ def _one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
         assert word in lines[0], lines[0]
 
 
+@pytest.mark.smoke
 def test_missing_db_and_bad_arguments_exit_2(tmp_path):
     out = str(tmp_path / "ui.png")
     _one_line_error(_run("--backend-store-uri", f"sqlite:///{tmp_path / 'none.db'}", "--experiment", "x",
@@ -52,6 +53,7 @@ def test_missing_db_and_bad_arguments_exit_2(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.exact
 def test_local_storage_keys_are_those_of_the_installed_ui():
     """The keys and values the script writes are internals of the UI: each must appear in the installed bundle."""
     import mlflow
@@ -125,7 +127,7 @@ def _png_stats(path: Path) -> tuple[int, int, int, float]:
     return grey.shape[1], grey.shape[0], len(np.unique(grey)), float(np.mean(grey != background))
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_screenshot_end_to_end(tmp_path):
     if not CHROMIUM.exists():
         if os.environ.get("CI"):

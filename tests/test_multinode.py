@@ -32,9 +32,10 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 # the multi-node tests: ~75 s on 2 shared cores (two Ray nodes, an MLflow server, a 4-trial sweep)
-slow = pytest.mark.slow
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PY = sys.executable
 RAY = str(Path(PY).parent / "ray")
@@ -353,7 +354,6 @@ def outcome(multinode) -> dict:
     return json.loads(multinode["stdout"].strip().splitlines()[-1])
 
 
-@slow
 def test_cluster_has_two_alive_nodes(multinode):
     cluster = multinode["cluster"]
     alive = [n for n in multinode["probe"]["nodes"] if n["alive"]]
@@ -362,13 +362,11 @@ def test_cluster_has_two_alive_nodes(multinode):
     assert all(n["ip"] == "127.0.0.1" and n["cpus"] == 1 for n in alive)
 
 
-@slow
 def test_sweep_finishes_every_trial(outcome):
     assert outcome["trials"] == 4 and outcome["finished"] == 4 and outcome["failed"] == 0
     assert not outcome["interrupted"]
 
 
-@slow
 def test_trials_and_rollout_workers_ran_on_both_nodes(multinode, outcome):
     cluster = multinode["cluster"]
     watcher = multinode["watcher"]
@@ -397,7 +395,6 @@ def test_trials_and_rollout_workers_ran_on_both_nodes(multinode, outcome):
     assert trial_sids == {cluster.head_sid, cluster.worker_sid}
 
 
-@slow
 def test_every_trial_arrives_in_mlflow_exactly_once(multinode, outcome):
     from mlflow.tracking import MlflowClient
 
@@ -427,7 +424,6 @@ def test_every_trial_arrives_in_mlflow_exactly_once(multinode, outcome):
     assert pairs == {("obs_align", "cem"), ("obs_align", "sgd"), ("hard_switch", "cem"), ("hard_switch", "sgd")}
 
 
-@slow
 def test_tracking_uri_reaches_the_worker_node(multinode, outcome):
     """The URI is only on the driver's command line (the nodes and the driver run without MLFLOW_TRACKING_URI);
     the sweep must hand it to the processes it runs on every node."""
@@ -440,7 +436,6 @@ def test_tracking_uri_reaches_the_worker_node(multinode, outcome):
         assert rec["tracking_uri"] == multinode["uri"], rec
 
 
-@slow
 def test_nothing_listens_beyond_loopback(multinode):
     seen = multinode["seen"].listeners | {(local, pid, _sid(pid)) for local, pid in multinode["listeners"]}
     sids = multinode["sids"]

@@ -45,6 +45,7 @@ def teacher_batch(adapter, n: int = 300, seed: int = 0) -> DemoBatch:
 
 
 @pytest.mark.parametrize("name", [n for n in ADAPTERS if n != "scratch"])
+@pytest.mark.exact
 def test_batched_population_equals_python_loop(name, bases):
     adapter = build_adapter(name, bases, 0, seed=1)
     batch = teacher_batch(adapter, 64)
@@ -76,6 +77,7 @@ def _fit(opt_name, adapter, batch, iterations, seed=0, **settings):
     ("bc", "residual", 150, {}),
     ("bc", "scratch", 150, {}),
 ])
+@pytest.mark.smoke
 def test_optimiser_lowers_its_loss(opt_name, name, iterations, settings, bases):
     adapter = build_adapter(name, bases, 0, seed=2)
     batch = teacher_batch(adapter)
@@ -88,6 +90,7 @@ def test_optimiser_lowers_its_loss(opt_name, name, iterations, settings, bases):
     assert result.loss == pytest.approx(float(default_objective(adapter, None)(adapter, batch)), rel=1e-5)
 
 
+@pytest.mark.smoke
 def test_cem_and_bc_are_deterministic(bases):
     flats = []
     for _ in range(2):
@@ -100,6 +103,7 @@ def test_cem_and_bc_are_deterministic(bases):
     assert not torch.equal(flats[0], other.get_flat())
 
 
+@pytest.mark.smoke
 def test_sgd_step_size_adapts_instead_of_diverging(bases):
     adapter = build_adapter("action_realign", bases, 0)
     batch = teacher_batch(adapter)
@@ -107,6 +111,7 @@ def test_sgd_step_size_adapts_instead_of_diverging(bases):
     assert not result.diverged and math.isfinite(result.loss) and result.loss < before
 
 
+@pytest.mark.smoke
 def test_sgd_stops_once_converged_and_tol_zero_uses_the_whole_budget(bases):
     runs = {}
     for tol in (0.25, 0.0):
@@ -118,6 +123,7 @@ def test_sgd_stops_once_converged_and_tol_zero_uses_the_whole_budget(bases):
     assert runs[0.25].loss >= runs[0.0].loss - 1e-6
 
 
+@pytest.mark.smoke
 def test_bc_divergence_is_reported_not_raised(bases):
     adapter = build_adapter("scratch", [], seed=0)
     batch = teacher_batch(build_adapter("obs_align", bases, 0))
@@ -127,6 +133,7 @@ def test_bc_divergence_is_reported_not_raised(bases):
     assert result.diverged
 
 
+@pytest.mark.exact
 def test_settings_are_validated_by_name():
     with pytest.raises(pydantic.ValidationError, match="populaton"):
         OPTIMISERS["cem"]({"populaton": 10})
@@ -137,6 +144,7 @@ def test_settings_are_validated_by_name():
     assert all(OPTIMISERS[o].pair_reason(ADAPTERS["obs_align"]) is None for o in OPTIMISERS)
 
 
+@pytest.mark.exact
 def test_lambda_returns_by_hand():
     # one segment of 3 steps ending in termination, then a 2-step segment cut (bootstrapped)
     t = Transitions(obs=np.zeros((5, 8), np.float32), actions=np.zeros((5, 3), np.float32),
@@ -154,6 +162,7 @@ def test_lambda_returns_by_hand():
     assert np.allclose(got, [r0, r1, r2, r3, r4])
 
 
+@pytest.mark.exact
 def test_objective_kinds(bases):
     adapter = build_adapter("soft_switch", bases)
     assert default_objective(adapter, None) == Objective("switch", 0.9)

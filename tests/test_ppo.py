@@ -21,6 +21,7 @@ from geoadapt.rl import PPOConfig, compute_gae, ppo_loss, sample_action, train_p
 from geoadapt.rl.base_policies import seeded_policy
 
 
+@pytest.mark.exact
 def test_gae_against_hand_computed_values() -> None:
     # Column 0: an episode ends at t=1 (no bootstrap across it); column 1: no ends, bootstrap from 0.
     rewards = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 1.0]])
@@ -35,6 +36,7 @@ def test_gae_against_hand_computed_values() -> None:
     np.testing.assert_allclose(ret, expected + values, rtol=1e-12)
 
 
+@pytest.mark.exact
 def test_gae_lambda_one_is_discounted_return_minus_value() -> None:
     rng = np.random.default_rng(0)
     rewards, values = rng.normal(size=(5, 1)), rng.normal(size=(5, 1))
@@ -46,6 +48,7 @@ def test_gae_lambda_one_is_discounted_return_minus_value() -> None:
         assert adv[t, 0] == pytest.approx(g - values[t, 0], rel=1e-12)
 
 
+@pytest.mark.exact
 def test_clipped_loss_on_a_hand_made_batch() -> None:
     cfg = PPOConfig(clip=0.2, ent_coef=0.01, vf_coef=0.5, norm_adv=False, clip_vloss=True)
     new_logp = torch.log(torch.tensor([1.5, 0.5, 1.1])).requires_grad_(True)
@@ -70,6 +73,7 @@ def test_clipped_loss_on_a_hand_made_batch() -> None:
     np.testing.assert_allclose(new_logp.grad.numpy(), [0.0, 0.0, -2.2 / 3], atol=1e-7)
 
 
+@pytest.mark.exact
 def test_loss_normalises_advantages_and_plain_value_loss() -> None:
     cfg = PPOConfig(norm_adv=True, clip_vloss=False, ent_coef=0.0)
     adv = torch.tensor([1.0, 2.0, 6.0])
@@ -80,6 +84,7 @@ def test_loss_normalises_advantages_and_plain_value_loss() -> None:
     assert parts["value_loss"].item() == pytest.approx(0.5 * (1 + 4 + 9) / 3)
 
 
+@pytest.mark.exact
 def test_config_rejects_bad_values() -> None:
     with pytest.raises(ValueError, match="num_steps"):
         PPOConfig(num_steps=0)
@@ -89,6 +94,7 @@ def test_config_rejects_bad_values() -> None:
         PPOConfig(gamma=1.5)
 
 
+@pytest.mark.exact
 def test_sample_action_uses_only_the_given_generator() -> None:
     policy = seeded_policy(None, 0)
     obs = torch.randn(5, 8, generator=torch.Generator().manual_seed(1))
@@ -122,6 +128,7 @@ def _small_config(**kw) -> PPOConfig:
     return PPOConfig(**{**base, **kw})
 
 
+@pytest.mark.smoke
 def test_smoke_run_metrics_budget_and_determinism() -> None:
     cfg = _small_config()
     runs = []
@@ -145,6 +152,7 @@ def test_smoke_run_metrics_budget_and_determinism() -> None:
     assert float(sd_a["obs_norm.count"]) > 1  # the normaliser learnt from the rollouts
 
 
+@pytest.mark.smoke
 def test_only_trainable_parameters_change() -> None:
     base = seeded_policy(None, 2)
     before = {k: v.clone() for k, v in base.state_dict().items()}
@@ -173,6 +181,7 @@ class _Mixture(nn.Module):
         return MixtureSameFamily(Categorical(logits=self.logits.expand(obs.shape[0], 2)), comp)
 
 
+@pytest.mark.smoke
 def test_ppo_trains_a_mixture_policy() -> None:
     policy = _Mixture()
     env = gym.make_vec(ENV_ID, num_envs=4, goal=(10.0, 0.0), max_episode_steps=20)
@@ -181,6 +190,7 @@ def test_ppo_trains_a_mixture_policy() -> None:
     assert all(math.isfinite(h["train/entropy"]) for h in result.history)
 
 
+@pytest.mark.smoke
 def test_a_diverged_policy_is_reported_not_crashed() -> None:
     adapter = _ShiftedBase(seeded_policy(None, 2))
     with torch.no_grad():
@@ -191,12 +201,14 @@ def test_a_diverged_policy_is_reported_not_crashed() -> None:
     assert math.isnan(result.history[-1]["train/loss"])
 
 
+@pytest.mark.exact
 def test_budget_smaller_than_one_rollout_is_refused() -> None:
     env = gym.make_vec(ENV_ID, num_envs=4)
     with pytest.raises(ValueError, match="less than one rollout"):
         train_ppo(seeded_policy(None, 0), env, _small_config(total_env_steps=100), seed=0)
 
 
+@pytest.mark.exact
 def test_bench_without_sb3_is_a_usage_error(monkeypatch: pytest.MonkeyPatch) -> None:
     from geoadapt.bench import ppo as bench_ppo
 
@@ -219,6 +231,7 @@ def test_ppo_learns_a_near_goal() -> None:
     assert scores["eval/success_rate"] >= 0.9
 
 
+@pytest.mark.smoke
 def test_bench_ppo_runs_both_sides(capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("stable_baselines3")
     import json

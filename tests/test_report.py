@@ -13,6 +13,7 @@ from mlflow.tracking import MlflowClient
 from geoadapt.report import demos_needed, iqm, load_sweep_runs, mean_ci, results_table, write_report
 
 
+@pytest.mark.exact
 def test_iqm_and_mean_ci_by_hand():
     assert iqm([0.0, 1.0, 2.0, 3.0]) == pytest.approx(1.5)  # middle two of four
     assert iqm([0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0]) == pytest.approx(1.0)
@@ -62,6 +63,7 @@ def store(tmp_path):
     return uri, client, parent
 
 
+@pytest.mark.exact
 def test_table_from_runs(store):
     _, client, _ = store
     runs = load_sweep_runs(client, "rep")
@@ -74,6 +76,7 @@ def test_table_from_runs(store):
     assert "| 0.2 | 0.9 | sgd | 2 | 0.800 | 0.0500 |" in table
 
 
+@pytest.mark.smoke
 def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
     uri, client, parent = store
     out = tmp_path / "report"
@@ -94,6 +97,7 @@ def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
     assert "report/results.md" in logged and "report/fig1_sample_efficiency.png" in logged
 
 
+@pytest.mark.smoke
 def test_report_refuses_unknown_or_empty_experiment(store, tmp_path):
     uri, client, _ = store
     client.create_experiment("empty", artifact_location=(tmp_path / "e").as_uri())
@@ -106,12 +110,14 @@ def test_report_refuses_unknown_or_empty_experiment(store, tmp_path):
         assert not (tmp_path / name).exists()
 
 
+@pytest.mark.smoke
 def test_write_report_direct(store, tmp_path):
     _, client, _ = store
     summary = write_report(client, "rep", tmp_path / "r", log_to_parent=False)
     assert summary["complete"] == 9
 
 
+@pytest.mark.exact
 def test_best_configuration_shows_the_demo_timesteps_a_trial_used():
     from geoadapt.report import TrialRun, _fmt_config
 

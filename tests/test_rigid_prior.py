@@ -26,6 +26,7 @@ def _batch_acting_under(adapter, theta: float, shift: tuple[float, float], n: in
 
 
 @pytest.mark.parametrize("theta,shift", [(2.4, (0.0, 0.0)), (-0.8, (2.0, -1.5))])
+@pytest.mark.exact
 def test_rigid_prior_recovers_a_known_rigid_motion(theta, shift):
     adapter = build_adapter("obs_align", [random_base(5)], 0)
     batch = _batch_acting_under(adapter, theta, shift)
@@ -43,6 +44,7 @@ def test_rigid_prior_recovers_a_known_rigid_motion(theta, shift):
         torch.testing.assert_close(adapter.b, b[0])
 
 
+@pytest.mark.exact
 def test_rigid_prior_is_deterministic():
     found = []
     for _ in range(2):
@@ -57,6 +59,7 @@ def _tiny(**fields):
                        optim={"population": 8}, **fields)
 
 
+@pytest.mark.smoke
 def test_trial_records_the_rigid_motion_of_every_member_and_identity_skips_it():
     entries = random_entries()
     rigid = run_trial(_tiny(), bases=entries)
@@ -67,6 +70,7 @@ def test_trial_records_the_rigid_motion_of_every_member_and_identity_skips_it():
     assert rigid.info["member_losses"] != identity.info["member_losses"]
 
 
+@pytest.mark.exact
 def test_prior_applies_to_obs_align_only():
     with pytest.raises(ValueError, match="prior applies to obs_align only"):
         TrialConfig(target_class="action_align", optimiser="cem", prior="rigid")

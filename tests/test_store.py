@@ -53,6 +53,7 @@ def _write_manifest(path: Path, manifest: dict) -> None:
     (path / MANIFEST).write_text(json.dumps(manifest))
 
 
+@pytest.mark.exact
 def test_save_load_is_exact_frozen_ordered_and_loaded_once(store) -> None:
     path, entries = store
     loaded = load_store(path)
@@ -73,6 +74,7 @@ def test_save_load_is_exact_frozen_ordered_and_loaded_once(store) -> None:
     assert _manifest(path)["format_version"] == 1
 
 
+@pytest.mark.exact
 def test_save_replaces_a_store_and_refuses_a_foreign_directory(store, tmp_path: Path) -> None:
     path, _ = store
     save_store(path, [_entry("goal_c", (-30.0, 0.0), 3)])
@@ -87,6 +89,7 @@ def test_save_replaces_a_store_and_refuses_a_foreign_directory(store, tmp_path: 
     assert (foreign / "notes.txt").read_text() == "keep me"
 
 
+@pytest.mark.exact
 def test_store_error_is_a_usage_error() -> None:
     assert issubclass(StoreError, UsageError)
 
@@ -104,6 +107,7 @@ def test_store_error_is_a_usage_error() -> None:
             {**_manifest(p)["policies"][0], "weights": "../x.pt"}]}), "file name inside the store"),
     ],
 )
+@pytest.mark.exact
 def test_loader_rejects_a_bad_manifest(store, corrupt, message: str) -> None:
     path, _ = store
     corrupt(path)
@@ -112,6 +116,7 @@ def test_loader_rejects_a_bad_manifest(store, corrupt, message: str) -> None:
     assert MANIFEST in str(info.value)
 
 
+@pytest.mark.exact
 def test_loader_rejects_a_sha_mismatch(store) -> None:
     path, _ = store
     weights = path / "goal_b.pt"
@@ -123,6 +128,7 @@ def test_loader_rejects_a_sha_mismatch(store) -> None:
     assert "goal_b.pt" in str(info.value)
 
 
+@pytest.mark.exact
 def test_loader_rejects_a_missing_weights_file(store) -> None:
     path, _ = store
     (path / "goal_a.pt").unlink()
@@ -142,6 +148,7 @@ def _replace_weights(path: Path, name: str, state: object) -> None:
     _write_manifest(path, manifest)
 
 
+@pytest.mark.exact
 def test_loader_rejects_weights_of_the_wrong_shape(store) -> None:
     path, _ = store
     wrong = GaussianMLPPolicy(PolicyConfig(hidden=(32, 32))).state_dict()
@@ -150,6 +157,7 @@ def test_loader_rejects_weights_of_the_wrong_shape(store) -> None:
         load_store(path)
 
 
+@pytest.mark.exact
 def test_loader_rejects_pickled_code_and_non_finite_weights(store) -> None:
     path, _ = store
     _replace_weights(path, "goal_a", {"x": object()})
@@ -162,6 +170,7 @@ def test_loader_rejects_pickled_code_and_non_finite_weights(store) -> None:
         load_store(path)
 
 
+@pytest.mark.smoke
 def test_shipped_store_loads_and_each_policy_reaches_its_goal() -> None:
     bases = load_store()
     assert [b.goal for b in bases] == list(BASE_GOALS)
@@ -172,6 +181,7 @@ def test_shipped_store_loads_and_each_policy_reaches_its_goal() -> None:
         assert scores["eval/success_rate"] >= 0.95, base.name
 
 
+@pytest.mark.smoke
 def test_evaluate_prints_exactly_the_agreed_json(store, capsys: pytest.CaptureFixture[str]) -> None:
     path, _ = store
     assert main(["evaluate", "--base-policies", str(path), "--episodes", "3", "--goal", "5,5", "--json"]) == 0
@@ -184,6 +194,7 @@ def test_evaluate_prints_exactly_the_agreed_json(store, capsys: pytest.CaptureFi
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])  # in-process, and parallel worker processes
+@pytest.mark.smoke
 def test_pretrain_writes_a_loadable_store(tmp_path: Path, capsys: pytest.CaptureFixture[str], workers: str) -> None:
     out = tmp_path / "bases"
     argv = ["pretrain", "--goals", "10,0", "0,10", "--steps", "1024", "--episodes", "4", "--out", str(out),
@@ -211,6 +222,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
         (("evaluate", "--goal", "1,2,3"), "--goal"),
     ],
 )
+@pytest.mark.smoke
 def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: str) -> None:
     proc = _cli(*args)
     assert proc.returncode == 2 and proc.stdout == ""
@@ -218,6 +230,7 @@ def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: s
     assert len(lines) == 1 and needle in lines[0]
 
 
+@pytest.mark.smoke
 def test_cli_bad_store_and_out_dirs_exit_2_naming_the_file(store, tmp_path: Path) -> None:
     path, _ = store
     (path / MANIFEST).write_text("[]")

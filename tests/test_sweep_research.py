@@ -24,6 +24,7 @@ from geoadapt.trial import TrialConfig
 
 
 # -- aggregation (no Ray) --------------------------------------------------------------------------------------
+@pytest.mark.exact
 def test_seed_aggregates_match_hand_computed_values():
     v = [0.2, 0.5, 0.9, 0.4]
     assert aggregate(v, "mean") == pytest.approx(0.5)
@@ -54,6 +55,7 @@ def test_seed_aggregates_match_hand_computed_values():
 
 
 # -- reproducible search ----------------------------------------------------------------------------------------
+@pytest.mark.exact
 def test_grid_and_random_propose_the_same_trials_in_the_same_order():
     grid = ("name: g\nfixed: {demo_timesteps: 100}\nspace:\n  target_class: {grid: [obs_align, hard_switch]}\n"
             "  optimiser: {grid: [cem, sgd]}\n  epsilon: {grid: [0.0, 0.3], when: {target_class: hard_switch}}\n")
@@ -79,6 +81,7 @@ def _proposed(sweep_dir: Path) -> list[dict]:
     return [json.loads(p.read_text())["config"] for p in records]
 
 
+@pytest.mark.integration
 def test_tpe_proposes_the_same_trials_in_the_same_order(tmp_path, ray_local, mlflow_server):
     from geoadapt.sweep.runner import run_sweep
 
@@ -136,6 +139,7 @@ def group_sweep(tmp_path_factory, ray_local, mlflow_server):
     return tmp, first, outcome
 
 
+@pytest.mark.integration
 def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlflow_server):
     from mlflow.tracking import MlflowClient
 
@@ -187,6 +191,7 @@ def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlfl
     assert by_eps["0.3"].data.tags["geoadapt.info.cache_dir"] == meta["cache_dir"]
 
 
+@pytest.mark.integration
 def test_best_writes_a_runnable_spec_that_reproduces_the_estimate(group_sweep, mlflow_server, capsys):
     from geoadapt.sweep.runner import run_sweep
 
@@ -235,6 +240,7 @@ def test_best_writes_a_runnable_spec_that_reproduces_the_estimate(group_sweep, m
     assert "spec: identical" in capsys.readouterr().out
 
 
+@pytest.mark.exact
 def test_best_and_diff_of_no_sweep_exit_2(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["sweep", "best", "nosuch"]) == 2
@@ -243,6 +249,7 @@ def test_best_and_diff_of_no_sweep_exit_2(tmp_path, capsys, monkeypatch):
     assert len(err) == 2 and all("nosuch" in e and "not a sweep directory" in e for e in err)
 
 
+@pytest.mark.integration
 def test_early_stopping_sees_the_seed_aggregate(tmp_path, ray_local, mlflow_server):
     """ASHA's metric in every per-iteration result is the seed group's aggregate at that iteration: the no-op
     trial's loss is (1 + seed mod 3) / (s + 1), so seeds 0, 1, 2 give 1, 2, 3 over (s + 1) and lcb (mode min) is
@@ -263,6 +270,7 @@ def test_early_stopping_sees_the_seed_aggregate(tmp_path, ray_local, mlflow_serv
         assert value == pytest.approx((2.0 + 1.0 / math.sqrt(3)) / (s + 1))
 
 
+@pytest.mark.integration
 def test_real_seed_group_matches_sequential_trials(tmp_path, ray_local, mlflow_server, sweep_store):
     """A seed group of real (tiny) adaptation trials, its seeds run side by side in threads, gives each seed the
     numbers ``run_trial`` gives that seed alone, and the group the mean of them."""

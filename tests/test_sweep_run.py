@@ -21,6 +21,8 @@ from geoadapt.sweep.spec import load_spec
 from geoadapt.sweep.trainable import DONE_DIR, FaultPlan
 from geoadapt.trial import TrialConfig
 
+pytestmark = pytest.mark.integration
+
 TINY = "fixed: {demo_timesteps: 100, iterations: 2, eval_episodes: 4}\n"
 GRID = """\
 space:

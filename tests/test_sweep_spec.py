@@ -17,6 +17,8 @@ from geoadapt.sweep.space import PAIR, DefineByRun, plan_trials
 from geoadapt.sweep.spec import SpecError, load_spec, parse_spec
 from geoadapt.trial import TrialConfig, pair_reason
 
+pytestmark = pytest.mark.exact
+
 ROOT = Path(__file__).resolve().parent.parent
 
 GOOD = """\

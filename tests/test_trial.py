@@ -41,12 +41,14 @@ def fast_eval(actor, goal, episodes):
     return evaluate(actor, goal, episodes=episodes, max_episode_steps=40)
 
 
+@pytest.mark.exact
 def test_every_class_has_an_optimiser_and_only_scratch_cem_is_refused():
     refused = [(c, o) for c, o in itertools.product(TARGET_CLASSES, OPTIMISERS) if pair_reason(c, o)]
     assert refused == [("scratch", "cem")]
 
 
 @pytest.mark.parametrize("target_class,optimiser", PAIRS)
+@pytest.mark.smoke
 def test_every_pair_runs_on_a_tiny_budget(target_class, optimiser, entries):
     seen: list[int] = []
     result = run_trial(tiny(target_class, optimiser), bases=entries, evaluator=fast_eval,
@@ -69,6 +71,7 @@ def test_every_pair_runs_on_a_tiny_budget(target_class, optimiser, entries):
                                                                            if "obs_norm" not in k)
 
 
+@pytest.mark.smoke
 def test_same_seed_same_numbers_and_ensemble_keeps_lowest_loss(entries):
     cfg = tiny("obs_align", "cem", iterations=3)
     a, b = run_trial(cfg, bases=entries, evaluator=fast_eval), run_trial(cfg, bases=entries, evaluator=fast_eval)
@@ -80,6 +83,7 @@ def test_same_seed_same_numbers_and_ensemble_keeps_lowest_loss(entries):
     assert a.info["chosen_base"] == min(losses, key=losses.get) and a.metrics["train/loss"] == min(losses.values())
 
 
+@pytest.mark.smoke
 def test_hard_switch_switch_rate_is_measured(entries):
     result = run_trial(tiny("hard_switch", "bc", epsilon=0.0), bases=entries)
     assert 0.0 <= result.metrics["eval/switch_rate"] <= 1.0
@@ -100,17 +104,20 @@ def test_hard_switch_switch_rate_is_measured(entries):
     ({"optim": {"bogus": 1}}, "optim.bogus"),
     ({"colour": "red"}, "colour"),
 ])
+@pytest.mark.exact
 def test_bad_config_names_the_field(fields, match):
     with pytest.raises(pydantic.ValidationError, match=match):
         TrialConfig(**{"target_class": "obs_align", "optimiser": "cem", **fields})
 
 
+@pytest.mark.smoke
 def test_diverged_fit_reports_nan_and_returns(entries):
     result = run_trial(tiny("scratch", "bc", optim={"lr": 1e12}, iterations=30), bases=entries)
     assert result.info["diverged"] is True
     assert math.isnan(result.metrics["eval/success_rate"])
 
 
+@pytest.mark.smoke
 def test_artifacts(entries, tmp_path):
     result = run_trial(tiny("action_realign", "sgd"), bases=entries, evaluator=fast_eval, artifacts_dir=tmp_path)
     with np.load(tmp_path / "adapter.npz", allow_pickle=False) as z:
@@ -127,6 +134,7 @@ def test_artifacts(entries, tmp_path):
 
 
 @pytest.mark.parametrize("optimiser", ["cem", "sgd", "bc"])
+@pytest.mark.smoke
 def test_eval_every_reports_success_during_training(entries, optimiser):
     seen: list[tuple[int, dict]] = []
     cfg = tiny("hard_switch", optimiser, iterations=4, eval_every=2, train_eval_episodes=3, epsilon=0.1)
@@ -150,6 +158,7 @@ def test_eval_every_reports_success_during_training(entries, optimiser):
     (["--target-class", "obs_align", "--optimiser", "cem", "--base-policies", "/nonexistent/store"],
      "/nonexistent/store"),
 ])
+@pytest.mark.smoke
 def test_cli_bad_input_is_one_line_exit_2(args, needle):
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", *args, "--json"], capture_output=True,
                           text=True, timeout=120)
@@ -159,6 +168,7 @@ def test_cli_bad_input_is_one_line_exit_2(args, needle):
     assert proc.stdout == ""
 
 
+@pytest.mark.smoke
 def test_cli_prints_one_json_object_on_the_shipped_store(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", "--target-class", "action_realign",
                            "--optimiser", "sgd", "--demo-timesteps", "300", "--seed", "1", "--eval-episodes", "10",

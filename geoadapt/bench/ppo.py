@@ -19,11 +19,17 @@ import argparse
 import time
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
+from geoadapt.envs import ENV_ID
 from geoadapt.errors import UsageError
 from geoadapt.tasks import BASE_GOALS
+
+# The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
+# project modules that import it are imported inside the functions that use them, never at module level here.
+# Stable-Baselines3 is an optional extra (``.[bench]``), imported only where it is used.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,7 +58,7 @@ class _SB3Actor:
         self.model, self.norm = model, vec_normalize
 
     def act(self, obs: Any) -> Any:
-        import torch
+        import torch  # heavy: see the note at the imports
 
         normed = np.asarray(obs, dtype=np.float32)
         if self.norm is not None:
@@ -62,12 +68,11 @@ class _SB3Actor:
 
 
 def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
-    import gymnasium as gym
+    # optional (SB3) and heavy (torch) imports: see the note at the imports
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
     from torch import nn
 
-    from geoadapt.envs import ENV_ID
     from geoadapt.rl.base_policies import BASE_PPO_CONFIG, TRAIN_MAX_EPISODE_STEPS
 
     c = BASE_PPO_CONFIG
@@ -89,11 +94,10 @@ def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) ->
 
 def _run_sb3_defaults(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
     """SB3's PPO exactly as its documentation starts it (the setting of SB3's usual speed figures)."""
-    import gymnasium as gym
+    # optional (SB3) and heavy (torch) imports: see the note at the imports
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from geoadapt.envs import ENV_ID
     from geoadapt.rl.base_policies import TRAIN_MAX_EPISODE_STEPS
 
     venv = DummyVecEnv([lambda: gym.make(ENV_ID, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)])
@@ -105,7 +109,7 @@ def _run_sb3_defaults(goal: tuple[float, float], steps: int, seed: int, episodes
 
 def _learn_and_score(model: Any, venv: Any | None, goal: tuple[float, float], budget: int,
                      episodes: int) -> dict[str, Any]:
-    from geoadapt.evaluation import evaluate
+    from geoadapt.evaluation import evaluate  # heavy (torch): see the note at the imports
     from geoadapt.rl.base_policies import EVAL_SEED
 
     start, start_cpu = time.perf_counter(), time.process_time()
@@ -118,7 +122,7 @@ def _learn_and_score(model: Any, venv: Any | None, goal: tuple[float, float], bu
 
 
 def _run_ours(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
-    from geoadapt.rl.base_policies import train_base_policy
+    from geoadapt.rl.base_policies import train_base_policy  # heavy (torch): see the note at the imports
 
     entry = train_base_policy(goal, seed, steps, eval_episodes=episodes)
     return _row(entry.env_steps, entry.extra["train_wall_s"], entry.extra["train_cpu_s"], entry.success_rate,
@@ -131,7 +135,9 @@ def _row(env_steps: int, wall: float, cpu: float, success: float, mean_return: f
 
 
 def run(args: argparse.Namespace) -> dict:
-    import torch
+    import torch  # heavy: see the note at the imports
+
+    from geoadapt.rl.base_policies import BASE_PPO_CONFIG
 
     _require_sb3()
     torch.set_num_threads(1)
@@ -143,8 +149,6 @@ def run(args: argparse.Namespace) -> dict:
         ref = _run_sb3_defaults(args.goal, args.steps, args.seed, args.episodes)
         extra = {"sb3_defaults": ref, "speed_ratio_vs_sb3_defaults": ours["env_steps_per_s"] / ref["env_steps_per_s"],
                  "cpu_speed_ratio_vs_sb3_defaults": ours["env_steps_per_cpu_s"] / ref["env_steps_per_cpu_s"]}
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG
-
     return {
         "goal": list(args.goal),
         "seed": args.seed,

@@ -12,7 +12,13 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+
 from geoadapt.commands._args import goal_arg, positive_int, unit_float
+from geoadapt.tasks import TARGET_GOAL
+
+# The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
+# project modules that import it are imported inside the functions that use them, never at module level here.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,14 +35,12 @@ class _Reached(Exception):
 
 
 def run(args: argparse.Namespace) -> dict:
-    import numpy as np
-    import torch
+    import torch  # heavy imports: see the note at the imports
 
     from geoadapt.adapters import build_adapter
     from geoadapt.evaluation import evaluate
     from geoadapt.optim.ppo import PPOSettings, make_train_env, ppo_config
     from geoadapt.rl.ppo import train_ppo
-    from geoadapt.tasks import TARGET_GOAL
 
     torch.set_num_threads(1)
     goal = args.goal or TARGET_GOAL

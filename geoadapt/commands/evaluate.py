@@ -14,6 +14,9 @@ from pathlib import Path
 
 from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
 
+# The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
+# project modules that import it are imported inside the functions that use them, never at module level here.
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-policies", type=Path, default=None, metavar="DIR",
@@ -26,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
+    import torch  # heavy imports: see the note at the imports
 
     from geoadapt.evaluation import PolicyActor, evaluate
     from geoadapt.policies.store import load_store

@@ -9,16 +9,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import queue as queue_module
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
 from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
 from geoadapt.errors import UsageError
 from geoadapt.tasks import BASE_GOALS, goal_name
+
+# The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
+# project modules that import it are imported inside the functions that use them, never at module level here.
 
 _PROGRESS: Any = None  # a worker's progress queue (set by the pool initialiser)
 
@@ -38,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _check_out(out: Path) -> None:
-    from geoadapt.policies.store import MANIFEST
+    from geoadapt.policies.store import MANIFEST  # heavy (torch): see the note at the imports
 
     if out.exists():
         if not out.is_dir():
@@ -54,7 +59,7 @@ def _check_out(out: Path) -> None:
 
 def _init_worker(progress: Any) -> None:
     global _PROGRESS
-    import torch
+    import torch  # heavy: see the note at the imports
 
     torch.set_num_threads(1)
     _PROGRESS = progress
@@ -62,7 +67,7 @@ def _init_worker(progress: Any) -> None:
 
 def _train_one(goal: tuple[float, float], seed: int, steps: int | None, episodes: int) -> dict[str, Any]:
     """Worker: train and measure one policy; returns its entry with the weights as NumPy arrays."""
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, train_base_policy
+    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, train_base_policy  # heavy (torch): see the imports
 
     name = goal_name(goal)
     budget = steps if steps is not None else BASE_PPO_CONFIG.total_env_steps
@@ -110,8 +115,7 @@ class _Progress:
 
 
 def run(args: argparse.Namespace) -> int:
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    import torch  # heavy imports: see the note at the imports
 
     from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
     from geoadapt.policies.store import StoreEntry, default_store_path, save_store
@@ -154,8 +158,6 @@ def run(args: argparse.Namespace) -> int:
                     res = fut.result()
                     results[res["name"]] = res
                     display.done(res["name"], res["success_rate"], res["extra"]["train_wall_s"])
-
-    import torch
 
     entries = []
     for name in names:

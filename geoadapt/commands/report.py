@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from geoadapt.errors import UsageError
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--experiment", required=True, metavar="NAME", help="MLflow experiment of the sweep")
@@ -16,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # MLflow and the modules that use it are imported here, not at module level: the CLI imports every subcommand
+    # module to build its parser, and a command that needs no tracking (a bad sweep spec, too) must not import MLflow.
     from mlflow.tracking import MlflowClient
 
     from geoadapt.report import write_report
@@ -23,8 +27,6 @@ def run(args: argparse.Namespace) -> int:
 
     out = args.out if args.out is not None else Path("report") / args.experiment
     if out.exists() and not out.is_dir():
-        from geoadapt.errors import UsageError
-
         raise UsageError(f"--out: {out} exists and is not a directory")
     client = MlflowClient(tracking_uri=resolve_tracking_uri(args.tracking_uri))
     summary = write_report(client, args.experiment, out, log_to_parent=not args.no_log)

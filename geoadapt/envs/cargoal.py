@@ -12,6 +12,7 @@ import pymunk
 from gymnasium import spaces
 
 from geoadapt.envs.dynamics import SCALAR_OPS, CarParams, chassis_forces, steer_towards
+from geoadapt.envs.render import render_frame
 from geoadapt.tasks import BASE_GOALS, as_goal
 
 PHYSICS_HZ = 50.0
@@ -121,7 +122,7 @@ class CarGoalEnv(gym.Env):
     keyword (e.g. ``friction=0.7``) for a dynamics variant.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": int(PHYSICS_HZ / DEFAULT_FRAME_SKIP)}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": PHYSICS_HZ / DEFAULT_FRAME_SKIP}
 
     def __init__(
         self,
@@ -221,8 +222,6 @@ class CarGoalEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from geoadapt.envs.render import render_frame
-
         body = self._body
         return render_frame(
             goal=self.goal,

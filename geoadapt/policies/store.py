@@ -23,8 +23,6 @@ import json
 import math
 import os
 import shutil
-import subprocess
-import tempfile
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -35,7 +33,9 @@ import torch
 
 from geoadapt.cache import file_sha256
 from geoadapt.errors import UsageError
+from geoadapt.files import temporary_path
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
+from geoadapt.version import code_version
 
 FORMAT = "geoadapt-base-policies"
 FORMAT_VERSION = 1
@@ -94,24 +94,6 @@ def default_store_path() -> Path:
     return Path(__file__).resolve().parent.parent / "data" / "base_policies"
 
 
-def code_version() -> str:
-    """``git:<commit>`` (``+dirty`` with uncommitted changes) of the source tree, else ``geoadapt <version>``."""
-    import geoadapt
-
-    root = Path(geoadapt.__file__).resolve().parent.parent
-    if (root / ".git").exists():
-        try:
-            commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                    timeout=10, check=True).stdout.strip()
-            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                                   capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-            return f"git:{commit}" + ("+dirty" if dirty else "")
-        except (OSError, subprocess.SubprocessError):
-            pass
-    return f"geoadapt {geoadapt.__version__}"
-
-
-
 # -- saving -------------------------------------------------------------------------------------------------
 def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
     """Write a store of ``entries`` (in order) to directory ``path`` atomically.
@@ -132,8 +114,9 @@ def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
         if any(path.iterdir()) and not (path / MANIFEST).is_file():
             raise StoreError(f"{path}: directory is not empty and holds no {MANIFEST}; refusing to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    version = code_version()
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    version = code_version().label
+    tmp = temporary_path(path)
+    tmp.mkdir()  # mode 0o777 less the umask, as for any directory
     try:
         records = []
         for e in entries:
@@ -159,13 +142,12 @@ def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
                 **e.extra,
             })
         manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "policies": records}
-        with open(tmp / MANIFEST, "w") as f:
+        with open(tmp / MANIFEST, "w") as f:  # inside the temporary directory: the rename below is the atomic step
             json.dump(manifest, f, indent=2)
             f.write("\n")
-        os.chmod(tmp, 0o755)
         old = None
         if path.exists():
-            old = path.parent / f".{path.name}.old-{os.getpid()}"
+            old = temporary_path(path, ".old")
             os.replace(path, old)
         os.replace(tmp, path)
         if old is not None:
