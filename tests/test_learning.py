@@ -58,7 +58,7 @@ def test_soft_switching_from_dart_demos_one_seed(store):
 
 def test_identity_adapters_fail_and_alignment_beats_them(store):
     """The untrained (identity) adapter drives to its base goal, not the target; the same class aligned on 2,000
-    demo timesteps reaches the target, on the same evaluation episodes (measured IDENTITY_AND_ALIGNED for seed 0)."""
+    demo timesteps reaches the target, on the same evaluation episodes (measured 0.00 and 1.00 for seed 0)."""
     same = {"target_class": "action_realign", "optimiser": "sgd", "seed": 0, "eval_episodes": 20}
     identity = run_trial({**same, "demo_timesteps": 64, "iterations": 1}, bases=store).metrics["eval/success_rate"]
     aligned = run_trial({**same, "demo_timesteps": 2000}, bases=store).metrics["eval/success_rate"]
