@@ -231,14 +231,18 @@ def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: s
 
 
 @pytest.mark.smoke
-def test_cli_bad_store_and_out_dirs_exit_2_naming_the_file(store, tmp_path: Path) -> None:
+def test_cli_bad_store_and_out_dirs_exit_2_naming_the_file(store, tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """In process (``geoadapt`` is ``sys.exit(main())``): an uncaught error would fail the test as it would the CLI."""
     path, _ = store
     (path / MANIFEST).write_text("[]")
-    proc = _cli("evaluate", "--base-policies", str(path), "--json")
-    assert proc.returncode == 2 and proc.stdout == ""
-    assert len(proc.stderr.strip().splitlines()) == 1 and str(path / MANIFEST) in proc.stderr
+    assert main(["evaluate", "--base-policies", str(path), "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1 and str(path / MANIFEST) in err
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "x.txt").write_text("x")
-    proc = _cli("pretrain", "--out", str(foreign), "--steps", "1024")
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--out" in proc.stderr
+    assert main(["pretrain", "--out", str(foreign), "--steps", "1024"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1 and "--out" in err
+    assert (foreign / "x.txt").read_text() == "x" and sorted(p.name for p in foreign.iterdir()) == ["x.txt"]
