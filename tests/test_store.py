@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -67,7 +70,8 @@ def test_save_load_is_exact_frozen_ordered_and_loaded_once(store) -> None:
         assert torch.equal(base.policy(obs), entry.policy(obs))
         m = base.manifest
         assert m["seed"] == entry.seed and m["env_steps"] == 1024 and m["success_rate"] == 0.5
-        assert m["weights"] == f"{entry.name}.pt" and len(m["sha256"]) == 64 and m["code_version"]
+        assert m["weights"] == f"{entry.name}.pt" and len(m["sha256"]) == 64
+        assert re.fullmatch(r"git:[0-9a-f]{40}(\+dirty)?|geoadapt \S+", m["code_version"]), m["code_version"]
         assert m["policy"] == entry.policy.config.to_dict() and m["train_wall_s"] == 1.0
     again = load_store(path)
     assert all(a.policy is b.policy for a, b in zip(loaded, again, strict=True))
@@ -87,6 +91,19 @@ def test_save_replaces_a_store_and_refuses_a_foreign_directory(store, tmp_path: 
     with pytest.raises(StoreError, match="not empty"):
         save_store(foreign, [_entry("goal_c", (-30.0, 0.0), 3)])
     assert (foreign / "notes.txt").read_text() == "keep me"
+
+
+@pytest.mark.exact
+def test_a_store_gets_the_umask_mode(tmp_path: Path) -> None:
+    """Shared between users: 0755 for the directory and 0644 for its files under umask 022, as ``mkdir`` and
+    ``open`` would make them."""
+    old = os.umask(0o022)
+    try:
+        path = save_store(tmp_path / "shared", [_entry("goal_a", (30.0, 0.0), 1)])
+    finally:
+        os.umask(old)
+    modes = {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in (path, *path.iterdir())}
+    assert modes == {"shared": "0o755", "goal_a.pt": "0o644", MANIFEST: "0o644"}
 
 
 @pytest.mark.exact
