@@ -205,9 +205,12 @@ def test_evaluate_prints_exactly_the_agreed_json(store, capsys: pytest.CaptureFi
     out = json.loads(capsys.readouterr().out)
     assert list(out) == ["policies"]
     assert [p["name"] for p in out["policies"]] == ["goal_a", "goal_b"]
-    for p in out["policies"]:
+    for p, base in zip(out["policies"], load_store(path), strict=True):
         assert set(p) == {"name", "goal", "eval/success_rate", "eval/mean_return"} and p["goal"] == [5.0, 5.0]
-        assert 0.0 <= p["eval/success_rate"] <= 1.0
+        # the numbers of the documented evaluation: the policy on the given goal, 3 episodes from seed 10000
+        scores = evaluate(PolicyActor(base.policy), (5.0, 5.0), episodes=3, seed=10_000)
+        assert (p["eval/success_rate"], p["eval/mean_return"]) == (scores["eval/success_rate"],
+                                                                   scores["eval/mean_return"]), p["name"]
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])  # in-process, and parallel worker processes
