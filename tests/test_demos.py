@@ -69,6 +69,7 @@ def _write(path, **overrides):
         ({"episode": np.arange(50, dtype=np.int64) * 2}, "'episode' must count"),
     ],
 )
+@pytest.mark.exact
 def test_loader_rejects_mis_shaped_files(tmp_path, overrides, message):
     path = _write(tmp_path / "bad.npz", **overrides)
     with pytest.raises(DemoFileError, match=message) as info:
@@ -114,6 +115,7 @@ def test_demos_cli_writes_file(tmp_path):
         (["--goal", "1,2", "--timesteps", "-3"], "--timesteps"),
     ],
 )
+@pytest.mark.smoke
 def test_demos_cli_bad_input_is_one_line_exit_2(tmp_path, args, name):
     out = tmp_path / "x.npz"
     proc = run_cli("demos", *args, "--out", str(out))
@@ -153,6 +155,7 @@ def test_dart_noise_round_trips_and_noise_free_keeps_its_cache_key(tmp_path):
 
 @pytest.mark.smoke
 @pytest.mark.parametrize("bad", ["-0.5", "nan", "loud"])
+@pytest.mark.smoke
 def test_demos_cli_rejects_a_bad_noise_std(tmp_path, bad):
     out = tmp_path / "x.npz"
     proc = run_cli("demos", "--goal", "1,2", "--timesteps", "10", "--noise", bad, "--out", str(out))

@@ -46,6 +46,7 @@ def teacher_batch(adapter, n: int = 300, seed: int = 0) -> DemoBatch:
 
 @pytest.mark.exact
 @pytest.mark.parametrize("name", [n for n in ADAPTERS if n != "scratch"])
+@pytest.mark.exact
 def test_batched_population_equals_python_loop(name, bases):
     adapter = build_adapter(name, bases, 0, seed=1)
     batch = teacher_batch(adapter, 64)
@@ -78,6 +79,7 @@ def _fit(opt_name, adapter, batch, iterations, seed=0, **settings):
     ("bc", "residual", 150, {}),
     ("bc", "scratch", 150, {}),
 ])
+@pytest.mark.smoke
 def test_optimiser_lowers_its_loss(opt_name, name, iterations, settings, bases):
     adapter = build_adapter(name, bases, 0, seed=2)
     batch = teacher_batch(adapter)

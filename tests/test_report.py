@@ -65,7 +65,7 @@ def store(tmp_path):
     return uri, client, parent
 
 
-@pytest.mark.smoke
+@pytest.mark.exact
 def test_table_from_runs(store):
     _, client, _ = store
     runs = load_sweep_runs(client, "rep")

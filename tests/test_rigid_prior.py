@@ -27,6 +27,7 @@ def _batch_acting_under(adapter, theta: float, shift: tuple[float, float], n: in
 
 @pytest.mark.exact
 @pytest.mark.parametrize("theta,shift", [(2.4, (0.0, 0.0)), (-0.8, (2.0, -1.5))])
+@pytest.mark.exact
 def test_rigid_prior_recovers_a_known_rigid_motion(theta, shift):
     adapter = build_adapter("obs_align", [random_base(5)], 0)
     batch = _batch_acting_under(adapter, theta, shift)

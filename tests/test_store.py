@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -53,6 +56,7 @@ def _write_manifest(path: Path, manifest: dict) -> None:
     (path / MANIFEST).write_text(json.dumps(manifest))
 
 
+@pytest.mark.exact
 def test_save_load_is_exact_frozen_ordered_and_loaded_once(store) -> None:
     path, entries = store
     loaded = load_store(path)
@@ -66,13 +70,15 @@ def test_save_load_is_exact_frozen_ordered_and_loaded_once(store) -> None:
         assert torch.equal(base.policy(obs), entry.policy(obs))
         m = base.manifest
         assert m["seed"] == entry.seed and m["env_steps"] == 1024 and m["success_rate"] == 0.5
-        assert m["weights"] == f"{entry.name}.pt" and len(m["sha256"]) == 64 and m["code_version"]
+        assert m["weights"] == f"{entry.name}.pt" and len(m["sha256"]) == 64
+        assert re.fullmatch(r"git:[0-9a-f]{40}(\+dirty)?|geoadapt \S+", m["code_version"]), m["code_version"]
         assert m["policy"] == entry.policy.config.to_dict() and m["train_wall_s"] == 1.0
     again = load_store(path)
     assert all(a.policy is b.policy for a, b in zip(loaded, again, strict=True))
     assert _manifest(path)["format_version"] == 1
 
 
+@pytest.mark.exact
 def test_save_replaces_a_store_and_refuses_a_foreign_directory(store, tmp_path: Path) -> None:
     path, _ = store
     save_store(path, [_entry("goal_c", (-30.0, 0.0), 3)])
@@ -87,6 +93,20 @@ def test_save_replaces_a_store_and_refuses_a_foreign_directory(store, tmp_path: 
     assert (foreign / "notes.txt").read_text() == "keep me"
 
 
+@pytest.mark.exact
+def test_a_store_gets_the_umask_mode(tmp_path: Path) -> None:
+    """Shared between users: 0755 for the directory and 0644 for its files under umask 022, as ``mkdir`` and
+    ``open`` would make them."""
+    old = os.umask(0o022)
+    try:
+        path = save_store(tmp_path / "shared", [_entry("goal_a", (30.0, 0.0), 1)])
+    finally:
+        os.umask(old)
+    modes = {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in (path, *path.iterdir())}
+    assert modes == {"shared": "0o755", "goal_a.pt": "0o644", MANIFEST: "0o644"}
+
+
+@pytest.mark.exact
 def test_store_error_is_a_usage_error() -> None:
     assert issubclass(StoreError, UsageError)
 
@@ -104,6 +124,7 @@ def test_store_error_is_a_usage_error() -> None:
             {**_manifest(p)["policies"][0], "weights": "../x.pt"}]}), "file name inside the store"),
     ],
 )
+@pytest.mark.exact
 def test_loader_rejects_a_bad_manifest(store, corrupt, message: str) -> None:
     path, _ = store
     corrupt(path)
@@ -112,6 +133,7 @@ def test_loader_rejects_a_bad_manifest(store, corrupt, message: str) -> None:
     assert MANIFEST in str(info.value)
 
 
+@pytest.mark.exact
 def test_loader_rejects_a_sha_mismatch(store) -> None:
     path, _ = store
     weights = path / "goal_b.pt"
@@ -123,6 +145,7 @@ def test_loader_rejects_a_sha_mismatch(store) -> None:
     assert "goal_b.pt" in str(info.value)
 
 
+@pytest.mark.exact
 def test_loader_rejects_a_missing_weights_file(store) -> None:
     path, _ = store
     (path / "goal_a.pt").unlink()
@@ -142,6 +165,7 @@ def _replace_weights(path: Path, name: str, state: object) -> None:
     _write_manifest(path, manifest)
 
 
+@pytest.mark.exact
 def test_loader_rejects_weights_of_the_wrong_shape(store) -> None:
     path, _ = store
     wrong = GaussianMLPPolicy(PolicyConfig(hidden=(32, 32))).state_dict()
@@ -150,6 +174,7 @@ def test_loader_rejects_weights_of_the_wrong_shape(store) -> None:
         load_store(path)
 
 
+@pytest.mark.exact
 def test_loader_rejects_pickled_code_and_non_finite_weights(store) -> None:
     path, _ = store
     _replace_weights(path, "goal_a", {"x": object()})
@@ -162,6 +187,7 @@ def test_loader_rejects_pickled_code_and_non_finite_weights(store) -> None:
         load_store(path)
 
 
+@pytest.mark.smoke
 def test_shipped_store_loads_and_each_policy_reaches_its_goal() -> None:
     bases = load_store()
     assert [b.goal for b in bases] == list(BASE_GOALS)
@@ -172,18 +198,23 @@ def test_shipped_store_loads_and_each_policy_reaches_its_goal() -> None:
         assert scores["eval/success_rate"] >= 0.95, base.name
 
 
+@pytest.mark.smoke
 def test_evaluate_prints_exactly_the_agreed_json(store, capsys: pytest.CaptureFixture[str]) -> None:
     path, _ = store
     assert main(["evaluate", "--base-policies", str(path), "--episodes", "3", "--goal", "5,5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert list(out) == ["policies"]
     assert [p["name"] for p in out["policies"]] == ["goal_a", "goal_b"]
-    for p in out["policies"]:
+    for p, base in zip(out["policies"], load_store(path), strict=True):
         assert set(p) == {"name", "goal", "eval/success_rate", "eval/mean_return"} and p["goal"] == [5.0, 5.0]
-        assert 0.0 <= p["eval/success_rate"] <= 1.0
+        # the numbers of the documented evaluation: the policy on the given goal, 3 episodes from seed 10000
+        scores = evaluate(PolicyActor(base.policy), (5.0, 5.0), episodes=3, seed=10_000)
+        assert (p["eval/success_rate"], p["eval/mean_return"]) == (scores["eval/success_rate"],
+                                                                   scores["eval/mean_return"]), p["name"]
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])  # in-process, and parallel worker processes
+@pytest.mark.smoke
 def test_pretrain_writes_a_loadable_store(tmp_path: Path, capsys: pytest.CaptureFixture[str], workers: str) -> None:
     out = tmp_path / "bases"
     argv = ["pretrain", "--goals", "10,0", "0,10", "--steps", "1024", "--episodes", "4", "--out", str(out),
@@ -211,6 +242,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
         (("evaluate", "--goal", "1,2,3"), "--goal"),
     ],
 )
+@pytest.mark.smoke
 def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: str) -> None:
     proc = _cli(*args)
     assert proc.returncode == 2 and proc.stdout == ""
@@ -218,14 +250,19 @@ def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: s
     assert len(lines) == 1 and needle in lines[0]
 
 
-def test_cli_bad_store_and_out_dirs_exit_2_naming_the_file(store, tmp_path: Path) -> None:
+@pytest.mark.smoke
+def test_cli_bad_store_and_out_dirs_exit_2_naming_the_file(store, tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """In process (``geoadapt`` is ``sys.exit(main())``): an uncaught error would fail the test as it would the CLI."""
     path, _ = store
     (path / MANIFEST).write_text("[]")
-    proc = _cli("evaluate", "--base-policies", str(path), "--json")
-    assert proc.returncode == 2 and proc.stdout == ""
-    assert len(proc.stderr.strip().splitlines()) == 1 and str(path / MANIFEST) in proc.stderr
+    assert main(["evaluate", "--base-policies", str(path), "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1 and str(path / MANIFEST) in err
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "x.txt").write_text("x")
-    proc = _cli("pretrain", "--out", str(foreign), "--steps", "1024")
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--out" in proc.stderr
+    assert main(["pretrain", "--out", str(foreign), "--steps", "1024"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1 and "--out" in err
+    assert (foreign / "x.txt").read_text() == "x" and sorted(p.name for p in foreign.iterdir()) == ["x.txt"]

@@ -105,6 +105,7 @@ def test_hard_switch_switch_rate_is_measured(entries):
     ({"optim": {"bogus": 1}}, "optim.bogus"),
     ({"colour": "red"}, "colour"),
 ])
+@pytest.mark.exact
 def test_bad_config_names_the_field(fields, match):
     with pytest.raises(pydantic.ValidationError, match=match):
         TrialConfig(**{"target_class": "obs_align", "optimiser": "cem", **fields})
@@ -220,6 +221,7 @@ def test_eval_every_reports_success_during_training(entries, optimiser):
     (["--target-class", "obs_align", "--optimiser", "cem", "--base-policies", "/nonexistent/store"],
      "/nonexistent/store"),
 ])
+@pytest.mark.smoke
 def test_cli_bad_input_is_one_line_exit_2(args, needle):
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", *args, "--json"], capture_output=True,
                           text=True, timeout=120)
