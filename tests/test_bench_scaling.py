@@ -58,7 +58,7 @@ def test_json_shape(outcome):
     for key in ("one_node", "two_nodes"):
         c = outcome[key]
         for field in ("wall_s", "trial_phase_s", "startup_s", "cluster_start_s", "trials_per_minute",
-                      "trials_per_minute_trial_phase", "trial_work_s"):
+                      "trials_per_minute_trial_phase", "trial_work_s", "driver_cpu_s", "nodes_cpu_s", "cores_busy"):
             assert isinstance(c[field], float) and c[field] > 0, (key, field, c[field])
         assert len(c["loadavg_before"]) == 3 and len(c["loadavg_after"]) == 3
     assert outcome["ratio"] > 0
@@ -77,6 +77,7 @@ def test_each_cluster_ran_every_trial_on_its_nodes(outcome, key, nodes):
     # real run_trial work, not the noop trial: a fitted adapter was evaluated
     assert c["best"] is not None and c["best"]["metric"] == "eval/success_rate"
     assert c["trial_work_s"] > 1.0
+    assert c["nodes_cpu_s"] > 1.0  # the nodes' processes computed (trials and rollouts), not only the driver
 
 
 def test_two_node_cluster_is_another_cluster(outcome):

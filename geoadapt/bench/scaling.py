@@ -38,6 +38,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -201,6 +202,41 @@ def _signal_all(pids: list[int], sig: int) -> None:
             pass
 
 
+class CpuWatch(threading.Thread):
+    """CPU seconds the nodes' processes (trials, rollout workers, Ray's daemons) spend while a sweep runs, polled
+    from /proc once a second: Ray's worker processes are not reaped by a process of the node sessions, so their
+    time is read while they live (a process's last second before it ends is missed)."""
+
+    def __init__(self, sids: set[int], marker: str, driver_sid: int) -> None:
+        super().__init__(daemon=True)
+        self.sids, self.marker, self.driver_sid = sids, marker, driver_sid
+        self.first: dict[tuple[int, bytes], int] = {}
+        self.last: dict[tuple[int, bytes], int] = {}
+        self.done = threading.Event()
+        self.sample(initial=True)  # what the nodes had spent before the sweep is not the sweep's
+
+    def sample(self, initial: bool = False) -> None:
+        for pid in processes_of(self.sids, self.marker):
+            stat = _read(f"/proc/{pid}/stat")
+            if stat is None or _sid(pid) == self.driver_sid:
+                continue
+            fields = stat.rsplit(b")", 1)[1].split()  # from field 3 (state) on
+            key = (pid, fields[19])  # pid and start time: a reused pid is another process
+            ticks = int(fields[11]) + int(fields[12])  # utime + stime
+            self.last[key] = ticks
+            self.first.setdefault(key, ticks if initial else 0)
+
+    def run(self) -> None:
+        while not self.done.wait(1.0):
+            self.sample()
+
+    def finish(self) -> float:
+        self.done.set()
+        self.join(timeout=10)
+        self.sample()
+        return sum(self.last[k] - self.first[k] for k in self.last) / os.sysconf("SC_CLK_TCK")
+
+
 @dataclass
 class LocalCluster:
     """``nodes`` 1-CPU Ray nodes on 127.0.0.1 under ``root`` (a short path: Ray's unix sockets live in it)."""
@@ -209,7 +245,7 @@ class LocalCluster:
     nodes: int
     address: str = ""
     sids: set[int] = field(default_factory=set)
-    driver_sid: int | None = None
+    nodes_cpu_s: float = 0.0  # CPU seconds of the nodes' processes during the last sweep (:class:`CpuWatch`)
 
     def start(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
@@ -249,17 +285,6 @@ class LocalCluster:
             raise RuntimeError(f"probing the cluster at {self.address} failed: {out.stderr[-2000:]}")
         return json.loads(out.stdout.strip().splitlines()[-1])
 
-    def cpu_s(self) -> float:
-        """CPU seconds of the nodes' processes so far (trials, rollout workers, Ray's daemons): each live process's
-        own time and that of the children it reaped (Ray's workers that ended)."""
-        tick = os.sysconf("SC_CLK_TCK")
-        total = 0
-        for pid in processes_of(self.sids - {self.driver_sid}, str(self.root)):
-            stat = _read(f"/proc/{pid}/stat")
-            if stat is not None and _sid(pid) != self.driver_sid:
-                total += sum(int(x) for x in stat.rsplit(b")", 1)[1].split()[11:15])  # utime stime cutime cstime
-        return total / tick
-
     def stop(self) -> None:
         """SIGTERM what this cluster started (by session / temp dir), SIGKILL what is left after 10 s."""
         deadline = time.monotonic() + 15
@@ -281,14 +306,17 @@ def _drive(cluster: LocalCluster, spec_text: str, uri: str, timeout: float) -> t
     start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     driver = subprocess.Popen(cmd, cwd=work, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               start_new_session=True)
+    watch = CpuWatch(set(cluster.sids), str(cluster.root), driver.pid)
     cluster.sids.add(driver.pid)
-    cluster.driver_sid = driver.pid
+    watch.start()
     try:
         stdout, stderr = driver.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(driver.pid, signal.SIGKILL)
         driver.communicate()
         raise RuntimeError(f"the {cluster.nodes}-node sweep did not finish in {timeout:.0f} s") from None
+    finally:
+        cluster.nodes_cpu_s = watch.finish()
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the driver is the only child waited for meanwhile
     if driver.returncode != 0:
@@ -337,9 +365,9 @@ def measure(root: Path, nodes: int, spec_text: str, uri: str, timeout: float) ->
     try:
         cluster.start()
         cluster_start_s = time.perf_counter() - start
-        load_before, nodes_cpu_before = os.getloadavg(), cluster.cpu_s()
+        load_before = os.getloadavg()
         outcome, wall, driver_cpu = _drive(cluster, spec_text, uri, timeout)
-        load_after, nodes_cpu = os.getloadavg(), cluster.cpu_s() - nodes_cpu_before
+        load_after, nodes_cpu = os.getloadavg(), cluster.nodes_cpu_s
         probe = cluster.probe()
     finally:
         cluster.stop()
