@@ -13,8 +13,10 @@ neither pays for its creation); each sweep has its own storage root and so its o
 
 Reported per cluster: ``wall_s`` (the command, from launch to exit: Ray connect, actors, the store load, every
 trial, the books closed) and ``trials_per_minute`` from it; ``trial_phase_s`` (first trial start to last trial end,
-from the MLflow runs) and its rate; which node ran each trial (each trial's process, from Tune's results, matched
-to the Tune actors the cluster's GCS lists). ``ratio`` = two-node / one-node trials per minute (the bar: >= 1.7).
+from the MLflow runs) and its rate; the CPU time of the driver and of the nodes' processes, the cores the sweep got
+on average (``cores_busy``) and the CPU it spends per trial; which node ran each trial (each trial's process, from
+Tune's results, matched to the Tune actors the cluster's GCS lists). ``ratio`` = two-node / one-node trials per
+minute (the bar: >= 1.7).
 
 On a machine with 2 cores, two 1-CPU nodes take both cores: the driver, Ray's own processes (GCS, raylets) and the
 MLflow writes then share them with the trials, as does any other load (``loadavg`` is recorded before and after
@@ -383,6 +385,8 @@ def measure(root: Path, nodes: int, spec_text: str, uri: str, timeout: float) ->
             "sweep_wall_s": outcome["wall_s"], "startup_s": round(startup, 2), "trial_phase_s": round(phase, 2),
             "trial_work_s": round(_trial_work_s(sweep_dir), 2), "driver_cpu_s": round(driver_cpu, 2),
             "nodes_cpu_s": round(nodes_cpu, 2), "cores_busy": round((driver_cpu + nodes_cpu) / wall, 2),
+            "cpu_s_per_trial": round((driver_cpu + nodes_cpu) / max(finished, 1), 2),
+            "driver_cpu_s_per_trial": round(driver_cpu / max(finished, 1), 2),
             "trials_per_minute": 60.0 * finished / wall, "trials_per_minute_trial_phase": 60.0 * finished / phase,
             "loadavg_before": list(load_before), "loadavg_after": list(load_after), "best": outcome["best"]}
 
@@ -397,8 +401,10 @@ def run(args: argparse.Namespace) -> dict:
         MlflowClient(uri).search_experiments()  # creates the store's tables now, outside both measurements
         one = measure(root, 1, texts[1], uri, args.timeout)
         two = measure(root, 2, texts[2], uri, args.timeout)
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
+    except BaseException:
+        print(f"geoadapt bench scaling: the nodes' logs and the sweeps are kept in {root}", file=sys.stderr)
+        raise
+    shutil.rmtree(root, ignore_errors=True)
     ratio = two["trials_per_minute"] / one["trials_per_minute"]
     return {"cpu_count": os.cpu_count(), "root": str(root), "one_node": one, "two_nodes": two, "ratio": ratio,
             "ratio_trial_phase": two["trials_per_minute_trial_phase"] / one["trials_per_minute_trial_phase"],
