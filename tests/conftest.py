@@ -28,7 +28,7 @@ def ray_local():
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     import ray
 
-    from geoadapt.sweep.actors import NAMESPACE
+    from geoadapt.sweep.run.actors import NAMESPACE
 
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", namespace=NAMESPACE,
              log_to_driver=False, logging_level="WARNING")

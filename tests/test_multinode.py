@@ -35,6 +35,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 # the multi-node tests: ~75 s on 2 shared cores (two Ray nodes, an MLflow server, a 4-trial sweep)
 slow = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 PY = sys.executable
 RAY = str(Path(PY).parent / "ray")

@@ -16,14 +16,15 @@ import pytest
 import yaml
 
 from geoadapt.cli import main
-from geoadapt.sweep.seeds import aggregate, group_metrics, iqm, lcb, reduce_evaluations, step_metrics
-from geoadapt.sweep.space import plan_trials
-from geoadapt.sweep.spec import load_spec, parse_spec
-from geoadapt.sweep.trainable import noop_score
+from geoadapt.sweep.run.seeds import aggregate, group_metrics, iqm, lcb, reduce_evaluations, step_metrics
+from geoadapt.sweep.run.trainable import noop_score
+from geoadapt.sweep.spec import load_spec, parse_spec, plan_trials
+from geoadapt.sweep.tracking.mlflow_runs import read_run_map
 from geoadapt.trial import TrialConfig
 
 
 # -- aggregation (no Ray) --------------------------------------------------------------------------------------
+@pytest.mark.exact
 def test_seed_aggregates_match_hand_computed_values():
     v = [0.2, 0.5, 0.9, 0.4]
     assert aggregate(v, "mean") == pytest.approx(0.5)
@@ -54,6 +55,7 @@ def test_seed_aggregates_match_hand_computed_values():
 
 
 # -- reproducible search ----------------------------------------------------------------------------------------
+@pytest.mark.exact
 def test_grid_and_random_propose_the_same_trials_in_the_same_order():
     grid = ("name: g\nfixed: {demo_timesteps: 100}\nspace:\n  target_class: {grid: [obs_align, hard_switch]}\n"
             "  optimiser: {grid: [cem, sgd]}\n  epsilon: {grid: [0.0, 0.3], when: {target_class: hard_switch}}\n")
@@ -79,8 +81,9 @@ def _proposed(sweep_dir: Path) -> list[dict]:
     return [json.loads(p.read_text())["config"] for p in records]
 
 
+@pytest.mark.integration
 def test_tpe_proposes_the_same_trials_in_the_same_order(tmp_path, ray_local, mlflow_server):
-    from geoadapt.sweep.runner import run_sweep
+    from geoadapt.sweep.run.runner import run_sweep
 
     body = NOOP + """\
 space:
@@ -121,8 +124,8 @@ def _expected(cfg: dict, seeds: list[int]) -> list[float]:
 def group_sweep(tmp_path_factory, ray_local, mlflow_server):
     """A grid of two configs x 3 seeds (lcb): seed 1 of epsilon 0.1 raises once (retried), seed 2 of epsilon 0.3
     fails with no retry left (the trial fails), then ``sweep resume`` reruns it."""
-    from geoadapt.sweep.runner import resume_sweep, run_sweep
-    from geoadapt.sweep.trainable import FaultPlan
+    from geoadapt.sweep.run import FaultPlan
+    from geoadapt.sweep.run.runner import resume_sweep, run_sweep
 
     tmp = tmp_path_factory.mktemp("groups")
     markers = str(tmp / "markers")
@@ -136,6 +139,7 @@ def group_sweep(tmp_path_factory, ray_local, mlflow_server):
     return tmp, first, outcome
 
 
+@pytest.mark.integration
 def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlflow_server):
     from mlflow.tracking import MlflowClient
 
@@ -171,7 +175,7 @@ def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlfl
         assert len([h.step for h in client.get_metric_history(group.info.run_id, "train/loss")]) == 4
     by_eps = {g.data.params["epsilon"]: g for g in groups}
     assert by_eps["0.1"].data.tags["geoadapt.retries"] == "1"
-    run_map = json.loads((outcome.sweep_dir / "mlflow_runs.json").read_text())
+    run_map = read_run_map(outcome.sweep_dir)
     assert sum(len(e["seeds"]) for e in run_map["trials"].values()) == 6
     # the sweep's parent: provenance and the reductions it optimised
     tags, params = parent.data.tags, parent.data.params
@@ -187,8 +191,9 @@ def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlfl
     assert by_eps["0.3"].data.tags["geoadapt.info.cache_dir"] == meta["cache_dir"]
 
 
+@pytest.mark.integration
 def test_best_writes_a_runnable_spec_that_reproduces_the_estimate(group_sweep, mlflow_server, capsys):
-    from geoadapt.sweep.runner import run_sweep
+    from geoadapt.sweep.run.runner import run_sweep
 
     tmp, _, outcome = group_sweep
     out = tmp / "best.yaml"
@@ -235,6 +240,7 @@ def test_best_writes_a_runnable_spec_that_reproduces_the_estimate(group_sweep, m
     assert "spec: identical" in capsys.readouterr().out
 
 
+@pytest.mark.smoke
 def test_best_and_diff_of_no_sweep_exit_2(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["sweep", "best", "nosuch"]) == 2
@@ -243,11 +249,12 @@ def test_best_and_diff_of_no_sweep_exit_2(tmp_path, capsys, monkeypatch):
     assert len(err) == 2 and all("nosuch" in e and "not a sweep directory" in e for e in err)
 
 
+@pytest.mark.integration
 def test_early_stopping_sees_the_seed_aggregate(tmp_path, ray_local, mlflow_server):
     """ASHA's metric in every per-iteration result is the seed group's aggregate at that iteration: the no-op
     trial's loss is (1 + seed mod 3) / (s + 1), so seeds 0, 1, 2 give 1, 2, 3 over (s + 1) and lcb (mode min) is
     (2 + std/sqrt(3)) / (s + 1) with std = 1."""
-    from geoadapt.sweep.runner import run_sweep
+    from geoadapt.sweep.run.runner import run_sweep
 
     body = NOOP.replace("iterations: 3", "iterations: 4") + (
         "seeds: {per_trial: 3, aggregate: lcb}\n"
@@ -263,13 +270,14 @@ def test_early_stopping_sees_the_seed_aggregate(tmp_path, ray_local, mlflow_serv
         assert value == pytest.approx((2.0 + 1.0 / math.sqrt(3)) / (s + 1))
 
 
+@pytest.mark.integration
 def test_real_seed_group_matches_sequential_trials(tmp_path, ray_local, mlflow_server, sweep_store):
     """A seed group of real (tiny) adaptation trials, its seeds run side by side in threads, gives each seed the
     numbers ``run_trial`` gives that seed alone, and the group the mean of them."""
     from mlflow.tracking import MlflowClient
 
     from geoadapt.policies.store import load_store
-    from geoadapt.sweep.runner import run_sweep
+    from geoadapt.sweep.run.runner import run_sweep
     from geoadapt.trial import run_trial
 
     body = (f"base_policies: {sweep_store}\n"

@@ -16,10 +16,14 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from geoadapt.sweep.runner import resume_sweep, run_sweep
+from geoadapt.sweep.run import FaultPlan
+from geoadapt.sweep.run.runner import resume_sweep, run_sweep
 from geoadapt.sweep.spec import load_spec
-from geoadapt.sweep.trainable import DONE_DIR, FaultPlan
+from geoadapt.sweep.tracking.directory import DONE_DIR
+from geoadapt.sweep.tracking.mlflow_runs import read_run_map
 from geoadapt.trial import TrialConfig
+
+pytestmark = pytest.mark.integration
 
 TINY = "fixed: {demo_timesteps: 100, iterations: 2, eval_episodes: 4}\n"
 GRID = """\
@@ -48,7 +52,7 @@ def _sweep_parents(client: MlflowClient, experiment: str) -> list:
 
 
 def _base_loads(ray, store: Path) -> int:
-    from geoadapt.sweep.actors import BASE_ACTOR, NAMESPACE, store_key
+    from geoadapt.sweep.run.actors import BASE_ACTOR, NAMESPACE, store_key
 
     stats = ray.get(ray.get_actor(BASE_ACTOR, namespace=NAMESPACE).stats.remote())
     return stats["loads"].get(store_key(str(store)), 0)
@@ -96,7 +100,7 @@ def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow
     local = client.download_artifacts(children[0].info.run_id, "config.json", str(tmp_path))
     assert json.loads(Path(local).read_text())["config"]["demo_timesteps"] == 100
 
-    run_map = json.loads((outcome.sweep_dir / "mlflow_runs.json").read_text())
+    run_map = read_run_map(outcome.sweep_dir)
     assert {e["run_id"] for e in run_map["trials"].values()} == {c.info.run_id for c in children}
     # four trials in two worker processes, and the store was read from disk once, by the actor
     assert _base_loads(ray_local, sweep_store) == 1
@@ -211,7 +215,7 @@ def test_driver_sigkill_then_resume(tmp_path, ray_local, mlflow_server, sweep_st
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     before = {p.name: p.stat().st_mtime_ns for p in done_before}
-    run_map = json.loads((sweep_dir / "mlflow_runs.json").read_text())
+    run_map = read_run_map(sweep_dir)
     left = [e for e in run_map["trials"].values() if e["status"] != "FINISHED"]
     assert len(run_map["trials"]) - len(left) < 4  # the dead driver left work (trials RUNNING or never started)
 
@@ -260,13 +264,13 @@ def test_rollout_pool_matches_one_evaluation(ray_local, sweep_store):
     from geoadapt.adapters import build_adapter
     from geoadapt.evaluation import evaluate
     from geoadapt.policies.store import load_store
-    from geoadapt.sweep.actors import PoolEvaluator, start_rollout_pool
+    from geoadapt.sweep.run.actors import PoolEvaluator, rollout_pool
     from geoadapt.tasks import TARGET_GOAL
 
     torch.set_num_threads(1)
     policies = [b.policy for b in load_store(sweep_store)]
     names = ("geoadapt-rollout-test-0", "geoadapt-rollout-test-1")
-    pool = start_rollout_pool(names)  # noqa: F841 (keeps the workers alive)
+    pool = rollout_pool(names)  # noqa: F841 (keeps the workers alive)
     evaluator = PoolEvaluator(names)
     for adapter in (build_adapter("obs_align", policies, 0, None, 0), build_adapter("hard_switch", policies, None,
                                                                                       0.1, 0)):
@@ -306,7 +310,7 @@ def test_model_based_repeats_resume_from_the_seed_checkpoint(tmp_path, ray_local
     """Under Optuna one trial runs all its seeds in lock step (metrics averaged, iterations reported once across
     seeds) and checkpoints each seed as it finishes: a fault in the second seed retries the trial, whose run keeps
     each iteration once, and its final metric is the mean of the two seeds' values."""
-    from geoadapt.sweep.trainable import noop_score
+    from geoadapt.sweep.run.trainable import noop_score
 
     body = """\
 name: repeats

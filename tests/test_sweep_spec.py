@@ -13,10 +13,11 @@ import optuna
 import pytest
 
 from geoadapt.cli import main
-from geoadapt.sweep.space import PAIR, DefineByRun, plan_trials
-from geoadapt.sweep.spec import SpecError, load_spec, parse_spec
+from geoadapt.sweep.spec import SpecError, TrialEntry, load_spec, parse_spec, plan_trials
+from geoadapt.sweep.spec.space import PAIR, DefineByRun
 from geoadapt.trial import TrialConfig, pair_reason
 
+pytestmark = pytest.mark.exact
 ROOT = Path(__file__).resolve().parent.parent
 
 GOOD = """\
@@ -103,8 +104,44 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
     return path
 
 
-def test_battery_has_at_least_fifteen_cases():
-    assert len(BAD_SPECS) >= 15
+def test_goals_of_several_targets_reach_the_trial_exactly():
+    """Several targets become a grid over ``goal``: each trial gets its goal as given, to the last bit (they were
+    once rounded to six significant digits on the way), under grid and under Optuna alike."""
+    goals = [(21.21320343559643, 21.213203435596427), (1.0000001, -3.14159265358979)]
+    targets = "targets: [" + ", ".join(f"[{x!r}, {y!r}]" for x, y in goals) + "]\n"
+    plan = plan_trials(parse_spec(GOOD + targets).spec)
+    assert {t.config["goal"] for t in plan.trials} == set(goals)
+    assert {tuple(t.params["goal"]) for t in plan.trials} == set(goals)
+    tpe = parse_spec(GOOD.replace("algorithm: grid", "algorithm: tpe, num_samples: 8") + targets).spec
+    space = DefineByRun(tpe)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    seen = {TrialEntry.from_tune(space(study.ask())).config["goal"] for _ in range(16)}
+    assert seen == set(goals)
+
+
+def test_the_plan_is_made_once_and_each_config_validated_once(monkeypatch):
+    """Loading a spec plans its trials and validates each config once; the dry run and the runner read that plan
+    (nothing plans or validates again)."""
+    from geoadapt.commands import sweep as sweep_command
+    from geoadapt.sweep.spec import plan as plan_module
+
+    calls = {"plan": 0, "validate": 0}
+    real_plan, real_validate = plan_module.plan_trials, TrialConfig.model_validate
+
+    def counting_plan(*args, **kwargs):
+        calls["plan"] += 1
+        return real_plan(*args, **kwargs)
+
+    def counting_validate(*args, **kwargs):
+        calls["validate"] += 1
+        return real_validate(*args, **kwargs)
+
+    monkeypatch.setattr(plan_module, "plan_trials", counting_plan)
+    monkeypatch.setattr(TrialConfig, "model_validate", counting_validate)
+    loaded = load_spec(ROOT / "sweeps" / "example.yaml")
+    doc = sweep_command._dry_run(loaded, 3)
+    assert calls == {"plan": 1, "validate": 6} and loaded.plan.total == doc["trials"] == 6
+    assert [f["key"] for f in doc["first"]] == [t.key for t in loaded.plan.trials[:3]]
 
 
 @pytest.mark.parametrize("case", sorted(BAD_SPECS))
@@ -230,7 +267,7 @@ def test_define_by_run_samples_valid_conditional_configs():
     seen = set()
     for _ in range(30):
         trial = study.ask()
-        cfg = space(trial)["trial"]
+        cfg = TrialEntry.from_tune(space(trial)).config
         TrialConfig(**cfg)
         seen.add((cfg["target_class"], cfg["optimiser"]))
         assert ("epsilon" in cfg) == (cfg["target_class"] == "hard_switch")

@@ -27,8 +27,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     from geoadapt.cache import ArtifactCache, cached_demos
-    from geoadapt.sweep.space import plan_trials
-    from geoadapt.sweep.spec import load_spec
+    from geoadapt.sweep.spec import load_spec, plan_trials
     from geoadapt.trial import TrialConfig
 
     torch.set_num_threads(1)

@@ -3,6 +3,9 @@
 * ``trivial``: 16 trials that do no work (``trial_fn: noop``) through the whole service (Tune, actors, the
   tracking callback writing every trial to MLflow). ``per_trial_s`` = sweep wall time / trials (the bar:
   <= 1.5 s); ``per_trial_slot_s`` = wall time x concurrent trials / trials (the latency one slot pays).
+  ``--trials 16 256 2048`` runs one such sweep per count (``trivial`` is the first, ``trivial_by_trials`` all of
+  them, and ``growth`` the largest count's per-trial cost over the one before it: the driver's bookkeeping per
+  trial should not grow with the sweep).
 * ``real``: 12 real trials (obs_align and hard_switch with epsilon 0 and 0.2, cem and sgd, 2 demo sizes, the
   shipped bases): wall time, the summed time inside ``run_trial`` (``trial_work_s``), and the fraction of the
   slots' time (wall x concurrency) spent outside trial work, with and without the start-up (``startup_s``: from
@@ -23,16 +26,17 @@ from geoadapt.commands._args import positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--trivial-trials", type=positive_int, default=16, help="trials of the overhead sweep")
+    p.add_argument("--trials", "--trivial-trials", dest="trivial_trials", type=positive_int, nargs="+", default=[16],
+                   metavar="N", help="trials of the overhead sweep; several counts run one sweep each")
     p.add_argument("--demos", default="500,2000", help="the real sweep's two demo sizes")
     p.add_argument("--eval-episodes", type=positive_int, default=20, help="evaluation episodes per real trial")
     p.add_argument("--skip-real", action="store_true", help="only the trivial-trial overhead")
     p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
 
 
-def _trivial_spec(n: int) -> str:
+def _trivial_spec(n: int, name: str = "bench-trivial") -> str:
     seeds = ", ".join(str(i) for i in range(n))
-    return ("name: bench-trivial\ntrial_fn: noop\nfixed: {target_class: obs_align, optimiser: cem, iterations: 1}\n"
+    return (f"name: {name}\ntrial_fn: noop\nfixed: {{target_class: obs_align, optimiser: cem, iterations: 1}}\n"
             f"space:\n  seed: {{grid: [{seeds}]}}\nmax_concurrent_trials: 2\ntracking: {{experiment: bench-trivial}}\n")
 
 
@@ -60,9 +64,18 @@ def _startup_s(uri: str, parent_id: str) -> float:
     return (min(c.info.start_time for c in children) - parent.info.start_time) / 1000.0
 
 
+def _trivial(n: int, name: str, uri: str, root: Path) -> dict:
+    from geoadapt.sweep import parse_spec
+    from geoadapt.sweep.run import run_sweep
+
+    out = run_sweep(parse_spec(_trivial_spec(n, name)), tracking_uri=uri, storage=root, progress=False)
+    return {"trials": n, "finished": out.finished, "wall_s": out.wall_s, "per_trial_s": out.wall_s / n,
+            "per_trial_slot_s": out.wall_s * 2 / n, "bar_per_trial_s": 1.5, "meets_bar": out.wall_s / n <= 1.5}
+
+
 def run(args: argparse.Namespace) -> dict:
     from geoadapt.errors import UsageError
-    from geoadapt.sweep.runner import init_ray, run_sweep
+    from geoadapt.sweep.run.runner import init_ray, run_sweep
     from geoadapt.sweep.spec import parse_spec
 
     demos = [int(x) for x in args.demos.split(",")]
@@ -71,7 +84,7 @@ def run(args: argparse.Namespace) -> dict:
     root = Path(tempfile.mkdtemp(prefix="geoadapt-bench-sweep-"))
     uri = f"sqlite:///{root / 'mlflow.db'}"
     start = time.perf_counter()
-    from geoadapt.tracking import SweepTracker
+    from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
 
     SweepTracker(root / "warm", uri, "bench-warmup")._experiment_id()  # creates the database
     tracking_init_s = time.perf_counter() - start
@@ -81,11 +94,13 @@ def run(args: argparse.Namespace) -> dict:
     result: dict = {"cpus": 2, "max_concurrent_trials": 2, "ray_init_s": ray_init_s,
                     "tracking_init_s": tracking_init_s, "tracking_uri": uri}
     try:
-        n = args.trivial_trials
-        out = run_sweep(parse_spec(_trivial_spec(n)), tracking_uri=uri, storage=root, progress=False)
-        result["trivial"] = {"trials": n, "finished": out.finished, "wall_s": out.wall_s,
-                             "per_trial_s": out.wall_s / n, "per_trial_slot_s": out.wall_s * 2 / n,
-                             "bar_per_trial_s": 1.5, "meets_bar": out.wall_s / n <= 1.5}
+        counts = args.trivial_trials
+        runs = [_trivial(n, "bench-trivial" if i == 0 else f"bench-trivial-{n}-{i}", uri, root)
+                for i, n in enumerate(counts)]
+        result["trivial"] = runs[0]
+        if len(runs) > 1:
+            result["trivial_by_trials"] = runs
+            result["growth"] = runs[-1]["per_trial_s"] / runs[-2]["per_trial_s"]
         if not args.skip_real:
             spec = parse_spec(_real_spec(demos, args.eval_episodes, args.base_policies))
             out = run_sweep(spec, tracking_uri=uri, storage=root, progress=False)

@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
     from mlflow.tracking import MlflowClient
 
     from geoadapt.report import write_report
-    from geoadapt.tracking import resolve_tracking_uri
+    from geoadapt.sweep.tracking.mlflow_runs import resolve_tracking_uri
 
     out = args.out if args.out is not None else Path("report") / args.experiment
     if out.exists() and not out.is_dir():

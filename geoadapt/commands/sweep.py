@@ -7,6 +7,9 @@ MLflow (``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``
 sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run. ``diff`` prints what
 differs between two sweeps' specs and recorded versions; ``best`` writes the best configs as a runnable spec and,
 with ``--reevaluate N``, re-runs them on N fresh seeds beside the sweep's estimate.
+
+The sweep packages are imported inside the handlers: the CLI imports every command module when it starts, a spec
+brings the trial model (torch) and a run brings Ray, and a dry run or a bad spec must not import Ray or MLflow.
 """
 
 from __future__ import annotations
@@ -87,28 +90,25 @@ def _best(args: argparse.Namespace) -> int:
 
 
 def _dry_run(loaded, show: int) -> dict:
-    from geoadapt.sweep.space import plan_trials
-    from geoadapt.sweep.spec import OPTUNA_ALGORITHMS
-
-    spec = loaded.spec
+    """The plan the spec's loading made (nothing is planned again), and the first configs."""
+    spec, plan = loaded.spec, loaded.plan
     out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash,
                  "seeds_per_trial": spec.seeds_per_trial, "seeds_aggregate": spec.aggregate,
-                 "metric_reduction": spec.metric_reduction}
-    if spec.search.algorithm in OPTUNA_ALGORITHMS:
-        import optuna
+                 "metric_reduction": spec.metric_reduction, "trials": plan.total}
+    if plan.trials is None:  # model-based search: the sampler proposes configs as results arrive
+        import optuna  # noqa: PLC0415 (only a dry run of model-based search draws configs)
 
-        from geoadapt.sweep.space import DefineByRun
+        from geoadapt.sweep.spec.entry import TrialEntry
+        from geoadapt.sweep.spec.space import DefineByRun
 
         space = DefineByRun(spec)
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=spec.search.seed))
-        first = [space(study.ask())["trial"] for _ in range(min(show, spec.search.num_samples or 0))]
-        out.update({"trials": spec.search.num_samples,
-                    "note": "configs are sampled by the sampler as results arrive; shown: random draws",
+        first = [TrialEntry.from_tune(space(study.ask())).config for _ in range(min(show, plan.total))]
+        out.update({"note": "configs are sampled by the sampler as results arrive; shown: random draws",
                     "first": first})
     else:
-        plan = plan_trials(spec)
-        out.update({"trials": len(plan.trials), "skipped": plan.skipped,
+        out.update({"skipped": plan.skipped,
                     "first": [{"key": t.key, "name": t.name, "config": t.config} for t in plan.trials[:show]]})
     return out
 
@@ -134,12 +134,12 @@ def run(args: argparse.Namespace) -> int:
         if args.dry_run:
             print(json.dumps(_dry_run(loaded, args.show), indent=1, default=str))
             return 0
-        from geoadapt.sweep.runner import run_sweep
+        from geoadapt.sweep.run.runner import run_sweep
 
         outcome = run_sweep(loaded, address=args.address, tracking_uri=args.tracking_uri, storage=args.storage,
                             progress=not args.quiet)
     else:
-        from geoadapt.sweep.runner import resume_sweep
+        from geoadapt.sweep.run.runner import resume_sweep
 
         outcome = resume_sweep(args.sweep, address=args.address, progress=not args.quiet)
     print(json.dumps(outcome.as_dict()))

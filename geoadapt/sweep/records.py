@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,9 +18,12 @@ import yaml
 from pydantic import ValidationError
 
 from geoadapt.errors import UsageError
-from geoadapt.sweep.spec import OPTUNA_ALGORITHMS, SweepSpec
+from geoadapt.files import atomic_write
+from geoadapt.sweep.spec.load import parse_spec
+from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
+from geoadapt.sweep.tracking.directory import DONE_DIR, SWEEP_FILE, find_sweep
+from geoadapt.trial import TrialConfig
 
-DONE_DIR = "done"  # as geoadapt.sweep.trainable (not imported: it belongs to the Ray side)
 ABSENT = "<absent>"
 
 
@@ -36,14 +37,12 @@ class Sweep:
 
 
 def load_sweep(name_or_path: str | Path) -> Sweep:
-    from geoadapt.sweep.runner import find_sweep
-
     path = find_sweep(name_or_path)
     try:
-        meta = json.loads((path / "sweep.json").read_text())
+        meta = json.loads((path / SWEEP_FILE).read_text())
         spec = SweepSpec.model_validate(yaml.safe_load(meta["spec_text"]))
     except (OSError, ValueError, KeyError, TypeError, ValidationError, yaml.YAMLError) as exc:
-        raise UsageError(f"{path / 'sweep.json'}: unreadable sweep record ({exc.__class__.__name__})") from None
+        raise UsageError(f"{path / SWEEP_FILE}: unreadable sweep record ({exc.__class__.__name__})") from None
     return Sweep(path, meta, spec)
 
 
@@ -98,8 +97,6 @@ class RankedConfig:
 
 
 def _full(config: dict[str, Any]) -> dict[str, Any]:
-    from geoadapt.trial import TrialConfig
-
     return TrialConfig.model_validate(config).model_dump(mode="json")
 
 
@@ -208,18 +205,14 @@ def best_text(sweep: Sweep, best: list[RankedConfig], doc: dict[str, Any]) -> st
 
 def write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    atomic_write(path, text)
 
 
 def reevaluate(sweep: Sweep, best: list[RankedConfig], doc: dict[str, Any], seeds: int, name: str | None = None,
                progress: bool = False) -> dict[str, Any]:
     """Run the ``best`` configs again on ``seeds`` fresh seeds (above every seed the sweep used) as one seed group
     each, at full budget (no early stopping), tracked beside the sweep; their result beside the sweep's estimate."""
-    from geoadapt.sweep.runner import run_sweep
-    from geoadapt.sweep.spec import parse_spec
+    from geoadapt.sweep.run.runner import run_sweep  # noqa: PLC0415 (Ray: only `sweep best --reevaluate` runs one)
 
     used = max((s for b in best for s in b.seeds), default=-1)
     for entry in doc.get("configs", []):

@@ -2,10 +2,12 @@
 exactly one grandchild run per seed under it), batched writes.
 
 Only the sweep driver writes (one writer per store: simpler and, measured here, faster than workers writing).
-The trial -> run map lives in the sweep's directory (``mlflow_runs.json``, written atomically at every change),
-not only in memory, so that retries and ``sweep resume`` after a dead driver continue the same run instead of
-making a new one. Per-iteration metrics go through ``MlflowClient.log_batch`` (one value per call costs ~9 ms
-on the sqlite store here, a batch of 200 ~39 ms in all).
+The trial -> run map lives in the sweep's directory, not only in memory, so that retries and ``sweep resume``
+after a dead driver continue the same run instead of making a new one. It is an append-only journal
+(``mlflow_runs.jsonl``: one JSON object a line, each the fields of the map that changed), so that recording a
+change costs the same at the sweep's 2,000th trial as at its first; opening the map replays the journal (a line
+cut short by a killed driver is dropped). Per-iteration metrics go through ``MlflowClient.log_batch`` (one
+value per call costs ~9 ms on the sqlite store here, a batch of 200 ~39 ms in all).
 
 Tracking URI, first given wins: ``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else the
 embedded default: ``sqlite:///<cwd>/mlflow.db`` with artifacts in ``<cwd>/mlartifacts/<experiment>``.
@@ -15,16 +17,18 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import tempfile
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from geoadapt.errors import UsageError
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.tracking import MlflowClient
 
-RUN_MAP = "mlflow_runs.json"
+from geoadapt.errors import UsageError
+from geoadapt.version import code_version
+
+RUN_JOURNAL = "mlflow_runs.jsonl"
 _BATCH = 1000  # MLflow's limit on metrics per log_batch call
 _PARAM_BATCH = 100  # and on params per call
 
@@ -47,19 +51,6 @@ def _artifact_location(uri: str, experiment: str) -> str | None:
     return None
 
 
-def code_version() -> str:
-    """``git describe`` of the source tree when it is a checkout, else the package version."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"], capture_output=True,
-                             text=True, timeout=5, check=True)
-        return out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        from importlib.metadata import version
-
-        return version("geoadapt")
-
-
 def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     """Every config field as an MLflow param; nested dicts (``optim``) as ``optim.lr``."""
     out: dict[str, str] = {}
@@ -76,11 +67,41 @@ def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str
     return out
 
 
-def _write_json_atomic(path: Path, data: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1, sort_keys=True)
-    os.replace(tmp, path)
+def _apply(state: dict[str, Any], record: dict[str, Any]) -> None:
+    """One journal record onto the map: ``trial`` (and ``seed``, a seed index) name the entry it updates; a record
+    without ``trial`` updates the sweep's own fields."""
+    record = dict(record)
+    key, seed = record.pop("trial", None), record.pop("seed_index", None)
+    if key is None:
+        state.update(record)
+        return
+    entry = state["trials"].setdefault(key, {})
+    if seed is not None:
+        entry = entry.setdefault("seeds", {}).setdefault(str(seed), {})
+    entry.update(record)
+
+
+def replay(path: Path) -> dict[str, Any]:
+    """The run map a journal records (module docstring)."""
+    state: dict[str, Any] = {"trials": {}}
+    lines = path.read_text().split("\n")
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if i >= len(lines) - 2:  # the last line, cut short by a killed driver
+                break
+            raise UsageError(f"{path}: line {i + 1}: not a run-map record") from None
+        _apply(state, record)
+    return state
+
+
+def read_run_map(sweep_dir: str | Path) -> dict[str, Any]:
+    """A sweep's trial -> run map: ``{"tracking_uri", "experiment", "experiment_id", "parent_run_id", "trials":
+    {key: {"run_id", "name", "status", "last_step", "seeds": {index: {...}}}}}``."""
+    return replay(Path(sweep_dir) / RUN_JOURNAL)
 
 
 class SweepTracker:
@@ -88,9 +109,9 @@ class SweepTracker:
 
     def __init__(self, sweep_dir: str | Path, tracking_uri: str | None = None, experiment: str | None = None) -> None:
         self.sweep_dir = Path(sweep_dir)
-        self.map_path = self.sweep_dir / RUN_MAP
+        self.map_path = self.sweep_dir / RUN_JOURNAL
         if self.map_path.is_file():
-            self.state = json.loads(self.map_path.read_text())
+            self.state = replay(self.map_path)
             if tracking_uri is not None and tracking_uri != self.state["tracking_uri"]:
                 raise UsageError(f"{self.map_path}: this sweep tracks to {self.state['tracking_uri']}, "
                                  f"not {tracking_uri}")
@@ -109,17 +130,24 @@ class SweepTracker:
     @property
     def client(self):
         if self._client is None:
-            from mlflow.tracking import MlflowClient
-
             self._client = MlflowClient(tracking_uri=self.tracking_uri)
         return self._client
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_client": None}
 
-    def save(self) -> None:
-        self.sweep_dir.mkdir(parents=True, exist_ok=True)
-        _write_json_atomic(self.map_path, self.state)
+    def _note(self, key: str | None = None, seed_index: int | str | None = None, **fields: Any) -> None:
+        """Apply a change to the map and append it to the journal (the first change writes the sweep's fields)."""
+        record = {**({"trial": key} if key is not None else {}),
+                  **({"seed_index": str(seed_index)} if seed_index is not None else {}), **fields}
+        _apply(self.state, record)
+        lines = []
+        if not self.map_path.is_file():
+            self.sweep_dir.mkdir(parents=True, exist_ok=True)
+            lines.append({k: v for k, v in self.state.items() if k != "trials"})
+        lines.append(record)
+        with open(self.map_path, "a", encoding="utf-8") as f:
+            f.write("".join(json.dumps(line, sort_keys=True) + "\n" for line in lines))
 
     def _experiment_id(self) -> str:
         if self.state["experiment_id"] is None:
@@ -130,13 +158,10 @@ class SweepTracker:
                     self.tracking_uri, name))
             else:
                 exp_id = exp.experiment_id
-            self.state["experiment_id"] = exp_id
-            self.save()
+            self._note(experiment_id=exp_id)
         return self.state["experiment_id"]
 
     def _log_params(self, run_id: str, params: Mapping[str, str]) -> None:
-        from mlflow.entities import Param
-
         items = [Param(k, str(v)[:6000]) for k, v in params.items()]
         for i in range(0, len(items), _PARAM_BATCH):
             self.client.log_batch(run_id, params=items[i:i + _PARAM_BATCH])
@@ -152,14 +177,13 @@ class SweepTracker:
         if self.state["parent_run_id"] is not None:
             self.client.update_run(self.state["parent_run_id"], status="RUNNING")
             return self.state["parent_run_id"]
-        tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version(),
+        tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version().label,
                 "geoadapt.role": "sweep", **(tags or {})}
         run = self.client.create_run(self._experiment_id(), run_name=name, tags=tags)
         run_id = run.info.run_id
         self._log_params(run_id, flatten_params(params))
         self.client.log_text(run_id, spec_text, "spec.yaml")
-        self.state["parent_run_id"] = run_id
-        self.save()
+        self._note(parent_run_id=run_id)
         return run_id
 
     def end_sweep(self, status: str, summary: Mapping[str, float] | None = None) -> None:
@@ -180,20 +204,18 @@ class SweepTracker:
         if entry is not None:
             if entry["status"] != "FINISHED":
                 self.client.update_run(entry["run_id"], status="RUNNING")
-                entry["status"] = "RUNNING"
-                self.save()
+                self._note(key, status="RUNNING")
             return entry["run_id"]
         all_tags = {"mlflow.parentRunId": self.state["parent_run_id"], "geoadapt.trial_key": key,
                     "geoadapt.role": "trial", **(tags or {})}
         run = self.client.create_run(self._experiment_id(), run_name=name, tags=all_tags)
         run_id = run.info.run_id
         # record the run before anything else can fail, so that no retry ever makes a second one
-        self.state["trials"][key] = {"run_id": run_id, "name": name, "status": "RUNNING", "last_step": -1}
-        self.save()
+        self._note(key, run_id=run_id, name=name, status="RUNNING", last_step=-1)
         self._log_params(run_id, flatten_params(params))
         return run_id
 
-    def _entry(self, key: str, seed: int | None = None) -> dict:
+    def _entry(self, key: str, seed: int | str | None = None) -> dict:
         entry = self.state["trials"][key]
         return entry if seed is None else entry["seeds"][str(seed)]
 
@@ -210,14 +232,13 @@ class SweepTracker:
                 tags = {"mlflow.parentRunId": group["run_id"], "geoadapt.trial_key": key, "geoadapt.role": "seed",
                         "geoadapt.seed_index": str(i), "geoadapt.sweep_run_id": self.state["parent_run_id"]}
                 run = self.client.create_run(self._experiment_id(), run_name=f"{group['name']}-seed{seed}", tags=tags)
-                entry = runs[str(i)] = {"run_id": run.info.run_id, "seed": seed, "status": "RUNNING", "last_step": -1}
-                self.save()
+                self._note(key, i, run_id=run.info.run_id, seed=seed, status="RUNNING", last_step=-1)
+                entry = runs[str(i)]
                 self._log_params(entry["run_id"], flatten_params({**params, "seed": seed, "seed_index": i,
                                                                   "group_run_id": group["run_id"]}))
             elif entry["status"] != "FINISHED":
                 self.client.update_run(entry["run_id"], status="RUNNING")
-                entry["status"] = "RUNNING"
-                self.save()
+                self._note(key, i, status="RUNNING")
             ids.append(entry["run_id"])
         return ids
 
@@ -227,14 +248,12 @@ class SweepTracker:
             if entry["status"] == "FINISHED":
                 continue
             metrics = (finals or {}).get(index)
-            self._end(entry, "FINISHED" if status == "FINISHED" and metrics is not None else status, metrics)
+            self._end(key, index, "FINISHED" if status == "FINISHED" and metrics is not None else status, metrics)
 
     def log_steps(self, key: str, rows: Iterable[tuple[str, float, int]], seed: int | None = None) -> int:
         """Per-iteration metrics ``(name, value, step)`` in batches (of the seed run ``seed`` of a group when
         given); steps already logged (a retried or resumed trial reports them again) are skipped. Returns how
         many values were written."""
-        from mlflow.entities import Metric
-
         entry = self._entry(key, seed)
         last = entry["last_step"]
         now = int(time.time() * 1000)
@@ -242,13 +261,10 @@ class SweepTracker:
         for i in range(0, len(metrics), _BATCH):
             self.client.log_batch(entry["run_id"], metrics=metrics[i:i + _BATCH])
         if metrics:
-            entry["last_step"] = max(m.step for m in metrics)
-            self.save()
+            self._note(key, seed, last_step=max(m.step for m in metrics))
         return len(metrics)
 
     def log_final(self, run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
-        from mlflow.entities import Metric
-
         now = int(time.time() * 1000)
         rows = [Metric(k, float(v), now, step) for k, v in metrics.items() if isinstance(v, (int, float))]
         for i in range(0, len(rows), _BATCH):
@@ -260,13 +276,12 @@ class SweepTracker:
         entry = self.state["trials"][key]
         if entry["status"] == "FINISHED":
             return
-        self._end(entry, status, metrics, artifacts_dir, tags)
+        self._end(key, None, status, metrics, artifacts_dir, tags)
 
-    def _end(self, entry: dict, status: str, metrics: Mapping[str, float] | None = None,
+    def _end(self, key: str, seed_index: str | None, status: str, metrics: Mapping[str, float] | None = None,
              artifacts_dir: str | Path | None = None, tags: Mapping[str, str] | None = None) -> None:
+        entry = self._entry(key, seed_index)
         run_id = entry["run_id"]
-        from mlflow.entities import Metric, RunTag
-
         now = int(time.time() * 1000)
         step = max(entry["last_step"], 0)
         rows = [Metric(k, float(v), now, step) for k, v in (metrics or {}).items() if isinstance(v, (int, float))]
@@ -278,26 +293,21 @@ class SweepTracker:
         if artifacts_dir is not None and Path(artifacts_dir).is_dir() and any(Path(artifacts_dir).iterdir()):
             self.client.log_artifacts(run_id, str(artifacts_dir))
         self.client.set_terminated(run_id, status=status)
-        entry["status"] = status
-        self.save()
+        self._note(key, seed_index, status=status)
 
     def kill_running(self, keep: Iterable[str] = ()) -> list[str]:
         """Mark runs left RUNNING (by a dead or interrupted driver) as KILLED, except those about to continue."""
         keep = set(keep)
         killed = []
-        changed = False
-        for key, entry in self.state["trials"].items():
+        for key, entry in list(self.state["trials"].items()):
             if key in keep:
                 continue
-            for seed_entry in entry.get("seeds", {}).values():
+            for index, seed_entry in list(entry.get("seeds", {}).items()):
                 if seed_entry["status"] == "RUNNING":
                     self.client.set_terminated(seed_entry["run_id"], status="KILLED")
-                    seed_entry["status"] = "KILLED"
-                    changed = True
+                    self._note(key, index, status="KILLED")
             if entry["status"] == "RUNNING":
                 self.client.set_terminated(entry["run_id"], status="KILLED")
-                entry["status"] = "KILLED"
+                self._note(key, status="KILLED")
                 killed.append(key)
-        if killed or changed:
-            self.save()
         return killed

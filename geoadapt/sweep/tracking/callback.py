@@ -1,15 +1,15 @@
 """The driver-side Tune callback: the only MLflow writer of a sweep, and the live progress view.
 
 Tune pickles callbacks into the experiment state and gives the unpickled copy back on ``Tuner.restore``; this
-callback therefore keeps only the sweep directory and reads the trial -> run map from disk in ``setup``, so a
-resumed sweep continues its runs instead of duplicating them.
+callback therefore keeps only the sweep directory, the objective and the trial count, and reads the trial -> run
+map from disk in ``setup``, so a resumed sweep continues its runs instead of duplicating them. Whether to show
+progress belongs to the driver that runs it, not to the pickle: :meth:`TrackingCallback.attach` sets it.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -17,41 +17,35 @@ from typing import Any
 
 from ray.tune import Callback
 
-from geoadapt.sweep.trainable import DONE_DIR, payload
-from geoadapt.tracking import SweepTracker
+from geoadapt.sweep.spec.entry import TrialEntry
+from geoadapt.sweep.spec.model import Objective
+from geoadapt.sweep.tracking.directory import read_done, write_done
+from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
+from geoadapt.sweep.tracking.report import TrialReport
 
 _FLUSH_ROWS = 200
 _FLUSH_S = 2.0
-_SKIP = {"step", "trial_done", "trial_replayed", "trial_info", "seed_rows", "seed_finals"}
 
 
 def trial_key(trial: Any) -> str:
-    return payload(trial.config).get("key") or trial.trial_id
+    return TrialEntry.from_tune(trial.config).key_for(trial.trial_id)
 
 
-def trial_metrics(result: dict[str, Any]) -> dict[str, float]:
-    """The namespaced numeric metrics of a result (``eval/...``, ``train/...``), without Tune's own fields."""
-    out = {}
-    for k, v in result.items():
-        if "/" in k and k not in _SKIP and not k.startswith("config/") and isinstance(v, int | float):
-            out[k] = float(v)
-    return out
+def format_eta(seconds: float) -> str:
+    seconds = max(0, round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    return f"{hours}h{rest // 60:02d}m" if hours else f"{rest // 60}m{rest % 60:02d}s"
 
 
 class TrackingCallback(Callback):
     """Per trial: one MLflow run (created or continued at start), per-iteration metrics batched with their step,
-    final metrics, artifacts from the final checkpoint, status. Progress on stderr."""
+    final metrics, artifacts from the final checkpoint, status. Progress (with an ETA) on stderr."""
 
-    def __init__(self, sweep_dir: str, metric: str, mode: str, total: int | None, progress: bool = True,
-                 seeds_per_trial: int = 1, seed_runs: bool = False, aggregate: str = "mean") -> None:
+    def __init__(self, sweep_dir: str, objective: Objective, total: int | None, progress: bool = True) -> None:
         self.sweep_dir = sweep_dir
-        self.metric = metric
-        self.mode = mode
+        self.objective = objective
         self.total = total
         self.progress = progress
-        self.seeds_per_trial = seeds_per_trial
-        self.seed_runs = seed_runs  # a seed group: one MLflow run per seed under the trial's (group) run
-        self.aggregate = aggregate
         self._init_runtime()
 
     def _init_runtime(self) -> None:
@@ -60,14 +54,19 @@ class TrackingCallback(Callback):
         self._last_flush = time.monotonic()
         self._last_print = 0.0
         self._last_line = ""
+        self._start: tuple[float, int] | None = None  # (time, trials done) when this driver first looked
+        self._eta = ("", -1)  # (text, trials done when computed)
 
     def __getstate__(self) -> dict:
-        return {k: getattr(self, k) for k in ("sweep_dir", "metric", "mode", "total", "progress", "seeds_per_trial",
-                                              "seed_runs", "aggregate")}
+        return {k: getattr(self, k) for k in ("sweep_dir", "objective", "total", "progress")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._init_runtime()
+
+    def attach(self, progress: bool) -> None:
+        """The running driver's choice (a restored callback carries the first driver's)."""
+        self.progress = progress
 
     @property
     def tracker(self) -> SweepTracker:
@@ -80,33 +79,30 @@ class TrackingCallback(Callback):
 
     # -- runs ---------------------------------------------------------------------------------------------------
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        entry = payload(trial.config)
-        cfg = entry["trial"]
-        name = entry.get("name") or trial_key(trial)
-        from geoadapt.trial import TrialConfig
-
-        params = {**TrialConfig.model_validate(cfg).model_dump(mode="json"), "trial_key": trial_key(trial)}
+        entry = TrialEntry.from_tune(trial.config)
+        key = entry.key_for(trial.trial_id)
+        params = {**entry.params, "trial_key": key}
         tags = {"geoadapt.tune_trial_id": trial.trial_id}
-        if self.seeds_per_trial > 1:
+        n = self.objective.seeds_per_trial
+        if n > 1:
             seed0 = int(params["seed"])
-            seeds = [seed0 + i for i in range(self.seeds_per_trial)]
-            params.update({"seeds": seeds, "seeds_per_trial": self.seeds_per_trial, "seeds_aggregate": self.aggregate})
-            tags["geoadapt.role"] = "group" if self.seed_runs else "trial"
-        self.tracker.start_trial(trial_key(trial), name, params, tags=tags)
-        if self.seed_runs and self.seeds_per_trial > 1:
-            self.tracker.start_seeds(trial_key(trial), seeds, params)
+            seeds = [seed0 + i for i in range(n)]
+            params.update({"seeds": seeds, "seeds_per_trial": n, "seeds_aggregate": self.objective.aggregate})
+            tags["geoadapt.role"] = "group" if self.objective.seed_runs else "trial"
+        self.tracker.start_trial(key, entry.name or key, params, tags=tags)
+        if self.objective.seed_runs and n > 1:
+            self.tracker.start_seeds(key, seeds, params)
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
-        if result.get("trial_done"):
+        report = TrialReport.from_tune(result)
+        if report.done:
             return
-        step = int(result.get("step", result.get("training_iteration", 0)))
         key = trial_key(trial)
-        rows = self._rows.setdefault((key, None), [])
-        rows.extend((k, v, step) for k, v in trial_metrics(result).items())
-        if result.get("seed_rows") and self.tracker.trial(key).get("seeds"):
-            for index, metrics in json.loads(result["seed_rows"]).items():
+        self._rows.setdefault((key, None), []).extend((k, v, report.step) for k, v in report.metrics.items())
+        if report.seeds and self.tracker.trial(key).get("seeds"):
+            for index, metrics in report.seeds.items():
                 self._rows.setdefault((key, int(index)), []).extend(
-                    (k, float(v), step) for k, v in metrics.items() if "/" in k)
+                    (k, float(v), report.step) for k, v in metrics.items() if "/" in k)
         if sum(map(len, self._rows.values())) >= _FLUSH_ROWS or time.monotonic() - self._last_flush > _FLUSH_S:
             self.flush()
 
@@ -126,33 +122,24 @@ class TrackingCallback(Callback):
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = trial_key(trial)
         self.flush(key)
-        result = trial.last_result or {}
-        done_path = Path(self.sweep_dir) / DONE_DIR / f"{key}.json"
+        report = TrialReport.from_tune(trial.last_result or {})
         tags: dict[str, str] = {"geoadapt.retries": str(trial.run_metadata.num_failures)}
-        seed_finals = json.loads(result["seed_finals"]) if result.get("seed_finals") else None
-        if result.get("trial_replayed") and done_path.is_file():  # finished before a resume
-            done = json.loads(done_path.read_text())
-            final, artifacts, seed_finals = done["metrics"], done.get("artifacts"), done.get("seeds")
+        done = read_done(self.sweep_dir, key) if report.replayed else None
+        if done is not None:  # finished before a resume
+            final, artifacts, seed_finals, info = done["metrics"], done.get("artifacts"), done.get("seeds"), None
         else:
-            final = trial_metrics(result)
+            final, seed_finals, info = report.metrics, report.seeds, report.info
             artifacts = None
             if trial.checkpoint is not None and Path(trial.checkpoint.path, "artifacts").is_dir():
                 artifacts = str(Path(trial.checkpoint.path, "artifacts"))
-            if result.get("trial_done"):  # recorded before MLflow: a driver dying in between replays it
-                done_path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = done_path.with_name(f".{key}.tmp")
-                tmp.write_text(json.dumps({"metrics": final, "artifacts": artifacts, "step": result.get("step", 0),
-                                           "info": result.get("trial_info"), "config": payload(trial.config)["trial"],
-                                           "name": payload(trial.config).get("name"), "seeds": seed_finals}))
-                tmp.replace(done_path)
+            if report.done:  # recorded before MLflow: a driver dying in between replays it
+                entry = TrialEntry.from_tune(trial.config)
+                write_done(self.sweep_dir, key, {"metrics": final, "artifacts": artifacts, "step": report.step,
+                                                 "info": info, "config": entry.config, "name": entry.name,
+                                                 "seeds": seed_finals})
             else:
                 tags["geoadapt.early_stopped"] = "true"
-        trial_info = json.loads(result.get("trial_info") or "{}")
-        tags.update({f"geoadapt.info.{k}": v if isinstance(v, str) else json.dumps(v) for k, v in trial_info.items()})
-        if trial_info.get("diverged"):
-            tags["geoadapt.diverged"] = "true"
-        if any(math.isnan(v) for v in final.values()):
-            tags["geoadapt.nan_metrics"] = ",".join(k for k, v in final.items() if math.isnan(v))
+        tags.update(_info_tags(info or {}, final))
         self.tracker.end_seeds(key, "FINISHED", seed_finals)
         self.tracker.end_trial(key, "FINISHED", final, artifacts_dir=artifacts, tags=tags)
 
@@ -176,24 +163,24 @@ class TrackingCallback(Callback):
             self.flush()
         self._print(trials)
 
-    def _print(self, trials: list, force: bool = False) -> None:
-        if os.environ.get("GEOADAPT_SWEEP_PROGRESS", "1" if self.progress else "0") != "1":
+    def _print(self, trials: list, force: bool = False, now: float | None = None) -> None:
+        if not self.progress:
             return
-        now = time.monotonic()
+        now = time.monotonic() if now is None else now
         if not force and now - self._last_print < 1.0:
             return
         counts = {"TERMINATED": 0, "RUNNING": 0, "ERROR": 0, "PENDING": 0, "PAUSED": 0}
         best = None
         for t in trials:
             counts[t.status] = counts.get(t.status, 0) + 1
-            value = (t.last_result or {}).get(self.metric) if t.status == "TERMINATED" else None
-            if isinstance(value, int | float) and not math.isnan(value):
-                if best is None or (value > best if self.mode == "max" else value < best):
-                    best = value
+            value = (t.last_result or {}).get(self.objective.metric) if t.status == "TERMINATED" else None
+            if isinstance(value, int | float) and not math.isnan(value) and self.objective.better(value, best):
+                best = value
         total = self.total if self.total is not None else len(trials)
+        done = counts["TERMINATED"] + counts["ERROR"]
         best_text = f"{best:.4g}" if best is not None else "-"
         line = (f"sweep: {counts['TERMINATED']}/{total} done, {counts['RUNNING']} running, "
-                f"{counts['ERROR']} failed, best {self.metric} {best_text}")
+                f"{counts['ERROR']} failed, best {self.objective.metric} {best_text}{self._eta_text(now, done, total)}")
         if line == self._last_line and not force:
             return
         self._last_print = now
@@ -203,3 +190,30 @@ class TrackingCallback(Callback):
             print(f"\r{line}\033[K", end=end, file=sys.stderr, flush=True)
         else:
             print(line, file=sys.stderr, flush=True)
+
+    def _eta_text(self, now: float, done: int, total: int) -> str:
+        """``, ETA 3m05s``: the trials left at this driver's rate so far; recomputed when a trial ends (so that an
+        unchanged sweep prints no new line)."""
+        if self._start is None:
+            self._start = (now, done)
+        if done != self._eta[1]:
+            t0, done0 = self._start
+            left = total - done
+            if left <= 0:
+                text = ", ETA 0m00s"
+            elif done > done0:
+                text = f", ETA {format_eta((now - t0) / (done - done0) * left)}"
+            else:
+                text = ", ETA -"
+            self._eta = (text, done)
+        return self._eta[0]
+
+
+def _info_tags(info: dict[str, Any], final: dict[str, float]) -> dict[str, str]:
+    """``geoadapt.info.*`` from ``run_trial``'s info, ``geoadapt.diverged`` and ``geoadapt.nan_metrics``."""
+    tags = {f"geoadapt.info.{k}": v if isinstance(v, str) else json.dumps(v) for k, v in info.items()}
+    if info.get("diverged"):
+        tags["geoadapt.diverged"] = "true"
+    if any(math.isnan(v) for v in final.values()):
+        tags["geoadapt.nan_metrics"] = ",".join(k for k, v in final.items() if math.isnan(v))
+    return tags

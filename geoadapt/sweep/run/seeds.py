@@ -2,6 +2,8 @@
 
 Two reductions, in this order (pure functions, no Ray):
 
+``mean``, ``std`` and ``iqm`` are :mod:`geoadapt.stats`'s.
+
 1. over one seed's evaluations of the sweep metric (``metric_reduction``): ``last`` (the final value), ``best``
    (the maximum for mode ``max``, the minimum for ``min``) or ``mean``;
 2. over the group's seeds (``seeds.aggregate``): ``mean``; ``iqm``, the interquartile mean (the mean of the
@@ -18,36 +20,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
+from geoadapt.stats import has_nan as _has_nan
+from geoadapt.stats import iqm, mean, std
+
 AGGREGATES = ("mean", "iqm", "lcb")
 REDUCTIONS = ("last", "best", "mean")
-
-
-def _has_nan(values: Sequence[float]) -> bool:
-    return any(math.isnan(v) for v in values)
-
-
-def mean(values: Sequence[float]) -> float:
-    return math.nan if not values or _has_nan(values) else float(sum(values) / len(values))
-
-
-def std(values: Sequence[float]) -> float:
-    """Sample standard deviation (ddof 1); 0 for a single value."""
-    if _has_nan(values):
-        return math.nan
-    n = len(values)
-    if n < 2:
-        return 0.0
-    m = sum(values) / n
-    return float(math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1)))
-
-
-def iqm(values: Sequence[float]) -> float:
-    """Interquartile mean: ``floor(N/4)`` values cut from each end of the sorted values, the rest averaged."""
-    if not values or _has_nan(values):
-        return math.nan
-    xs = sorted(values)
-    k = len(xs) // 4
-    return mean(xs[k:len(xs) - k])
 
 
 def lcb(values: Sequence[float], mode: str = "max") -> float:

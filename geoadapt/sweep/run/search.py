@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import optuna
 from ray.tune.search.optuna import OptunaSearch
 
-from geoadapt.sweep.spec import SweepSpec
+from geoadapt.sweep.spec.model import SweepSpec
+from geoadapt.sweep.spec.space import DefineByRun
 
 
 class SweepOptunaSearch(OptunaSearch):
@@ -18,8 +20,6 @@ class SweepOptunaSearch(OptunaSearch):
 
 def make_sampler(spec: SweepSpec):
     """``tpe``: TPESampler, ``cmaes``: CmaEsSampler (needs the ``cmaes`` package), ``gp``: GPSampler; seeded."""
-    import optuna
-
     seed = spec.search.seed
     if spec.search.algorithm == "tpe":
         return optuna.samplers.TPESampler(seed=seed)
@@ -32,6 +32,4 @@ def make_sampler(spec: SweepSpec):
 
 def optuna_search(spec: SweepSpec) -> SweepOptunaSearch:
     """The define-by-run space of the spec (conditionals, joint applicable pairs) with its sampler."""
-    from geoadapt.sweep.space import DefineByRun
-
     return SweepOptunaSearch(space=DefineByRun(spec), metric=spec.metric, mode=spec.mode, sampler=make_sampler(spec))

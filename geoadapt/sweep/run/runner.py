@@ -1,16 +1,16 @@
 """Running and resuming a sweep: Ray (in-process or a cluster), the shared actors, the Tuner, the outcome.
 
 With no address and no ``RAY_ADDRESS`` the sweep starts an in-process Ray bound to 127.0.0.1 with 2 CPUs;
-otherwise it joins the cluster. A sweep's directory is ``<storage>/<name>`` (storage: the spec's ``storage``,
-default ``./sweep_runs``); it holds ``tune/`` (Tune's experiment state, trial directories and checkpoints),
-``sweep.json`` (the spec text, tracking URI, metric and its reductions, artifact cache, code and package
-versions), ``mlflow_runs.json`` (the trial -> run map) and ``done/``
-(finished trials' final metrics).
+otherwise it joins the cluster. The sweep's directory is laid out in :mod:`geoadapt.sweep.tracking.directory`.
+
+The driver's bookkeeping per trial does not grow with the sweep: the run map is an append-only journal, Tune
+writes only the JSON results log of each trial (``result.json``, which drills and tests read; no CSV or
+TensorBoard files), and Tune snapshots its experiment state, whose size grows with the trial count, at a period
+that grows with it too (:func:`checkpoint_period_s`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -19,17 +19,34 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from geoadapt.errors import UsageError
-from geoadapt.sweep.spec import OPTUNA_ALGORITHMS, LoadedSpec, SweepSpec, parse_spec
-from geoadapt.sweep.trainable import DONE_DIR, FaultPlan, SweepContext
-from geoadapt.tracking import SweepTracker, resolve_tracking_uri
+import ray
+from ray import tune
+from ray.tune.logger import JsonLoggerCallback
+from ray.tune.schedulers import ASHAScheduler
 
-DEFAULT_ROOT = "sweep_runs"
-SWEEP_FILE = "sweep.json"
-#: Tune's experiment directory inside the sweep's: Tune syncs its own staged copy over it at the end of a run, so
-#: the sweep's files (run map, done records) live beside it, never inside.
-TUNE_DIR = "tune"
+from geoadapt.cache import CACHE_ENV
+from geoadapt.errors import UsageError
+from geoadapt.sweep.run.actors import NAMESPACE, base_policy_actor, rollout_names, rollout_pool
+from geoadapt.sweep.run.group import FaultPlan
+from geoadapt.sweep.run.search import optuna_search
+from geoadapt.sweep.run.trainable import SweepContext, sweep_trainable
+from geoadapt.sweep.spec.load import LoadedSpec, parse_spec
+from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
+from geoadapt.sweep.tracking.callback import TrackingCallback
+from geoadapt.sweep.tracking.directory import (
+    SWEEP_FILE,
+    TUNE_DIR,
+    find_sweep,
+    read_done,
+    read_meta,
+    sweep_dir_for,
+    write_meta,
+)
+from geoadapt.sweep.tracking.mlflow_runs import SweepTracker, resolve_tracking_uri
+from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
+
 LOCAL_CPUS = 2
+_USER_CHECKPOINT_S = os.environ.get("TUNE_GLOBAL_CHECKPOINT_S")  # the user's own setting wins
 
 
 @dataclass
@@ -53,23 +70,16 @@ class SweepOutcome:
                 "best": self.best, "wall_s": round(self.wall_s, 3)}
 
 
-def sweep_dir_for(spec: SweepSpec, storage: str | Path | None = None) -> Path:
-    return (Path(storage or spec.storage or DEFAULT_ROOT) / spec.name).resolve()
-
-
 def init_ray(address: str | None = None, tracking_uri: str | None = None) -> bool:
     """Join ``address`` / ``RAY_ADDRESS``, or start an in-process Ray on 127.0.0.1; True if this call started it.
-    ``tracking_uri`` becomes ``MLFLOW_TRACKING_URI`` of every process the sweep runs, on every node."""
-    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # bind loopback only (before any ray.init)
-    import ray
-
-    from geoadapt.sweep.actors import NAMESPACE
-
+    ``tracking_uri`` becomes ``MLFLOW_TRACKING_URI`` of every process the sweep runs, on every node (workers on
+    other nodes do not share the driver's environment)."""
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # bind loopback only (read by ray.init)
     if ray.is_initialized():
         return False
     address = address or os.environ.get("RAY_ADDRESS")
-    common = {"namespace": NAMESPACE, "log_to_driver": False, "logging_level": "WARNING"}
-    if tracking_uri:  # workers on other nodes do not share the driver's environment
+    common: dict[str, Any] = {"namespace": NAMESPACE, "log_to_driver": False, "logging_level": "WARNING"}
+    if tracking_uri:
         common["runtime_env"] = {"env_vars": {"MLFLOW_TRACKING_URI": tracking_uri}}
     if address:
         ray.init(address=address, **common)
@@ -78,11 +88,21 @@ def init_ray(address: str | None = None, tracking_uri: str | None = None) -> boo
     return True
 
 
-def _tune_env() -> None:
+def checkpoint_period_s(total: int) -> float:
+    """Seconds between Tune's snapshots of the experiment state: 1 s up to 100 trials, then ``total / 100`` s up
+    to 10 s. A snapshot's cost grows with the trial count, so a fixed period would make the driver's time per
+    trial grow with the sweep; a SIGKILLed driver loses at most one period of Tune's bookkeeping (a resume then
+    replays finished trials from ``done/`` and continues their runs from the journal)."""
+    return min(10.0, max(1.0, total / 100))
+
+
+def _tune_env(total: int) -> None:
+    """Tune's and MLflow's settings for the driver (their own environment variables; a value set by the user
+    wins)."""
     # trials report per-iteration metrics without the sweep's final metric (it exists only at the end)
     os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")
-    # snapshot the experiment state often: a SIGKILLed driver then loses at most ~1 s of bookkeeping
-    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
+    os.environ["TUNE_GLOBAL_CHECKPOINT_S"] = _USER_CHECKPOINT_S or str(checkpoint_period_s(total))
+    os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")  # the JSON logger is given explicitly
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no Tune tables (the callback shows progress)
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")  # stdout is the command's JSON
@@ -93,50 +113,26 @@ def _tune_env() -> None:
 def cache_dir_for(sweep_dir: Path) -> str:
     """The artifact cache the sweep's trials share: ``GEOADAPT_CACHE_DIR`` if the driver has it, else ``cache/``
     beside the sweep directories (the storage root), so that later sweeps under the same root reuse it."""
-    from geoadapt.cache import CACHE_ENV
-
     return os.environ.get(CACHE_ENV) or str(sweep_dir.parent / "cache")
 
 
 def _context(spec: SweepSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
              ) -> SweepContext:
-    from geoadapt.sweep.actors import rollout_names
-
-    es = spec.early_stopping
     return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies,
-                        rollout_workers=rollout_names(spec.name, spec.rollout_workers),
-                        repeats_in_trial=spec.seeds_per_trial, trial_fn=spec.trial_fn, faults=tuple(faults),
-                        metric=spec.metric, mode=spec.mode, aggregate=spec.aggregate,
-                        metric_reduction=spec.metric_reduction,
-                        step_metric=(es.metric or spec.metric) if es is not None else None,
-                        step_mode=(es.mode or spec.mode) if es is not None else spec.mode,
-                        seed_runs=spec.seeds is not None and spec.seeds.per_trial > 1,
-                        cache_dir=cache_dir or cache_dir_for(sweep_dir))
+                        rollout_workers=rollout_names(spec.name, spec.rollout_workers), objective=spec.objective,
+                        trial_fn=spec.trial_fn, faults=tuple(faults), cache_dir=cache_dir or cache_dir_for(sweep_dir))
 
 
 def _trainable(spec: SweepSpec, ctx: SweepContext):
-    from ray import tune
-
-    from geoadapt.sweep.trainable import sweep_trainable
-
     return tune.with_resources(tune.with_parameters(sweep_trainable, ctx=ctx),
                                {"cpu": spec.resources.cpu, "gpu": spec.resources.gpu})
 
 
 def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     """The base-policy actor (loading the store now, so a bad store stops the sweep before any trial) and the
-    rollout pool, started side by side; the caller keeps the pool's handles for the sweep's duration (an
-    unreferenced actor is ended)."""
-    import ray
-
-    from geoadapt.sweep.actors import NAMESPACE as NS
-    from geoadapt.sweep.actors import RolloutWorker, base_policy_actor, rollout_placement
-
+    rollout pool, started side by side; the caller keeps the pool's handles for the sweep's duration."""
     loading = base_policy_actor().get.remote(spec.base_policies) if spec.trial_fn == "run_trial" else None
-    where = rollout_placement(len(ctx.rollout_workers), spec.rollouts.cpus)  # spread over the cluster's nodes
-    pool = [RolloutWorker.options(name=n, namespace=NS, get_if_exists=True, num_cpus=spec.rollouts.cpus,
-                                  scheduling_strategy=s).remote()
-            for n, s in zip(ctx.rollout_workers, where, strict=True)]
+    pool = rollout_pool(ctx.rollout_workers, spec.rollouts.cpus)
     pings = [w.ping.remote() for w in pool]
     if loading is not None:
         try:
@@ -150,41 +146,21 @@ def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     return pool
 
 
-def total_trials(spec: SweepSpec) -> int:
-    if spec.search.algorithm in OPTUNA_ALGORITHMS:
-        return int(spec.search.num_samples or 0)
-    from geoadapt.sweep.space import plan_trials
-
-    return len(plan_trials(spec).trials)
-
-
-def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, progress: bool):
-    from ray import tune
-
-    from geoadapt.sweep.callback import TrackingCallback
-    from geoadapt.sweep.space import plan_trials
-
+def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, callback: TrackingCallback):
     spec = loaded.spec
     if spec.search.algorithm in OPTUNA_ALGORITHMS:
-        from geoadapt.sweep.search import optuna_search
-
         search_alg, param_space, num_samples = optuna_search(spec), None, spec.search.num_samples
     else:
-        plan = plan_trials(spec)
-        entries = [{"key": t.key, "name": t.name, "trial": t.config} for t in plan.trials]
+        entries = [entry.to_tune()["t"] for entry in loaded.plan.trials or ()]
         search_alg, param_space, num_samples = None, {"t": tune.grid_search(entries)}, 1
     scheduler = None
     if spec.early_stopping is not None:
-        from ray.tune.schedulers import ASHAScheduler
-
         es = spec.early_stopping
         scheduler = ASHAScheduler(time_attr="training_iteration", metric=es.metric or spec.metric,
                                   mode=es.mode or spec.mode, max_t=es.max_t, grace_period=es.grace_period,
                                   reduction_factor=es.reduction_factor)
-    callback = TrackingCallback(str(sweep_dir), spec.metric, spec.mode, total_trials(spec), progress=progress,
-                                seeds_per_trial=ctx.repeats_in_trial, seed_runs=ctx.seed_runs, aggregate=ctx.aggregate)
     run_config = tune.RunConfig(
-        name=TUNE_DIR, storage_path=str(sweep_dir), verbose=0, callbacks=[callback],
+        name=TUNE_DIR, storage_path=str(sweep_dir), verbose=0, callbacks=[callback, JsonLoggerCallback()],
         failure_config=tune.FailureConfig(max_failures=spec.failure.max_retries),
         checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
     )
@@ -201,17 +177,13 @@ def _trial_name(trial: Any) -> str:
 
 def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None,
                     prov: dict[str, Any] | None = None) -> SweepTracker:
-    from geoadapt.sweep.provenance import provenance, provenance_tags
-
     spec = loaded.spec
     tracker = SweepTracker(sweep_dir, tracking_uri, spec.experiment)
     prov = prov if prov is not None else provenance()
     params = {"sweep": spec.name, "algorithm": spec.search.algorithm, "num_samples": spec.search.num_samples,
-              "search_seed": spec.search.seed, "repeats": spec.repeats, "metric": spec.metric, "mode": spec.mode,
-              "metric_reduction": spec.metric_reduction, "seeds_per_trial": spec.seeds_per_trial,
-              "seeds_aggregate": spec.aggregate, "seed_groups": spec.seeds is not None,
-              "max_concurrent_trials": spec.max_concurrent_trials, "trials": total_trials(spec),
-              "git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"],
+              "search_seed": spec.search.seed, "repeats": spec.repeats, **spec.objective.record(),
+              "seed_groups": spec.seeds is not None, "max_concurrent_trials": spec.max_concurrent_trials,
+              "trials": loaded.plan.total, "git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"],
               **{f"version.{k}": v for k, v in prov["packages"].items()}}
     try:
         tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov))
@@ -233,9 +205,7 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
         raise UsageError(f"sweep {spec.name!r} already exists at {sweep_dir}: resume it with "
                          f"`geoadapt sweep resume {sweep_dir}`, or give the spec another name")
     uri = resolve_tracking_uri(tracking_uri, spec.tracking.uri)
-    _tune_env()
-    from geoadapt.sweep.provenance import provenance
-
+    _tune_env(loaded.plan.total)
     prov = provenance()
     sweep_dir.mkdir(parents=True, exist_ok=True)
     try:
@@ -243,67 +213,58 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
     except UsageError:
         shutil.rmtree(sweep_dir, ignore_errors=True)  # nothing half-written
         raise
-    meta = {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""), "tracking_uri": uri,
-            "spec_hash": loaded.hash, "metric": spec.metric, "mode": spec.mode,
-            "metric_reduction": spec.metric_reduction, "seeds_per_trial": spec.seeds_per_trial,
-            "seeds_aggregate": spec.aggregate, "cache_dir": cache_dir_for(sweep_dir), "provenance": prov}
-    tmp = sweep_dir / f".{SWEEP_FILE}.tmp"
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, sweep_dir / SWEEP_FILE)
+    write_meta(sweep_dir, {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""),
+                           "tracking_uri": uri, "spec_hash": loaded.hash, **spec.objective.record(),
+                           "cache_dir": cache_dir_for(sweep_dir), "provenance": prov})
     return _execute(loaded, sweep_dir, address, faults, progress, restore=False)
-
-
-def find_sweep(name_or_path: str | Path) -> Path:
-    """A sweep directory from its path or its name under ``./sweep_runs``."""
-    for candidate in (Path(name_or_path), Path(DEFAULT_ROOT) / str(name_or_path)):
-        if (candidate / SWEEP_FILE).is_file():
-            return candidate.resolve()
-    raise UsageError(f"{name_or_path}: not a sweep directory or the name of one under ./{DEFAULT_ROOT} "
-                     f"(no {SWEEP_FILE})")
 
 
 def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults: tuple[FaultPlan, ...] = (),
                  progress: bool = True) -> SweepOutcome:
     """Finish a sweep whose driver stopped (Ctrl-C, SIGKILL, a lost node): no finished trial is rerun and every
     trial keeps its one MLflow run."""
-    _tune_env()
     sweep_dir = find_sweep(name_or_path)
-    meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
+    meta = read_meta(sweep_dir)
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
+    _tune_env(loaded.plan.total)
     _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
     restore = (sweep_dir / TUNE_DIR / "tuner.pkl").is_file()  # else the driver died before Tune started
     return _execute(loaded, sweep_dir, address, faults, progress, restore=restore)
 
 
+def _restored_tuner(sweep_dir: Path, spec: SweepSpec, ctx: SweepContext, progress: bool):
+    """Tune's experiment as the stopped driver left it, its tracking callback set up for this driver."""
+    tuner = tune.Tuner.restore(str(sweep_dir / TUNE_DIR), trainable=_trainable(spec, ctx), resume_unfinished=True,
+                               resume_errored=True)
+    # Tune restores the callbacks from its pickle and offers no public way to reach them
+    for callback in tuner._local_tuner.get_run_config().callbacks or ():
+        if isinstance(callback, TrackingCallback):
+            callback.attach(progress)
+    return tuner
+
+
 def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tuple[FaultPlan, ...], progress: bool,
              restore: bool) -> SweepOutcome:
     spec = loaded.spec
-    _tune_env()
-    os.environ["GEOADAPT_SWEEP_PROGRESS"] = "1" if progress else "0"  # also for a restored (unpickled) callback
     start = time.perf_counter()
     started = init_ray(address, SweepTracker(sweep_dir).tracking_uri)
     interrupted = False
     try:
-        from ray import tune
-
-        meta = json.loads((sweep_dir / SWEEP_FILE).read_text())
-        ctx = _context(spec, sweep_dir, faults, meta.get("cache_dir"))
+        ctx = _context(spec, sweep_dir, faults, read_meta(sweep_dir).get("cache_dir"))
         pool = _start_actors(spec, ctx)  # noqa: F841 (held until the sweep ends)
         if restore:
-            tuner = tune.Tuner.restore(str(sweep_dir / TUNE_DIR), trainable=_trainable(spec, ctx),
-                                       resume_unfinished=True, resume_errored=True)
+            tuner = _restored_tuner(sweep_dir, spec, ctx, progress)
         else:
-            tuner = _new_tuner(loaded, sweep_dir, ctx, progress)
+            callback = TrackingCallback(str(sweep_dir), spec.objective, loaded.plan.total, progress=progress)
+            tuner = _new_tuner(loaded, sweep_dir, ctx, callback)
         try:
             results = tuner.fit()
             done = results.num_terminated + results.num_errors
-            interrupted = done < len(results) or len(results) < total_trials(spec)
+            interrupted = done < len(results) or len(results) < loaded.plan.total
         except KeyboardInterrupt:
             interrupted = True
     finally:
         if started:
-            import ray
-
             ray.shutdown()
     return _finish(loaded, sweep_dir, interrupted, time.perf_counter() - start)
 
@@ -311,6 +272,7 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
 def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: float) -> SweepOutcome:
     """Close the books: runs left RUNNING become KILLED (a resume continues them), the parent gets a summary."""
     spec = loaded.spec
+    objective = spec.objective
     tracker = SweepTracker(sweep_dir)
     tracker.kill_running()
     finished = failed = stopped = 0
@@ -321,16 +283,15 @@ def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: floa
         if entry["status"] != "FINISHED":
             continue
         finished += 1
-        done = sweep_dir / DONE_DIR / f"{key}.json"
-        if not done.is_file():  # stopped early by the scheduler: no final metrics
+        record = read_done(sweep_dir, key)
+        if record is None:  # stopped early by the scheduler: no final metrics
             stopped += 1
             continue
-        value = json.loads(done.read_text())["metrics"].get(spec.metric)
-        if value is not None and not math.isnan(value):
-            if best is None or (value > best["value"] if spec.mode == "max" else value < best["value"]):
-                best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry["run_id"],
-                        "name": entry["name"]}
-    total = total_trials(spec)
+        value = record["metrics"].get(spec.metric)
+        if value is not None and not math.isnan(value) and objective.better(value, best and best["value"]):
+            best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry["run_id"],
+                    "name": entry["name"]}
+    total = loaded.plan.total
     interrupted = interrupted or finished + failed < total
     summary = {"sweep/trials_finished": finished, "sweep/trials_failed": failed, "sweep/trials_stopped": stopped}
     if best is not None:
@@ -338,5 +299,4 @@ def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: floa
     tracker.end_sweep("KILLED" if interrupted else "FINISHED", summary)
     return SweepOutcome(sweep_dir=sweep_dir, tracking_uri=tracker.tracking_uri, parent_run_id=tracker.parent_run_id,
                         total=total, finished=finished, failed=failed, stopped=stopped, interrupted=interrupted,
-                        best=best,
-                        wall_s=wall_s, runs={k: e["run_id"] for k, e in tracker.state["trials"].items()})
+                        best=best, wall_s=wall_s, runs={k: e["run_id"] for k, e in tracker.state["trials"].items()})

@@ -3,9 +3,10 @@
 A spec names the sweep, the base-policy store, the target goal(s), the fixed part of every trial's
 :class:`geoadapt.trial.TrialConfig`, a search space over any trial field (or an explicit list of ``configs``), the
 search algorithm, repeats over seeds or seed groups (``seeds``), the metric and its reduction, early stopping,
-resources, concurrency, the failure policy and tracking. Every error is a
-:class:`SpecError` (a :class:`~geoadapt.errors.UsageError`) whose one-line message names the file, the field
-and, where the YAML parser knows it, the line. Nothing here imports Ray or MLflow.
+resources, concurrency, the failure policy and tracking: the typed model alone (loading with line numbers is
+:mod:`geoadapt.sweep.spec.load`). Every error is a :class:`SpecError` (a :class:`~geoadapt.errors.UsageError`)
+whose one-line message names the file, the field and, where the YAML parser knows it, the line. Nothing here
+imports Ray or MLflow.
 
 Example (``sweeps/example.yaml`` is a complete one)::
 
@@ -21,12 +22,10 @@ Example (``sweeps/example.yaml`` is a complete one)::
 
 from __future__ import annotations
 
-import hashlib
 import math
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -35,20 +34,16 @@ from pydantic import (
     StrictFloat,
     StrictInt,
     StrictStr,
-    ValidationError,
     model_validator,
 )
 
 from geoadapt.errors import UsageError
 
 Scalar = StrictBool | StrictInt | StrictFloat | StrictStr
-ALGORITHMS = ("grid", "random", "tpe", "cmaes", "gp")
 OPTUNA_ALGORITHMS = ("tpe", "cmaes", "gp")
 KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
 #: Trial fields the spec sets elsewhere (``targets``, ``base_policies``, ``repeats``): not in ``fixed``/``space``.
 RESERVED_FIELDS = {"goal": "targets", "base_policies": "base_policies"}
-#: Trial functions by name: ``run_trial`` is the real adaptation; ``noop`` does no work (sweep overhead).
-TRIAL_FUNCTIONS = ("run_trial", "noop")
 
 
 class SpecError(UsageError):
@@ -150,7 +145,7 @@ class Failure(_Model):
 
 class Seeds(_Model):
     """A seed group: each trial runs its config on ``per_trial`` seeds (the trial's ``seed``, ``seed + 1``, ...) in
-    lock step and reports ``aggregate`` over them (mean, iqm, lcb: :mod:`geoadapt.sweep.seeds`) under the sweep's
+    lock step and reports ``aggregate`` over them (mean, iqm, lcb: :mod:`geoadapt.sweep.run.seeds`) under the sweep's
     metric, so the searcher sees one value per config and early stopping acts on the per-iteration aggregate.
     In MLflow each group is a child run of the sweep and each seed a child run of its group."""
 
@@ -170,6 +165,31 @@ class Rollouts(_Model):
 
     workers: Annotated[StrictInt, Field(ge=0)] | None = None
     cpus: Annotated[float, Field(ge=0)] = 0.0
+
+
+@dataclass(frozen=True)
+class Objective:
+    """How a sweep judges a trial, in one object for the trainable, the callback, the searcher and the records:
+    the metric and its mode, its reduction over one seed's evaluations, the seeds per trial and their aggregate,
+    whether each seed gets its own MLflow run (a seed group), and the scheduler's per-iteration metric."""
+
+    metric: str = "eval/success_rate"
+    mode: str = "max"
+    metric_reduction: str = "last"  # over one seed's evaluations of the metric
+    seeds_per_trial: int = 1  # a seed group's, or repeats under model-based search
+    aggregate: str = "mean"  # over a trial's seeds (geoadapt.sweep.run.seeds)
+    seed_runs: bool = False  # per-seed MLflow runs under the trial's (a seed group of more than one seed)
+    step_metric: str | None = None  # the scheduler's per-iteration metric (aggregated like the sweep metric)
+    step_mode: str = "max"
+
+    def better(self, value: float, than: float | None) -> bool:
+        """``value`` beats ``than`` (``None``: nothing yet) in this objective's mode."""
+        return than is None or (value > than if self.mode == "max" else value < than)
+
+    def record(self) -> dict[str, object]:
+        """The fields ``sweep.json`` and the parent run's params record."""
+        return {"metric": self.metric, "mode": self.mode, "metric_reduction": self.metric_reduction,
+                "seeds_per_trial": self.seeds_per_trial, "seeds_aggregate": self.aggregate}
 
 
 class SweepSpec(_Model):
@@ -211,116 +231,16 @@ class SweepSpec(_Model):
         return self.seeds.aggregate if self.seeds is not None else "mean"
 
     @property
+    def objective(self) -> Objective:
+        es = self.early_stopping
+        return Objective(metric=self.metric, mode=self.mode, metric_reduction=self.metric_reduction,
+                         seeds_per_trial=self.seeds_per_trial, aggregate=self.aggregate,
+                         seed_runs=self.seeds is not None and self.seeds.per_trial > 1,
+                         step_metric=(es.metric or self.metric) if es is not None else None,
+                         step_mode=(es.mode or self.mode) if es is not None else self.mode)
+
+    @property
     def rollout_workers(self) -> int:
         return self.max_concurrent_trials if self.rollouts.workers is None else self.rollouts.workers
-
-
-class LoadedSpec:
-    """A validated spec with its source text (logged as an artifact) and hash (a tag)."""
-
-    def __init__(self, spec: SweepSpec, text: str, path: Path | None, lines: dict[tuple, int]) -> None:
-        self.spec = spec
-        self.text = text
-        self.path = path
-        self.lines = lines
-        self.hash = hashlib.sha256(text.encode()).hexdigest()[:16]
-
-    def where(self, loc: tuple) -> str:
-        """``file: field (line N)`` for a location path."""
-        return _where(self.path, loc, self.lines)
-
-
-def _fmt_loc(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "spec"
-
-
-def _where(path: Path | None, loc: tuple, lines: dict[tuple, int]) -> str:
-    line = None
-    for n in range(len(loc), -1, -1):
-        if loc[:n] in lines:
-            line = lines[loc[:n]]
-            break
-    src = str(path) if path is not None else "spec"
-    return f"{src}: {_fmt_loc(loc)}" + (f" (line {line})" if line is not None and loc else "")
-
-
-def _line_map(text: str, path: Path | None) -> dict[tuple, int]:
-    """Map each key path (and list index) of the YAML document to its 1-based line; reject duplicate keys."""
-    lines: dict[tuple, int] = {}
-
-    def walk(node: yaml.Node, loc: tuple) -> None:
-        if isinstance(node, yaml.MappingNode):
-            seen: set[str] = set()
-            for key_node, value_node in node.value:
-                key = key_node.value
-                if key in seen:
-                    raise SpecError(f"{path or 'spec'}: {_fmt_loc((*loc, key))} (line {key_node.start_mark.line + 1}):"
-                                    " duplicate key")
-                seen.add(key)
-                lines[(*loc, key)] = key_node.start_mark.line + 1
-                walk(value_node, (*loc, key))
-        elif isinstance(node, yaml.SequenceNode):
-            for i, item in enumerate(node.value):
-                lines[(*loc, i)] = item.start_mark.line + 1
-                walk(item, (*loc, i))
-
-    root = yaml.compose(text, Loader=yaml.SafeLoader)
-    if root is not None:
-        walk(root, ())
-    return lines
-
-
-def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple, int]) -> str:
-    err = exc.errors()[0]
-    loc = tuple(err["loc"])
-    # pydantic appends the union member / tag to loc for unions; keep the part that names the field
-    loc = tuple(p for p in loc if not (isinstance(p, str) and ("[" in p or p in {"list", "tuple"} or p.startswith(
-        ("function-", "constrained-")))))
-    msg = err["msg"]
-    if err["type"] == "extra_forbidden":
-        msg = "unknown key"
-    elif msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
-    if "input" in err and err["type"] not in ("extra_forbidden", "missing") and not isinstance(err["input"], dict):
-        msg += f" (got {err['input']!r})"
-    return f"{_where(path, loc, lines)}: {msg}"
-
-
-def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
-    """Parse and validate spec text: the typed model, then the space against the trial's fields and names."""
-    try:
-        lines = _line_map(text, path)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise SpecError(f"{path or 'spec'}{where}: invalid YAML: {problem}") from None
-    if not isinstance(data, dict):
-        raise SpecError(f"{path or 'spec'}: a spec is a YAML mapping of keys (name, space, search, ...)")
-    try:
-        spec = SweepSpec.model_validate(data)
-    except ValidationError as exc:
-        raise SpecError(_pydantic_message(exc, path, lines)) from None
-    loaded = LoadedSpec(spec, text, path, lines)
-    from geoadapt.sweep.space import check_space  # the space needs the trial's registries
-
-    check_space(loaded)
-    return loaded
-
-
-def load_spec(path: str | Path) -> LoadedSpec:
-    """Read and validate a spec file; a missing or unreadable file is a :class:`SpecError` naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise SpecError(f"{path}: spec file not found")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(f"{path}: cannot read spec ({exc.__class__.__name__})") from None
-    return parse_spec(text, path)
 
 

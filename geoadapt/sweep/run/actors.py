@@ -20,6 +20,11 @@ from pathlib import Path
 from typing import Any
 
 import ray
+import torch
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+from geoadapt.evaluation import evaluate
+from geoadapt.policies.store import default_store_path, load_store
 
 NAMESPACE = "geoadapt"
 BASE_ACTOR = "geoadapt-base-policies"
@@ -27,8 +32,6 @@ BASE_ACTOR = "geoadapt-base-policies"
 
 def store_key(path: str | None) -> str:
     """A store's identity: its resolved directory and its files' modification times (a rewritten store reloads)."""
-    from geoadapt.policies.store import default_store_path
-
     root = Path(path) if path is not None else default_store_path()
     root = root.resolve()
     stamp = max((f.stat().st_mtime_ns for f in root.iterdir()), default=0) if root.is_dir() else 0
@@ -49,8 +52,6 @@ class BasePolicyActor:
         (``None``: the shipped store). Wrapped in a list so that Ray hands back the reference, not the value."""
         key = store_key(path)
         if key not in self._refs:
-            from geoadapt.policies.store import load_store
-
             bases = load_store(path)
             self._loads[key] = self._loads.get(key, 0) + 1
             self._policy_loads += len(bases)
@@ -84,14 +85,10 @@ class RolloutWorker:
     """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in the vectorised CarGoal env."""
 
     def __init__(self) -> None:
-        import torch
-
         torch.set_num_threads(1)
 
     def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
                  kwargs: dict[str, Any]) -> dict[str, Any]:
-        from geoadapt.evaluation import evaluate
-
         return evaluate(actor, goal, episodes=episodes, seed=seed, **kwargs)
 
     def ping(self) -> bool:
@@ -107,8 +104,6 @@ def rollout_placement(n: int, cpus: float = 0.0) -> list[Any]:
     (at least ``cpus``), round robin, so that evaluations spread over a cluster's nodes. Left to Ray, actors that
     need no CPU land on a random node, and both "SPREAD" and soft node affinity were seen to put both workers of a
     two-node cluster on one node."""
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
     nodes = sorted(node["NodeID"] for node in ray.nodes()
                    if node["Alive"] and 0 < node["Resources"].get("CPU", 0) and cpus <= node["Resources"]["CPU"])
     if not nodes:
@@ -116,14 +111,13 @@ def rollout_placement(n: int, cpus: float = 0.0) -> list[Any]:
     return [NodeAffinitySchedulingStrategy(nodes[i % len(nodes)], soft=False) for i in range(n)]
 
 
-def start_rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
-    """Create (or find) the sweep's rollout workers, placed by :func:`rollout_placement`; they live as long as the
-    sweep's driver."""
+def rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
+    """Create (or find) the sweep's rollout workers, placed by :func:`rollout_placement` (spread over the cluster's
+    nodes); the caller keeps the handles for the sweep's duration (an unreferenced actor is ended) and may
+    ``ping`` them to wait until they are up."""
     where = rollout_placement(len(names), cpus)
-    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus,
-                                     scheduling_strategy=s).remote() for n, s in zip(names, where, strict=True)]
-    ray.get([w.ping.remote() for w in workers])
-    return workers
+    return [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus,
+                                  scheduling_strategy=s).remote() for n, s in zip(names, where, strict=True)]
 
 
 def combine(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -1,0 +1,136 @@
+"""The Tune trainable: a thin ``config -> run_trial -> report`` wrapper.
+
+Tune hands it the trial's :class:`~geoadapt.sweep.spec.entry.TrialEntry` (in its config) and the sweep's
+:class:`SweepContext` (bound with ``tune.with_parameters``). Every iteration's metrics go to ``tune.report`` as a
+:class:`~geoadapt.sweep.tracking.report.TrialReport` (the driver's tracking callback logs them to MLflow in
+batches); the last report carries the final metrics and a checkpoint holding the trial's artifacts
+(adapter.npz, config.json, episode.gif) and ``state.json``. The seeds of a trial run in lock step
+(:mod:`geoadapt.sweep.run.group`).
+
+A trial the driver already recorded as finished (``<sweep>/done/<key>.json``, written by the driver) only
+reports that result again: after a resume, no finished trial is rerun.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from ray import tune
+from ray.tune import Checkpoint
+
+from geoadapt.cache import CACHE_ENV
+from geoadapt.files import atomic_write
+from geoadapt.sweep.run.actors import PoolEvaluator, frozen_bases
+from geoadapt.sweep.run.group import FaultPlan, SeedGroup
+from geoadapt.sweep.run.seeds import group_metrics
+from geoadapt.sweep.spec.entry import TrialEntry
+from geoadapt.sweep.spec.model import Objective
+from geoadapt.sweep.tracking.directory import read_done
+from geoadapt.sweep.tracking.report import TrialReport
+from geoadapt.trial import TrialConfig, TrialResult, run_trial
+
+STATE = "state.json"
+
+
+@dataclass(frozen=True)
+class SweepContext:
+    """What every trial of a sweep shares (passed with ``tune.with_parameters``)."""
+
+    sweep_dir: str
+    store: str | None
+    rollout_workers: tuple[str, ...]
+    objective: Objective = Objective()
+    trial_fn: str = "run_trial"
+    faults: tuple[FaultPlan, ...] = ()
+    cache_dir: str | None = None  # the artifact cache of every trial (GEOADAPT_CACHE_DIR of its process)
+
+
+def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None):
+    """A trial that does no adaptation (``trial_fn: noop``): it reports its iterations and returns at once.
+    Used to measure the sweep service's own per-trial overhead and to test the service on a budget of nothing;
+    Its loss at iteration ``s`` is ``(1 + seed mod 3) / (s + 1)``; ``info["cache_dir"]`` is the artifact cache the
+    trial was given."""
+    cfg = TrialConfig.model_validate(config)
+    start = time.perf_counter()
+    iterations = cfg.iterations or 1
+    for step in range(iterations):
+        if report is not None:
+            report({"train/loss": (1.0 + cfg.seed % 3) / (step + 1)}, step)
+    if artifacts_dir is not None:
+        Path(artifacts_dir).mkdir(parents=True, exist_ok=True)
+        (Path(artifacts_dir) / "config.json").write_text(json.dumps({"config": cfg.model_dump(mode="json")}))
+    return TrialResult(metrics={"eval/success_rate": noop_score(cfg.model_dump(mode="json")),
+                                "train/loss": (1.0 + cfg.seed % 3) / iterations,
+                                "time/wall_s": time.perf_counter() - start},
+                       info={"noop": True, "cache_dir": os.environ.get(CACHE_ENV)})
+
+
+def noop_score(config: dict[str, Any]) -> float:
+    """The no-op trial's ``eval/success_rate``: a pseudo-score in [0, 1) from a hash of its config (seed included),
+    so that searchers, seed aggregates and ``sweep best`` have distinct, reproducible values to rank."""
+    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).digest()
+    return int.from_bytes(digest[:4], "big") / 2**32
+
+
+TRIAL_FUNCTIONS = {"run_trial": run_trial, "noop": noop_trial}
+
+
+def _restore(workdir: Path) -> dict[str, Any]:
+    """The trial's state from its last checkpoint (a retry), else a fresh one."""
+    checkpoint = tune.get_checkpoint()
+    if checkpoint is not None:
+        checkpoint.to_directory(str(workdir))
+        if (workdir / STATE).is_file():
+            return json.loads((workdir / STATE).read_text())
+    return {"units": {}, "infos": {}, "rows": {}, "emitted": -1}
+
+
+def _reporter(workdir: Path, state: dict[str, Any]):
+    def report(r: TrialReport, checkpoint: bool) -> None:
+        if not checkpoint:
+            tune.report(r.to_tune())
+            return
+        atomic_write(workdir / STATE, json.dumps(state, default=str))
+        tune.report(r.to_tune(), checkpoint=Checkpoint.from_directory(str(workdir)))
+
+    return report
+
+
+def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
+    """Run one trial (module docstring)."""
+    torch.set_num_threads(1)
+    if ctx.cache_dir:  # demo sets and other artifacts shared by every trial and sweep (read by geoadapt.cache)
+        os.environ[CACHE_ENV] = ctx.cache_dir
+    entry = TrialEntry.from_tune(config)
+    key = entry.key_for(tune.get_context().get_trial_id())
+    record = read_done(ctx.sweep_dir, key)
+    if record is not None:  # finished before a resume: report it again, run nothing
+        tune.report(TrialReport(step=record["step"], metrics=record["metrics"], done=True, replayed=True).to_tune())
+        return
+    workdir = Path(tempfile.mkdtemp(prefix="geoadapt-trial-"))
+    state = _restore(workdir)
+    report = _reporter(workdir, state)
+    obj = ctx.objective
+    if state.get("final") is None:  # else finished before the worker died: report it again
+        setup_start = time.perf_counter()
+        bases = frozen_bases(ctx.store) if ctx.trial_fn == "run_trial" else None
+        setup_s = time.perf_counter() - setup_start
+        evaluator = PoolEvaluator(ctx.rollout_workers) if ctx.rollout_workers else None
+        start = time.perf_counter()
+        group = SeedGroup(entry.config, key, obj, TRIAL_FUNCTIONS[ctx.trial_fn],
+                          {"bases": bases, "evaluator": evaluator}, ctx.faults, state, workdir, report)
+        units = group.run()
+        state["final"] = {**group_metrics(units, obj.metric, obj.aggregate, obj.mode),
+                          "time/trial_fn_s": time.perf_counter() - start, "time/bases_s": setup_s}
+    report(TrialReport(step=max(state["emitted"], 0), metrics=state["final"], done=True,
+                       info=state["infos"].get("0", {}), seeds=state["units"] if obj.seed_runs else None), True)
+    shutil.rmtree(workdir, ignore_errors=True)  # report() has persisted the checkpoint to the sweep's storage

@@ -1,0 +1,211 @@
+"""Everything about a spec that needs the trial's fields and names, checked before anything runs; the result is
+the sweep's :class:`~geoadapt.sweep.spec.plan.Plan` (made here, once)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from geoadapt import trial
+from geoadapt.errors import UsageError
+from geoadapt.policies.store import default_store_path, read_manifest
+from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, RESERVED_FIELDS, Param, SpecError, SweepSpec
+from geoadapt.sweep.spec.plan import Plan, Where, plan_sweep, validated
+from geoadapt.sweep.spec.space import (
+    _enumerate,
+    _fixed_goal,
+    _order,
+    _pair_reason,
+    applicable_pairs,
+    base_config,
+    searched,
+)
+
+_MAX_CHECKED = 512  # representative configs validated for model-based search
+
+
+def check_space(spec: SweepSpec, where: Where) -> Plan:
+    """Check the spec against the trial's fields, names and pairs; return its plan (module docstring)."""
+    fields = set(trial.TrialConfig.model_fields)
+    _check_fixed(spec, fields, where)
+    if spec.trial_fn == "run_trial":
+        try:
+            read_manifest(spec.base_policies if spec.base_policies is not None else default_store_path())
+        except UsageError as exc:
+            loc = ("base_policies",) if spec.base_policies is not None else ()
+            raise SpecError(f"{where(loc)}: base-policy store: {exc}") from None
+    if spec.space is not None and not spec.space:
+        raise SpecError(f"{where(('space',))}: empty search space; give at least one parameter or drop 'space'")
+    space = spec.space or {}
+    for name in space:
+        _check_space_field(spec, name, fields, where)
+    if spec.seeds is not None and spec.repeats > 1:
+        raise SpecError(f"{where(('seeds',))}: seeds (a seed group per trial) and repeats > 1 (a trial per seed) "
+                        "both given; use one of them")
+    if spec.configs is not None:
+        _check_configs(spec, fields, where)
+    _check_names(spec, where)
+    _check_conditions(spec, where)
+    if "target_class" in spec.fixed and "optimiser" in spec.fixed:
+        reason = _pair_reason(spec.fixed)
+        if reason is not None:
+            raise SpecError(f"{where(('fixed', 'optimiser'))}: {reason}")
+    return _check_search(spec, where)
+
+
+def _check_fixed(spec: SweepSpec, fields: set[str], where: Where) -> None:
+    for key in spec.fixed:
+        if key in RESERVED_FIELDS:
+            raise SpecError(f"{where(('fixed', key))}: set with the top-level key {RESERVED_FIELDS[key]!r}")
+        if key not in fields:
+            known = sorted(fields - set(RESERVED_FIELDS))
+            raise SpecError(f"{where(('fixed', key))}: unknown trial field (known: {', '.join(known)})")
+
+
+def _check_space_field(spec: SweepSpec, name: str, fields: set[str], where: Where) -> None:
+    loc = ("space", name)
+    if name.startswith("optim."):
+        if "optim" not in fields:
+            raise SpecError(f"{where(loc)}: unknown trial field 'optim'")
+        if not name[len("optim."):]:
+            raise SpecError(f"{where(loc)}: name the optimiser setting after 'optim.'")
+        if name[len("optim."):] in (spec.fixed.get("optim") or {}):
+            raise SpecError(f"{where(loc)}: also set in fixed.optim; give it in one place")
+        return
+    if name in RESERVED_FIELDS:
+        raise SpecError(f"{where(loc)}: set with the top-level key {RESERVED_FIELDS[name]!r}")
+    if name not in fields or name == "optim":
+        hint = " (search optimiser settings as optim.NAME)" if name == "optim" else ""
+        known = sorted(fields - {"optim"} - set(RESERVED_FIELDS))
+        raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(known)}, optim.NAME)")
+    if name in spec.fixed:
+        raise SpecError(f"{where(loc)}: also set in fixed; give it in one place")
+    if name == "seed" and spec.repeats > 1:
+        raise SpecError(f"{where(loc)}: seed is searched and repeats > 1; use one of them")
+    if name == "seed" and spec.seeds is not None:
+        raise SpecError(f"{where(loc)}: seed is searched and seeds groups them; use one of them")
+
+
+def _check_configs(spec: SweepSpec, fields: set[str], where: Where) -> None:
+    """``configs``: an explicit trial list for the grid algorithm, no space beside it, trial fields only."""
+    if spec.space is not None:
+        raise SpecError(f"{where(('configs',))}: configs (an explicit trial list) and space both given; use one")
+    if spec.search.algorithm != "grid":
+        raise SpecError(f"{where(('configs',))}: configs run with the grid algorithm, not {spec.search.algorithm}")
+    if spec.targets is not None and len(spec.targets) > 1:
+        raise SpecError(f"{where(('configs',))}: configs with several targets; give each config its goal")
+    for i, entry in enumerate(spec.configs or []):
+        for key, value in entry.items():
+            loc = ("configs", i, key)
+            if key == "base_policies":
+                raise SpecError(f"{where(loc)}: set with the top-level key 'base_policies'")
+            if key.startswith("optim."):
+                continue
+            if key not in fields:
+                raise SpecError(f"{where(loc)}: unknown trial field (known: {', '.join(sorted(fields))})")
+            if key == "seed" and (spec.repeats > 1 or spec.seeds is not None):
+                raise SpecError(f"{where(loc)}: seed in a config and repeats/seeds; use one of them")
+            if key == "goal" and (not isinstance(value, list) or len(value) != 2):
+                raise SpecError(f"{where(loc)}: goal is [x, y] (got {value!r})")
+
+
+def _check_names(spec: SweepSpec, where: Where) -> None:
+    """``target_class`` and ``optimiser``: known names, given in fixed, the space (categorical, unconditional) or
+    every explicit config."""
+    space = spec.space or {}
+    for name, known in {"target_class": trial.TARGET_CLASSES, "optimiser": trial.OPTIMISERS}.items():
+        if name in space:
+            param = space[name]
+            if param.values is None:
+                raise SpecError(f"{where(('space', name))}: {param.kind} is numeric; {name} takes grid or choice")
+            for i, v in enumerate(param.values):
+                if v not in known:
+                    raise SpecError(f"{where(('space', name, param.kind, i))}: unknown {name} {v!r} "
+                                    f"(known: {', '.join(known)})")
+            if param.when is not None:
+                raise SpecError(f"{where(('space', name, 'when'))}: {name} cannot be conditional")
+        elif name in spec.fixed:
+            if spec.fixed[name] not in known:
+                raise SpecError(f"{where(('fixed', name))}: unknown {name} {spec.fixed[name]!r} "
+                                f"(known: {', '.join(known)})")
+        elif spec.configs is not None and all(name in c for c in spec.configs):
+            for i, c in enumerate(spec.configs):
+                if c[name] not in known:
+                    raise SpecError(f"{where(('configs', i, name))}: unknown {name} {c[name]!r} "
+                                    f"(known: {', '.join(known)})")
+        else:
+            raise SpecError(f"{where(('fixed',))}: {name} is required (in fixed or space)")
+
+
+def _check_conditions(spec: SweepSpec, where: Where) -> None:
+    """Every ``when`` names a categorical searched field or a fixed one, with values it can take; no cycles."""
+    space = spec.space or {}
+    for name, param in space.items():
+        for dep, allowed in param.condition().items():
+            loc = ("space", name, "when", dep)
+            if dep == name:
+                raise SpecError(f"{where(loc)}: a parameter cannot depend on itself")
+            if dep in space:
+                if space[dep].values is None:
+                    raise SpecError(f"{where(loc)}: conditions take grid or choice parameters, {dep} is "
+                                    f"{space[dep].kind}")
+                possible = space[dep].values
+            elif dep in spec.fixed:
+                possible = [spec.fixed[dep]]
+            else:
+                raise SpecError(f"{where(loc)}: {dep} is neither searched nor fixed")
+            for v in allowed:
+                if v not in possible:
+                    raise SpecError(f"{where(loc)}: {v!r} is never a value of {dep} (values: {possible})")
+    _order(space, where)
+
+
+def _check_search(spec: SweepSpec, where: Where) -> Plan:
+    """The search algorithm against the space; the plan, with every planned (or representative) config valid."""
+    space = spec.space or {}
+    algorithm = spec.search.algorithm
+    if algorithm == "grid":
+        for name, param in space.items():
+            if param.grid is None:
+                raise SpecError(f"{where(('space', name))}: {param.kind} needs a sampling algorithm "
+                                "(search.algorithm random, tpe, cmaes or gp); the grid algorithm takes grid only")
+        if spec.search.num_samples not in (None, 1):
+            raise SpecError(f"{where(('search', 'num_samples'))}: the grid algorithm runs each grid point once; "
+                            "use repeats for seeds")
+    if algorithm not in OPTUNA_ALGORITHMS:
+        plan = plan_sweep(spec, where)
+        if not plan.trials:
+            raise SpecError(f"{where(('space',))}: no trial left: every target_class x optimiser pair is skipped")
+        return plan
+    if spec.search.num_samples is None:
+        raise SpecError(f"{where(('search',))}: search.num_samples is required for {algorithm}")
+    if not searched(spec):
+        raise SpecError(f"{where(('search', 'algorithm'))}: {algorithm} needs a search space")
+    if applicable_pairs(spec) == []:
+        raise SpecError(f"{where(('space', 'optimiser'))}: no target_class x optimiser pair applies")
+    configs = _representative(spec, where)
+    if not configs:
+        raise SpecError(f"{where(('space',))}: no trial left: every target_class x optimiser pair is skipped")
+    for cfg in configs:
+        validated(spec, cfg, where)
+    return plan_sweep(spec, where)
+
+
+def _representative(spec: SweepSpec, where: Where) -> list[dict[str, Any]]:
+    """Configs covering every categorical combination, numeric parameters at both bounds (model-based search)."""
+    space = searched(spec)
+    order = _order(space, where)
+    cfg0 = base_config(spec)
+    _fixed_goal(spec, cfg0)
+
+    def branch(p: Param) -> list[Any] | None:
+        if p.values is not None:
+            return p.values
+        return list(getattr(p, p.kind))
+
+    out = []
+    for cfg in _enumerate(space, order, cfg0, branch):
+        if _pair_reason(cfg) is None:
+            out.append(cfg)
+        if len(out) >= _MAX_CHECKED:
+            break
+    return out

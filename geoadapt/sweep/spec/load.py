@@ -1,0 +1,123 @@
+"""Loading a sweep spec: YAML text -> the typed model (:mod:`~geoadapt.sweep.spec.model`) with every error named by
+file, field and line, then the checks that need the trial's fields (:mod:`~geoadapt.sweep.spec.check`), which
+also make the sweep's plan. Nothing here imports Ray or MLflow."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import yaml
+from pydantic import ValidationError
+
+from geoadapt.sweep.spec.check import check_space
+from geoadapt.sweep.spec.model import SpecError, SweepSpec
+from geoadapt.sweep.spec.plan import Plan
+
+
+class LoadedSpec:
+    """A validated spec with its source text (logged as an artifact), hash (a tag) and plan."""
+
+    def __init__(self, spec: SweepSpec, text: str, path: Path | None, lines: dict[tuple, int]) -> None:
+        self.spec = spec
+        self.text = text
+        self.path = path
+        self.lines = lines
+        self.hash = hashlib.sha256(text.encode()).hexdigest()[:16]
+        self.plan: Plan = check_space(spec, self.where)  # the trial list, planned and validated once
+
+    def where(self, loc: tuple) -> str:
+        """``file: field (line N)`` for a location path."""
+        return _where(self.path, loc, self.lines)
+
+
+def _fmt_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "spec"
+
+
+def _where(path: Path | None, loc: tuple, lines: dict[tuple, int]) -> str:
+    line = None
+    for n in range(len(loc), -1, -1):
+        if loc[:n] in lines:
+            line = lines[loc[:n]]
+            break
+    src = str(path) if path is not None else "spec"
+    return f"{src}: {_fmt_loc(loc)}" + (f" (line {line})" if line is not None and loc else "")
+
+
+def _line_map(text: str, path: Path | None) -> dict[tuple, int]:
+    """Map each key path (and list index) of the YAML document to its 1-based line; reject duplicate keys."""
+    lines: dict[tuple, int] = {}
+
+    def walk(node: yaml.Node, loc: tuple) -> None:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[str] = set()
+            for key_node, value_node in node.value:
+                key = key_node.value
+                if key in seen:
+                    raise SpecError(f"{path or 'spec'}: {_fmt_loc((*loc, key))} (line {key_node.start_mark.line + 1}):"
+                                    " duplicate key")
+                seen.add(key)
+                lines[(*loc, key)] = key_node.start_mark.line + 1
+                walk(value_node, (*loc, key))
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                lines[(*loc, i)] = item.start_mark.line + 1
+                walk(item, (*loc, i))
+
+    root = yaml.compose(text, Loader=yaml.SafeLoader)
+    if root is not None:
+        walk(root, ())
+    return lines
+
+
+def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple, int]) -> str:
+    err = exc.errors()[0]
+    loc = tuple(err["loc"])
+    # pydantic appends the union member / tag to loc for unions; keep the part that names the field
+    loc = tuple(p for p in loc if not (isinstance(p, str) and ("[" in p or p in {"list", "tuple"} or p.startswith(
+        ("function-", "constrained-")))))
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if "input" in err and err["type"] not in ("extra_forbidden", "missing") and not isinstance(err["input"], dict):
+        msg += f" (got {err['input']!r})"
+    return f"{_where(path, loc, lines)}: {msg}"
+
+
+def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
+    """Parse and validate spec text: the typed model, then the space against the trial's fields and names."""
+    try:
+        lines = _line_map(text, path)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise SpecError(f"{path or 'spec'}{where}: invalid YAML: {problem}") from None
+    if not isinstance(data, dict):
+        raise SpecError(f"{path or 'spec'}: a spec is a YAML mapping of keys (name, space, search, ...)")
+    try:
+        spec = SweepSpec.model_validate(data)
+    except ValidationError as exc:
+        raise SpecError(_pydantic_message(exc, path, lines)) from None
+    return LoadedSpec(spec, text, path, lines)
+
+
+def load_spec(path: str | Path) -> LoadedSpec:
+    """Read and validate a spec file; a missing or unreadable file is a :class:`SpecError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(f"{path}: spec file not found")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"{path}: cannot read spec ({exc.__class__.__name__})") from None
+    return parse_spec(text, path)
+
+

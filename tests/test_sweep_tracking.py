@@ -1,0 +1,85 @@
+"""The sweep's own records, without Ray or MLflow: the trial report's one encoding in Tune's metric dict, the
+append-only trial -> run journal (replayed after a killed driver), and the progress line's ETA."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import pytest
+
+from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map
+from geoadapt.sweep.tracking.report import TrialReport
+
+pytestmark = pytest.mark.exact
+
+
+def test_trial_report_round_trips_through_tune_scalars():
+    report = TrialReport(step=3, metrics={"eval/success_rate": 0.25, "train/loss": math.inf}, done=True,
+                         info={"chosen_base": 2, "diverged": False, "note": "x"},
+                         seeds={"0": {"eval/success_rate": 0.5}, "1": {"eval/success_rate": 0.0}})
+    tune_dict = report.to_tune()
+    assert all(isinstance(v, int | float | str) for v in tune_dict.values())  # Tune carries scalars only
+    assert tune_dict["eval/success_rate"] == 0.25  # the searcher and the scheduler read metrics at the top
+    # what Tune adds to a result is not a metric of the trial
+    back = TrialReport.from_tune({**tune_dict, "training_iteration": 4, "time_total_s": 1.0, "config/t/key": 7})
+    assert back == report
+    step = TrialReport(step=1, metrics={"train/loss": 0.5}, seeds={"0": {"train/loss": 0.5}})
+    assert TrialReport.from_tune(step.to_tune()) == step
+    assert TrialReport.from_tune({"training_iteration": 2}).step == 2
+
+
+def _journal(tmp_path) -> SweepTracker:
+    tracker = SweepTracker(tmp_path, "sqlite:///nowhere.db", "exp")
+    tracker._note(experiment_id="1")
+    tracker._note(parent_run_id="p")
+    tracker._note("t0", run_id="r0", name="a", status="RUNNING", last_step=-1)
+    tracker._note("t0", 0, run_id="s0", seed=5, status="RUNNING", last_step=-1)
+    tracker._note("t0", last_step=4)
+    tracker._note("t0", 0, status="FINISHED")
+    tracker._note("t1", run_id="r1", name="b", status="RUNNING", last_step=-1)
+    tracker._note("t0", status="FINISHED")
+    return tracker
+
+
+def test_run_journal_replays_to_the_same_map(tmp_path):
+    tracker = _journal(tmp_path)
+    replayed = read_run_map(tmp_path)
+    assert replayed == tracker.state
+    assert replayed["trials"]["t0"] == {"run_id": "r0", "name": "a", "status": "FINISHED", "last_step": 4,
+                                        "seeds": {"0": {"run_id": "s0", "seed": 5, "status": "FINISHED",
+                                                        "last_step": -1}}}
+    assert (replayed["parent_run_id"], replayed["experiment_id"], replayed["tracking_uri"]) == (
+        "p", "1", "sqlite:///nowhere.db")
+    # appended, never rewritten: one line per change plus the sweep's own fields
+    assert len((tmp_path / RUN_JOURNAL).read_text().splitlines()) == 9
+    assert SweepTracker(tmp_path).state == tracker.state  # a new driver (resume) reads the same map
+
+
+def test_run_journal_drops_a_line_cut_short_by_a_killed_driver(tmp_path):
+    tracker = _journal(tmp_path)
+    with open(tmp_path / RUN_JOURNAL, "a") as f:
+        f.write('{"trial": "t2", "run_id": "r2", "na')  # the driver died mid-write
+    assert read_run_map(tmp_path) == tracker.state
+    with pytest.raises(Exception, match="line 2"):
+        (tmp_path / RUN_JOURNAL).write_text('{"tracking_uri": "u", "trials": {}}\n{bad\n{"parent_run_id": "p"}\n')
+        read_run_map(tmp_path)
+
+
+def test_progress_line_shows_an_eta(capsys, monkeypatch):
+    """With 2 of 10 trials done 30 s after this driver started (none done then), 8 are left at 15 s each."""
+    from geoadapt.sweep.spec.model import Objective
+    from geoadapt.sweep.tracking.callback import TrackingCallback, format_eta
+
+    class T:
+        def __init__(self, status, value=None):
+            self.status, self.last_result = status, {"eval/success_rate": value} if value is not None else {}
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
+    cb = TrackingCallback("unused", Objective(), total=10, progress=True)
+    cb._print([T("RUNNING"), T("PENDING")], force=True, now=100.0)
+    cb._print([T("TERMINATED", 0.5), T("TERMINATED", 0.75), T("RUNNING")], force=True, now=130.0)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].endswith("ETA -")
+    assert lines[1] == "sweep: 2/10 done, 1 running, 0 failed, best eval/success_rate 0.75, ETA 2m00s"
+    assert format_eta(3725) == "1h02m"
