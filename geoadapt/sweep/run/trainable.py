@@ -81,7 +81,7 @@ def noop_score(config: dict[str, Any]) -> float:
     return int.from_bytes(digest[:4], "big") / 2**32
 
 
-TRIAL_FUNCTIONS = {"run_trial": run_trial, "noop": noop_trial}
+_TRIAL_FNS = {"run_trial": run_trial, "noop": noop_trial}  # by the spec's trial_fn
 
 
 def _restore(workdir: Path) -> dict[str, Any]:
@@ -126,7 +126,7 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
         setup_s = time.perf_counter() - setup_start
         evaluator = PoolEvaluator(ctx.rollout_workers) if ctx.rollout_workers else None
         start = time.perf_counter()
-        group = SeedGroup(entry.config, key, obj, TRIAL_FUNCTIONS[ctx.trial_fn],
+        group = SeedGroup(entry.config, key, obj, _TRIAL_FNS[ctx.trial_fn],
                           {"bases": bases, "evaluator": evaluator}, ctx.faults, state, workdir, report)
         units = group.run()
         state["final"] = {**group_metrics(units, obj.metric, obj.aggregate, obj.mode),
