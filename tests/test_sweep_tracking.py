@@ -69,6 +69,7 @@ def test_run_journal_drops_a_line_cut_short_by_a_killed_driver(tmp_path):
 def test_progress_line_shows_an_eta(capsys, monkeypatch):
     """With 2 of 10 trials done 30 s after this driver started (none done then), 8 are left at 15 s each."""
     from geoadapt.sweep.spec.model import Objective
+    from geoadapt.sweep.spec.plan import Plan
     from geoadapt.sweep.tracking.callback import TrackingCallback, format_eta
 
     class T:
@@ -76,7 +77,7 @@ def test_progress_line_shows_an_eta(capsys, monkeypatch):
             self.status, self.last_result = status, {"eval/success_rate": value} if value is not None else {}
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
-    cb = TrackingCallback("unused", Objective(), total=10, progress=True)
+    cb = TrackingCallback("unused", Objective(), Plan(total=10), progress=True)
     cb._print([T("RUNNING"), T("PENDING")], force=True, now=100.0)
     cb._print([T("TERMINATED", 0.5), T("TERMINATED", 0.75), T("RUNNING")], force=True, now=130.0)
     lines = capsys.readouterr().err.splitlines()

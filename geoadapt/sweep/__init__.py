@@ -20,8 +20,9 @@ The three subpackages follow the data, and each imports only the ones before it:
 callback share travels explicitly: the trainable's :class:`~geoadapt.sweep.run.trainable.SweepContext` (bound
 with ``tune.with_parameters``) and the callback's constructor, never environment variables.
 
-``load_spec``, ``parse_spec`` and ``run_sweep`` / ``resume_sweep`` are importable from here; the last two are
-loaded on first use, so that importing this package (and validating a spec) does not import Ray.
+``load_spec``, ``parse_spec`` and ``run_sweep`` / ``resume_sweep`` / ``init_ray`` / ``SweepOutcome`` are
+importable from here; the run's names are loaded on first use, so that importing this package (and validating a
+spec) does not import Ray.
 """
 
 from __future__ import annotations
@@ -30,12 +31,12 @@ from typing import Any
 
 from geoadapt.sweep.spec import LoadedSpec, SpecError, SweepSpec, TrialEntry, load_spec, parse_spec
 
-__all__ = ["LoadedSpec", "SpecError", "SweepSpec", "TrialEntry", "load_spec", "parse_spec", "resume_sweep",
-           "run_sweep"]
+_RUN = ("SweepOutcome", "init_ray", "resume_sweep", "run_sweep")
+__all__ = ["LoadedSpec", "SpecError", "SweepSpec", "TrialEntry", "load_spec", "parse_spec", *_RUN]
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("run_sweep", "resume_sweep"):
+    if name in _RUN:
         from geoadapt.sweep.run import runner  # noqa: PLC0415 (Ray, only when a sweep runs)
 
         return getattr(runner, name)

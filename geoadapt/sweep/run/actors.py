@@ -20,11 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import ray
-import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-from geoadapt.evaluation import evaluate
-from geoadapt.policies.store import default_store_path, load_store
+# The actors' processes import this module to host them and must come up fast (the sweep waits for them): torch,
+# the env stack and the store are imported by the methods that need them, in the process that runs them.
 
 NAMESPACE = "geoadapt"
 BASE_ACTOR = "geoadapt-base-policies"
@@ -32,6 +31,8 @@ BASE_ACTOR = "geoadapt-base-policies"
 
 def store_key(path: str | None) -> str:
     """A store's identity: its resolved directory and its files' modification times (a rewritten store reloads)."""
+    from geoadapt.policies.store import default_store_path  # noqa: PLC0415 (module comment)
+
     root = Path(path) if path is not None else default_store_path()
     root = root.resolve()
     stamp = max((f.stat().st_mtime_ns for f in root.iterdir()), default=0) if root.is_dir() else 0
@@ -52,6 +53,8 @@ class BasePolicyActor:
         (``None``: the shipped store). Wrapped in a list so that Ray hands back the reference, not the value."""
         key = store_key(path)
         if key not in self._refs:
+            from geoadapt.policies.store import load_store  # noqa: PLC0415 (module comment)
+
             bases = load_store(path)
             self._loads[key] = self._loads.get(key, 0) + 1
             self._policy_loads += len(bases)
@@ -85,10 +88,14 @@ class RolloutWorker:
     """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in the vectorised CarGoal env."""
 
     def __init__(self) -> None:
+        import torch  # noqa: PLC0415 (module comment)
+
         torch.set_num_threads(1)
 
     def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
                  kwargs: dict[str, Any]) -> dict[str, Any]:
+        from geoadapt.evaluation import evaluate  # noqa: PLC0415 (module comment)
+
         return evaluate(actor, goal, episodes=episodes, seed=seed, **kwargs)
 
     def ping(self) -> bool:

@@ -30,6 +30,7 @@ from geoadapt.sweep.run.actors import NAMESPACE, base_policy_actor, rollout_name
 from geoadapt.sweep.run.group import FaultPlan
 from geoadapt.sweep.run.search import optuna_search
 from geoadapt.sweep.run.trainable import SweepContext, sweep_trainable
+from geoadapt.sweep.spec.entry import TUNE_KEY
 from geoadapt.sweep.spec.load import LoadedSpec, parse_spec
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
 from geoadapt.sweep.tracking.callback import TrackingCallback
@@ -42,7 +43,7 @@ from geoadapt.sweep.tracking.directory import (
     sweep_dir_for,
     write_meta,
 )
-from geoadapt.sweep.tracking.mlflow_runs import SweepTracker, resolve_tracking_uri
+from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map, resolve_tracking_uri
 from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
 
 LOCAL_CPUS = 2
@@ -116,9 +117,10 @@ def cache_dir_for(sweep_dir: Path) -> str:
     return os.environ.get(CACHE_ENV) or str(sweep_dir.parent / "cache")
 
 
-def _context(spec: SweepSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
+def _context(loaded: LoadedSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
              ) -> SweepContext:
-    return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies,
+    spec = loaded.spec
+    return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies, planned=loaded.plan.trials,
                         rollout_workers=rollout_names(spec.name, spec.rollout_workers), objective=spec.objective,
                         trial_fn=spec.trial_fn, faults=tuple(faults), cache_dir=cache_dir or cache_dir_for(sweep_dir))
 
@@ -151,8 +153,9 @@ def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, callback:
     if spec.search.algorithm in OPTUNA_ALGORITHMS:
         search_alg, param_space, num_samples = optuna_search(spec), None, spec.search.num_samples
     else:
-        entries = [entry.to_tune()["t"] for entry in loaded.plan.trials or ()]
-        search_alg, param_space, num_samples = None, {"t": tune.grid_search(entries)}, 1
+        # a grid over the entries' indices (TrialEntry.from_tune): Tune copies the whole space for every trial
+        grid = {TUNE_KEY: tune.grid_search(list(range(len(loaded.plan.trials or ()))))}
+        search_alg, param_space, num_samples = None, grid, 1
     scheduler = None
     if spec.early_stopping is not None:
         es = spec.early_stopping
@@ -226,10 +229,23 @@ def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults
     sweep_dir = find_sweep(name_or_path)
     meta = read_meta(sweep_dir)
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
+    _check_same_plan(loaded, sweep_dir)
     _tune_env(loaded.plan.total)
     _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
     restore = (sweep_dir / TUNE_DIR / "tuner.pkl").is_file()  # else the driver died before Tune started
     return _execute(loaded, sweep_dir, address, faults, progress, restore=restore)
+
+
+def _check_same_plan(loaded: LoadedSpec, sweep_dir: Path) -> None:
+    """Tune's restored trials name their entries by index in the plan, which is made again from the recorded spec
+    text: every trial the stopped driver started must still be in it, under its key."""
+    if loaded.plan.trials is None or not (sweep_dir / RUN_JOURNAL).is_file():
+        return
+    keys = {t.key for t in loaded.plan.trials}
+    strays = sorted(k for k in read_run_map(sweep_dir)["trials"] if k not in keys)
+    if strays:
+        raise UsageError(f"{sweep_dir}: this code plans the spec differently from the code that started the sweep "
+                         f"(trial {strays[0]} is not in the plan); resume it with that code")
 
 
 def _restored_tuner(sweep_dir: Path, spec: SweepSpec, ctx: SweepContext, progress: bool):
@@ -250,12 +266,12 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
     started = init_ray(address, SweepTracker(sweep_dir).tracking_uri)
     interrupted = False
     try:
-        ctx = _context(spec, sweep_dir, faults, read_meta(sweep_dir).get("cache_dir"))
+        ctx = _context(loaded, sweep_dir, faults, read_meta(sweep_dir).get("cache_dir"))
         pool = _start_actors(spec, ctx)  # noqa: F841 (held until the sweep ends)
         if restore:
             tuner = _restored_tuner(sweep_dir, spec, ctx, progress)
         else:
-            callback = TrackingCallback(str(sweep_dir), spec.objective, loaded.plan.total, progress=progress)
+            callback = TrackingCallback(str(sweep_dir), spec.objective, loaded.plan, progress=progress)
             tuner = _new_tuner(loaded, sweep_dir, ctx, callback)
         try:
             results = tuner.fit()

@@ -48,6 +48,7 @@ class SweepContext:
     sweep_dir: str
     store: str | None
     rollout_workers: tuple[str, ...]
+    planned: tuple[TrialEntry, ...] | None = None  # the plan's entries (grid and random search)
     objective: Objective = Objective()
     trial_fn: str = "run_trial"
     faults: tuple[FaultPlan, ...] = ()
@@ -110,7 +111,7 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     torch.set_num_threads(1)
     if ctx.cache_dir:  # demo sets and other artifacts shared by every trial and sweep (read by geoadapt.cache)
         os.environ[CACHE_ENV] = ctx.cache_dir
-    entry = TrialEntry.from_tune(config)
+    entry = TrialEntry.from_tune(config, ctx.planned)
     key = entry.key_for(tune.get_context().get_trial_id())
     record = read_done(ctx.sweep_dir, key)
     if record is not None:  # finished before a resume: report it again, run nothing

@@ -1,13 +1,18 @@
 """One trial as the sweep runs it, the same for grid, random and Optuna search: :class:`TrialEntry`.
 
-The planner (grid, random) and the define-by-run space (Optuna) make entries; Tune carries each in its trial's
-config under one key (:meth:`TrialEntry.to_tune`); the trainable and the tracking callback read it back with
-:meth:`TrialEntry.from_tune`. The config is validated once, when the entry is made: ``params`` holds every
+The planner (grid, random) and the define-by-run space (Optuna) make entries. Tune carries each in its trial's
+config under one key: a planned entry as its index in the plan (Tune copies its whole search space for every
+trial it makes, so a grid over the entries themselves would cost the driver quadratic time in the sweep's size),
+a sampled one as itself (:meth:`TrialEntry.to_tune`). The trainable and the tracking callback, which hold the
+plan, read it back with :meth:`TrialEntry.from_tune`: the one place that knows both.
+
+The config is validated once, when the entry is made: ``params`` holds every
 :class:`~geoadapt.trial.TrialConfig` field (defaults filled in), which the callback logs as the run's params.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,6 +45,11 @@ class TrialEntry:
         return {TUNE_KEY: {"key": self.key, "name": self.name, "trial": self.config, "params": self.params}}
 
     @classmethod
-    def from_tune(cls, config: dict[str, Any]) -> TrialEntry:
+    def from_tune(cls, config: dict[str, Any], planned: Sequence[TrialEntry] | None = None) -> TrialEntry:
+        """The entry of a Tune trial config: ``planned[i]`` for a grid index, else the sampled entry itself."""
         entry = config[TUNE_KEY]
+        if isinstance(entry, int):
+            if planned is None:
+                raise ValueError("a planned trial's entry needs the plan")
+            return planned[entry]
         return cls(entry["name"], entry["trial"], entry["params"], entry["key"])

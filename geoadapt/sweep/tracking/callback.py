@@ -1,8 +1,8 @@
 """The driver-side Tune callback: the only MLflow writer of a sweep, and the live progress view.
 
 Tune pickles callbacks into the experiment state and gives the unpickled copy back on ``Tuner.restore``; this
-callback therefore keeps only the sweep directory, the objective and the trial count, and reads the trial -> run
-map from disk in ``setup``, so a resumed sweep continues its runs instead of duplicating them. Whether to show
+callback therefore keeps only the sweep directory, the objective and the plan, and reads the trial -> run map
+from disk in ``setup``, so a resumed sweep continues its runs instead of duplicating them. Whether to show
 progress belongs to the driver that runs it, not to the pickle: :meth:`TrackingCallback.attach` sets it.
 """
 
@@ -19,16 +19,13 @@ from ray.tune import Callback
 
 from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import Objective
+from geoadapt.sweep.spec.plan import Plan
 from geoadapt.sweep.tracking.directory import read_done, write_done
 from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
 from geoadapt.sweep.tracking.report import TrialReport
 
 _FLUSH_ROWS = 200
 _FLUSH_S = 2.0
-
-
-def trial_key(trial: Any) -> str:
-    return TrialEntry.from_tune(trial.config).key_for(trial.trial_id)
 
 
 def format_eta(seconds: float) -> str:
@@ -41,10 +38,10 @@ class TrackingCallback(Callback):
     """Per trial: one MLflow run (created or continued at start), per-iteration metrics batched with their step,
     final metrics, artifacts from the final checkpoint, status. Progress (with an ETA) on stderr."""
 
-    def __init__(self, sweep_dir: str, objective: Objective, total: int | None, progress: bool = True) -> None:
+    def __init__(self, sweep_dir: str, objective: Objective, plan: Plan, progress: bool = True) -> None:
         self.sweep_dir = sweep_dir
         self.objective = objective
-        self.total = total
+        self.plan = plan
         self.progress = progress
         self._init_runtime()
 
@@ -58,7 +55,7 @@ class TrackingCallback(Callback):
         self._eta = ("", -1)  # (text, trials done when computed)
 
     def __getstate__(self) -> dict:
-        return {k: getattr(self, k) for k in ("sweep_dir", "objective", "total", "progress")}
+        return {k: getattr(self, k) for k in ("sweep_dir", "objective", "plan", "progress")}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -67,6 +64,12 @@ class TrackingCallback(Callback):
     def attach(self, progress: bool) -> None:
         """The running driver's choice (a restored callback carries the first driver's)."""
         self.progress = progress
+
+    def entry(self, trial: Any) -> TrialEntry:
+        return TrialEntry.from_tune(trial.config, self.plan.trials)
+
+    def key(self, trial: Any) -> str:
+        return self.entry(trial).key_for(trial.trial_id)
 
     @property
     def tracker(self) -> SweepTracker:
@@ -79,7 +82,7 @@ class TrackingCallback(Callback):
 
     # -- runs ---------------------------------------------------------------------------------------------------
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        entry = TrialEntry.from_tune(trial.config)
+        entry = self.entry(trial)
         key = entry.key_for(trial.trial_id)
         params = {**entry.params, "trial_key": key}
         tags = {"geoadapt.tune_trial_id": trial.trial_id}
@@ -97,7 +100,7 @@ class TrackingCallback(Callback):
         report = TrialReport.from_tune(result)
         if report.done:
             return
-        key = trial_key(trial)
+        key = self.key(trial)
         self._rows.setdefault((key, None), []).extend((k, v, report.step) for k, v in report.metrics.items())
         if report.seeds and self.tracker.trial(key).get("seeds"):
             for index, metrics in report.seeds.items():
@@ -115,12 +118,12 @@ class TrackingCallback(Callback):
         self._last_flush = time.monotonic()
 
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self.flush(trial_key(trial))
-        self.tracker.client.set_tag(self.tracker.trial(trial_key(trial))["run_id"], "geoadapt.retries",
+        self.flush(self.key(trial))
+        self.tracker.client.set_tag(self.tracker.trial(self.key(trial))["run_id"], "geoadapt.retries",
                                     str(trial.run_metadata.num_failures))
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        key = trial_key(trial)
+        key = self.key(trial)
         self.flush(key)
         report = TrialReport.from_tune(trial.last_result or {})
         tags: dict[str, str] = {"geoadapt.retries": str(trial.run_metadata.num_failures)}
@@ -133,7 +136,7 @@ class TrackingCallback(Callback):
             if trial.checkpoint is not None and Path(trial.checkpoint.path, "artifacts").is_dir():
                 artifacts = str(Path(trial.checkpoint.path, "artifacts"))
             if report.done:  # recorded before MLflow: a driver dying in between replays it
-                entry = TrialEntry.from_tune(trial.config)
+                entry = self.entry(trial)
                 write_done(self.sweep_dir, key, {"metrics": final, "artifacts": artifacts, "step": report.step,
                                                  "info": info, "config": entry.config, "name": entry.name,
                                                  "seeds": seed_finals})
@@ -144,7 +147,7 @@ class TrackingCallback(Callback):
         self.tracker.end_trial(key, "FINISHED", final, artifacts_dir=artifacts, tags=tags)
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        key = trial_key(trial)
+        key = self.key(trial)
         self.flush(key)
         error = ""
         if trial.error_file and Path(trial.error_file).is_file():
@@ -176,7 +179,7 @@ class TrackingCallback(Callback):
             value = (t.last_result or {}).get(self.objective.metric) if t.status == "TERMINATED" else None
             if isinstance(value, int | float) and not math.isnan(value) and self.objective.better(value, best):
                 best = value
-        total = self.total if self.total is not None else len(trials)
+        total = self.plan.total
         done = counts["TERMINATED"] + counts["ERROR"]
         best_text = f"{best:.4g}" if best is not None else "-"
         line = (f"sweep: {counts['TERMINATED']}/{total} done, {counts['RUNNING']} running, "
