@@ -18,8 +18,7 @@ from geoadapt.evaluation import evaluate
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.policies.mlp import GaussianMLPPolicy
-from geoadapt.sweep.space import plan_trials
-from geoadapt.sweep.spec import SpecError, parse_spec
+from geoadapt.sweep.spec import SpecError, parse_spec, plan_trials
 from geoadapt.trial import TrialConfig, optimisers, pair_reason, run_trial, target_classes
 
 pytestmark = pytest.mark.smoke

@@ -136,7 +136,7 @@ def test_best_configuration_shows_the_demo_timesteps_a_trial_used():
 def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_path):
     """Runs logged when the params said None for a class default, and runs logged with the values used (and the
     tag naming the defaulted ones), give the same table: a configuration is shown as it was given."""
-    from geoadapt.tracking import flatten_params
+    from geoadapt.sweep.tracking.mlflow_runs import flatten_params
     from geoadapt.trial import TrialConfig
 
     trials = [("hard_switch", "sgd", {"epsilon": 0.1}, 0.8, 0.05), ("hard_switch", "sgd", {"alpha": 0.5}, 0.7, 0.2),

@@ -163,17 +163,19 @@ def test_a_sweep_trial_run_records_the_values_used_as_params(tmp_path):
 
     from mlflow.tracking import MlflowClient
 
-    from geoadapt.sweep.callback import TrackingCallback
-    from geoadapt.tracking import SweepTracker
+    from geoadapt.sweep.spec import parse_spec
+    from geoadapt.sweep.tracking.callback import TrackingCallback
+    from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
 
+    loaded = parse_spec("name: s\nfixed: {target_class: hard_switch, optimiser: bc, demo_timesteps: 500}\n")
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     SweepTracker(tmp_path / "sweep", uri, "exp").start_sweep("s", "name: s\n", "hash", {})
-    callback = TrackingCallback(str(tmp_path / "sweep"), "eval/success_rate", "max", total=1, progress=False)
+    callback = TrackingCallback(str(tmp_path / "sweep"), loaded.spec.objective, loaded.plan, progress=False)
     callback.setup()
-    trial = SimpleNamespace(trial_id="t0", config={"t": {"key": "k0", "name": "hard-0", "trial": {
-        "target_class": "hard_switch", "optimiser": "bc", "demo_timesteps": 500}}})
+    trial = SimpleNamespace(trial_id="t0", config=loaded.plan.trials[0].to_tune())
     callback.on_trial_start(0, [trial], trial)
-    run = MlflowClient(tracking_uri=uri).get_run(callback.tracker.trial("k0")["run_id"])
+    key = loaded.plan.trials[0].key
+    run = MlflowClient(tracking_uri=uri).get_run(callback.tracker.trial(key)["run_id"])
     params = run.data.params
     assert (params["alpha"], params["epsilon"], params["demo_noise"], params["prior"]) == ("0.9", "0.0", "0.5", "None")
     assert run.data.tags["geoadapt.defaulted"] == "demo_noise,epsilon,alpha"

@@ -22,8 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import ray
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-from geoadapt.rollout import RemoteRollouts, StreamServer
+# The actors' processes import this module to host them and must come up fast (the sweep waits for them): torch,
+# the env stack and the store are imported by the methods that need them, in the process that runs them.
 
 NAMESPACE = "geoadapt"
 BASE_ACTOR = "geoadapt-base-policies"
@@ -31,7 +33,7 @@ BASE_ACTOR = "geoadapt-base-policies"
 
 def store_key(path: str | None) -> str:
     """A store's identity: its resolved directory and its files' modification times (a rewritten store reloads)."""
-    from geoadapt.policies.store import default_store_path
+    from geoadapt.policies.store import default_store_path  # noqa: PLC0415 (module comment)
 
     root = Path(path) if path is not None else default_store_path()
     root = root.resolve()
@@ -53,7 +55,7 @@ class BasePolicyActor:
         (``None``: the shipped store). Wrapped in a list so that Ray hands back the reference, not the value."""
         key = store_key(path)
         if key not in self._refs:
-            from geoadapt.policies.store import load_store
+            from geoadapt.policies.store import load_store  # noqa: PLC0415 (module comment)
 
             bases = load_store(path)
             self._loads[key] = self._loads.get(key, 0) + 1
@@ -88,9 +90,11 @@ class RolloutWorker:
     """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in the vectorised CarGoal env."""
 
     def __init__(self) -> None:
-        import torch
+        import torch  # noqa: PLC0415 (module comment)
 
         torch.set_num_threads(1)
+        from geoadapt.rollout import StreamServer  # the env stack: see the imports' comment
+
         self._streams = StreamServer()
 
     def stream(self, op: str, *args: Any) -> Any:
@@ -99,7 +103,7 @@ class RolloutWorker:
 
     def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
                  kwargs: dict[str, Any]) -> dict[str, Any]:
-        from geoadapt.evaluation import evaluate
+        from geoadapt.evaluation import evaluate  # noqa: PLC0415 (module comment)
 
         return evaluate(actor, goal, episodes=episodes, seed=seed, **kwargs)
 
@@ -116,8 +120,6 @@ def rollout_placement(n: int, cpus: float = 0.0) -> list[Any]:
     (at least ``cpus``), round robin, so that evaluations spread over a cluster's nodes. Left to Ray, actors that
     need no CPU land on a random node, and both "SPREAD" and soft node affinity were seen to put both workers of a
     two-node cluster on one node."""
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
     nodes = sorted(node["NodeID"] for node in ray.nodes()
                    if node["Alive"] and 0 < node["Resources"].get("CPU", 0) and cpus <= node["Resources"]["CPU"])
     if not nodes:
@@ -125,14 +127,13 @@ def rollout_placement(n: int, cpus: float = 0.0) -> list[Any]:
     return [NodeAffinitySchedulingStrategy(nodes[i % len(nodes)], soft=False) for i in range(n)]
 
 
-def start_rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
-    """Create (or find) the sweep's rollout workers, placed by :func:`rollout_placement`; they live as long as the
-    sweep's driver."""
+def rollout_pool(names: Sequence[str], cpus: float = 0.0) -> list[ray.actor.ActorHandle]:
+    """Create (or find) the sweep's rollout workers, placed by :func:`rollout_placement` (spread over the cluster's
+    nodes); the caller keeps the handles for the sweep's duration (an unreferenced actor is ended) and may
+    ``ping`` them to wait until they are up."""
     where = rollout_placement(len(names), cpus)
-    workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus,
-                                     scheduling_strategy=s).remote() for n, s in zip(names, where, strict=True)]
-    ray.get([w.ping.remote() for w in workers])
-    return workers
+    return [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True, num_cpus=cpus,
+                                  scheduling_strategy=s).remote() for n, s in zip(names, where, strict=True)]
 
 
 def combine(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -173,6 +174,8 @@ class PoolEvaluator:
     @property
     def rollouts(self) -> Any:
         """The pool as the source of AWR's and PPO's training rollouts (``run_trial`` hands it to the optimiser)."""
+        from geoadapt.rollout import RemoteRollouts  # the env stack: see the imports' comment
+
         return RemoteRollouts(self._stream_call, len(self.names))
 
     def _stream_call(self, worker: int, op: str, *args: Any) -> Any:
