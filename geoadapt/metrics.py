@@ -2,9 +2,10 @@
 
 Algorithms and trials produce ``{namespace/name: value}`` dicts with a step; a :class:`MetricsSink` hands each one
 to every writer it holds. A writer is anything with ``write(metrics, step)`` and ``close()``
-(:class:`MetricsWriter`): :class:`ConsoleWriter` here (per-iteration metrics and an ETA on stderr), the sweep's
-MLflow and Tune writers in the sweep. A sink is itself a writer, and a callable ``sink(metrics, step)``, so it is
-what :func:`geoadapt.trial.run_trial` takes as its ``report``.
+(:class:`MetricsWriter`): :class:`ConsoleWriter` here (per-iteration metrics and an ETA on stderr), and the
+sweep's MLflow and Tune writers (:class:`geoadapt.sweep.tracking.mlflow_runs.MlflowWriter`,
+:class:`geoadapt.sweep.run.trainable.TuneWriter`). A sink is itself a writer, and a callable
+``sink(metrics, step)``, so it is what :func:`geoadapt.trial.run_trial` takes as its ``report``.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ import torch
 from PIL import Image
 
 from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
-from geoadapt.cache import cached_demos
+from geoadapt.cache import ArtifactCache, cached_demos
 from geoadapt.demos import Demos
 from geoadapt.envs import ENV_ID
 from geoadapt.evaluation import evaluate
@@ -280,12 +280,12 @@ class Ensemble:
     any_diverged: bool
 
 
-def trial_demos(config: TrialConfig) -> Demos | None:
+def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demos | None:
     """The trial's demos (None when it uses none). Demo sets are content-addressed and built once per (goal,
-    size, seed, noise) for every trial and sweep."""
+    size, seed, noise) for every trial and sweep, in ``cache`` (None: the default cache directory)."""
     if config.demo_steps == 0:
         return None
-    return cached_demos(config.goal, config.demo_steps, config.seed, noise=config.effective_demo_noise)
+    return cached_demos(config.goal, config.demo_steps, config.seed, cache=cache, noise=config.effective_demo_noise)
 
 
 def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, report: Report | None,
@@ -375,8 +375,10 @@ def run_trial(
     report: Report | None = None,
     evaluator: Callable[..., dict] | None = None,
     artifacts_dir: str | Path | None = None,
+    cache_dir: str | Path | None = None,
 ) -> TrialResult:
-    """Run one trial (module docstring). ``bases``: pre-loaded store entries (``BasePolicy``); ``report``:
+    """Run one trial (module docstring). ``cache_dir``: the artifact cache of its demo sets (None:
+    ``$GEOADAPT_CACHE_DIR`` or ``~/.cache/geoadapt``); ``bases``: pre-loaded store entries (``BasePolicy``); ``report``:
     called with every iteration's metrics and a step counting iterations across ensemble members (a
     :class:`geoadapt.metrics.MetricsSink` is one); ``evaluator``: replaces :func:`geoadapt.evaluation.evaluate`,
     and an evaluator that also serves training rollouts carries them as ``evaluator.rollouts`` (a
@@ -385,7 +387,7 @@ def run_trial(
     if not isinstance(config, TrialConfig):
         config = TrialConfig.model_validate(config)
     entries = bases if bases is not None else load_store(config.base_policies)
-    demos = trial_demos(config)
+    demos = trial_demos(config, ArtifactCache(cache_dir) if cache_dir is not None else None)
     evaluator = evaluator or evaluate
     current: list[Adapter] = []  # the adapter being fitted, for evaluations during training
     if config.eval_every is not None:

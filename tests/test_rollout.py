@@ -240,7 +240,7 @@ class _EvaluationOnly:
 
 @pytest.mark.integration
 def test_the_sweeps_rollout_workers_serve_training_rollouts(ray_local) -> None:
-    from geoadapt.sweep.actors import NAMESPACE, PoolEvaluator, RolloutWorker
+    from geoadapt.sweep.run.actors import NAMESPACE, PoolEvaluator, RolloutWorker
 
     names = ("geoadapt-rollout-test-train-0", "geoadapt-rollout-test-train-1")
     workers = [RolloutWorker.options(name=n, namespace=NAMESPACE, get_if_exists=True).remote() for n in names]

@@ -172,7 +172,8 @@ def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlfl
             assert s.data.metrics["eval/success_rate"] == pytest.approx(values[int(sp["seed"])])
             steps = [h.step for h in client.get_metric_history(s.info.run_id, "train/loss")]
             assert len(steps) == len(set(steps)) + 1 and set(steps) == {0, 1, 2}  # no step twice (+ the final)
-        assert len([h.step for h in client.get_metric_history(group.info.run_id, "train/loss")]) == 4
+        hist = [(h.step, h.value, h.timestamp) for h in client.get_metric_history(group.info.run_id, "train/loss")]
+        assert len(hist) == 4, hist
     by_eps = {g.data.params["epsilon"]: g for g in groups}
     assert by_eps["0.1"].data.tags["geoadapt.retries"] == "1"
     run_map = read_run_map(outcome.sweep_dir)
@@ -298,3 +299,22 @@ def test_real_seed_group_matches_sequential_trials(tmp_path, ray_local, mlflow_s
             assert run.data.metrics[k] == pytest.approx(ref[k], rel=1e-6, abs=1e-9), k
     mean_return = (alone[0]["eval/mean_return"] + alone[1]["eval/mean_return"]) / 2
     assert group.data.metrics["eval/mean_return"] == pytest.approx(mean_return, rel=1e-6)
+
+
+@pytest.mark.exact
+def test_resume_of_a_sweep_started_before_the_run_journal_is_one_line_exit_2(tmp_path, capsys):
+    """A sweep directory of the earlier layout (run map ``mlflow_runs.json``) is refused before Ray starts, with the
+    commit that started it, and nothing in it is changed."""
+    sweep = tmp_path / "old"
+    sweep.mkdir()
+    text = (Path(__file__).resolve().parents[1] / "sweeps" / "quickstart.yaml").read_text()
+    meta = {"spec_text": text, "spec_path": None, "tracking_uri": f"sqlite:///{tmp_path / 'm.db'}",
+            "provenance": {"git_commit": "b016447", "git_dirty": False}}
+    (sweep / "sweep.json").write_text(json.dumps(meta))
+    (sweep / "mlflow_runs.json").write_text(json.dumps({"trials": {}}))
+    before = sorted((p.name, p.read_bytes()) for p in sweep.iterdir())
+    assert main(["sweep", "resume", str(sweep)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "mlflow_runs.json" in err[0] and "b016447" in err[0], err
+    assert sorted((p.name, p.read_bytes()) for p in sweep.iterdir()) == before
+    assert not (tmp_path / "m.db").exists()

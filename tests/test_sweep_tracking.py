@@ -84,3 +84,32 @@ def test_progress_line_shows_an_eta(capsys, monkeypatch):
     assert lines[0].endswith("ETA -")
     assert lines[1] == "sweep: 2/10 done, 1 running, 0 failed, best eval/success_rate 0.75, ETA 2m00s"
     assert format_eta(3725) == "1h02m"
+
+
+class _Tracker:
+    """Records what an MlflowWriter hands the tracker."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, list, int | None]] = []
+
+    def log_steps(self, key, rows, seed=None):
+        self.calls.append((key, list(rows), seed))
+        return len(rows)
+
+
+def test_mlflow_writer_is_a_sink_writer_that_batches_until_flushed():
+    from geoadapt.metrics import MetricsSink, MetricsWriter
+    from geoadapt.sweep.tracking.mlflow_runs import MlflowWriter
+
+    tracker = _Tracker()
+    writer = MlflowWriter(tracker, "k1", seed=2)
+    assert isinstance(writer, MetricsWriter)
+    sink = MetricsSink([writer])
+    sink({"train/loss": 0.5, "eval/success_rate": 1}, 3)
+    sink({"train/loss": 0.25}, 4)
+    assert tracker.calls == [] and len(writer) == 3  # nothing written before the flush: one batch
+    writer.flush()
+    assert tracker.calls == [("k1", [("train/loss", 0.5, 3), ("eval/success_rate", 1.0, 3), ("train/loss", 0.25, 4)],
+                              2)]
+    sink.close()  # nothing left: no empty batch
+    assert len(tracker.calls) == 1

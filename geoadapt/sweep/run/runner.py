@@ -236,9 +236,18 @@ def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults
     return _execute(loaded, sweep_dir, address, faults, progress, restore=restore)
 
 
+#: The run map of sweeps started before the journal (one JSON document rewritten at every change).
+LEGACY_RUN_MAP = "mlflow_runs.json"
+
+
 def _check_same_plan(loaded: LoadedSpec, sweep_dir: Path) -> None:
     """Tune's restored trials name their entries by index in the plan, which is made again from the recorded spec
     text: every trial the stopped driver started must still be in it, under its key."""
+    if (sweep_dir / LEGACY_RUN_MAP).is_file() and not (sweep_dir / RUN_JOURNAL).is_file():
+        commit = (read_meta(sweep_dir).get("provenance") or {}).get("git_commit")
+        raise UsageError(f"{sweep_dir}: started by an earlier geoadapt (its run map is {LEGACY_RUN_MAP}, Tune's trials "
+                         f"hold whole configs); resume it with that code{f' (git {commit})' if commit else ''}, or "
+                         "run the spec as a new sweep")
     if loaded.plan.trials is None or not (sweep_dir / RUN_JOURNAL).is_file():
         return
     keys = {t.key for t in loaded.plan.trials}

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import tempfile
 import time
@@ -27,7 +26,6 @@ import torch
 from ray import tune
 from ray.tune import Checkpoint
 
-from geoadapt.cache import CACHE_ENV
 from geoadapt.files import atomic_write
 from geoadapt.sweep.run.actors import PoolEvaluator, frozen_bases
 from geoadapt.sweep.run.group import FaultPlan, SeedGroup
@@ -52,10 +50,10 @@ class SweepContext:
     objective: Objective = Objective()
     trial_fn: str = "run_trial"
     faults: tuple[FaultPlan, ...] = ()
-    cache_dir: str | None = None  # the artifact cache of every trial (GEOADAPT_CACHE_DIR of its process)
+    cache_dir: str | None = None  # the artifact cache of every trial (run_trial's cache_dir)
 
 
-def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None):
+def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None, cache_dir=None):
     """A trial that does no adaptation (``trial_fn: noop``): it reports its iterations and returns at once.
     Used to measure the sweep service's own per-trial overhead and to test the service on a budget of nothing;
     Its loss at iteration ``s`` is ``(1 + seed mod 3) / (s + 1)``; ``info["cache_dir"]`` is the artifact cache the
@@ -72,7 +70,7 @@ def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=Non
     return TrialResult(metrics={"eval/success_rate": noop_score(cfg.model_dump(mode="json")),
                                 "train/loss": (1.0 + cfg.seed % 3) / iterations,
                                 "time/wall_s": time.perf_counter() - start},
-                       info={"noop": True, "cache_dir": os.environ.get(CACHE_ENV)})
+                       info={"noop": True, "cache_dir": cache_dir})
 
 
 def noop_score(config: dict[str, Any]) -> float:
@@ -95,22 +93,31 @@ def _restore(workdir: Path) -> dict[str, Any]:
     return {"units": {}, "infos": {}, "rows": {}, "emitted": -1}
 
 
-def _reporter(workdir: Path, state: dict[str, Any]):
-    def report(r: TrialReport, checkpoint: bool) -> None:
-        if not checkpoint:
-            tune.report(r.to_tune())
-            return
-        atomic_write(workdir / STATE, json.dumps(state, default=str))
-        tune.report(r.to_tune(), checkpoint=Checkpoint.from_directory(str(workdir)))
+class TuneWriter:
+    """The sweep's Tune writer (a :class:`geoadapt.metrics.MetricsWriter`): every write is one ``tune.report`` of a
+    :class:`TrialReport`. :meth:`send` reports a whole report (a seed group's aggregate with its seeds' rows, or the
+    final one), with the trial's checkpoint (``state.json`` beside the artifacts) when asked."""
 
-    return report
+    def __init__(self, workdir: Path, state: dict[str, Any]) -> None:
+        self.workdir, self.state = workdir, state
+
+    def write(self, metrics: dict[str, float], step: int) -> None:
+        self.send(TrialReport(step=int(step), metrics=dict(metrics)))
+
+    def send(self, report: TrialReport, checkpoint: bool = False) -> None:
+        if not checkpoint:
+            tune.report(report.to_tune())
+            return
+        atomic_write(self.workdir / STATE, json.dumps(self.state, default=str))
+        tune.report(report.to_tune(), checkpoint=Checkpoint.from_directory(str(self.workdir)))
+
+    def close(self) -> None:
+        """Nothing buffered: every report went to Tune when it was written."""
 
 
 def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     """Run one trial (module docstring)."""
     torch.set_num_threads(1)
-    if ctx.cache_dir:  # demo sets and other artifacts shared by every trial and sweep (read by geoadapt.cache)
-        os.environ[CACHE_ENV] = ctx.cache_dir
     entry = TrialEntry.from_tune(config, ctx.planned)
     key = entry.key_for(tune.get_context().get_trial_id())
     record = read_done(ctx.sweep_dir, key)
@@ -119,7 +126,7 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
         return
     workdir = Path(tempfile.mkdtemp(prefix="geoadapt-trial-"))
     state = _restore(workdir)
-    report = _reporter(workdir, state)
+    report = TuneWriter(workdir, state).send
     obj = ctx.objective
     if state.get("final") is None:  # else finished before the worker died: report it again
         setup_start = time.perf_counter()
@@ -127,8 +134,9 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
         setup_s = time.perf_counter() - setup_start
         evaluator = PoolEvaluator(ctx.rollout_workers) if ctx.rollout_workers else None
         start = time.perf_counter()
-        group = SeedGroup(entry.config, key, obj, _TRIAL_FNS[ctx.trial_fn],
-                          {"bases": bases, "evaluator": evaluator}, ctx.faults, state, workdir, report)
+        trial_kwargs = {"bases": bases, "evaluator": evaluator, "cache_dir": ctx.cache_dir}
+        group = SeedGroup(entry.config, key, obj, _TRIAL_FNS[ctx.trial_fn], trial_kwargs, ctx.faults, state, workdir,
+                          report)
         units = group.run()
         state["final"] = {**group_metrics(units, obj.metric, obj.aggregate, obj.mode),
                           "time/trial_fn_s": time.perf_counter() - start, "time/bases_s": setup_s}

@@ -21,7 +21,7 @@ from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import Objective
 from geoadapt.sweep.spec.plan import Plan
 from geoadapt.sweep.tracking.directory import read_done, write_done
-from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
+from geoadapt.sweep.tracking.mlflow_runs import MlflowWriter, SweepTracker
 from geoadapt.sweep.tracking.report import TrialReport
 
 _FLUSH_ROWS = 200
@@ -47,7 +47,7 @@ class TrackingCallback(Callback):
 
     def _init_runtime(self) -> None:
         self._tracker: SweepTracker | None = None
-        self._rows: dict[tuple[str, int | None], list[tuple[str, float, int]]] = {}  # (trial key, seed index)
+        self._writers: dict[tuple[str, int | None], MlflowWriter] = {}  # by (trial key, seed index)
         self._last_flush = time.monotonic()
         self._last_print = 0.0
         self._last_line = ""
@@ -101,20 +101,21 @@ class TrackingCallback(Callback):
         if report.done:
             return
         key = self.key(trial)
-        self._rows.setdefault((key, None), []).extend((k, v, report.step) for k, v in report.metrics.items())
+        self._writer(key, None).write(report.metrics, report.step)
         if report.seeds and self.tracker.trial(key).get("seeds"):
             for index, metrics in report.seeds.items():
-                self._rows.setdefault((key, int(index)), []).extend(
-                    (k, float(v), report.step) for k, v in metrics.items() if "/" in k)
-        if sum(map(len, self._rows.values())) >= _FLUSH_ROWS or time.monotonic() - self._last_flush > _FLUSH_S:
+                self._writer(key, int(index)).write({k: v for k, v in metrics.items() if "/" in k}, report.step)
+        if sum(map(len, self._writers.values())) >= _FLUSH_ROWS or time.monotonic() - self._last_flush > _FLUSH_S:
             self.flush()
 
+    def _writer(self, key: str, seed: int | None) -> MlflowWriter:
+        if (key, seed) not in self._writers:
+            self._writers[(key, seed)] = MlflowWriter(self.tracker, key, seed)
+        return self._writers[(key, seed)]
+
     def flush(self, key: str | None = None) -> None:
-        keys = [k for k in self._rows if key is None or k[0] == key]
-        for k in keys:
-            rows = self._rows.pop(k, [])
-            if rows:
-                self.tracker.log_steps(k[0], rows, seed=k[1])
+        for k in [k for k in self._writers if key is None or k[0] == key]:
+            self._writers.pop(k).close()
         self._last_flush = time.monotonic()
 
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:

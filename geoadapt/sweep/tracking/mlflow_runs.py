@@ -104,6 +104,29 @@ def read_run_map(sweep_dir: str | Path) -> dict[str, Any]:
     return replay(Path(sweep_dir) / RUN_JOURNAL)
 
 
+class MlflowWriter:
+    """The sweep's MLflow writer (a :class:`geoadapt.metrics.MetricsWriter`) for one trial run, or one seed run of a
+    seed group: rows are buffered and written in batches (``log_batch``, about 45x cheaper than one call per value)
+    by :meth:`flush` and :meth:`close`; the tracker skips steps a resumed run already has."""
+
+    def __init__(self, tracker: SweepTracker, key: str, seed: int | None = None) -> None:
+        self.tracker, self.key, self.seed = tracker, key, seed
+        self.rows: list[tuple[str, float, int]] = []
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def write(self, metrics: Mapping[str, float], step: int) -> None:
+        self.rows.extend((k, float(v), int(step)) for k, v in metrics.items())
+
+    def flush(self) -> None:
+        rows, self.rows = self.rows, []
+        if rows:
+            self.tracker.log_steps(self.key, rows, seed=self.seed)
+
+    close = flush
+
+
 class SweepTracker:
     """MLflow runs of one sweep, keyed by stable trial keys, with the map persisted in ``sweep_dir``."""
 
@@ -250,13 +273,20 @@ class SweepTracker:
             metrics = (finals or {}).get(index)
             self._end(key, index, "FINISHED" if status == "FINISHED" and metrics is not None else status, metrics)
 
+    def _now(self) -> int:
+        """Milliseconds since the epoch, strictly later at every call: MLflow keys a metric value by (timestamp,
+        step, value), so a final value equal to the last iteration's, written in the same millisecond, would merge
+        with it instead of standing as the run's latest value."""
+        self._last_ms = max(int(time.time() * 1000), getattr(self, "_last_ms", 0) + 1)
+        return self._last_ms
+
     def log_steps(self, key: str, rows: Iterable[tuple[str, float, int]], seed: int | None = None) -> int:
         """Per-iteration metrics ``(name, value, step)`` in batches (of the seed run ``seed`` of a group when
         given); steps already logged (a retried or resumed trial reports them again) are skipped. Returns how
         many values were written."""
         entry = self._entry(key, seed)
         last = entry["last_step"]
-        now = int(time.time() * 1000)
+        now = self._now()
         metrics = [Metric(k, float(v), now, int(s)) for k, v, s in rows if s > last]
         for i in range(0, len(metrics), _BATCH):
             self.client.log_batch(entry["run_id"], metrics=metrics[i:i + _BATCH])
@@ -265,7 +295,7 @@ class SweepTracker:
         return len(metrics)
 
     def log_final(self, run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
-        now = int(time.time() * 1000)
+        now = self._now()
         rows = [Metric(k, float(v), now, step) for k, v in metrics.items() if isinstance(v, (int, float))]
         for i in range(0, len(rows), _BATCH):
             self.client.log_batch(run_id, metrics=rows[i:i + _BATCH])
@@ -282,7 +312,7 @@ class SweepTracker:
              artifacts_dir: str | Path | None = None, tags: Mapping[str, str] | None = None) -> None:
         entry = self._entry(key, seed_index)
         run_id = entry["run_id"]
-        now = int(time.time() * 1000)
+        now = self._now()
         step = max(entry["last_step"], 0)
         rows = [Metric(k, float(v), now, step) for k, v in (metrics or {}).items() if isinstance(v, (int, float))]
         tag_rows = [RunTag(k, str(v)[:5000]) for k, v in (tags or {}).items()]
