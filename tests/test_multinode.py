@@ -21,7 +21,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -31,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+from geoadapt.bench.scaling import free_ports, processes_of, read_proc, session_of
 
 # the multi-node tests: ~75 s on 2 shared cores (two Ray nodes, an MLflow server, a 4-trial sweep)
 pytestmark = pytest.mark.integration
@@ -91,38 +92,11 @@ print(json.dumps({"nodes": nodes, "actors": actors}))
 """
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 def _env() -> dict[str, str]:
     """The nodes' and the driver's environment: loopback-only Ray, and no tracking URI (it must come from the CLI)."""
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "RAY_ADDRESS")}
     env.update(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0", PYTHONUNBUFFERED="1")
     return env
-
-
-def _read(path: str) -> bytes | None:
-    try:
-        with open(path, "rb") as f:
-            return f.read()
-    except OSError:
-        return None
-
-
-def _sid(pid: int) -> int | None:
-    stat = _read(f"/proc/{pid}/stat")
-    if stat is None:
-        return None
-    return int(stat.rsplit(b")", 1)[1].split()[3])  # fields after "(comm)": state ppid pgrp session
 
 
 def _pids() -> list[int]:
@@ -131,15 +105,7 @@ def _pids() -> list[int]:
 
 def _session_pids(sids: set[int], marker: str | None = None) -> list[int]:
     """Pids in the given sessions, and any process whose command line names ``marker`` (the private temp dir)."""
-    out = []
-    for pid in _pids():
-        if pid == os.getpid():
-            continue
-        if _sid(pid) in sids:
-            out.append(pid)
-        elif marker is not None and marker.encode() in (_read(f"/proc/{pid}/cmdline") or b""):
-            out.append(pid)
-    return out
+    return processes_of(sids, marker)
 
 
 def _stop(sids: set[int], marker: str | None) -> None:
@@ -210,23 +176,23 @@ class Watcher(threading.Thread):
 
     def scan(self) -> None:
         for pid in _pids():
-            sid = _sid(pid)
+            sid = session_of(pid)
             if sid not in self.sids:
                 continue
-            cmdline = _read(f"/proc/{pid}/cmdline") or b""
+            cmdline = read_proc(f"/proc/{pid}/cmdline") or b""
             title = cmdline.split(b"\0")[0].decode(errors="replace")
             if not title.startswith("ray::") or title.startswith("ray::IDLE"):
                 continue
             rec = self.seen.procs.setdefault(pid, {"sid": sid, "titles": set(), "tracking_uri": None})
             rec["titles"].add(title.split()[0])
-            environ = _read(f"/proc/{pid}/environ")
+            environ = read_proc(f"/proc/{pid}/environ")
             if environ is not None:
                 env = dict(kv.split(b"=", 1) for kv in environ.split(b"\0") if b"=" in kv)
                 rec["tracking_uri"] = env.get(b"MLFLOW_TRACKING_URI", b"").decode() or None
 
     def sample_listeners(self) -> None:
         for local, pid in _listeners():
-            sid = _sid(pid)
+            sid = session_of(pid)
             if sid in self.sids:
                 self.seen.listeners.add((local, pid, sid))
 
@@ -254,7 +220,7 @@ class Cluster:
 
 def _node_id_of(sid: int) -> str:
     for pid in _session_pids({sid}):
-        cmd = (_read(f"/proc/{pid}/cmdline") or b"").split(b"\0")
+        cmd = (read_proc(f"/proc/{pid}/cmdline") or b"").split(b"\0")
         if cmd and cmd[0].endswith(b"/raylet"):
             for arg in cmd:
                 if arg.startswith(b"--node_id="):
@@ -302,7 +268,7 @@ def multinode(request, tmp_path_factory):
     # a short root: Ray's unix sockets live under the temp dir and their paths are limited to 107 bytes
     root = Path(tempfile.mkdtemp(prefix="gmn-", dir="/tmp"))
     work = tmp_path_factory.mktemp("multinode")
-    ports = _free_ports(9)
+    ports = free_ports(9)
     address = f"127.0.0.1:{ports[0]}"
     sids: set[int] = set()
     t0 = time.perf_counter()
@@ -336,7 +302,7 @@ def multinode(request, tmp_path_factory):
         t_sweep = time.perf_counter() - t1
         seen = watcher.finish()
         probe = _probe(address)  # while the cluster is still up
-        listeners = {(local, pid) for local, pid in _listeners() if _sid(pid) in sids}
+        listeners = {(local, pid) for local, pid in _listeners() if session_of(pid) in sids}
         sys.stderr.write(f"\nmultinode: cluster up in {t_cluster:.1f} s, sweep {t_sweep:.1f} s\n")
         yield {"cluster": cluster, "uri": uri, "work": work, "rc": driver.returncode, "stdout": stdout,
                "stderr": stderr, "seen": seen, "watcher": watcher, "probe": probe, "listeners": listeners,
@@ -437,7 +403,7 @@ def test_tracking_uri_reaches_the_worker_node(multinode, outcome):
 
 
 def test_nothing_listens_beyond_loopback(multinode):
-    seen = multinode["seen"].listeners | {(local, pid, _sid(pid)) for local, pid in multinode["listeners"]}
+    seen = multinode["seen"].listeners | {(local, pid, session_of(pid)) for local, pid in multinode["listeners"]}
     sids = multinode["sids"]
     assert {sid for _, _, sid in seen} >= {multinode["cluster"].head_sid, multinode["cluster"].worker_sid}
     wide = sorted((local, pid) for local, pid, sid in seen if sid in sids and not _loopback(local))
@@ -446,8 +412,8 @@ def test_nothing_listens_beyond_loopback(multinode):
     port = int(multinode["uri"].rsplit(":", 1)[1])
     server_pids = [pid for local, pid in _listeners() if local.endswith(f":{port}")]
     assert server_pids
-    server_sids = {_sid(pid) for pid in server_pids}
-    server = [(local, pid) for local, pid in _listeners() if _sid(pid) in server_sids]
+    server_sids = {session_of(pid) for pid in server_pids}
+    server = [(local, pid) for local, pid in _listeners() if session_of(pid) in server_sids]
     assert server and all(_loopback(local) for local, _ in server), server
 
 

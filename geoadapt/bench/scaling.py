@@ -145,7 +145,7 @@ def _specs(args: argparse.Namespace) -> dict[int, str]:
 # -- processes --------------------------------------------------------------------------------------------------
 
 
-def _free_ports(n: int) -> list[int]:
+def free_ports(n: int) -> list[int]:
     socks = []
     for _ in range(n):
         s = socket.socket()
@@ -169,7 +169,8 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _read(path: str) -> bytes | None:
+def read_proc(path: str) -> bytes | None:
+    """A /proc file's bytes, None once the process is gone."""
     try:
         with open(path, "rb") as f:
             return f.read()
@@ -177,21 +178,23 @@ def _read(path: str) -> bytes | None:
         return None
 
 
-def _sid(pid: int) -> int | None:
-    stat = _read(f"/proc/{pid}/stat")
+def session_of(pid: int) -> int | None:
+    """The session id of ``pid`` (None: gone); every node of a cluster here runs in a session of its own."""
+    stat = read_proc(f"/proc/{pid}/stat")
     if stat is None:
         return None
     return int(stat.rsplit(b")", 1)[1].split()[3])  # fields after "(comm)": state ppid pgrp session
 
 
-def processes_of(sids: set[int], marker: str) -> list[int]:
+def processes_of(sids: set[int], marker: str | None = None) -> list[int]:
     """Pids in the given sessions, and any process whose command line names ``marker`` (a private temp dir)."""
     out = []
     for name in os.listdir("/proc"):
         if not name.isdigit() or int(name) == os.getpid():
             continue
         pid = int(name)
-        if _sid(pid) in sids or marker.encode() in (_read(f"/proc/{pid}/cmdline") or b""):
+        if session_of(pid) in sids or (marker is not None
+                                        and marker.encode() in (read_proc(f"/proc/{pid}/cmdline") or b"")):
             out.append(pid)
     return out
 
@@ -219,8 +222,8 @@ class CpuWatch(threading.Thread):
 
     def sample(self, initial: bool = False) -> None:
         for pid in processes_of(self.sids, self.marker):
-            stat = _read(f"/proc/{pid}/stat")
-            if stat is None or _sid(pid) == self.driver_sid:
+            stat = read_proc(f"/proc/{pid}/stat")
+            if stat is None or session_of(pid) == self.driver_sid:
                 continue
             fields = stat.rsplit(b")", 1)[1].split()  # from field 3 (state) on
             key = (pid, fields[19])  # pid and start time: a reused pid is another process
@@ -251,7 +254,7 @@ class LocalCluster:
 
     def start(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
-        ports = _free_ports(5)
+        ports = free_ports(5)
         self.address = f"127.0.0.1:{ports[0]}"
         cmd = [str(Path(sys.executable).parent / "ray"), "start", "--head", "--node-ip-address=127.0.0.1",
                f"--port={ports[0]}", "--num-cpus=1", "--include-dashboard=false", f"--temp-dir={self.root / 'n0'}",
@@ -260,7 +263,7 @@ class LocalCluster:
                "--object-store-memory=200000000", "--disable-usage-stats"]
         self._run(cmd, "n0")
         for i in range(1, self.nodes):
-            ports = _free_ports(4)
+            ports = free_ports(4)
             params = {"gcs_address": self.address, "node_ip_address": "127.0.0.1", "num_cpus": 1,
                       "temp_dir": str(self.root / f"n{i}"), "dashboard_agent_listen_port": ports[0],
                       "metrics_agent_port": ports[1], "metrics_export_port": ports[2],
