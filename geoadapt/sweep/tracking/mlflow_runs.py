@@ -6,8 +6,10 @@ The trial -> run map lives in the sweep's directory, not only in memory, so that
 after a dead driver continue the same run instead of making a new one. It is an append-only journal
 (``mlflow_runs.jsonl``: one JSON object a line, each the fields of the map that changed), so that recording a
 change costs the same at the sweep's 2,000th trial as at its first; opening the map replays the journal (a line
-cut short by a killed driver is dropped). Per-iteration metrics go through ``MlflowClient.log_batch`` (one
-value per call costs ~9 ms on the sqlite store here, a batch of 200 ~39 ms in all).
+cut short by a killed driver is dropped). Every run is created write-ahead: a token is journalled first and tags
+the new run, so that a driver killed between MLflow creating the run and the journal recording it leaves a token
+a resumed sweep finds the run by, instead of making a second one. Per-iteration metrics go through
+``MlflowClient.log_batch`` (one value per call costs ~9 ms on the sqlite store here, a batch of 200 ~39 ms in all).
 
 Tracking URI, first given wins: ``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else the
 embedded default: ``sqlite:///<cwd>/mlflow.db`` with artifacts in ``<cwd>/mlartifacts/<experiment>``.
@@ -18,11 +20,12 @@ from __future__ import annotations
 import json
 import os
 import time
+import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from mlflow.entities import Metric, Param, RunTag
+from mlflow.entities import Metric, Param, RunTag, ViewType
 from mlflow.tracking import MlflowClient
 
 from geoadapt.errors import UsageError
@@ -31,6 +34,7 @@ from geoadapt.version import code_version
 RUN_JOURNAL = "mlflow_runs.jsonl"
 _BATCH = 1000  # MLflow's limit on metrics per log_batch call
 _PARAM_BATCH = 100  # and on params per call
+TOKEN_TAG = "geoadapt.create_token"
 
 
 def resolve_tracking_uri(cli_uri: str | None = None, spec_uri: str | None = None, cwd: Path | None = None) -> str:
@@ -71,6 +75,9 @@ def _apply(state: dict[str, Any], record: dict[str, Any]) -> None:
     """One journal record onto the map: ``trial`` (and ``seed``, a seed index) name the entry it updates; a record
     without ``trial`` updates the sweep's own fields."""
     record = dict(record)
+    if "intent" in record:  # a run about to be created (SweepTracker._create_run)
+        state.setdefault("intents", {})[record["intent"]] = record["token"]
+        return
     key, seed = record.pop("trial", None), record.pop("seed_index", None)
     if key is None:
         state.update(record)
@@ -167,7 +174,7 @@ class SweepTracker:
         lines = []
         if not self.map_path.is_file():
             self.sweep_dir.mkdir(parents=True, exist_ok=True)
-            lines.append({k: v for k, v in self.state.items() if k != "trials"})
+            lines.append({k: v for k, v in self.state.items() if k not in ("trials", "intents")})
         lines.append(record)
         with open(self.map_path, "a", encoding="utf-8") as f:
             f.write("".join(json.dumps(line, sort_keys=True) + "\n" for line in lines))
@@ -183,6 +190,22 @@ class SweepTracker:
                 exp_id = exp.experiment_id
             self._note(experiment_id=exp_id)
         return self.state["experiment_id"]
+
+    def _create_run(self, intent: str, run_name: str, tags: Mapping[str, str]) -> str:
+        """Create a run exactly once across driver deaths: journal a token, then create the run tagged with it; if
+        the journal already holds a token for ``intent`` (a driver died after writing it), the run it tags, if
+        MLflow made one, is the run."""
+        token = self.state.get("intents", {}).get(intent)
+        if token is not None:
+            found = self.client.search_runs([self._experiment_id()], f"tags.`{TOKEN_TAG}` = '{token}'",
+                                            run_view_type=ViewType.ALL, max_results=1)
+            if found:
+                return found[0].info.run_id
+        else:
+            token = uuid.uuid4().hex
+            self._note(intent=intent, token=token)
+        run = self.client.create_run(self._experiment_id(), run_name=run_name, tags={**tags, TOKEN_TAG: token})
+        return run.info.run_id
 
     def _log_params(self, run_id: str, params: Mapping[str, str]) -> None:
         items = [Param(k, str(v)[:6000]) for k, v in params.items()]
@@ -202,8 +225,7 @@ class SweepTracker:
             return self.state["parent_run_id"]
         tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version().label,
                 "geoadapt.role": "sweep", **(tags or {})}
-        run = self.client.create_run(self._experiment_id(), run_name=name, tags=tags)
-        run_id = run.info.run_id
+        run_id = self._create_run("sweep", name, tags)
         self._log_params(run_id, flatten_params(params))
         self.client.log_text(run_id, spec_text, "spec.yaml")
         self._note(parent_run_id=run_id)
@@ -231,8 +253,7 @@ class SweepTracker:
             return entry["run_id"]
         all_tags = {"mlflow.parentRunId": self.state["parent_run_id"], "geoadapt.trial_key": key,
                     "geoadapt.role": "trial", **(tags or {})}
-        run = self.client.create_run(self._experiment_id(), run_name=name, tags=all_tags)
-        run_id = run.info.run_id
+        run_id = self._create_run(key, name, all_tags)
         # record the run before anything else can fail, so that no retry ever makes a second one
         self._note(key, run_id=run_id, name=name, status="RUNNING", last_step=-1)
         self._log_params(run_id, flatten_params(params))
@@ -254,8 +275,8 @@ class SweepTracker:
             if entry is None:
                 tags = {"mlflow.parentRunId": group["run_id"], "geoadapt.trial_key": key, "geoadapt.role": "seed",
                         "geoadapt.seed_index": str(i), "geoadapt.sweep_run_id": self.state["parent_run_id"]}
-                run = self.client.create_run(self._experiment_id(), run_name=f"{group['name']}-seed{seed}", tags=tags)
-                self._note(key, i, run_id=run.info.run_id, seed=seed, status="RUNNING", last_step=-1)
+                run_id = self._create_run(f"{key}#seed{i}", f"{group['name']}-seed{seed}", tags)
+                self._note(key, i, run_id=run_id, seed=seed, status="RUNNING", last_step=-1)
                 entry = runs[str(i)]
                 self._log_params(entry["run_id"], flatten_params({**params, "seed": seed, "seed_index": i,
                                                                   "group_run_id": group["run_id"]}))
