@@ -16,7 +16,7 @@ import fcntl
 import hashlib
 import json
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +24,7 @@ from typing import Any
 
 from geoadapt.demos import FORMAT_VERSION, generate_demos, load_demos, save_demos
 from geoadapt.files import atomic_build, atomic_write
+from geoadapt.tasks import DEFAULT_TASK, get_task
 
 CACHE_ENV = "GEOADAPT_CACHE_DIR"
 
@@ -113,29 +114,29 @@ class ArtifactCache:
 
 
 # -- demo sets --------------------------------------------------------------------------------------------
-#: Bump when the scripted expert or the env changes behaviour, so that old demo sets are not reused.
-EXPERT_VERSION = "pursuit-speed-v1"
-
-
-def demo_recipe(goal: tuple[float, float], timesteps: int, seed: int, env_kwargs: Mapping[str, Any] | None = None,
-                noise: float = 0.0) -> dict[str, Any]:
-    """``noise`` (the demonstrator's DART noise) enters the recipe only when > 0: noise-free demo sets keep their
-    keys."""
-    recipe = {"kind": "demos", "goal": [float(goal[0]), float(goal[1])], "timesteps": int(timesteps),
-              "seed": int(seed), "expert": EXPERT_VERSION, "env": dict(sorted((env_kwargs or {}).items())),
-              "format": FORMAT_VERSION}
+def demo_recipe(goal: Sequence[float], timesteps: int, seed: int, env_kwargs: Mapping[str, Any] | None = None,
+                noise: float = 0.0, task: str = DEFAULT_TASK) -> dict[str, Any]:
+    """``noise`` (the demonstrator's DART noise) enters the recipe only when > 0, and ``task`` only when it is not
+    the default: CarGoal's noise-free demo sets keep their keys. ``expert`` is the task's expert version (bumped
+    when the expert or the env changes behaviour, so that old demo sets are not reused)."""
+    recipe = {"kind": "demos", "goal": [float(v) for v in goal], "timesteps": int(timesteps),
+              "seed": int(seed), "expert": get_task(task, require=False).expert_version,
+              "env": dict(sorted((env_kwargs or {}).items())), "format": FORMAT_VERSION}
     if noise:
         recipe["noise"] = float(noise)
+    if task != DEFAULT_TASK:
+        recipe["task"] = task
     return recipe
 
 
-def cached_demos(goal: tuple[float, float], timesteps: int, seed: int, cache: ArtifactCache | None = None,
-                 noise: float = 0.0, **env_kwargs: Any):
-    """Expert demos for (goal, size, seed, noise), built once and shared through the cache."""
+def cached_demos(goal: Sequence[float], timesteps: int, seed: int, cache: ArtifactCache | None = None,
+                 noise: float = 0.0, task: str = DEFAULT_TASK, **env_kwargs: Any):
+    """Expert demos of ``task`` for (goal, size, seed, noise), built once and shared through the cache."""
     cache = cache or ArtifactCache()
 
     def build(tmp: Path) -> None:
-        save_demos(generate_demos(goal, timesteps, seed, noise=noise, **env_kwargs), tmp)
+        save_demos(generate_demos(goal, timesteps, seed, noise=noise, task=task, **env_kwargs), tmp)
 
-    path = cache.get_or_build(demo_recipe(goal, timesteps, seed, env_kwargs, noise=noise), build, suffix=".npz")
+    recipe = demo_recipe(goal, timesteps, seed, env_kwargs, noise=noise, task=task)
+    path = cache.get_or_build(recipe, build, suffix=".npz")
     return load_demos(path)

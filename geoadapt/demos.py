@@ -1,4 +1,5 @@
-"""Expert demonstrations of a CarGoal task and their npz file format.
+"""Expert demonstrations of a task and their npz file format (shapes below are CarGoal's; a task's own sizes
+are ``Task.obs_dim``, ``act_dim`` and ``goal_dim``).
 
 Layout of a demo file (``numpy.savez``, loaded with ``allow_pickle=False``), ``N`` timesteps:
 
@@ -15,6 +16,7 @@ episode        (N,)      int64   episode index, 0, 1, ... in order
 goal           (2,)      float64 the goal the expert drove to
 meta           (3,)      int64   format version, seed, frame_skip
 noise          ()        float64 optional: std of the demonstrator's action noise (absent: 0)
+task           ()        str     optional: the task's name or module:Class (absent: cargoal)
 ============== ========= ======= ===========================================================
 
 With ``noise`` > 0 the demonstrator is noise-injected as in DART (Laskey et al. 2017): the env executes the
@@ -33,28 +35,25 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-from geoadapt.envs import ENV_ID
-from geoadapt.envs.cargoal import ACT_DIM, DEFAULT_FRAME_SKIP, OBS_DIM
-from geoadapt.expert import expert_action
+from geoadapt.envs.cargoal import DEFAULT_FRAME_SKIP
+from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
 from geoadapt.rollout import Rollout
-from geoadapt.tasks import Goal, as_goal
+from geoadapt.tasks import DEFAULT_TASK, Goal, Task, as_goal, get_task
 
 FORMAT_VERSION = 1
 
-_SCHEMA: dict[str, tuple[tuple[int | None, ...], type]] = {
-    "obs": ((None, OBS_DIM), np.float32),
-    "actions": ((None, ACT_DIM), np.float32),
-    "next_obs": ((None, OBS_DIM), np.float32),
+_SCHEMA: dict[str, tuple[tuple[int | str | None, ...], type]] = {  # None: N; a name: the task's size
+    "obs": ((None, "obs_dim"), np.float32),
+    "actions": ((None, "act_dim"), np.float32),
+    "next_obs": ((None, "obs_dim"), np.float32),
     "rewards": ((None,), np.float32),
     "terminated": ((None,), np.bool_),
     "truncated": ((None,), np.bool_),
     "episode": ((None,), np.int64),
-    "goal": ((2,), np.float64),
+    "goal": (("goal_dim",), np.float64),
     "meta": ((3,), np.int64),
 }
 
@@ -78,6 +77,7 @@ class Demos:
     seed: int
     frame_skip: int = DEFAULT_FRAME_SKIP
     noise: float = 0.0
+    task: str = DEFAULT_TASK
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -102,6 +102,7 @@ class Demos:
             "goal": np.asarray(self.goal, dtype=np.float64),
             "meta": np.array([FORMAT_VERSION, self.seed, self.frame_skip], dtype=np.int64),
             **({"noise": np.float64(self.noise)} if self.noise else {}),
+            **({"task": np.asarray(self.task)} if self.task != DEFAULT_TASK else {}),
         }
 
 
@@ -109,37 +110,41 @@ class _Demonstrator:
     """The scripted expert as a rollout actor: it executes its action plus DART noise (drawn from ``rng``,
     clipped to the action box) and records its own noise-free action, the label, at every step."""
 
-    def __init__(self, goal: Goal, noise: float, rng: np.random.Generator, low: np.ndarray, high: np.ndarray):
-        self.goal, self.noise, self.rng, self.low, self.high = np.asarray(goal), noise, rng, low, high
+    def __init__(self, task: Task, goal: Goal, noise: float, rng: np.random.Generator, low: np.ndarray,
+                 high: np.ndarray):
+        self.task, self.goal, self.noise, self.rng, self.low, self.high = task, np.asarray(goal), noise, rng, low, high
         self.labels: list[np.ndarray] = []
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        action = expert_action(obs, self.goal)
+        action = self.task.expert(obs, self.goal)
         self.labels.append(action[0])
         if self.noise > 0.0:
-            return np.clip(action + self.noise * self.rng.standard_normal(ACT_DIM), self.low, self.high).astype(
-                np.float32)
+            return np.clip(action + self.noise * self.rng.standard_normal(self.task.act_dim), self.low,
+                           self.high).astype(np.float32)
         return action
 
 
-def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, **env_kwargs) -> Demos:
+def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, task: str | Task = DEFAULT_TASK,
+                   **env_kwargs) -> Demos:
     """Roll the scripted expert for exactly ``timesteps`` timesteps of whole episodes (the last one cut).
 
     The first episode is reset with ``seed``, later ones continue the env's generator: the same goal,
     count, seed and ``noise`` always give the same demos. ``noise`` > 0: DART noise injection (module
-    docstring), drawn from its own generator seeded with ``seed``. One car, in the single-car env (its
-    scalar physics, not the batched env's) stepped as a one-car vector env.
+    docstring), drawn from its own generator seeded with ``seed``. One car, in the task's demo env
+    (``Task.make_demo_env``; CarGoal's is the single-car env, its scalar physics, stepped as a one-car vector env).
     """
     if timesteps <= 0:
         raise ValueError(f"timesteps must be positive, got {timesteps}")
     if not (noise >= 0.0 and np.isfinite(noise)):
         raise ValueError(f"noise must be a finite std >= 0, got {noise}")
-    goal = as_goal(goal)
-    env = SyncVectorEnv([lambda: gym.make(ENV_ID, goal=goal, **env_kwargs)], autoreset_mode=AutoresetMode.SAME_STEP)
-    frame_skip = env.envs[0].unwrapped.frame_skip
+    name = task if isinstance(task, str) else task.name
+    task = get_task(task)
+    goal = task.check_goal(goal)
+    env = task.make_demo_env(goal, **env_kwargs)
+    frame_skip = task.frame_skip(env)
     rollout = Rollout(env, seed)
     space = env.single_action_space
-    expert = _Demonstrator(goal, noise, np.random.default_rng([int(seed), 0xDA27]), space.low, space.high)
+    expert = _Demonstrator(task, goal, noise, np.random.default_rng([int(seed), 0xDA27]), space.low, space.high)
     segment = rollout.collect(expert, timesteps)
     rollout.close()
     dones = segment.dones[:, 0]
@@ -157,6 +162,7 @@ def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, **
         seed=int(seed),
         frame_skip=int(frame_skip),
         noise=float(noise),
+        task=name,
     )
 
 
@@ -169,7 +175,8 @@ def save_demos(demos: Demos, path: str | os.PathLike) -> Path:
 
 
 def load_demos(path: str | os.PathLike) -> Demos:
-    """Load and validate a demo file; raises :class:`DemoFileError` naming the file and the problem."""
+    """Load and validate a demo file against its task's sizes; raises :class:`DemoFileError` naming the file and
+    the problem."""
     path = Path(path)
     if not path.is_file():
         raise DemoFileError(f"{path}: no such demo file")
@@ -182,9 +189,14 @@ def load_demos(path: str | os.PathLike) -> Demos:
     if missing:
         raise DemoFileError(f"{path}: missing array(s) {', '.join(missing)}")
     n = len(arrays["obs"])
+    task_name = str(arrays["task"]) if "task" in arrays else DEFAULT_TASK
+    try:
+        task = get_task(task_name, require=False)
+    except UsageError as exc:
+        raise DemoFileError(f"{path}: {exc}") from None
     for key, (shape, dtype) in _SCHEMA.items():
         arr = arrays[key]
-        expected = tuple(n if s is None else s for s in shape)
+        expected = tuple(n if s is None else getattr(task, s) if isinstance(s, str) else s for s in shape)
         if arr.dtype != dtype:
             raise DemoFileError(f"{path}: array {key!r} has dtype {arr.dtype}, expected {np.dtype(dtype)}")
         if arr.shape != expected:
@@ -208,8 +220,9 @@ def load_demos(path: str | os.PathLike) -> Demos:
         terminated=arrays["terminated"],
         truncated=arrays["truncated"],
         episode=ep,
-        goal=as_goal(arrays["goal"]),
+        goal=as_goal(arrays["goal"], task.goal_dim),
         seed=seed,
         frame_skip=frame_skip,
         noise=float(arrays["noise"]) if "noise" in arrays else 0.0,
+        task=task_name,
     )

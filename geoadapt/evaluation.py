@@ -1,6 +1,7 @@
-"""Seeded, vectorised evaluation of any policy in CarGoal, the same for every target class.
+"""Seeded, vectorised evaluation of any policy in a task, the same for every target class.
 
-Evaluation mode: ``episodes`` cars start together in one :class:`CarGoalVectorEnv` reset with ``seed``
+Evaluation mode: ``episodes`` cars start together in one task vector env (CarGoal's :class:`CarGoalVectorEnv`)
+reset with ``seed``
 (car ``i`` gets the start state a single env reset with ``seed + i`` gets), each drives exactly one episode
 with the actor's *deterministic* action, and the first episode of every car is scored.
 
@@ -17,12 +18,11 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-import gymnasium as gym
 import numpy as np
 import torch
 
-from geoadapt.envs import ENV_ID
 from geoadapt.rollout import Rollout, Segment
+from geoadapt.tasks import DEFAULT_TASK, Task, get_task
 
 
 class Actor(Protocol):
@@ -64,12 +64,14 @@ def evaluate(
     episodes: int = 100,
     seed: int = 10_000,
     record_trajectory: bool = False,
+    task: str | Task = DEFAULT_TASK,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """Score ``actor`` on ``goal``: ``eval/success_rate``, ``eval/mean_return``, ``eval/switch_rate``,
-    ``eval/mean_episode_length``. With ``record_trajectory``, also car 0's ``(x, y)`` path."""
-    rollout = Rollout(gym.make_vec(ENV_ID, num_envs=episodes, goal=goal, **env_kwargs), seed)
-    start = rollout.obs[0, :2].copy()
+    """Score ``actor`` on ``goal`` of ``task``: ``eval/success_rate``, ``eval/mean_return``, ``eval/switch_rate``,
+    ``eval/mean_episode_length``. With ``record_trajectory``, also car 0's path (the task's position)."""
+    task = get_task(task)
+    rollout = Rollout(task.make_vec(episodes, goal=goal, **env_kwargs), seed)
+    start = task.position(rollout.obs[0]).copy()
     wrapped = _Deterministic(actor)
     segment = rollout.first_episodes(wrapped)
     rollout.close()
@@ -87,14 +89,14 @@ def evaluate(
         "eval/episodes": int(episodes),
     }
     if record_trajectory:
-        result["trajectory"] = _trajectory(start, segment, int(lengths[0]))
+        result["trajectory"] = _trajectory(task, start, segment, int(lengths[0]))
     return result
 
 
-def _trajectory(start: np.ndarray, segment: Segment, length: int) -> list[tuple[float, float]]:
-    """Car 0's ``(x, y)`` from its start to the last observation of its scored episode."""
-    path = [(float(start[0]), float(start[1]))]
-    path.extend((float(o[0]), float(o[1])) for o in segment.next_obs[:length, 0])
+def _trajectory(task: Task, start: np.ndarray, segment: Segment, length: int) -> list[tuple[float, ...]]:
+    """Car 0's position from its start to the last observation of its scored episode."""
+    path = [tuple(float(v) for v in start)]
+    path.extend(tuple(float(v) for v in p) for p in task.position(segment.next_obs[:length, 0]))
     return path
 
 

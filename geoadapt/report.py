@@ -360,7 +360,7 @@ def _fmt_config(trial: TrialRun) -> str:
     used = trial.metrics.get("data/demo_timesteps")
     if used is not None and "demo_timesteps" in params:
         params["demo_timesteps"] = str(int(used)) if used else "None"
-    keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal"}
+    keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal", "task"}
             and k not in trial.defaulted and v not in ("None", "{}")}
     return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
 

@@ -32,12 +32,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.vector import VectorEnv
 
-from geoadapt.envs import ENV_ID
-from geoadapt.tasks import Goal
+from geoadapt.tasks import DEFAULT_TASK, Goal, Task, get_task
 
 Actor = Callable[[np.ndarray], np.ndarray]
 
@@ -209,10 +207,10 @@ class RolloutSource(Protocol):
 
 
 class LocalRollouts:
-    """The default source: the pymunk-batched vector env in this process."""
+    """The default source: the task's vector env in this process (CarGoal's is pymunk-batched)."""
 
-    def open(self, goal: Goal, num_envs: int, seed: int, **env_kwargs: Any) -> Rollout:
-        return Rollout(gym.make_vec(ENV_ID, num_envs=int(num_envs), goal=goal, **env_kwargs), seed)
+    def open(self, goal: Goal, num_envs: int, seed: int, task: str | Task = DEFAULT_TASK, **env_kwargs: Any) -> Rollout:
+        return Rollout(get_task(task).make_vec(int(num_envs), goal=goal, **env_kwargs), seed)
 
 
 def _rng_state(actor: Any) -> Any:

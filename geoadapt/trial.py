@@ -15,7 +15,7 @@ and an optimiser it asks them (their traits, declared in their own files; the re
   ``info["member_priors"]``) is fitted from the demos before the optimiser runs.
 * demos (``Optimiser.learns_from_demos``): an optimiser that learns from env steps alone gets none and records 0.
 
-Evaluation: ``evaluator(actor, goal, episodes=eval_episodes)`` with the adapter's deterministic mode
+Evaluation: ``evaluator(actor, goal, episodes=eval_episodes, task=task)`` with the adapter's deterministic mode
 (:mod:`geoadapt.adapters.base`), the same for every class. A diverged fit is not evaluated: it reports every
 evaluation metric (:data:`EVAL_METRICS`) as NaN.
 """
@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import gymnasium as gym
 import numpy as np
 import pydantic
 import torch
@@ -39,7 +38,6 @@ from PIL import Image
 from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
 from geoadapt.demos import Demos
-from geoadapt.envs import ENV_ID
 from geoadapt.evaluation import evaluate
 from geoadapt.files import atomic_open
 from geoadapt.losses import Objective, default_objective, demo_batch
@@ -47,7 +45,7 @@ from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
 from geoadapt.policies.store import load_store
 from geoadapt.rollout import RolloutSource
-from geoadapt.tasks import TARGET_GOAL, as_goal
+from geoadapt.tasks import DEFAULT_TASK, Task, TaskError, get_task
 
 #: The trial's flat fields that belong to a target class (``Adapter.fields_model``): each applies to the classes
 #: whose fields model declares it.
@@ -96,8 +94,10 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """target policy class, a name in :data:`geoadapt.adapters.ADAPTERS`"""
     optimiser: str
     """optimiser, a name in :data:`geoadapt.optim.OPTIMISERS`"""
-    goal: tuple[float, float] = TARGET_GOAL
-    """target goal (x, y) in metres"""
+    task: str = DEFAULT_TASK
+    """the task (:mod:`geoadapt.tasks`): a registered name (``cargoal``, ``sawyer_reach``) or ``module:Class``"""
+    goal: tuple[float, ...] = ()
+    """target goal (CarGoal: (x, y) in metres); empty: the task's default target"""
     demo_timesteps: int = 2000
     """expert demo timesteps (>= 0; ignored, recorded as 0, by an optimiser that learns from no demos)"""
     seed: int = 0
@@ -142,10 +142,32 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"unknown optimiser {v!r} (known: {_known(optimisers())})")
         return v
 
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _default_goal(cls, data: Any) -> Any:
+        """An absent or empty goal is the task's default target (an unknown task is the task field's error)."""
+        if isinstance(data, dict) and not data.get("goal"):
+            try:
+                data = {**data, "goal": get_task(data.get("task", DEFAULT_TASK), require=False).target_goal}
+            except TaskError:
+                pass
+        return data
+
+    @pydantic.field_validator("task")
+    @classmethod
+    def _known_task(cls, v: str) -> str:
+        try:
+            get_task(v)
+        except TaskError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
     @pydantic.field_validator("goal")
     @classmethod
-    def _finite_goal(cls, v: tuple[float, float]) -> tuple[float, float]:
-        return as_goal(v)
+    def _task_goal(cls, v: tuple[float, ...], info: pydantic.ValidationInfo) -> tuple[float, ...]:
+        if "task" not in info.data:
+            return v  # the task is invalid: its own error says so
+        return get_task(info.data["task"]).check_goal(v)
 
     @pydantic.field_validator("demo_timesteps")
     @classmethod
@@ -217,6 +239,16 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     def optimiser_class(self) -> type[Optimiser]:
         return OPTIMISERS[self.optimiser]
 
+    @property
+    def task_spec(self) -> Task:
+        """The task object (:func:`geoadapt.tasks.get_task`)."""
+        return get_task(self.task)
+
+    @property
+    def store(self) -> str | Path | None:
+        """The base-policy store: ``base_policies``, else the task's shipped one."""
+        return self.base_policies or self.task_spec.store_path()
+
     def class_fields(self) -> ClassFields:
         """The target class's own fields: the flat fields it declares, its defaults where they are None."""
         own = self.adapter_class.fields_model
@@ -285,7 +317,8 @@ def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demo
     size, seed, noise) for every trial and sweep, in ``cache`` (None: the default cache directory)."""
     if config.demo_steps == 0:
         return None
-    return cached_demos(config.goal, config.demo_steps, config.seed, cache=cache, noise=config.effective_demo_noise)
+    return cached_demos(config.goal, config.demo_steps, config.seed, cache=cache, noise=config.effective_demo_noise,
+                        task=config.task)
 
 
 def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, report: Report | None,
@@ -313,12 +346,12 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
         label = entries[index].name if index is not None else config.target_class
         # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
         objective = default_objective(adapter, getattr(fields, "alpha", None))
-        batch, prior = _prepare(adapter, objective, demos, config.seed)
+        batch, prior = _prepare(adapter, objective, demos, config)
         if prior is not None:
             priors[label] = prior
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
                              report=report, step_offset=iterations, report_every=config.eval_every or 50,
-                             prior_fitted=prior is not None, rollouts=rollouts)
+                             prior_fitted=prior is not None, rollouts=rollouts, task=config.task)
         fit = optimiser.fit(adapter, context, budget)
         env_steps += fit.env_steps
         iterations += fit.iterations
@@ -330,14 +363,15 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     return Ensemble(best, objective, losses, priors, env_steps, iterations, any_diverged)
 
 
-def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, seed: int) -> tuple[Any, Any]:
+def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig) -> tuple[Any, Any]:
     """The member's demo batch, and its class's prior fitted from the demos before the optimiser (None: no prior,
-    or no demos)."""
+    or no demos), from the task's declared geometry."""
     if demos is None:
         return None, None
     adapter.observe_demos(torch.as_tensor(demos.obs))
     batch = demo_batch(demos, adapter)
-    return batch, adapter.fit_prior(objective, batch, torch.Generator().manual_seed(int(seed)))
+    generator = torch.Generator().manual_seed(int(config.seed))
+    return batch, adapter.fit_prior(objective, batch, generator, config.task_spec.geometry)
 
 
 def evaluate_best(best: Member, config: TrialConfig, evaluator: Callable[..., dict]) -> dict[str, float]:
@@ -346,7 +380,7 @@ def evaluate_best(best: Member, config: TrialConfig, evaluator: Callable[..., di
     if best.fit.diverged or not all(torch.isfinite(p).all() for p in adapter.parameters()):
         return dict.fromkeys(EVAL_METRICS, math.nan)
     adapter.eval()
-    scores = evaluator(adapter, config.goal, episodes=config.eval_episodes)
+    scores = evaluator(adapter, config.goal, episodes=config.eval_episodes, task=config.task)
     return {k: float(v) for k, v in scores.items() if isinstance(v, int | float)}
 
 
@@ -380,13 +414,14 @@ def run_trial(
     """Run one trial (module docstring). ``cache_dir``: the artifact cache of its demo sets (None:
     ``$GEOADAPT_CACHE_DIR`` or ``~/.cache/geoadapt``); ``bases``: pre-loaded store entries (``BasePolicy``); ``report``:
     called with every iteration's metrics and a step counting iterations across ensemble members (a
-    :class:`geoadapt.metrics.MetricsSink` is one); ``evaluator``: replaces :func:`geoadapt.evaluation.evaluate`,
+    :class:`geoadapt.metrics.MetricsSink` is one); ``evaluator``: replaces :func:`geoadapt.evaluation.evaluate` (called as ``evaluator(actor, goal, episodes=N,
+    task=T)``),
     and an evaluator that also serves training rollouts carries them as ``evaluator.rollouts`` (a
     :class:`geoadapt.rollout.RolloutSource`, e.g. the sweep's rollout-worker pool), which AWR and PPO then use."""
     start = time.perf_counter()
     if not isinstance(config, TrialConfig):
         config = TrialConfig.model_validate(config)
-    entries = bases if bases is not None else load_store(config.base_policies)
+    entries = bases if bases is not None else load_store(config.store)
     demos = trial_demos(config, ArtifactCache(cache_dir) if cache_dir is not None else None)
     evaluator = evaluator or evaluate
     current: list[Adapter] = []  # the adapter being fitted, for evaluations during training
@@ -421,7 +456,7 @@ def _evaluating_report(report: Report | None, current: list[Adapter], config: Tr
             if all(torch.isfinite(p).all() for p in adapter.parameters()):
                 was_training = adapter.training
                 adapter.eval()
-                scores = evaluator(adapter, config.goal, episodes=config.train_eval_episodes)
+                scores = evaluator(adapter, config.goal, episodes=config.train_eval_episodes, task=config.task)
                 adapter.train(was_training)
                 metrics = {**metrics, "eval/success_rate": float(scores["eval/success_rate"]),
                            "eval/switch_rate": float(scores["eval/switch_rate"])}
@@ -431,9 +466,13 @@ def _evaluating_report(report: Report | None, current: list[Adapter], config: Tr
     return wrapped
 
 
-def render_episode(actor: Any, goal: tuple[float, float], seed: int = 10_000, max_frames: int = 400) -> list:
-    """One deterministic evaluation episode (the first evaluation car's start) as RGB frames."""
-    env = gym.make(ENV_ID, goal=goal, render_mode="rgb_array")
+def render_episode(actor: Any, goal: tuple[float, ...], seed: int = 10_000, max_frames: int = 400,
+                   task: str | Task = DEFAULT_TASK) -> list:
+    """One deterministic evaluation episode (the first evaluation car's start) as RGB frames (none: the task does
+    not render)."""
+    env = get_task(task).make_render_env(goal)
+    if env is None:
+        return []
     obs, _ = env.reset(seed=seed)
     if hasattr(actor, "reset"):
         actor.reset(np.ones(1, dtype=bool))
@@ -458,10 +497,12 @@ def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, a
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
     with atomic_open(directory / "config.json") as f:
         json.dump(doc, f, indent=2, default=str)
-    path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True)["trajectory"]
+    path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True, task=config.task)["trajectory"]
     with atomic_open(directory / "trajectory.json") as f:
         json.dump(path, f)
-    frames = render_episode(adapter, config.goal)
+    frames = render_episode(adapter, config.goal, task=config.task)
+    if not frames:
+        return
     images = [Image.fromarray(np.asarray(fr)) for fr in frames[::2]]
     with atomic_open(directory / "episode.gif", "wb") as f:
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=80, loop=0)

@@ -89,8 +89,8 @@ def toys():
     OPTIMISERS.pop(RandomSearch.name)
 
 
-def fast_eval(actor, goal, episodes):
-    return evaluate(actor, goal, episodes=episodes, max_episode_steps=40)
+def fast_eval(actor, goal, episodes, task="cargoal"):
+    return evaluate(actor, goal, episodes=episodes, max_episode_steps=40, task=task)
 
 
 def test_registered_toys_are_known_by_name_and_their_traits(toys):

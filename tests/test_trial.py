@@ -34,11 +34,11 @@ def tiny(target_class: str, optimiser: str, **kw) -> dict:
     return {**cfg, **kw}
 
 
-def fast_eval(actor, goal, episodes):
+def fast_eval(actor, goal, episodes, task="cargoal"):
     """A short evaluation so smoke runs stay fast (random bases never reach the goal)."""
     from geoadapt.evaluation import evaluate
 
-    return evaluate(actor, goal, episodes=episodes, max_episode_steps=40)
+    return evaluate(actor, goal, episodes=episodes, max_episode_steps=40, task=task)
 
 
 @pytest.mark.exact

@@ -231,7 +231,8 @@ class Adapter(nn.Module):
         """See the demo states before fitting. Classes over frozen bases use the bases' normalisers and ignore
         them; a class with its own normaliser sets it from the offline data."""
 
-    def fit_prior(self, objective: Any, batch: Any, generator: torch.Generator) -> dict[str, float] | None:
+    def fit_prior(self, objective: Any, batch: Any, generator: torch.Generator,
+                  geometry: Any = None) -> dict[str, float] | None:
         """Initialise from the demos before the optimiser runs (the class's prior, e.g. obs_align's rigid T) and
         describe what was found; None: the class has no prior and stays at its identity."""
         return None

@@ -10,6 +10,8 @@ import torch
 from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter, affine, identity_affine
 from geoadapt.adapters.rigid import fit_rigid_prior
 from geoadapt.policies.mlp import GaussianMLPPolicy
+from geoadapt.tasks.base import Geometry
+from geoadapt.tasks.cargoal import CarGoal
 
 
 class ObsAlignFields(ClassFields):
@@ -60,12 +62,13 @@ class ObsAlign(SingleBaseAdapter):
         order (A row-major, then b)."""
         return torch.cat([a.reshape(len(a), -1), b], 1)
 
-    def fit_prior(self, objective, batch, generator: torch.Generator) -> dict[str, float] | None:
+    def fit_prior(self, objective, batch, generator: torch.Generator,
+                  geometry: Geometry = CarGoal.geometry) -> dict[str, float] | None:
         """The rigid motion of the plane that best explains the demos (:mod:`geoadapt.adapters.rigid`); None
         with ``prior: identity`` (T stays the identity)."""
         if self.prior == "identity":
             return None
-        return fit_rigid_prior(self, objective, batch, generator).as_info()
+        return fit_rigid_prior(self, objective, batch, generator, geometry=geometry).as_info()
 
     def transform(self, obs: torch.Tensor) -> torch.Tensor:
         return affine(obs, self.A, self.b)

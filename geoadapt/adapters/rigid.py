@@ -1,4 +1,9 @@
-"""The geometric prior of observation alignment: T(s) as a rigid motion of the plane.
+"""The geometric prior of observation alignment: T(s) as a rigid motion, of the symmetry the task declares.
+
+The motion is a rotation about the vertical axis and a translation, acting on the observation as the task's
+:class:`~geoadapt.tasks.Geometry` says: every position group moves (its first two coordinates rotate, all of them
+shift), every planar vector rotates, the rest stays. On CarGoal that is the rigid motion of the plane; on the Sawyer
+arm a rotation about the base's axis and a shift in space of the hand (and its previous-frame copy).
 
 The paper restricts T to affine maps "to exploit simple geometric priors such as rigid transformation"
 (section 5). In CarGoal a rigid motion x -> R(theta) x + t moves the position to R p + t, rotates the heading
@@ -25,23 +30,27 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from geoadapt.envs.cargoal import OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION
+from geoadapt.tasks.base import Geometry
+from geoadapt.tasks.cargoal import CarGoal
 
 if TYPE_CHECKING:  # annotations only: geoadapt.losses builds on the adapters package
     from geoadapt.losses import DemoBatch, Objective
 
 
-def rigid_affine(params: torch.Tensor, obs_dim: int = OBS_DIM, position: tuple[int, int] = OBS_POSITION,
-                 vectors: tuple[tuple[int, int], ...] = OBS_PLANAR_VECTORS) -> tuple[torch.Tensor, torch.Tensor]:
-    """``params`` [P, 3] = (theta, t_x, t_y) -> the observation's affine map (A [P, D, D], b [P, D]) of the
-    rigid motion x -> R(theta) x + t: position and planar vectors rotated, the position shifted by t."""
-    theta, shift = params[:, 0], params[:, 1:3]
+def rigid_affine(params: torch.Tensor, obs_dim: int = CarGoal.obs_dim,
+                 geometry: Geometry = CarGoal.geometry) -> tuple[torch.Tensor, torch.Tensor]:
+    """``params`` [P, 1 + k] = (theta, t_1..t_k), k = the geometry's shift dimension -> the observation's affine map
+    (A [P, D, D], b [P, D]) of the rigid motion x -> R(theta) x + t: positions and planar vectors rotated about the
+    vertical axis, the positions shifted by t."""
+    theta, shift = params[:, 0], params[:, 1:1 + geometry.shift_dim]
     c, s = torch.cos(theta), torch.sin(theta)
     a = torch.eye(obs_dim, dtype=params.dtype).repeat(len(params), 1, 1)
-    for i, j in (position, *vectors):
+    for i, j in (*(p[:2] for p in geometry.positions), *geometry.planar_vectors):
         a[:, i, i], a[:, i, j], a[:, j, i], a[:, j, j] = c, -s, s, c
     b = torch.zeros(len(params), obs_dim, dtype=params.dtype)
-    b[:, position[0]], b[:, position[1]] = shift[:, 0], shift[:, 1]
+    for group in geometry.positions:
+        for k, index in enumerate(group):
+            b[:, index] = shift[:, k]
     return a, b
 
 
@@ -50,50 +59,53 @@ class RigidPrior:
     """The rigid motion found: ``theta`` (radians), ``shift`` (metres) and its loss on all the demos."""
 
     theta: float
-    shift: tuple[float, float]
+    shift: tuple[float, ...]
     loss: float
 
     def as_info(self) -> dict[str, float]:
-        return {"theta_deg": round(math.degrees(self.theta), 2), "shift_x": round(self.shift[0], 3),
-                "shift_y": round(self.shift[1], 3), "loss": self.loss}
+        shifts = {f"shift_{axis}": round(v, 3) for axis, v in zip("xyz", self.shift, strict=False)}
+        return {"theta_deg": round(math.degrees(self.theta), 2), **shifts, "loss": self.loss}
 
 
 @dataclass(frozen=True)
 class RigidSearch:
     """``grid`` angles, then ``iterations`` of CEM with ``population`` and ``elites`` around the best angle
-    (initial std ``theta_std`` radians, ``shift_std`` metres), on at most ``rows`` demo timesteps."""
+    (initial std ``theta_std`` radians, ``shift_std`` metres; None: the task's length scale), on at most ``rows``
+    demo timesteps."""
 
     grid: int = 72
     iterations: int = 15
     population: int = 64
     elites: int = 8
     theta_std: float = 0.2
-    shift_std: float = 3.0
+    shift_std: float | None = None
     rows: int = 1024
 
 
 def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: torch.Generator,
-                    search: RigidSearch = RigidSearch()) -> RigidPrior:
+                    search: RigidSearch = RigidSearch(), geometry: Geometry = CarGoal.geometry) -> RigidPrior:
     """Set ``adapter`` (an :class:`~geoadapt.adapters.obs_align.ObsAlign`) to the rigid T of lowest
-    ``objective`` on ``batch`` (module docstring) and return it."""
+    ``objective`` on ``batch`` (module docstring), of the task's ``geometry``, and return it."""
     rows = batch if len(batch) <= search.rows else batch.rows(
         torch.randperm(len(batch), generator=generator)[: search.rows])
 
     def losses(params: torch.Tensor) -> torch.Tensor:
-        flat = adapter.pack(*rigid_affine(params, adapter.obs_dim))
+        flat = adapter.pack(*rigid_affine(params, adapter.obs_dim, geometry))
         return torch.nan_to_num(objective.population_losses(adapter, rows, flat), nan=math.inf)
 
+    k = geometry.shift_dim
     theta = torch.arange(search.grid, dtype=torch.float32) * (2 * math.pi / search.grid) - math.pi
-    grid = torch.stack([theta, torch.zeros_like(theta), torch.zeros_like(theta)], 1)
+    grid = torch.cat([theta[:, None], torch.zeros((search.grid, k))], 1)
     mu = grid[losses(grid).argmin()].clone()
-    std = torch.tensor([search.theta_std, search.shift_std, search.shift_std])
+    shift_std = geometry.length_scale if search.shift_std is None else search.shift_std
+    std = torch.tensor([search.theta_std, *([shift_std] * k)])
     for _ in range(search.iterations):
-        pop = torch.cat([mu[None], mu + std * torch.randn((search.population - 1, 3), generator=generator)])
+        pop = torch.cat([mu[None], mu + std * torch.randn((search.population - 1, 1 + k), generator=generator)])
         elites = pop[torch.topk(losses(pop), search.elites, largest=False).indices]
         mu, std = elites.mean(0), elites.std(0).clamp(min=1e-3)
-    a, b = rigid_affine(mu[None], adapter.obs_dim)
+    a, b = rigid_affine(mu[None], adapter.obs_dim, geometry)
     adapter.set_flat(adapter.pack(a, b)[0])
     with torch.no_grad():
         loss = float(objective(adapter, batch))
     theta_wrapped = math.remainder(float(mu[0]), 2 * math.pi)
-    return RigidPrior(theta_wrapped, (float(mu[1]), float(mu[2])), loss)
+    return RigidPrior(theta_wrapped, tuple(float(v) for v in mu[1:]), loss)

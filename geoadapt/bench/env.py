@@ -1,4 +1,5 @@
-"""``geoadapt bench env``: env steps/s and physics steps/s of CarGoal, and the expert's success rate."""
+"""``geoadapt bench env [--task T]``: env steps/s of a task's vector env (CarGoal: and physics steps/s, single envs
+too), an evaluation's env steps/s with its first shipped base policy (other tasks), and the expert's success rate."""
 
 from __future__ import annotations
 
@@ -8,13 +9,13 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from geoadapt.commands._args import positive_int
+from geoadapt.commands._args import add_task_argument, positive_int, task_of
 from geoadapt.envs import ENV_ID, CarGoalEnv
-from geoadapt.expert import expert_action
-from geoadapt.tasks import BASE_GOALS, TARGET_GOAL
+from geoadapt.tasks import DEFAULT_TASK, get_task
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_task_argument(p)
     p.add_argument("--steps", type=positive_int, default=20000, help="env steps for the single-env timings")
     p.add_argument("--vector-steps", type=positive_int, default=300, help="env steps for each vector timing")
     p.add_argument("--episodes", type=positive_int, default=200, help="expert episodes per goal")
@@ -33,41 +34,77 @@ def _time_single(env: gym.Env, steps: int, seed: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def _time_vector(num_envs: int, steps: int, seed: int) -> float:
-    env = gym.make_vec(ENV_ID, num_envs=num_envs)
+def _time_vector(task, num_envs: int, steps: int, seed: int) -> float:
+    env = task.make_vec(num_envs)
     rng = np.random.default_rng(seed)
-    actions = rng.uniform([-1, 0, 0], [1, 1, 1], size=(50, num_envs, 3)).astype(np.float32)
+    space = env.single_action_space
+    actions = rng.uniform(space.low, space.high, size=(50, num_envs, *space.shape)).astype(np.float32)
     env.reset(seed=seed)
     start = time.perf_counter()
     for t in range(steps):
         env.step(actions[t % 50])
-    return steps * num_envs / (time.perf_counter() - start)
+    rate = steps * num_envs / (time.perf_counter() - start)
+    env.close()
+    return rate
 
 
-def expert_success(goal: tuple[float, float], episodes: int, seed: int) -> float:
-    env = gym.make_vec(ENV_ID, num_envs=episodes, goal=goal)
+def expert_success(goal: tuple[float, ...], episodes: int, seed: int, task=None) -> float:
+    task = task or get_task(DEFAULT_TASK)
+    env = task.make_vec(episodes, goal=goal)
     obs, _ = env.reset(seed=seed)
     done = np.zeros(episodes, bool)
     success = np.zeros(episodes, bool)
     while not done.all():
-        obs, _, terminated, truncated, info = env.step(expert_action(obs, np.asarray(goal)))
+        obs, _, terminated, truncated, info = env.step(task.expert(obs, np.asarray(goal)))
         ended = (terminated | truncated) & ~done
         success[ended] = info["is_success"][ended]
         done |= terminated | truncated
+    env.close()
     return float(success.mean())
 
 
+def _evaluation_rate(task, episodes: int, seed: int) -> dict:
+    """An evaluation as ``geoadapt evaluate`` runs it: the first base policy, ``episodes`` sub-envs, one process."""
+    import torch
+
+    from geoadapt.evaluation import PolicyActor, evaluate
+    from geoadapt.policies.store import load_store
+
+    torch.set_num_threads(1)
+    base = load_store(task.store_path())[0]
+    start = time.perf_counter()
+    scores = evaluate(PolicyActor(base.policy), base.goal, episodes=episodes, seed=seed, task=task)
+    wall = time.perf_counter() - start
+    steps = scores["eval/mean_episode_length"] * episodes
+    return {"episodes": episodes, "env_steps": int(steps), "wall_s": round(wall, 3), "env_steps_per_s": steps / wall,
+            "success_rate": scores["eval/success_rate"]}
+
+
+def _label(goal) -> str:
+    return ",".join(f"{v:g}" for v in goal)
+
+
 def run(args: argparse.Namespace) -> dict:
+    task = task_of(args)
+    if task.name != DEFAULT_TASK:  # another task: its vector env, its expert and an evaluation with its policies
+        result: dict = {"task": task.name}
+        for n in (1, 16, 64):
+            result[f"vector_{n}"] = {"env_steps_per_s": _time_vector(task, n, args.vector_steps, args.seed)}
+        if task.store_path() is not None:
+            result["evaluation"] = _evaluation_rate(task, args.episodes, 10_000)
+        result["expert_success_rate"] = {
+            _label(g): expert_success(g, args.episodes, args.seed, task) for g in (*task.base_goals, task.target_goal)}
+        return result
     frame_skip = CarGoalEnv().frame_skip
-    result: dict = {"frame_skip": frame_skip, "physics_hz": 50}
+    result = {"task": task.name, "frame_skip": frame_skip, "physics_hz": 50}
     single_class = _time_single(CarGoalEnv(), args.steps, args.seed)
     single_make = _time_single(gym.make(ENV_ID), args.steps, args.seed)
     result["single_class"] = {"env_steps_per_s": single_class, "physics_steps_per_s": single_class * frame_skip}
     result["single_make"] = {"env_steps_per_s": single_make, "physics_steps_per_s": single_make * frame_skip}
     for n in (16, 64, 256):
-        rate = _time_vector(n, args.vector_steps, args.seed)
+        rate = _time_vector(task, n, args.vector_steps, args.seed)
         result[f"vector_{n}"] = {"env_steps_per_s": rate, "physics_steps_per_s": rate * frame_skip}
     result["expert_success_rate"] = {
-        f"{g[0]:g},{g[1]:g}": expert_success(g, args.episodes, args.seed) for g in (*BASE_GOALS, TARGET_GOAL)
+        _label(g): expert_success(g, args.episodes, args.seed, task) for g in (*task.base_goals, task.target_goal)
     }
     return result

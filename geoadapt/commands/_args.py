@@ -7,14 +7,38 @@ import math
 import os
 from pathlib import Path
 
-from geoadapt.tasks import Goal, parse_goal
+from geoadapt.errors import UsageError
+from geoadapt.goals import Goal, parse_goal
+
+DEFAULT_TASK = "cargoal"  # geoadapt.tasks.DEFAULT_TASK, without importing the tasks (and their envs) to parse
 
 
 def goal_arg(text: str) -> Goal:
+    """Two or three numbers ``X,Y[,Z]``; the task checks their count and its workspace (:func:`task_goal`)."""
     try:
-        return parse_goal(text)
+        return parse_goal(text, 3 if str(text).count(",") == 2 else 2)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_task_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", default=DEFAULT_TASK, metavar="NAME",
+                   help="task: a registered name (cargoal, sawyer_reach) or module:Class (default cargoal)")
+
+
+def task_of(args: argparse.Namespace):
+    """The ``--task`` object; an unknown task, a bad dotted path or a missing extra is one line and exit 2."""
+    from geoadapt.tasks import get_task  # the tasks import their envs: only once a command runs
+
+    return get_task(args.task)
+
+
+def task_goal(task, goal: Goal, flag: str = "--goal") -> Goal:
+    """``goal`` checked by ``task`` (its size and workspace), a :class:`UsageError` naming ``flag`` otherwise."""
+    try:
+        return task.check_goal(goal)
+    except ValueError as exc:
+        raise UsageError(f"{flag}: {exc}") from None
 
 
 def positive_int(text: str) -> int:

@@ -13,7 +13,7 @@ from typing import Any
 
 import pydantic
 
-from geoadapt.commands._args import goal_arg, noise_std, non_negative_int, positive_int, unit_float
+from geoadapt.commands._args import add_task_argument, goal_arg, noise_std, non_negative_int, positive_int, unit_float
 from geoadapt.errors import UsageError
 from geoadapt.metrics import ConsoleWriter, MetricsSink
 
@@ -42,8 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="target policy class (geoadapt.adapters.ADAPTERS): obs_align, hard_switch, scratch, ...")
     p.add_argument("--optimiser", required=True, metavar="NAME",
                    help="optimiser (geoadapt.optim.OPTIMISERS): cem, sgd, bc, awr, ppo, ...")
+    add_task_argument(p)
     p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
-                   help="target goal in metres (default: the task family's target, 45 deg at 30 m)")
+                   help="target goal (default: the task's target; CarGoal's is 45 deg at 30 m)")
     p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
                    help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
@@ -86,7 +87,7 @@ def build_config(args: argparse.Namespace):
         "seed": args.seed, "demo_noise": args.demo_noise, "epsilon": args.epsilon, "alpha": args.alpha,
         "prior": args.prior, "env_steps": args.env_steps,
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
-        "base_policies": args.base_policies,
+        "base_policies": args.base_policies, "task": args.task,
     }
     if args.goal is not None:
         fields["goal"] = args.goal
@@ -98,7 +99,7 @@ def build_config(args: argparse.Namespace):
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"]) or "config"
         msg = str(err["msg"]).removeprefix("Value error, ")
-        if loc in ("target_class", "optimiser"):
+        if loc in ("target_class", "optimiser", "task", "goal"):
             loc = f"--{loc.replace('_', '-')}"
         raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None
 
@@ -111,7 +112,7 @@ def _planned_iterations(config) -> int | None:
 
     if config.iterations is None:
         return None
-    n_bases = len(load_store(config.base_policies)) if ADAPTERS[config.target_class].uses_bases else 0
+    n_bases = len(load_store(config.store)) if ADAPTERS[config.target_class].uses_bases else 0
     return config.iterations * len(ADAPTERS[config.target_class].members(n_bases))
 
 

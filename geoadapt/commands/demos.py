@@ -5,12 +5,22 @@ from __future__ import annotations
 import argparse
 import json
 
-from geoadapt.commands._args import goal_arg, noise_std, non_negative_int, positive_int, writable_file
+from geoadapt.commands._args import (
+    add_task_argument,
+    goal_arg,
+    noise_std,
+    non_negative_int,
+    positive_int,
+    task_goal,
+    task_of,
+    writable_file,
+)
 from geoadapt.demos import generate_demos, save_demos
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--goal", type=goal_arg, required=True, metavar="X,Y", help="goal point in metres")
+    add_task_argument(p)
+    p.add_argument("--goal", type=goal_arg, required=True, metavar="X,Y", help="goal point (CarGoal: metres)")
     p.add_argument("--timesteps", type=positive_int, required=True, metavar="N", help="timesteps to record")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="seed of the first episode")
     p.add_argument("--noise", type=noise_std, default=0.0, metavar="STD",
@@ -19,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    demos = generate_demos(args.goal, args.timesteps, args.seed, noise=args.noise)
+    task = task_of(args)
+    demos = generate_demos(task_goal(task, args.goal), args.timesteps, args.seed, noise=args.noise, task=args.task)
     save_demos(demos, args.out)
     successes = int(demos.terminated.sum())
     print(json.dumps({"out": str(args.out), "timesteps": len(demos), "episodes": demos.num_episodes,

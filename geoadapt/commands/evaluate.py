@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
+from geoadapt.commands._args import add_task_argument, goal_arg, non_negative_int, positive_int, task_goal, task_of
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
 # project modules that import it are imported inside the functions that use them, never at module level here.
@@ -22,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-policies", type=Path, default=None, metavar="DIR",
                    help="base-policy store directory (default: the shipped store)")
     p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="episodes per policy")
+    add_task_argument(p)
     p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
                    help="drive every policy to this goal instead of its own")
     p.add_argument("--seed", type=non_negative_int, default=10_000, metavar="S", help="seed of the first episode")
@@ -34,18 +35,21 @@ def run(args: argparse.Namespace) -> int:
     from geoadapt.evaluation import PolicyActor, evaluate
     from geoadapt.policies.store import load_store
 
+    task = task_of(args)
+    goal = task_goal(task, args.goal) if args.goal is not None else None
     torch.set_num_threads(1)
     rows = []
-    for base in load_store(args.base_policies):
-        goal = args.goal if args.goal is not None else base.goal
-        scores = evaluate(PolicyActor(base.policy), goal, episodes=args.episodes, seed=args.seed)
-        rows.append({"name": base.name, "goal": [float(goal[0]), float(goal[1])],
+    for base in load_store(args.base_policies or task.store_path()):
+        on = goal if goal is not None else base.goal
+        scores = evaluate(PolicyActor(base.policy), on, episodes=args.episodes, seed=args.seed, task=task)
+        rows.append({"name": base.name, "goal": [float(v) for v in on],
                      "eval/success_rate": scores["eval/success_rate"],
                      "eval/mean_return": scores["eval/mean_return"]})
     if args.json:
         print(json.dumps({"policies": rows}))
     else:
         for r in rows:
-            print(f"{r['name']:<14} goal ({r['goal'][0]:g}, {r['goal'][1]:g})  success {r['eval/success_rate']:.3f}"
+            where = ", ".join(f"{v:g}" for v in r["goal"])
+            print(f"{r['name']:<14} goal ({where})  success {r['eval/success_rate']:.3f}"
                   f"  mean return {r['eval/mean_return']:.3f}")
     return 0

@@ -18,9 +18,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
+from geoadapt.commands._args import add_task_argument, goal_arg, non_negative_int, positive_int, task_goal, task_of
 from geoadapt.errors import UsageError
-from geoadapt.tasks import BASE_GOALS, goal_name
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
 # project modules that import it are imported inside the functions that use them, never at module level here.
@@ -29,10 +28,11 @@ _PROGRESS: Any = None  # a worker's progress queue (set by the pool initialiser)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_task_argument(p)
     p.add_argument("--goals", type=goal_arg, nargs="+", default=None, metavar="X,Y",
-                   help="base goals, e.g. --goals 30,0 0,30 (default: the three base goals)")
+                   help="base goals, e.g. --goals 30,0 0,30 (default: the task's base goals)")
     p.add_argument("--steps", type=positive_int, default=None, metavar="N",
-                   help="PPO env-step budget per policy (default 200000)")
+                   help="PPO env-step budget per policy (default: the task's, CarGoal 200000)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="seed of every policy")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="store directory to write (default: the package's shipped store)")
@@ -65,19 +65,22 @@ def _init_worker(progress: Any) -> None:
     _PROGRESS = progress
 
 
-def _train_one(goal: tuple[float, float], seed: int, steps: int | None, episodes: int) -> dict[str, Any]:
+def _train_one(task_name: str, goal: tuple[float, ...], seed: int, steps: int | None,
+               episodes: int) -> dict[str, Any]:
     """Worker: train and measure one policy; returns its entry with the weights as NumPy arrays."""
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, train_base_policy  # heavy (torch): see the imports
+    from geoadapt.rl.base_policies import base_ppo_config, train_base_policy  # heavy (torch): see the imports
+    from geoadapt.tasks import get_task
 
-    name = goal_name(goal)
-    budget = steps if steps is not None else BASE_PPO_CONFIG.total_env_steps
+    task = get_task(task_name)
+    name = task.goal_name(goal)
+    budget = steps if steps is not None else base_ppo_config(task).total_env_steps
     progress = _PROGRESS
 
     def report(metrics: dict[str, float], env_steps: int) -> None:
         if progress is not None:
             progress.put((name, env_steps, budget, metrics.get("train/success_rate", float("nan"))))
 
-    entry = train_base_policy(goal, seed, budget, eval_episodes=episodes, on_update=report)
+    entry = train_base_policy(goal, seed, budget, task=task, eval_episodes=episodes, on_update=report)
     state = {k: v.numpy().copy() for k, v in entry.policy.state_dict().items()}
     fields = {k: getattr(entry, k) for k in ("name", "goal", "seed", "env", "ppo", "env_steps", "success_rate",
                                              "eval_episodes", "mean_return", "extra")}
@@ -118,13 +121,16 @@ def run(args: argparse.Namespace) -> int:
     import torch  # heavy imports: see the note at the imports
 
     from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
-    from geoadapt.policies.store import StoreEntry, default_store_path, save_store
+    from geoadapt.policies.store import StoreEntry, save_store
 
-    goals = list(args.goals) if args.goals else list(BASE_GOALS)
-    names = [goal_name(g) for g in goals]
+    task = task_of(args)
+    goals = [task_goal(task, g, "--goals") for g in args.goals] if args.goals else list(task.base_goals)
+    names = [task.goal_name(g) for g in goals]
     if len(set(names)) != len(names):
         raise UsageError(f"--goals: duplicate goals {[list(g) for g in goals]}")
-    out = args.out if args.out is not None else default_store_path()
+    out = args.out if args.out is not None else task.store_path()
+    if out is None:
+        raise UsageError(f"--out: task {task.name} ships no store; name the directory to write")
     _check_out(out)
     workers = args.workers or min(len(goals), os.cpu_count() or 1)
     workers = max(1, min(workers, len(goals)))
@@ -136,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         ctx_queue: Any = queue_module.SimpleQueue()
         _init_worker(ctx_queue)
         for goal in goals:
-            res = _train_one(goal, args.seed, args.steps, args.episodes)
+            res = _train_one(args.task, goal, args.seed, args.steps, args.episodes)
             while not ctx_queue.empty():
                 display.update(*ctx_queue.get())
             results[res["name"]] = res
@@ -146,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         progress = ctx.Queue()
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(progress,)) as pool:
-            pending = {pool.submit(_train_one, g, args.seed, args.steps, args.episodes) for g in goals}
+            pending = {pool.submit(_train_one, args.task, g, args.seed, args.steps, args.episodes) for g in goals}
             while pending:
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while True:

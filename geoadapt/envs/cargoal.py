@@ -13,12 +13,13 @@ from gymnasium import spaces
 
 from geoadapt.envs.dynamics import SCALAR_OPS, CarParams, chassis_forces, steer_towards
 from geoadapt.envs.render import render_frame
-from geoadapt.tasks import BASE_GOALS, as_goal
+from geoadapt.goals import as_goal
 
 PHYSICS_HZ = 50.0
 PHYSICS_DT = 1.0 / PHYSICS_HZ
 DEFAULT_FRAME_SKIP = 4  # 12.5 Hz control: one policy decision holds its action for 4 physics steps
 MAX_EPISODE_STEPS = 1000
+DEFAULT_GOAL = (30.0, 0.0)  # the first of the task's base goals (geoadapt.tasks.cargoal)
 
 # Observation layout (float32, world frame). Under a rigid motion of the plane x -> R x + t the position
 # maps to R p + t, the heading (cos, sin) and the velocity to R(.), yaw rate and steering are unchanged:
@@ -126,7 +127,7 @@ class CarGoalEnv(gym.Env):
 
     def __init__(
         self,
-        goal: tuple[float, float] = BASE_GOALS[0],
+        goal: tuple[float, float] = DEFAULT_GOAL,
         frame_skip: int = DEFAULT_FRAME_SKIP,
         goal_radius: float = 2.5,
         arena_half_size: float = 50.0,

@@ -17,6 +17,7 @@ from gymnasium.vector.utils import batch_space
 from geoadapt.envs.cargoal import (
     ACT_DIM,
     DEFAULT_FRAME_SKIP,
+    DEFAULT_GOAL,
     MAX_EPISODE_STEPS,
     OBS_DIM,
     PHYSICS_DT,
@@ -30,7 +31,7 @@ from geoadapt.envs.cargoal import (
     step_reward,
 )
 from geoadapt.envs.dynamics import ARRAY_OPS, CarParams, chassis_forces, steer_towards
-from geoadapt.tasks import BASE_GOALS, as_goal
+from geoadapt.goals import as_goal
 
 _STATE = pb.BodyFields.POSITION | pb.BodyFields.ANGLE | pb.BodyFields.VELOCITY | pb.BodyFields.ANGULAR_VELOCITY
 _FORCES = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
@@ -95,7 +96,7 @@ class CarGoalVectorEnv(VectorEnv):
         if goal is not None and goals is not None:
             raise ValueError("give either goal=(x, y) or goals=[...], not both")
         self.goals = np.zeros((self.num_envs, 2))
-        self.set_goals(goals if goals is not None else [goal if goal is not None else BASE_GOALS[0]])
+        self.set_goals(goals if goals is not None else [goal if goal is not None else DEFAULT_GOAL])
 
         self.single_action_space = spaces.Box(
             np.array([-1.0, 0.0, 0.0], np.float32), np.array([1.0, 1.0, 1.0], np.float32), dtype=np.float32

@@ -22,7 +22,7 @@ from geoadapt.adapters.base import Adapter
 from geoadapt.demos import Demos
 from geoadapt.losses import DemoBatch, Objective
 from geoadapt.rollout import LocalRollouts, RolloutSource, RolloutStream
-from geoadapt.tasks import Goal
+from geoadapt.tasks import DEFAULT_TASK, Goal
 
 Report = Callable[[dict[str, float], int], None]
 
@@ -52,10 +52,11 @@ class FitContext:
     report_every: int = 50  # optimisers with cheap iterations (bc) report every this many
     prior_fitted: bool = False  # the adapter starts from a prior's fit (searches stay near it), not the identity
     rollouts: RolloutSource | None = None  # the source of training rollouts (None: a local vector env)
+    task: str = DEFAULT_TASK  # the task's name or module:Class (geoadapt.tasks)
 
     def open_rollouts(self, num_envs: int, seed: int, **env_kwargs: Any) -> RolloutStream:
         """A rollout stream on the target goal from the injected source (:mod:`geoadapt.rollout`)."""
-        return (self.rollouts or LocalRollouts()).open(self.goal, num_envs, seed, **env_kwargs)
+        return (self.rollouts or LocalRollouts()).open(self.goal, num_envs, seed, task=self.task, **env_kwargs)
 
     def emit(self, metrics: dict[str, float], step: int) -> None:
         if self.report is not None:

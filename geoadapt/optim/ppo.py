@@ -1,6 +1,6 @@
 """PPO on the target task's reward, optimising only the adapter's parameters (wraps
-:func:`geoadapt.rl.ppo.train_ppo` with the base policies' recipe, :data:`geoadapt.rl.base_policies.BASE_PPO_CONFIG`,
-and their training episodes cut at ``TRAIN_MAX_EPISODE_STEPS`` and bootstrapped). Uses no demos. One iteration =
+:func:`geoadapt.rl.ppo.train_ppo` with the task's base-policy recipe, ``Task.base_ppo``, and its training
+episodes cut at ``Task.train_episode_steps`` and bootstrapped). Uses no demos. One iteration =
 one PPO update; the budget is env steps. The ensemble's selection criterion is minus the mean training-episode
 return of the last updates."""
 
@@ -9,17 +9,14 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import gymnasium as gym
 import numpy as np
 import pydantic
 
 from geoadapt.adapters.base import Adapter
-from geoadapt.envs import ENV_ID
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
-from geoadapt.rl.base_policies import BASE_PPO_CONFIG, TRAIN_MAX_EPISODE_STEPS
 from geoadapt.rl.ppo import PPOConfig, train_ppo
 from geoadapt.rollout import RolloutStream
-from geoadapt.tasks import Goal
+from geoadapt.tasks import DEFAULT_TASK, Goal, Task, get_task
 
 DEFAULT_ENV_STEPS = 200_000
 SELECTION_UPDATES = 5
@@ -39,28 +36,28 @@ class PPOSettings(Settings):
     clip: float | None = pydantic.Field(None, gt=0.0)
     anneal_lr: bool | None = None
     train_max_episode_steps: int | None = pydantic.Field(None, ge=1)
-    """training episodes are cut (and bootstrapped) here; None: the base policies' value (200)"""
+    """training episodes are cut (and bootstrapped) here; None: the task's base-policy value (CarGoal: 200)"""
 
 
-def ppo_config(settings: PPOSettings, env_steps: int) -> PPOConfig:
-    """The base policies' PPO config with ``settings`` applied and ``env_steps`` as the budget."""
+def ppo_config(settings: PPOSettings, env_steps: int, task: str | Task = DEFAULT_TASK) -> PPOConfig:
+    """The task's base-policy PPO config with ``settings`` applied and ``env_steps`` as the budget."""
     overrides = {k: v for k, v in settings.model_dump().items() if v is not None and k != "train_max_episode_steps"}
-    return replace(BASE_PPO_CONFIG, total_env_steps=max(1, int(env_steps)), **overrides)
+    return replace(PPOConfig(**get_task(task).base_ppo), total_env_steps=max(1, int(env_steps)), **overrides)
 
 
-def train_episode_limit(settings: PPOSettings) -> int:
+def train_episode_limit(settings: PPOSettings, task: str | Task = DEFAULT_TASK) -> int:
     """Training episodes are cut (and bootstrapped) here."""
-    return settings.train_max_episode_steps or TRAIN_MAX_EPISODE_STEPS
+    return settings.train_max_episode_steps or get_task(task).train_steps
 
 
-def make_train_env(goal: Goal, settings: PPOSettings, num_envs: int) -> gym.vector.VectorEnv:
+def make_train_env(goal: Goal, settings: PPOSettings, num_envs: int, task: str | Task = DEFAULT_TASK):
     """The training vector env built here (for callers that hold their own env)."""
-    return gym.make_vec(ENV_ID, num_envs=num_envs, goal=goal, max_episode_steps=train_episode_limit(settings))
+    return get_task(task).make_vec(num_envs, goal=goal, max_episode_steps=train_episode_limit(settings, task))
 
 
 def open_train_rollouts(context: FitContext, settings: PPOSettings, num_envs: int) -> RolloutStream:
     """The training rollouts on the target goal from the context's rollout source, reset with its seed."""
-    return context.open_rollouts(num_envs, context.seed, max_episode_steps=train_episode_limit(settings))
+    return context.open_rollouts(num_envs, context.seed, max_episode_steps=train_episode_limit(settings, context.task))
 
 
 class _Diverged(Exception):
@@ -77,7 +74,7 @@ class PPO(Optimiser):
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         s: PPOSettings = self.settings  # type: ignore[assignment]
         env_steps = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
-        config = ppo_config(s, env_steps)
+        config = ppo_config(s, env_steps, context.task)
         if budget.iterations is not None:
             config = replace(config, total_env_steps=min(config.total_env_steps, budget.iterations * config.batch_size))
         stream = open_train_rollouts(context, s, config.num_envs)

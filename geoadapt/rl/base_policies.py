@@ -18,21 +18,18 @@ Three settings differ from the generic :class:`~geoadapt.rl.ppo.PPOConfig` defau
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, replace
-from typing import Any
+from dataclasses import replace
 
-import gymnasium as gym
 import torch
 
-from geoadapt.envs import ENV_ID, MAX_EPISODE_STEPS
 from geoadapt.evaluation import PolicyActor, evaluate
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
 from geoadapt.policies.store import StoreEntry
 from geoadapt.rl.ppo import PPOConfig, train_ppo
-from geoadapt.tasks import Goal, goal_name
+from geoadapt.tasks import DEFAULT_TASK, Goal, Task, get_task
 
-BASE_PPO_CONFIG = PPOConfig(gamma=0.99, num_envs=64, num_steps=16)
-TRAIN_MAX_EPISODE_STEPS = 200
+BASE_PPO_CONFIG = PPOConfig(**get_task(DEFAULT_TASK).base_ppo)  # CarGoal's (each task declares its own)
+TRAIN_MAX_EPISODE_STEPS = get_task(DEFAULT_TASK).train_steps
 EVAL_EPISODES = 200
 EVAL_SEED = 10_000
 
@@ -48,45 +45,38 @@ def seeded_policy(config: PolicyConfig | None, seed: int) -> GaussianMLPPolicy:
     return init_policy_(GaussianMLPPolicy(config), torch.Generator().manual_seed(int(seed)))
 
 
-def env_config(env: Any, num_envs: int) -> dict[str, Any]:
-    """The training env's configuration as recorded in a manifest entry."""
-    return {
-        "id": ENV_ID,
-        "num_envs": int(num_envs),
-        "max_episode_steps": env.max_episode_steps,
-        "eval_max_episode_steps": MAX_EPISODE_STEPS,
-        "frame_skip": env.frame_skip,
-        "goal_radius": env.goal_radius,
-        "arena_half_size": env.arena_half_size,
-        "start_radius": env.start_radius,
-        "reward_weights": asdict(env.reward_weights),
-        "car_params": asdict(env.params),
-    }
+def base_ppo_config(task: str | Task = DEFAULT_TASK) -> PPOConfig:
+    """The PPO settings a task's base policies are trained with (``Task.base_ppo`` over the defaults)."""
+    return PPOConfig(**get_task(task).base_ppo)
 
 
 def train_base_policy(
     goal: Goal,
     seed: int,
-    steps: int = BASE_PPO_CONFIG.total_env_steps,
+    steps: int | None = None,
     *,
-    ppo: PPOConfig = BASE_PPO_CONFIG,
+    task: str | Task = DEFAULT_TASK,
+    ppo: PPOConfig | None = None,
     policy_config: PolicyConfig | None = None,
     eval_episodes: int = EVAL_EPISODES,
     on_update: Callable[[dict[str, float], int], None] | None = None,
 ) -> StoreEntry:
-    """Train a base policy for ``goal`` with PPO for ``steps`` env steps, then measure its success rate over
-    ``eval_episodes`` deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000)."""
-    config = replace(ppo, total_env_steps=int(steps))
-    env = gym.make_vec(ENV_ID, num_envs=config.num_envs, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)
-    policy = seeded_policy(policy_config, seed)
+    """Train a base policy of ``task`` for ``goal`` with PPO (the task's settings, ``ppo`` to override) for
+    ``steps`` env steps (None: the settings' budget), then measure its success rate over ``eval_episodes``
+    deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000)."""
+    spec = get_task(task)
+    ppo = ppo or base_ppo_config(spec)
+    config = replace(ppo, total_env_steps=int(steps if steps is not None else ppo.total_env_steps))
+    env = spec.make_vec(config.num_envs, goal=goal, max_episode_steps=spec.train_steps)
+    policy = seeded_policy(policy_config or PolicyConfig(obs_dim=spec.obs_dim, act_dim=spec.act_dim), seed)
     result = train_ppo(policy, env, config, seed, on_update=on_update)
-    recorded_env = env_config(env, config.num_envs)
+    recorded_env = spec.env_config(env, config.num_envs)
     env.close()
     policy.freeze()
-    scores = evaluate(PolicyActor(policy), goal, episodes=eval_episodes, seed=EVAL_SEED)
+    scores = evaluate(PolicyActor(policy), goal, episodes=eval_episodes, seed=EVAL_SEED, task=spec)
     return StoreEntry(
-        name=goal_name(goal),
-        goal=(float(goal[0]), float(goal[1])),
+        name=spec.goal_name(goal),
+        goal=tuple(float(v) for v in goal),
         seed=int(seed),
         policy=policy,
         env=recorded_env,

@@ -45,6 +45,7 @@ from geoadapt.sweep.tracking.directory import (
 )
 from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map, resolve_tracking_uri
 from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
+from geoadapt.tasks import get_task
 
 LOCAL_CPUS = 2
 _USER_CHECKPOINT_S = os.environ.get("TUNE_GLOBAL_CHECKPOINT_S")  # the user's own setting wins
@@ -120,9 +121,17 @@ def cache_dir_for(sweep_dir: Path) -> str:
 def _context(loaded: LoadedSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
              ) -> SweepContext:
     spec = loaded.spec
-    return SweepContext(sweep_dir=str(sweep_dir), store=spec.base_policies, planned=loaded.plan.trials,
+    return SweepContext(sweep_dir=str(sweep_dir), store=_store(spec), planned=loaded.plan.trials,
                         rollout_workers=rollout_names(spec.name, spec.rollout_workers), objective=spec.objective,
                         trial_fn=spec.trial_fn, faults=tuple(faults), cache_dir=cache_dir or cache_dir_for(sweep_dir))
+
+
+def _store(spec: SweepSpec) -> str | None:
+    """The base-policy store the trials use: ``base_policies``, else the task's shipped one."""
+    if spec.base_policies is not None:
+        return spec.base_policies
+    path = get_task(spec.task, require=False).store_path()
+    return None if path is None else str(path)
 
 
 def _trainable(spec: SweepSpec, ctx: SweepContext):
@@ -133,7 +142,7 @@ def _trainable(spec: SweepSpec, ctx: SweepContext):
 def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     """The base-policy actor (loading the store now, so a bad store stops the sweep before any trial) and the
     rollout pool, started side by side; the caller keeps the pool's handles for the sweep's duration."""
-    loading = base_policy_actor().get.remote(spec.base_policies) if spec.trial_fn == "run_trial" else None
+    loading = base_policy_actor().get.remote(ctx.store) if spec.trial_fn == "run_trial" else None
     pool = rollout_pool(ctx.rollout_workers, spec.rollouts.cpus)
     pings = [w.ping.remote() for w in pool]
     if loading is not None:

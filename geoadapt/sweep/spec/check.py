@@ -7,7 +7,7 @@ from typing import Any
 
 from geoadapt import trial
 from geoadapt.errors import UsageError
-from geoadapt.policies.store import default_store_path, read_manifest
+from geoadapt.policies.store import read_manifest
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, RESERVED_FIELDS, Param, SpecError, SweepSpec
 from geoadapt.sweep.spec.plan import Plan, Where, plan_sweep, validated
 from geoadapt.sweep.spec.space import (
@@ -19,6 +19,7 @@ from geoadapt.sweep.spec.space import (
     base_config,
     searched,
 )
+from geoadapt.tasks import get_task
 
 _MAX_CHECKED = 512  # representative configs validated for model-based search
 
@@ -29,7 +30,19 @@ def check_space(spec: SweepSpec, where: Where) -> Plan:
     _check_fixed(spec, fields, where)
     if spec.trial_fn == "run_trial":
         try:
-            read_manifest(spec.base_policies if spec.base_policies is not None else default_store_path())
+            task = get_task(spec.task)
+        except UsageError as exc:
+            raise SpecError(f"{where(('task',))}: {exc}") from None
+        for i, goal in enumerate(spec.targets or ()):
+            try:
+                task.check_goal(goal)
+            except ValueError as exc:
+                raise SpecError(f"{where(('targets', i))}: {exc}") from None
+        try:
+            store = spec.base_policies if spec.base_policies is not None else task.store_path()
+            if store is None:
+                raise UsageError(f"task {task.name} ships no base-policy store; set base_policies")
+            read_manifest(store)
         except UsageError as exc:
             loc = ("base_policies",) if spec.base_policies is not None else ()
             raise SpecError(f"{where(loc)}: base-policy store: {exc}") from None
@@ -104,8 +117,8 @@ def _check_configs(spec: SweepSpec, fields: set[str], where: Where) -> None:
                 raise SpecError(f"{where(loc)}: unknown trial field (known: {', '.join(sorted(fields))})")
             if key == "seed" and (spec.repeats > 1 or spec.seeds is not None):
                 raise SpecError(f"{where(loc)}: seed in a config and repeats/seeds; use one of them")
-            if key == "goal" and (not isinstance(value, list) or len(value) != 2):
-                raise SpecError(f"{where(loc)}: goal is [x, y] (got {value!r})")
+            if key == "goal" and (not isinstance(value, list) or len(value) not in (2, 3)):
+                raise SpecError(f"{where(loc)}: goal is [x, y] or [x, y, z] (got {value!r})")
 
 
 def _check_names(spec: SweepSpec, where: Where) -> None:

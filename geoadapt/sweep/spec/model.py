@@ -43,7 +43,7 @@ Scalar = StrictBool | StrictInt | StrictFloat | StrictStr
 OPTUNA_ALGORITHMS = ("tpe", "cmaes", "gp")
 KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
 #: Trial fields the spec sets elsewhere (``targets``, ``base_policies``, ``repeats``): not in ``fixed``/``space``.
-RESERVED_FIELDS = {"goal": "targets", "base_policies": "base_policies"}
+RESERVED_FIELDS = {"goal": "targets", "base_policies": "base_policies", "task": "task"}
 
 
 class SpecError(UsageError):
@@ -195,8 +195,9 @@ class Objective:
 class SweepSpec(_Model):
     name: Annotated[StrictStr, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
     description: StrictStr = ""
+    task: StrictStr = "cargoal"  # a registered task or module:Class (geoadapt.tasks)
     base_policies: StrictStr | None = None
-    targets: Annotated[list[tuple[float, float]], Field(min_length=1)] | None = None
+    targets: Annotated[list[tuple[float, ...]], Field(min_length=1)] | None = None
     fixed: dict[str, Any] = {}
     space: dict[str, Param] | None = None
     configs: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = None  # explicit trials (grid only)

@@ -83,6 +83,7 @@ def _order(space: dict[str, Param], where) -> list[str]:
 
 def base_config(spec: SweepSpec) -> dict[str, Any]:
     cfg = copy.deepcopy(dict(spec.fixed))
+    cfg["task"] = spec.task
     if spec.base_policies is not None:
         cfg["base_policies"] = spec.base_policies
     return cfg
@@ -93,14 +94,14 @@ def searched(spec: SweepSpec) -> dict[str, Param]:
     space = dict(spec.space or {})
     if spec.targets is not None and len(spec.targets) > 1:
         # the goals themselves, exact (a grid of scalars cannot hold a pair: built past the model's checks)
-        space = {"goal": Param.model_construct(grid=[(float(x), float(y)) for x, y in spec.targets]), **space}
+        space = {"goal": Param.model_construct(grid=[tuple(float(v) for v in g) for g in spec.targets]), **space}
     return space
 
 
 def goal_label(goal: tuple[float, float]) -> str:
     """A goal as an Optuna categorical choice (Optuna takes scalars only): ``repr`` of each coordinate, so that
     :func:`_set` gets back the exact floats."""
-    return f"{goal[0]!r},{goal[1]!r}"
+    return ",".join(repr(v) for v in goal)
 
 
 def _fixed_goal(spec: SweepSpec, cfg: dict[str, Any]) -> None:

@@ -1,0 +1,210 @@
+"""The task interface: everything geoadapt needs to know about a robot and its goals, in one object.
+
+A task is a subclass of :class:`Task` that declares, as class attributes and methods:
+
+* its envs, single and vectorised (:meth:`Task.make_vec`, :meth:`Task.make_demo_env`, :meth:`Task.make_render_env`),
+  with the conventions of :class:`geoadapt.envs.vector.CarGoalVectorEnv` (``SAME_STEP`` autoreset,
+  ``info["final_obs"]``, ``info["is_success"]`` per sub-env, sub-env ``i`` reset with ``seed + i``);
+* its goals: how many coordinates (``goal_dim``), the base goals the shipped base policies were trained on, the
+  default target, and :meth:`Task.check_goal` (refusing a goal outside the robot's workspace);
+* its expert (:meth:`Task.expert`), its success signal (``info["is_success"]``) and episode limits;
+* its geometry (:class:`Geometry`): which observation dimensions are positions that move with the goal, which are
+  planar vectors that rotate, so that geometric priors (:mod:`geoadapt.adapters.rigid`) come from the task's own
+  symmetry, not from one robot's constants;
+* its shipped base-policy store (:meth:`Task.store_path`) and the optional package extra it needs.
+
+Tasks are found by name in :data:`TASKS` (:func:`register` adds one) or by dotted path, ``mypkg.tasks:MyTask``
+(:func:`get_task`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from geoadapt.errors import UsageError
+from geoadapt.goals import Goal, as_goal, goal_name, parse_goal
+
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+
+
+class TaskError(UsageError):
+    """An unknown task, a dotted path that does not import or is not a task, or a task without its extra."""
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The symmetry a task's observations declare.
+
+    ``positions``: groups of observation indices, each a point (x, y[, z]) in the frame the goal lives in; a
+    translation of the goal moves every group by the same shift, and a rotation about the vertical axis rotates
+    the first two coordinates of each. ``planar_vectors``: index pairs (a heading, a velocity) that rotate with the
+    plane and do not translate. ``length_scale``: a typical distance of the task (metres), the scale of a prior's
+    search over shifts."""
+
+    positions: tuple[tuple[int, ...], ...]
+    planar_vectors: tuple[tuple[int, int], ...] = ()
+    length_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        dims = {len(p) for p in self.positions}
+        if not self.positions or len(dims) != 1 or dims.pop() not in (2, 3):
+            raise ValueError("Geometry.positions must be one or more groups of 2 or of 3 indices, all alike")
+
+    @property
+    def shift_dim(self) -> int:
+        """Coordinates of a translation: 2 on the plane, 3 in space."""
+        return len(self.positions[0])
+
+
+class Task:
+    """A task (module docstring). Subclasses set the class attributes and implement :meth:`make_vec` and
+    :meth:`expert`; the rest have defaults."""
+
+    name: ClassVar[str]
+    obs_dim: ClassVar[int]
+    act_dim: ClassVar[int]
+    goal_dim: ClassVar[int] = 2
+    base_goals: ClassVar[tuple[Goal, ...]]
+    target_goal: ClassVar[Goal]
+    max_episode_steps: ClassVar[int]
+    """episode limit of evaluation and demos"""
+    train_episode_steps: ClassVar[int | None] = None
+    """episode limit of PPO training (base policies, online optimisers); None: ``max_episode_steps``"""
+    geometry: ClassVar[Geometry]
+    store: ClassVar[str] = ""
+    """the shipped base-policy store: a directory under ``geoadapt/data`` (empty: none shipped)"""
+    extra: ClassVar[str | None] = None
+    """the package extra the task needs (``pip install 'geoadapt[extra]'``), checked by :meth:`require`"""
+    requires: ClassVar[tuple[str, ...]] = ()
+    """the importable modules the extra provides"""
+    expert_version: ClassVar[str] = "v1"
+    """bump when the expert or the env changes behaviour, so that cached demo sets are not reused"""
+    base_ppo: ClassVar[dict[str, Any]] = {}
+    """PPO settings of its base policies, over the PPOConfig defaults (geoadapt.rl.base_policies)"""
+
+    # -- dependencies ---------------------------------------------------------------------------------------
+    def require(self) -> None:
+        """Raise :class:`TaskError` naming the extra to install when a module the task needs is missing."""
+        for module in self.requires:
+            if importlib.util.find_spec(module) is None:
+                raise TaskError(f"task {self.name} needs the {self.extra!r} extra: pip install "
+                                f"'geoadapt[{self.extra}]' (module {module} is not installed)")
+
+    # -- goals ------------------------------------------------------------------------------------------------
+    def check_goal(self, goal: Sequence[float]) -> Goal:
+        """``goal`` as this task's goal; ``ValueError`` naming the problem (wrong size, not finite, outside the
+        workspace)."""
+        return as_goal(goal, self.goal_dim)
+
+    def parse_goal(self, text: str) -> Goal:
+        return self.check_goal(parse_goal(text, self.goal_dim))
+
+    def goal_name(self, goal: Sequence[float]) -> str:
+        return goal_name(goal)
+
+    @property
+    def train_steps(self) -> int:
+        return self.train_episode_steps or self.max_episode_steps
+
+    # -- envs -------------------------------------------------------------------------------------------------
+    def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
+        """A vector env of ``num_envs`` sub-envs on ``goal`` (conventions in the module docstring); ``kwargs``
+        the env's own options (``max_episode_steps``, ...)."""
+        raise NotImplementedError
+
+    def make_demo_env(self, goal: Goal, **kwargs: Any) -> Any:
+        """The one-env vector env expert demos are collected in (default: :meth:`make_vec` with one env)."""
+        return self.make_vec(1, goal=goal, **kwargs)
+
+    def frame_skip(self, env: Any) -> int:
+        """Simulation steps per decision in ``env`` (what a demo file records; default 1)."""
+        return int(getattr(env, "frame_skip", 1))
+
+    def make_render_env(self, goal: Goal) -> Any | None:
+        """A single env with ``render_mode="rgb_array"`` for an episode's frames (None: the task does not
+        render)."""
+        return None
+
+    def expert(self, obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """The scripted expert's actions ``(n, act_dim)`` for observations ``(n, obs_dim)`` and the true goals
+        ``(n, goal_dim)`` (or one goal)."""
+        raise NotImplementedError
+
+    def position(self, obs: np.ndarray) -> np.ndarray:
+        """The robot's position in observations ``(..., obs_dim)`` (the first position group)."""
+        return np.asarray(obs)[..., list(self.geometry.positions[0])]
+
+    def env_config(self, env: Any, num_envs: int) -> dict[str, Any]:
+        """What a base-policy manifest records about the env it was trained in."""
+        return {"task": self.name, "num_envs": int(num_envs)}
+
+    # -- the shipped store --------------------------------------------------------------------------------------
+    def store_path(self) -> Path | None:
+        return DATA_DIR / self.store if self.store else None
+
+    def __repr__(self) -> str:
+        return f"<task {self.name}>"
+
+
+#: The registered tasks by name (:func:`register`).
+TASKS: dict[str, type[Task]] = {}
+_INSTANCES: dict[str, Task] = {}
+
+
+def register(cls: type[Task]) -> type[Task]:
+    """Register a task class under its ``name`` (a class decorator)."""
+    if not (isinstance(cls, type) and issubclass(cls, Task)) or not getattr(cls, "name", None):
+        raise TypeError(f"{cls!r} is not a Task subclass with a name")
+    TASKS[cls.name] = cls
+    return cls
+
+
+def known_tasks() -> str:
+    return ", ".join(TASKS)
+
+
+def _import_task(path: str) -> Task:
+    module_name, _, attr = path.partition(":")
+    if not module_name or not attr:
+        raise TaskError(f"task {path!r}: a dotted path is module:Class (e.g. mypkg.tasks:MyTask)")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # any failure to import is the user's path, named in one line
+        raise TaskError(f"task {path!r}: module {module_name} does not import ({type(exc).__name__}: {exc})") from None
+    obj = getattr(module, attr, None)
+    if obj is None:
+        raise TaskError(f"task {path!r}: module {module_name} has no {attr}")
+    if isinstance(obj, type) and issubclass(obj, Task):
+        obj = obj()
+    if not isinstance(obj, Task):
+        raise TaskError(f"task {path!r}: {attr} is not a geoadapt.tasks.Task subclass")
+    return obj
+
+
+def get_task(task: str | Task, require: bool = True) -> Task:
+    """The task named ``task`` (a registered name, or ``module:Class``; a :class:`Task` passes through), its extra
+    checked (:meth:`Task.require`) unless ``require`` is false. Raises :class:`TaskError` in one line."""
+    if isinstance(task, Task):
+        obj = task
+    elif not isinstance(task, str) or not task:
+        raise TaskError(f"task must be a name or module:Class, got {task!r}")
+    elif task in _INSTANCES:
+        obj = _INSTANCES[task]
+    else:
+        if task in TASKS:
+            obj = TASKS[task]()
+        elif ":" in task:
+            obj = _import_task(task)
+        else:
+            raise TaskError(f"unknown task {task!r} (known: {known_tasks()}; or module:Class)")
+        _INSTANCES[task] = obj
+    if require:
+        obj.require()
+    return obj
