@@ -15,7 +15,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, vmap
 
-from geoadapt.adapters.base import Adapter, clip_to_box
+from geoadapt.adapters.base import Adapter
 from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
 from geoadapt.demos import Demos
 
@@ -107,7 +107,7 @@ def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor, execute
     stds compare fairly in the ensemble)."""
     mean = adapter.mean_action(obs)
     if executed:
-        mean = clip_to_box(mean)
+        mean = adapter.clip(mean)
     return (mean - actions).pow(2).sum(-1).mean()
 
 

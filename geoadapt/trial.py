@@ -342,6 +342,7 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     any_diverged = False
     for index in members:
         adapter = build_adapter(config.target_class, policies, index, seed=config.seed, fields=fields)
+        adapter.set_action_box(*config.task_spec.action_bounds)
         current[:] = [adapter]
         label = entries[index].name if index is not None else config.target_class
         # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
@@ -414,10 +415,10 @@ def run_trial(
     """Run one trial (module docstring). ``cache_dir``: the artifact cache of its demo sets (None:
     ``$GEOADAPT_CACHE_DIR`` or ``~/.cache/geoadapt``); ``bases``: pre-loaded store entries (``BasePolicy``); ``report``:
     called with every iteration's metrics and a step counting iterations across ensemble members (a
-    :class:`geoadapt.metrics.MetricsSink` is one); ``evaluator``: replaces :func:`geoadapt.evaluation.evaluate` (called as ``evaluator(actor, goal, episodes=N,
-    task=T)``),
-    and an evaluator that also serves training rollouts carries them as ``evaluator.rollouts`` (a
-    :class:`geoadapt.rollout.RolloutSource`, e.g. the sweep's rollout-worker pool), which AWR and PPO then use."""
+    :class:`geoadapt.metrics.MetricsSink` is one); ``evaluator``: replaces :func:`geoadapt.evaluation.evaluate`
+    (called as ``evaluator(actor, goal, episodes=N, task=T)``), and an evaluator that also serves training rollouts
+    carries them as ``evaluator.rollouts`` (a :class:`geoadapt.rollout.RolloutSource`, e.g. the sweep's
+    rollout-worker pool), which AWR and PPO then use."""
     start = time.perf_counter()
     if not isinstance(config, TrialConfig):
         config = TrialConfig.model_validate(config)

@@ -26,9 +26,11 @@ from torch.distributions import Distribution, Independent, Normal
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 LOG_2PI = math.log(2.0 * math.pi)
-#: CarGoal's action box (steer, gas, brake); the env clips every action into it.
+#: CarGoal's action box (steer, gas, brake), the default; an adapter takes its task's (``Task.action_box``,
+#: :meth:`Adapter.set_action_box`). The env clips every action into it.
 ACTION_LOW = (-1.0, 0.0, 0.0)
 ACTION_HIGH = (1.0, 1.0, 1.0)
+Box = tuple[tuple[float, ...], tuple[float, ...]]
 _AT_BOUND = 1e-6
 
 
@@ -49,7 +51,8 @@ def log_ndtr(x: torch.Tensor) -> torch.Tensor:
     return torch.where(x > -10.0, direct, asymptotic)
 
 
-def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor,
+                      box: Box = (ACTION_LOW, ACTION_HIGH)) -> torch.Tensor:
     """Log-likelihood of an *executed* action under a Gaussian censored to the action box (a Tobit model).
 
     The env clips the sampled action, so an executed action on a bound has probability mass
@@ -58,8 +61,8 @@ def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     the demo action sits on (PPO policies saturate: their gas mean is often 2-3), and unlike clipping the mean
     it keeps a gradient everywhere. Summed over the last axis; closed form, usable under ``vmap``.
     """
-    low = torch.tensor(ACTION_LOW, dtype=mean.dtype)
-    high = torch.tensor(ACTION_HIGH, dtype=mean.dtype)
+    low = torch.tensor(box[0], dtype=mean.dtype)
+    high = torch.tensor(box[1], dtype=mean.dtype)
     inv_std = torch.exp(-log_std)
     z = (actions - mean) * inv_std
     density = -0.5 * z.pow(2) - log_std - 0.5 * LOG_2PI
@@ -69,12 +72,13 @@ def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     return out.sum(-1)
 
 
-def clip_to_box(action: torch.Tensor) -> torch.Tensor:
+def clip_to_box(action: torch.Tensor, box: Box = (ACTION_LOW, ACTION_HIGH)) -> torch.Tensor:
     """The action the env executes: clipped to the action box (elementwise, usable under ``vmap``)."""
-    return torch.minimum(torch.maximum(action, action.new_tensor(ACTION_LOW)), action.new_tensor(ACTION_HIGH))
+    return torch.minimum(torch.maximum(action, action.new_tensor(box[0])), action.new_tensor(box[1]))
 
 
-def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor,
+                      box: Box = (ACTION_LOW, ACTION_HIGH)) -> torch.Tensor:
     """Gaussian log density of ``actions`` around the *executed* mean: the mean clipped to the action box.
 
     A deterministic policy executes its box-clipped mean, so two bases whose means are saturated beyond the same
@@ -82,7 +86,7 @@ def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     far beyond the bound their unexecuted means lie. Summed over the last axis; closed form, usable under
     ``vmap``.
     """
-    return gaussian_log_prob(clip_to_box(mean), log_std, actions)
+    return gaussian_log_prob(clip_to_box(mean, box), log_std, actions)
 
 
 def affine(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -185,8 +189,9 @@ class Adapter(nn.Module):
         """log pi_theta(a | s) per sample (closed form; usable under ``vmap``). ``censored``: the likelihood of
         an executed (clipped) action, :func:`censored_log_prob` (what the BC loss uses)."""
         mean, log_std = self.mean_log_std(obs)
-        fn = censored_log_prob if censored else gaussian_log_prob
-        return fn(mean, log_std.expand_as(mean), actions)
+        if censored:
+            return censored_log_prob(mean, log_std.expand_as(mean), actions, self.action_box)
+        return gaussian_log_prob(mean, log_std.expand_as(mean), actions)
 
     def distribution(self, obs: torch.Tensor) -> Distribution:
         """The action distribution (for BC, AWR and PPO): log_prob, entropy and sample per row."""
@@ -217,6 +222,18 @@ class Adapter(nn.Module):
         """p(tau | s, a) over the bases for every demo timestep (what the switching loss fits W to); None for a
         class that does not switch."""
         return None
+
+    #: the task's action box (low, high), which the env clips every action into (default: CarGoal's)
+    action_box: Box = (ACTION_LOW, ACTION_HIGH)
+
+    def set_action_box(self, low, high) -> Adapter:
+        """Take the task's action box (``Task.action_box``) for the likelihoods and losses of executed actions."""
+        self.action_box = (tuple(float(v) for v in low), tuple(float(v) for v in high))
+        return self
+
+    def clip(self, action: torch.Tensor) -> torch.Tensor:
+        """``action`` as the env executes it: clipped to the task's action box."""
+        return clip_to_box(action, self.action_box)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:

@@ -90,8 +90,10 @@ class SoftSwitch(Adapter):
         """log pi_base,tau(a | s) for every base, shape [n, num_bases] (``censored``: of executed actions under
         the clipped Gaussian; ``executed``: around each base's box-clipped mean, :func:`executed_log_prob`)."""
         means = self.base_means(obs)
-        fn = executed_log_prob if executed else censored_log_prob if censored else gaussian_log_prob
-        return fn(means, self.base_log_stds().expand_as(means), actions.unsqueeze(-2))
+        stds, actions = self.base_log_stds().expand_as(means), actions.unsqueeze(-2)
+        if executed or censored:
+            return (executed_log_prob if executed else censored_log_prob)(means, stds, actions, self.action_box)
+        return gaussian_log_prob(means, stds, actions)
 
     @torch.no_grad()
     def demo_posterior(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,6 @@ import numpy as np
 import torch
 
 from geoadapt.adapters.base import Adapter
-from geoadapt.envs.cargoal import clip_action
 from geoadapt.rollout import RolloutStream, Segment
 
 
@@ -47,7 +46,8 @@ class ClippedSampler:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         action = self.adapter.sample(torch.as_tensor(obs, dtype=torch.float32), self.generator).numpy()
-        return clip_action(action).astype(np.float32)
+        low, high = self.adapter.action_box  # NaN executes as 0, as the env clips it
+        return np.clip(np.nan_to_num(np.asarray(action, dtype=np.float64), nan=0.0), low, high).astype(np.float32)
 
 
 def segment_transitions(segment: Segment) -> Transitions:

@@ -78,6 +78,8 @@ class Task:
     train_episode_steps: ClassVar[int | None] = None
     """episode limit of PPO training (base policies, online optimisers); None: ``max_episode_steps``"""
     geometry: ClassVar[Geometry]
+    action_box: ClassVar[tuple[tuple[float, ...], tuple[float, ...]] | None] = None
+    """(low, high) of the action box the env clips actions into (None: [-1, 1] on every dimension)"""
     store: ClassVar[str] = ""
     """the shipped base-policy store: a directory under ``geoadapt/data`` (empty: none shipped)"""
     extra: ClassVar[str | None] = None
@@ -108,6 +110,10 @@ class Task:
 
     def goal_name(self, goal: Sequence[float]) -> str:
         return goal_name(goal)
+
+    @property
+    def action_bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        return self.action_box or ((-1.0,) * self.act_dim, (1.0,) * self.act_dim)
 
     @property
     def train_steps(self) -> int:

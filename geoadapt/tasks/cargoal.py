@@ -41,6 +41,7 @@ class CarGoal(Task):
     max_episode_steps = MAX_EPISODE_STEPS
     train_episode_steps = 200  # geoadapt.rl.base_policies: a good policy needs ~55
     geometry = Geometry(positions=(OBS_POSITION,), planar_vectors=OBS_PLANAR_VECTORS, length_scale=3.0)
+    action_box = ((-1.0, 0.0, 0.0), (1.0, 1.0, 1.0))  # steer, gas, brake
     store = "base_policies"
     expert_version = "pursuit-speed-v1"
     base_ppo = {"gamma": 0.99, "num_envs": 64, "num_steps": 16}
