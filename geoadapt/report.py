@@ -34,7 +34,7 @@ from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
 from geoadapt.optim import OPTIMISERS, Optimiser
 from geoadapt.stats import iqm
-from geoadapt.tasks import BASE_GOALS
+from geoadapt.tasks import BASE_GOALS, DEFAULT_TASK, TaskError, get_task
 
 SUCCESS = "eval/success_rate"
 SWITCH_RATE = "eval/switch_rate"
@@ -58,6 +58,11 @@ class TrialRun:
     history: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
     defaulted: frozenset[str] = frozenset()
     """params filled in from the class's defaults (not given in the trial's config)"""
+
+    @property
+    def task(self) -> str:
+        """The task the trial ran on (runs logged before tasks were named ran on CarGoal)."""
+        return self.params.get("task", DEFAULT_TASK)
 
     @property
     def target_class(self) -> str:
@@ -137,6 +142,15 @@ class SweepRuns:
     @property
     def incomplete(self) -> list[TrialRun]:
         return [t for t in self.trials if not t.complete]
+
+    @property
+    def tasks(self) -> list[str]:
+        return sorted({t.task for t in self.trials})
+
+    def of_task(self, task: str) -> SweepRuns:
+        """The runs of one task: a table never pools trials of unlike tasks."""
+        return SweepRuns(self.experiment, self.experiment_id, self.parent_run_ids,
+                         [t for t in self.trials if t.task == task])
 
 
 def load_sweep_runs(client: Any, experiment: str) -> SweepRuns:
@@ -268,6 +282,31 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     return path
 
 
+def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequence[float], path: Path,
+             label: str = "") -> Path:
+    """A task's adapted trajectory seen from above: the base goals, the target and the path (CarGoal: its frame)."""
+    if task == DEFAULT_TASK:
+        return fig_cargoal(trajectory, (float(goal[0]), float(goal[1])), path, label)
+    try:
+        bases = get_task(task, require=False).base_goals
+    except TaskError:
+        bases = ()
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 5.4))
+    if trajectory:
+        path_xy = np.asarray(trajectory, dtype=float)[:, :2]
+        ax.plot(path_xy[:, 0], path_xy[:, 1], color="k", lw=1.2, label="adapted policy")
+        ax.plot(*path_xy[0], "ko", ms=4)
+    for g in bases:
+        ax.plot(g[0], g[1], "o", color="tab:blue", ms=9)
+    ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
+    ax.set_aspect("equal")
+    ax.set_title(f"{task} from above: base goals (blue), target (green)\n{label}", fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    return _save(fig, path)
+
+
 def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[float, float], path: Path,
                 label: str = "") -> Path:
     traj = list(trajectory or [(0.0, 0.0)])
@@ -366,6 +405,15 @@ def _fmt_config(trial: TrialRun) -> str:
 
 
 def results_table(runs: SweepRuns) -> str:
+    """The results of one experiment; an experiment over several tasks gets one table per task, never pooled."""
+    if len(runs.tasks) > 1:
+        head = f"# Results: experiment `{runs.experiment}`"
+        return "\n".join(_task_table(runs.of_task(task)).replace(head, f"{head}, task `{task}`", 1)
+                         for task in runs.tasks)
+    return _task_table(runs)
+
+
+def _task_table(runs: SweepRuns) -> str:
     complete = runs.complete
     lines = [f"# Results: experiment `{runs.experiment}`", "",
              f"{len(runs.trials)} trial runs: {len(complete)} complete, {len(runs.incomplete)} missing or incomplete.",
@@ -436,16 +484,16 @@ def write_report(client: Any, experiment: str, out: Path, log_to_parent: bool = 
     """Read the experiment, write the figures and ``results.md`` into ``out``, log them to the parent run(s)."""
     runs = load_sweep_runs(client, experiment)
     out.mkdir(parents=True, exist_ok=True)
-    complete = runs.complete
-    trajectory, traj_run = _trajectory_of(client, complete)
-    goal = (21.213203435596427, 21.213203435596423)
+    trajectory, traj_run = _trajectory_of(client, runs.complete)
+    task = traj_run.task if traj_run is not None else runs.tasks[0]
+    complete = runs.of_task(task).complete  # the figures show one task (the tables every task, apart)
+    goal: tuple[float, ...] = (21.213203435596427, 21.213203435596423)
     if traj_run is not None and traj_run.params.get("goal"):
-        gx, gy = (float(v) for v in traj_run.params["goal"].split(","))
-        goal = (gx, gy)
+        goal = tuple(float(v) for v in traj_run.params["goal"].split(","))
     label = f"{traj_run.method} ({traj_run.name})" if traj_run is not None else "no trajectory logged"
     files = [
         fig_sample_efficiency(complete, out / "fig1_sample_efficiency.png"),
-        fig_cargoal(trajectory, goal, out / "fig2_cargoal.png", label),
+        fig_task(task, trajectory, goal, out / f"fig2_{task.replace(':', '_').replace('.', '_')}.png", label),
         fig_switching_training(complete, out / "fig3_switching_training.png"),
         fig_switch_rate(complete, out / "fig4_switch_rate.png"),
     ]
