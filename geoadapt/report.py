@@ -125,7 +125,9 @@ class TrialRun:
         return self.status == "FINISHED" and value is not None and math.isfinite(value)
 
     def config_key(self) -> tuple[tuple[str, str], ...]:
-        return tuple(sorted((k, v) for k, v in self.params.items() if k not in NON_CONFIG_PARAMS))
+        """The configuration, seeds aside; the task as :attr:`task` reads it (absent in runs before tasks)."""
+        return tuple(sorted([(k, v) for k, v in self.params.items() if k not in NON_CONFIG_PARAMS | {"task"}]
+                            + [("task", self.task)]))
 
 
 @dataclass

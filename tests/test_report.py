@@ -160,3 +160,23 @@ def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_pat
     assert "| hard_switch | demo_timesteps=500, epsilon=0.1, optimiser=sgd | 2 |" in tables[0]
     assert "| 0 | 0.5 | sgd | 2 | 0.705 | 0.2000 |" in tables[0] and "| 0.1 | 0.9 | sgd | 2 |" in tables[0]
     assert "PPO from scratch (no demos): success 0.605" in tables[0]
+
+
+@pytest.mark.exact
+def test_an_experiment_over_two_tasks_gets_a_table_per_task_never_pooled():
+    from geoadapt.report import SweepRuns, TrialRun, results_table
+
+    def run(i, task, rate):
+        params = {"target_class": "obs_align", "optimiser": "cem", "demo_timesteps": "500", "seed": str(i % 2),
+                  **({"task": task} if task else {})}
+        return TrialRun(f"r{i}", f"t{i}", "FINISHED", params, {"eval/success_rate": rate, "eval/switch_rate": 0.0,
+                                                              "data/demo_timesteps": 500.0, "data/env_steps": 0.0})
+
+    trials = [run(0, None, 1.0), run(1, "cargoal", 0.9), run(2, "sawyer_reach", 0.2), run(3, "sawyer_reach", 0.4)]
+    table = results_table(SweepRuns("mixed", "1", [], trials))
+    car, arm = table.split("# Results: experiment `mixed`, task `sawyer_reach`")
+    assert car.startswith("# Results: experiment `mixed`, task `cargoal`") and "2 trial runs" in car
+    assert "| obs_align | demo_timesteps=500, optimiser=cem | 2 | 0.950" in car  # the run without a task is CarGoal's
+    assert "2 trial runs" in arm and "| obs_align | demo_timesteps=500, optimiser=cem | 2 | 0.300" in arm
+    one = results_table(SweepRuns("car", "1", [], trials[:2]))
+    assert one.startswith("# Results: experiment `car`\n")  # one task: the table as it always was
