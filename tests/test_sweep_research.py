@@ -210,7 +210,8 @@ def test_best_writes_a_runnable_spec_that_reproduces_the_estimate(group_sweep, m
     loaded = load_spec(out)
     spec = loaded.spec
     assert spec.name == "groups-best" and spec.seeds.per_trial == 3 and spec.seeds.aggregate == "lcb"
-    assert set(TrialConfig.model_fields) - {"goal", "base_policies"} <= set(spec.fixed) | set(spec.configs[0])
+    assert set(TrialConfig.model_fields) - {"goal", "base_policies", "task"} <= set(spec.fixed) | set(spec.configs[0])
+    assert spec.task == "cargoal"  # the spec's own top-level key
     assert main(["sweep", "run", str(out), "--dry-run"]) == 0
     dry = json.loads(capsys.readouterr().out)
     assert dry["trials"] == 2

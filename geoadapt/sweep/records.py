@@ -150,6 +150,7 @@ def best_document(sweep: Sweep, best: list[RankedConfig], name: str | None = Non
     full = [dict(b.config) for b in best]
     for cfg in full:
         cfg.pop("base_policies", None)
+        cfg.pop("task", None)  # the spec's own top-level key
     goals = {tuple(cfg["goal"]) for cfg in full}
     common = {k: v for k, v in full[0].items() if all(k in c and c[k] == v for c in full)}
     one_goal = len(goals) == 1
@@ -162,6 +163,7 @@ def best_document(sweep: Sweep, best: list[RankedConfig], name: str | None = Non
         "name": name or f"{spec.name}-best",
         "description": f"best {len(best)} of sweep {spec.name} by {spec.metric} ({spec.mode}); code version "
                        f"{commit} (dirty: {str(dirty).lower()})",
+        "task": spec.task,
         "base_policies": spec.base_policies if spec.base_policies is not None else best[0].config.get("base_policies"),
     }
     if one_goal:
