@@ -244,3 +244,23 @@ def test_bench_ppo_runs_both_sides(capsys: pytest.CaptureFixture[str]) -> None:
         assert out[side]["env_steps"] == 2048 and out[side]["env_steps_per_s"] > 0
         assert 0.0 <= out[side]["eval/success_rate"] <= 1.0
     assert out["speed_ratio"] == pytest.approx(out["geoadapt"]["env_steps_per_s"] / out["sb3"]["env_steps_per_s"])
+
+
+@pytest.mark.smoke
+def test_bench_ppo_times_both_to_a_success_threshold(capsys):
+    """With --eval-every, each side is evaluated during training and reports when it first reached the threshold
+    (a threshold of 0 is reached at the first evaluation)."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from geoadapt.cli import main
+
+    assert main(["bench", "ppo", "--steps", "2048", "--episodes", "4", "--eval-every", "1024", "--eval-episodes", "4",
+                 "--threshold", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["task"] == "cargoal" and out["threshold"] == 0.0
+    for side in ("geoadapt", "sb3"):
+        assert [s for s, _ in out[side]["success_curve"]] == [1024, 2048]
+        assert out[side]["env_steps_to_threshold"] == 1024
+        assert 0 < out[side]["train_wall_s_to_threshold"] <= out[side]["train_wall_s"]
+    assert out["env_steps_to_threshold_ratio"] == 1.0

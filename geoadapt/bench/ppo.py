@@ -1,13 +1,17 @@
-"""``geoadapt bench ppo``: our PPO against Stable-Baselines3's PPO on CarGoal, same budget and settings.
+"""``geoadapt bench ppo [--task T]``: our PPO against Stable-Baselines3's PPO on a task, same budget and settings.
 
 Both train a (64, 64) tanh Gaussian policy with a separate (64, 64) value net on one base goal for the same
 env-step budget with the base-policy settings (64 envs x 16 steps, 10 epochs of 2 minibatches of 512,
 lr 2e-3 linearly annealed, gamma 0.99, GAE 0.95, clip 0.2 on the ratio and the value, no entropy bonus,
 grad-norm clip 0.5, advantage normalisation, running observation normalisation, training episodes cut at
-200 steps and bootstrapped). SB3 steps 64 single CarGoal envs in a ``DummyVecEnv`` (its usual vector env)
-with ``VecNormalize`` for the observations; ours steps the pymunk-batched vector env. Each runs on one
-torch thread. Reported: training env-steps/s (budget / training wall time, and per CPU second of this process,
-which other processes sharing the cores disturb far less), the final success rate over
+200 steps and bootstrapped; another task: its own ``Task.base_ppo`` and ``train_episode_steps``). SB3 steps 64
+single envs (``Task.make_env``) in a ``DummyVecEnv`` (its usual vector env) with ``VecNormalize`` for the
+observations; ours steps the task's vector env (CarGoal's is pymunk-batched). Each runs on one torch thread.
+With ``--eval-every N`` both are also evaluated every N env steps (``--eval-episodes``, the same seed), and each
+row reports the env steps and the training wall time (evaluations excluded) at which it first reached
+``--threshold`` success (None: not within the budget). Reported: training env-steps/s (budget / training wall
+time, and per CPU second of this process, which other processes sharing the cores disturb far less), the final
+success rate over
 ``--episodes`` deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000), and the ratios.
 
 Stable-Baselines3 is a benchmark-only extra: ``pip install -e '.[bench]'``.
@@ -19,13 +23,10 @@ import argparse
 import time
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int
-from geoadapt.envs import ENV_ID
+from geoadapt.commands._args import add_task_argument, goal_arg, non_negative_int, positive_int, task_goal, task_of
 from geoadapt.errors import UsageError
-from geoadapt.tasks import BASE_GOALS
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
 # project modules that import it are imported inside the functions that use them, never at module level here.
@@ -34,12 +35,18 @@ from geoadapt.tasks import BASE_GOALS
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=200_000, metavar="N", help="env-step budget for each")
-    p.add_argument("--goal", type=goal_arg, default=BASE_GOALS[0], metavar="X,Y", help="goal to train on")
+    add_task_argument(p)
+    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
+                   help="goal to train on (default: the task's first base goal)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="evaluation episodes")
     p.add_argument("--sb3-defaults", action="store_true",
                    help="also run SB3's PPO with its own default settings (1 env, 2048 steps, minibatch 64, "
                         "lr 3e-4, no observation normalisation) as a reference row 'sb3_defaults' (slow)")
+    p.add_argument("--eval-every", type=positive_int, default=None, metavar="N",
+                   help="also evaluate both every N env steps: env steps and wall time to --threshold success")
+    p.add_argument("--eval-episodes", type=positive_int, default=50, metavar="N", help="episodes of those evaluations")
+    p.add_argument("--threshold", type=float, default=0.95, metavar="P", help="success rate to time (default 0.95)")
 
 
 def _require_sb3() -> Any:
@@ -67,16 +74,62 @@ class _SB3Actor:
         return torch.as_tensor(action)
 
 
-def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
+class _Watch:
+    """Evaluations during training every ``every`` env steps: when the success rate first reached ``threshold``,
+    in env steps and in training wall time (the evaluations' own time left out)."""
+
+    def __init__(self, task: Any, goal: Any, every: int | None, episodes: int, threshold: float) -> None:
+        self.task, self.goal, self.every, self.episodes, self.threshold = task, goal, every, episodes, threshold
+        self.next, self.start, self.eval_s = every or 0, time.perf_counter(), 0.0
+        self.curve: list[tuple[int, float]] = []
+        self.reached: tuple[int, float] | None = None
+
+    def __call__(self, actor: Any, env_steps: int) -> None:
+        if self.every is None or env_steps < self.next:
+            return
+        from geoadapt.evaluation import evaluate  # heavy (torch): see the note at the imports
+        from geoadapt.rl.base_policies import EVAL_SEED
+
+        self.next = (env_steps // self.every + 1) * self.every
+        t0 = time.perf_counter()
+        rate = evaluate(actor, self.goal, episodes=self.episodes, seed=EVAL_SEED, task=self.task)["eval/success_rate"]
+        self.eval_s += time.perf_counter() - t0
+        self.curve.append((int(env_steps), float(rate)))
+        if self.reached is None and rate >= self.threshold:
+            self.reached = (int(env_steps), time.perf_counter() - self.start - self.eval_s)
+
+    def row(self) -> dict[str, Any]:
+        if self.every is None:
+            return {}
+        steps, wall = self.reached or (None, None)
+        return {"env_steps_to_threshold": steps, "train_wall_s_to_threshold": wall, "success_curve": self.curve}
+
+
+def _sb3_callback(watch: _Watch, venv: Any) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback  # optional (SB3): see the note at the imports
+
+    class WatchCallback(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            venv.training = False
+            watch(_SB3Actor(self.model, venv), self.model.num_timesteps)
+            venv.training = True
+
+    return WatchCallback()
+
+
+def _run_sb3(task: Any, goal: tuple[float, ...], steps: int, seed: int, episodes: int, watch: _Watch) -> dict[str, Any]:
     # optional (SB3) and heavy (torch) imports: see the note at the imports
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
     from torch import nn
 
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG, TRAIN_MAX_EPISODE_STEPS
+    from geoadapt.rl.base_policies import base_ppo_config
 
-    c = BASE_PPO_CONFIG
-    envs = DummyVecEnv([lambda: gym.make(ENV_ID, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)
+    c = base_ppo_config(task)
+    envs = DummyVecEnv([lambda: task.make_env(goal, max_episode_steps=task.train_steps)
                         for _ in range(c.num_envs)])
     envs.seed(seed)
     venv = VecNormalize(envs, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=c.gamma)
@@ -89,44 +142,54 @@ def _run_sb3(goal: tuple[float, float], steps: int, seed: int, episodes: int) ->
                        "log_std_init": 0.0, "ortho_init": True},
     )
     budget = (steps // c.batch_size) * c.batch_size
-    return _learn_and_score(model, venv, goal, budget, episodes)
+    return _learn_and_score(task, model, venv, goal, budget, episodes, watch)
 
 
-def _run_sb3_defaults(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
+def _run_sb3_defaults(task: Any, goal: tuple[float, ...], steps: int, seed: int, episodes: int) -> dict[str, Any]:
     """SB3's PPO exactly as its documentation starts it (the setting of SB3's usual speed figures)."""
     # optional (SB3) and heavy (torch) imports: see the note at the imports
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from geoadapt.rl.base_policies import TRAIN_MAX_EPISODE_STEPS
-
-    venv = DummyVecEnv([lambda: gym.make(ENV_ID, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)])
+    venv = DummyVecEnv([lambda: task.make_env(goal, max_episode_steps=task.train_steps)])
     venv.seed(seed)
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0)
     budget = max(1, steps // model.n_steps) * model.n_steps  # whole rollouts, as for the other two
-    return _learn_and_score(model, None, goal, budget, episodes)
+    return _learn_and_score(task, model, None, goal, budget, episodes, None)
 
 
-def _learn_and_score(model: Any, venv: Any | None, goal: tuple[float, float], budget: int,
-                     episodes: int) -> dict[str, Any]:
+def _learn_and_score(task: Any, model: Any, venv: Any | None, goal: tuple[float, ...], budget: int,
+                     episodes: int, watch: _Watch | None) -> dict[str, Any]:
     from geoadapt.evaluation import evaluate  # heavy (torch): see the note at the imports
     from geoadapt.rl.base_policies import EVAL_SEED
 
+    callback = _sb3_callback(watch, venv) if watch is not None and watch.every is not None else None
     start, start_cpu = time.perf_counter(), time.process_time()
-    model.learn(total_timesteps=budget)
+    model.learn(total_timesteps=budget, callback=callback)
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    if watch is not None:  # its evaluations are not training time
+        wall, cpu = wall - watch.eval_s, cpu - watch.eval_s
     if venv is not None:
         venv.training = False
-    scores = evaluate(_SB3Actor(model, venv), goal, episodes=episodes, seed=EVAL_SEED)
-    return _row(int(model.num_timesteps), wall, cpu, scores["eval/success_rate"], scores["eval/mean_return"])
+    scores = evaluate(_SB3Actor(model, venv), goal, episodes=episodes, seed=EVAL_SEED, task=task)
+    row = _row(int(model.num_timesteps), wall, cpu, scores["eval/success_rate"], scores["eval/mean_return"])
+    return {**row, **(watch.row() if watch is not None else {})}
 
 
-def _run_ours(goal: tuple[float, float], steps: int, seed: int, episodes: int) -> dict[str, Any]:
-    from geoadapt.rl.base_policies import train_base_policy  # heavy (torch): see the note at the imports
+def _run_ours(task: Any, goal: tuple[float, ...], steps: int, seed: int, episodes: int,
+              watch: _Watch) -> dict[str, Any]:
+    # heavy (torch): see the note at the imports
+    from geoadapt.evaluation import PolicyActor
+    from geoadapt.policies.mlp import PolicyConfig
+    from geoadapt.rl.base_policies import seeded_policy, train_base_policy
 
-    entry = train_base_policy(goal, seed, steps, eval_episodes=episodes)
-    return _row(entry.env_steps, entry.extra["train_wall_s"], entry.extra["train_cpu_s"], entry.success_rate,
-                entry.mean_return)
+    policy = seeded_policy(PolicyConfig(obs_dim=task.obs_dim, act_dim=task.act_dim), seed)
+    actor = PolicyActor(policy)
+    entry = train_base_policy(goal, seed, steps, task=task, policy=policy, eval_episodes=episodes,
+                              on_update=lambda metrics, env_steps: watch(actor, env_steps))
+    wall = entry.extra["train_wall_s"] - watch.eval_s
+    cpu = entry.extra["train_cpu_s"] - watch.eval_s
+    return {**_row(entry.env_steps, wall, cpu, entry.success_rate, entry.mean_return), **watch.row()}
 
 
 def _row(env_steps: int, wall: float, cpu: float, success: float, mean_return: float) -> dict[str, Any]:
@@ -134,26 +197,43 @@ def _row(env_steps: int, wall: float, cpu: float, success: float, mean_return: f
             "env_steps_per_cpu_s": env_steps / cpu, "eval/success_rate": success, "eval/mean_return": mean_return}
 
 
+def _ratio(a: Any, b: Any) -> float | None:
+    return a / b if a is not None and b else None
+
+
 def run(args: argparse.Namespace) -> dict:
     import torch  # heavy: see the note at the imports
 
-    from geoadapt.rl.base_policies import BASE_PPO_CONFIG
+    from geoadapt.rl.base_policies import base_ppo_config
 
     _require_sb3()
+    task = task_of(args)
+    goal = task_goal(task, args.goal) if args.goal is not None else task.base_goals[0]
     torch.set_num_threads(1)
     import torch._dynamo  # noqa: F401  (a one-off ~2 s import on first optimiser step: paid before either timing)
-    ours = _run_ours(args.goal, args.steps, args.seed, args.episodes)
-    sb3 = _run_sb3(args.goal, args.steps, args.seed, args.episodes)
+
+    def watch() -> _Watch:
+        return _Watch(task, goal, args.eval_every, args.eval_episodes, args.threshold)
+
+    ours = _run_ours(task, goal, args.steps, args.seed, args.episodes, watch())
+    sb3 = _run_sb3(task, goal, args.steps, args.seed, args.episodes, watch())
     extra = {}
     if args.sb3_defaults:
-        ref = _run_sb3_defaults(args.goal, args.steps, args.seed, args.episodes)
+        ref = _run_sb3_defaults(task, goal, args.steps, args.seed, args.episodes)
         extra = {"sb3_defaults": ref, "speed_ratio_vs_sb3_defaults": ours["env_steps_per_s"] / ref["env_steps_per_s"],
                  "cpu_speed_ratio_vs_sb3_defaults": ours["env_steps_per_cpu_s"] / ref["env_steps_per_cpu_s"]}
+    if args.eval_every is not None:
+        extra.update({
+            "threshold": args.threshold,
+            "env_steps_to_threshold_ratio": _ratio(sb3["env_steps_to_threshold"], ours["env_steps_to_threshold"]),
+            "wall_to_threshold_ratio": _ratio(sb3["train_wall_s_to_threshold"], ours["train_wall_s_to_threshold"]),
+        })
     return {
-        "goal": list(args.goal),
+        "task": task.name,
+        "goal": list(goal),
         "seed": args.seed,
         "budget_env_steps": args.steps,
-        "settings": BASE_PPO_CONFIG.to_dict(),
+        "settings": base_ppo_config(task).to_dict(),
         "torch_threads": torch.get_num_threads(),
         "geoadapt": ours,
         "sb3": sb3,

@@ -58,17 +58,20 @@ def train_base_policy(
     task: str | Task = DEFAULT_TASK,
     ppo: PPOConfig | None = None,
     policy_config: PolicyConfig | None = None,
+    policy: GaussianMLPPolicy | None = None,
     eval_episodes: int = EVAL_EPISODES,
     on_update: Callable[[dict[str, float], int], None] | None = None,
 ) -> StoreEntry:
     """Train a base policy of ``task`` for ``goal`` with PPO (the task's settings, ``ppo`` to override) for
     ``steps`` env steps (None: the settings' budget), then measure its success rate over ``eval_episodes``
-    deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000)."""
+    deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000). ``policy``: the (seeded) policy to
+    train in place, for callers that watch it during training (default: :func:`seeded_policy` of ``seed``)."""
     spec = get_task(task)
     ppo = ppo or base_ppo_config(spec)
     config = replace(ppo, total_env_steps=int(steps if steps is not None else ppo.total_env_steps))
     env = spec.make_vec(config.num_envs, goal=goal, max_episode_steps=spec.train_steps)
-    policy = seeded_policy(policy_config or PolicyConfig(obs_dim=spec.obs_dim, act_dim=spec.act_dim), seed)
+    if policy is None:
+        policy = seeded_policy(policy_config or PolicyConfig(obs_dim=spec.obs_dim, act_dim=spec.act_dim), seed)
     result = train_ppo(policy, env, config, seed, on_update=on_update)
     recorded_env = spec.env_config(env, config.num_envs)
     env.close()

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 
 from geoadapt.errors import UsageError
@@ -61,6 +62,30 @@ class Geometry:
     def shift_dim(self) -> int:
         """Coordinates of a translation: 2 on the plane, 3 in space."""
         return len(self.positions[0])
+
+
+class VectorAsEnv(gym.Env):
+    """A one-sub-env vector env (``SAME_STEP`` autoreset) as a single Gymnasium env: an episode's last step returns
+    its last observation (``final_obs``), and :meth:`reset` starts the next one."""
+
+    def __init__(self, venv: Any) -> None:
+        self.venv = venv
+        self.observation_space, self.action_space = venv.single_observation_space, venv.single_action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.venv.reset(seed=seed)
+        return obs[0], {}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.venv.step(np.asarray(action)[None])
+        done = bool(terminated[0] or truncated[0])
+        last = info["final_obs"][0] if done else obs[0]
+        one = {k: v[0] for k, v in info.items() if not k.startswith("_") and k != "final_obs"
+               and isinstance(v, np.ndarray) and len(v) == 1}
+        return last, float(reward[0]), bool(terminated[0]), bool(truncated[0]), one
+
+    def close(self) -> None:
+        self.venv.close()
 
 
 class Task:
@@ -124,6 +149,11 @@ class Task:
         """A vector env of ``num_envs`` sub-envs on ``goal`` (conventions in the module docstring); ``kwargs``
         the env's own options (``max_episode_steps``, ...)."""
         raise NotImplementedError
+
+    def make_env(self, goal: Goal | None = None, **kwargs: Any) -> Any:
+        """One Gymnasium env (no autoreset: the caller resets), for libraries that build their own vector envs
+        (default: :meth:`make_vec` with one sub-env, seen as a single env)."""
+        return VectorAsEnv(self.make_vec(1, goal=goal, **kwargs))
 
     def make_demo_env(self, goal: Goal, **kwargs: Any) -> Any:
         """The one-env vector env expert demos are collected in (default: :meth:`make_vec` with one env)."""

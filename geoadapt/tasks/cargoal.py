@@ -49,6 +49,9 @@ class CarGoal(Task):
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         return gym.make_vec(ENV_ID, num_envs=int(num_envs), goal=goal, **kwargs)
 
+    def make_env(self, goal: Goal | None = None, **kwargs: Any) -> Any:
+        return gym.make(ENV_ID, **({"goal": goal} if goal is not None else {}), **kwargs)
+
     def make_demo_env(self, goal: Goal, **kwargs: Any) -> Any:
         """One car in the single-car env (its scalar physics, not the batched env's) as a one-car vector env."""
         return SyncVectorEnv([lambda: gym.make(ENV_ID, goal=goal, **kwargs)], autoreset_mode=AutoresetMode.SAME_STEP)
