@@ -173,12 +173,9 @@ def test_seed_groups_nest_in_mlflow_one_run_per_group_and_seed(group_sweep, mlfl
             steps = [h.step for h in client.get_metric_history(s.info.run_id, "train/loss")]
             assert len(steps) == len(set(steps)) + 1 and set(steps) == {0, 1, 2}  # no step twice (+ the final)
         group_steps = [h.step for h in client.get_metric_history(group.info.run_id, "train/loss")]
-        # Every step but the final is logged once, the final at the last step. Known gap: on the retried group
-        # (epsilon 0.1) step 0 is sometimes missing from the group run although the journal records it as logged
-        # (a race between the failed attempt's results and the retry); until it is fixed the test asserts steps
-        # 1-2 and the final, and a missing step 0 is allowed only on the retried group.
-        assert group_steps.count(2) == 2 and group_steps.count(1) == 1, group_steps
-        assert group_steps.count(0) == 1 or (group_steps.count(0) == 0 and p["epsilon"] == "0.1"), group_steps
+        # Every step but the final is logged once, the final at the last step (a seed finishing before the others
+        # reported step 0 checkpoints without claiming step 0's row: TrialReport.checkpoint_only)
+        assert sorted(group_steps) == [0, 1, 2, 2], group_steps
     by_eps = {g.data.params["epsilon"]: g for g in groups}
     assert by_eps["0.1"].data.tags["geoadapt.retries"] == "1"
     run_map = read_run_map(outcome.sweep_dir)

@@ -113,3 +113,38 @@ def test_mlflow_writer_is_a_sink_writer_that_batches_until_flushed():
                               2)]
     sink.close()  # nothing left: no empty batch
     assert len(tracker.calls) == 1
+
+
+def test_a_seed_finishing_first_checkpoints_without_claiming_a_step(tmp_path):
+    """A seed group whose seed 0 is done before seed 1 reported step 0: the checkpoint it reports is marked, so the
+    tracking callback logs no row at step 0 for it and the aggregated step-0 row that follows is logged in full
+    (the run journal's last step would otherwise skip it)."""
+    import threading
+    from types import SimpleNamespace
+
+    from geoadapt.sweep.run.group import SeedGroup
+    from geoadapt.sweep.spec.model import Objective
+
+    seed0_done = threading.Event()
+
+    def trial_fn(cfg, report=None, artifacts_dir=None):
+        if cfg["seed"] == 1:
+            seed0_done.wait(10)
+            report({"train/loss": 1.0}, 0)
+        return SimpleNamespace(metrics={"eval/success_rate": float(cfg["seed"])}, info={})
+
+    reports = []
+
+    def record(report, checkpoint):
+        reports.append((report, checkpoint))
+        if report.checkpoint_only:
+            seed0_done.set()
+
+    objective = Objective(metric="eval/success_rate", mode="max", metric_reduction="last", seeds_per_trial=2,
+                          aggregate="mean", seed_runs=True)
+    state = {"units": {}, "infos": {}, "rows": {}, "emitted": -1}
+    SeedGroup({"seed": 0}, "k", objective, trial_fn, {}, (), state, tmp_path, record).run()
+    marker, row = reports[0][0], reports[1][0]
+    assert marker.checkpoint_only and reports[0][1] and marker.step == 0
+    assert TrialReport.from_tune(marker.to_tune()).checkpoint_only  # survives Tune's result dict
+    assert not row.checkpoint_only and row.step == 0 and row.metrics["train/loss"] == 1.0

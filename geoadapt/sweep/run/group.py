@@ -174,5 +174,5 @@ class SeedGroup:
         self.live.discard(i)
         self._emit_ready()
         if self.live:  # a retry resumes with this seed done
-            self.report(TrialReport(step=max(self.state["emitted"], 0),
+            self.report(TrialReport(step=max(self.state["emitted"], 0), checkpoint_only=True,
                                     metrics={"seeds/done": float(len(self.state["units"]))}), True)

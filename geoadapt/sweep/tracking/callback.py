@@ -98,7 +98,7 @@ class TrackingCallback(Callback):
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
         report = TrialReport.from_tune(result)
-        if report.done:
+        if report.done or report.checkpoint_only:  # a checkpoint's report is no iteration's row
             return
         key = self.key(trial)
         self._writer(key, None).write(report.metrics, report.step)

@@ -12,9 +12,9 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP = (
-    "trial_done", "trial_replayed", "trial_info", "seed_rows", "seed_finals", "step")
-_RESERVED = {_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP}
+_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP, _MARK = (
+    "trial_done", "trial_replayed", "trial_info", "seed_rows", "seed_finals", "step", "trial_checkpoint")
+_RESERVED = {_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP, _MARK}
 
 
 def is_metric(key: str, value: Any) -> bool:
@@ -27,7 +27,9 @@ def is_metric(key: str, value: Any) -> bool:
 class TrialReport:
     """``metrics`` at iteration ``step``; ``done``: the trial's final metrics (``info``: ``run_trial``'s info);
     ``replayed``: a finished trial's result reported again after a resume (nothing was rerun); ``seeds``: a seed
-    group's per-seed metrics by seed index, this iteration's rows or, when ``done``, each seed's finals."""
+    group's per-seed metrics by seed index, this iteration's rows or, when ``done``, each seed's finals;
+    ``checkpoint_only``: carries a checkpoint (a seed group's finished seeds), not an iteration's row, so nothing of
+    it is logged as a metric at ``step`` (whose row may not have been reported yet)."""
 
     step: int
     metrics: dict[str, float]
@@ -35,6 +37,7 @@ class TrialReport:
     replayed: bool = False
     info: dict[str, Any] | None = None
     seeds: dict[str, dict[str, float]] | None = None
+    checkpoint_only: bool = False
 
     def to_tune(self) -> dict[str, Any]:
         out: dict[str, Any] = {**self.metrics, _STEP: self.step}
@@ -42,6 +45,8 @@ class TrialReport:
             out[_DONE] = 1
         if self.replayed:
             out[_REPLAYED] = 1
+        if self.checkpoint_only:
+            out[_MARK] = 1
         if self.info is not None:
             out[_INFO] = json.dumps(self.info, default=str)
         if self.seeds is not None:
@@ -55,4 +60,4 @@ class TrialReport:
                    metrics={k: float(v) for k, v in result.items() if is_metric(k, v)},
                    done=bool(result.get(_DONE)), replayed=bool(result.get(_REPLAYED)),
                    info=json.loads(result[_INFO]) if result.get(_INFO) else None,
-                   seeds=json.loads(seeds) if seeds else None)
+                   seeds=json.loads(seeds) if seeds else None, checkpoint_only=bool(result.get(_MARK)))
