@@ -118,6 +118,11 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """optimiser iterations (None: the optimiser's default)"""
     optim: dict[str, float | int | str | bool] = {}
     """optimiser settings, validated by the optimiser's settings model"""
+    env: dict[str, float | int] = {}
+    """the task's parameters (``Task.params_model``; CarGoal: its physics, actuator, start distribution and time
+    limit) for the demos, the training rollouts and the evaluation; absent keys keep the env's defaults"""
+    eval_env: dict[str, float | int] = {}
+    """parameters the evaluation alone changes, over ``env`` (generalisation to dynamics the demos never saw)"""
     eval_episodes: int = 100
     """evaluation episodes"""
     eval_every: int | None = None
@@ -168,6 +173,13 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         if "task" not in info.data:
             return v  # the task is invalid: its own error says so
         return get_task(info.data["task"]).check_goal(v)
+
+    @pydantic.field_validator("env", "eval_env")
+    @classmethod
+    def _task_params(cls, v: dict[str, Any], info: pydantic.ValidationInfo) -> dict[str, Any]:
+        if "task" in info.data:
+            get_task(info.data["task"]).env_kwargs(v)  # ValueError naming the parameter
+        return v
 
     @pydantic.field_validator("demo_timesteps")
     @classmethod
@@ -245,6 +257,16 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         return get_task(self.task)
 
     @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The task env's keyword arguments of the demos and the training rollouts (``env``)."""
+        return self.task_spec.env_kwargs(self.env)
+
+    @property
+    def eval_kwargs(self) -> dict[str, Any]:
+        """The evaluation env's: ``env`` with ``eval_env`` over it."""
+        return self.task_spec.env_kwargs({**self.env, **self.eval_env})
+
+    @property
     def store(self) -> str | Path | None:
         """The base-policy store: ``base_policies``, else the task's shipped one."""
         return self.base_policies or self.task_spec.store_path()
@@ -318,7 +340,7 @@ def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demo
     if config.demo_steps == 0:
         return None
     return cached_demos(config.goal, config.demo_steps, config.seed, cache=cache, noise=config.effective_demo_noise,
-                        task=config.task)
+                        task=config.task, **config.env_kwargs)
 
 
 def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, report: Report | None,
@@ -352,7 +374,8 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
             priors[label] = prior
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
                              report=report, step_offset=iterations, report_every=config.eval_every or 50,
-                             prior_fitted=prior is not None, rollouts=rollouts, task=config.task)
+                             prior_fitted=prior is not None, rollouts=rollouts, task=config.task,
+                             env=config.env_kwargs)
         fit = optimiser.fit(adapter, context, budget)
         env_steps += fit.env_steps
         iterations += fit.iterations
@@ -381,7 +404,7 @@ def evaluate_best(best: Member, config: TrialConfig, evaluator: Callable[..., di
     if best.fit.diverged or not all(torch.isfinite(p).all() for p in adapter.parameters()):
         return dict.fromkeys(EVAL_METRICS, math.nan)
     adapter.eval()
-    scores = evaluator(adapter, config.goal, episodes=config.eval_episodes, task=config.task)
+    scores = evaluator(adapter, config.goal, episodes=config.eval_episodes, task=config.task, **config.eval_kwargs)
     return {k: float(v) for k, v in scores.items() if isinstance(v, int | float)}
 
 
@@ -457,7 +480,8 @@ def _evaluating_report(report: Report | None, current: list[Adapter], config: Tr
             if all(torch.isfinite(p).all() for p in adapter.parameters()):
                 was_training = adapter.training
                 adapter.eval()
-                scores = evaluator(adapter, config.goal, episodes=config.train_eval_episodes, task=config.task)
+                scores = evaluator(adapter, config.goal, episodes=config.train_eval_episodes, task=config.task,
+                                   **config.eval_kwargs)
                 adapter.train(was_training)
                 metrics = {**metrics, "eval/success_rate": float(scores["eval/success_rate"]),
                            "eval/switch_rate": float(scores["eval/switch_rate"])}
@@ -468,10 +492,10 @@ def _evaluating_report(report: Report | None, current: list[Adapter], config: Tr
 
 
 def render_episode(actor: Any, goal: tuple[float, ...], seed: int = 10_000, max_frames: int = 400,
-                   task: str | Task = DEFAULT_TASK) -> list:
+                   task: str | Task = DEFAULT_TASK, **env_kwargs: Any) -> list:
     """One deterministic evaluation episode (the first evaluation car's start) as RGB frames (none: the task does
     not render)."""
-    env = get_task(task).make_render_env(goal)
+    env = get_task(task).make_render_env(goal, **env_kwargs)
     if env is None:
         return []
     obs, _ = env.reset(seed=seed)
@@ -498,10 +522,11 @@ def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, a
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
     with atomic_open(directory / "config.json") as f:
         json.dump(doc, f, indent=2, default=str)
-    path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True, task=config.task)["trajectory"]
+    path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True, task=config.task,
+                    **config.eval_kwargs)["trajectory"]
     with atomic_open(directory / "trajectory.json") as f:
         json.dump(path, f)
-    frames = render_episode(adapter, config.goal, task=config.task)
+    frames = render_episode(adapter, config.goal, task=config.task, **config.eval_kwargs)
     if not frames:
         return
     images = [Image.fromarray(np.asarray(fr)) for fr in frames[::2]]

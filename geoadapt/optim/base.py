@@ -53,10 +53,13 @@ class FitContext:
     prior_fitted: bool = False  # the adapter starts from a prior's fit (searches stay near it), not the identity
     rollouts: RolloutSource | None = None  # the source of training rollouts (None: a local vector env)
     task: str = DEFAULT_TASK  # the task's name or module:Class (geoadapt.tasks)
+    env: dict[str, Any] = field(default_factory=dict)  # the task env's keyword arguments (TrialConfig.env)
 
     def open_rollouts(self, num_envs: int, seed: int, **env_kwargs: Any) -> RolloutStream:
-        """A rollout stream on the target goal from the injected source (:mod:`geoadapt.rollout`)."""
-        return (self.rollouts or LocalRollouts()).open(self.goal, num_envs, seed, task=self.task, **env_kwargs)
+        """A rollout stream on the target goal from the injected source (:mod:`geoadapt.rollout`), with the trial's
+        env parameters (``env_kwargs`` over them)."""
+        return (self.rollouts or LocalRollouts()).open(self.goal, num_envs, seed, task=self.task,
+                                                       **{**self.env, **env_kwargs})
 
     def emit(self, metrics: dict[str, float], step: int) -> None:
         if self.report is not None:

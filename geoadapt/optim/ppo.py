@@ -57,7 +57,10 @@ def make_train_env(goal: Goal, settings: PPOSettings, num_envs: int, task: str |
 
 def open_train_rollouts(context: FitContext, settings: PPOSettings, num_envs: int) -> RolloutStream:
     """The training rollouts on the target goal from the context's rollout source, reset with its seed."""
-    return context.open_rollouts(num_envs, context.seed, max_episode_steps=train_episode_limit(settings, context.task))
+    limit = train_episode_limit(settings, context.task)
+    if context.env.get("max_episode_steps") is not None:  # a tighter time limit of the task cuts training too
+        limit = min(limit, int(context.env["max_episode_steps"]))
+    return context.open_rollouts(num_envs, context.seed, max_episode_steps=limit)
 
 
 class _Diverged(Exception):

@@ -163,7 +163,7 @@ class Task:
         """Simulation steps per decision in ``env`` (what a demo file records; default 1)."""
         return int(getattr(env, "frame_skip", 1))
 
-    def make_render_env(self, goal: Goal) -> Any | None:
+    def make_render_env(self, goal: Goal, **kwargs: Any) -> Any | None:
         """A single env with ``render_mode="rgb_array"`` for an episode's frames (None: the task does not
         render)."""
         return None

@@ -59,8 +59,8 @@ class CarGoal(Task):
     def frame_skip(self, env: Any) -> int:
         return int(env.envs[0].unwrapped.frame_skip)
 
-    def make_render_env(self, goal: Goal) -> Any:
-        return gym.make(ENV_ID, goal=goal, render_mode="rgb_array")
+    def make_render_env(self, goal: Goal, **kwargs: Any) -> Any:
+        return gym.make(ENV_ID, goal=goal, render_mode="rgb_array", **kwargs)
 
     def expert(self, obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
         return expert_action(obs, goals)

@@ -8,7 +8,15 @@ from typing import Any
 from geoadapt import trial
 from geoadapt.errors import UsageError
 from geoadapt.policies.store import read_manifest
-from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, RESERVED_FIELDS, Param, SpecError, SweepSpec
+from geoadapt.sweep.spec.model import (
+    NESTED_FIELDS,
+    OPTUNA_ALGORITHMS,
+    RESERVED_FIELDS,
+    Param,
+    SpecError,
+    SweepSpec,
+    nested,
+)
 from geoadapt.sweep.spec.plan import Plan, Where, plan_sweep, validated
 from geoadapt.sweep.spec.space import (
     _enumerate,
@@ -76,20 +84,23 @@ def _check_fixed(spec: SweepSpec, fields: set[str], where: Where) -> None:
 
 def _check_space_field(spec: SweepSpec, name: str, fields: set[str], where: Where) -> None:
     loc = ("space", name)
-    if name.startswith("optim."):
-        if "optim" not in fields:
-            raise SpecError(f"{where(loc)}: unknown trial field 'optim'")
-        if not name[len("optim."):]:
-            raise SpecError(f"{where(loc)}: name the optimiser setting after 'optim.'")
-        if name[len("optim."):] in (spec.fixed.get("optim") or {}):
-            raise SpecError(f"{where(loc)}: also set in fixed.optim; give it in one place")
+    inner = nested(name)
+    if inner is not None:
+        field_name, key = inner
+        if field_name not in fields:
+            raise SpecError(f"{where(loc)}: unknown trial field {field_name!r}")
+        if not key:
+            raise SpecError(f"{where(loc)}: name the setting after '{field_name}.'")
+        if key in (spec.fixed.get(field_name) or {}):
+            raise SpecError(f"{where(loc)}: also set in fixed.{field_name}; give it in one place")
         return
     if name in RESERVED_FIELDS:
         raise SpecError(f"{where(loc)}: set with the top-level key {RESERVED_FIELDS[name]!r}")
-    if name not in fields or name == "optim":
-        hint = " (search optimiser settings as optim.NAME)" if name == "optim" else ""
-        known = sorted(fields - {"optim"} - set(RESERVED_FIELDS))
-        raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(known)}, optim.NAME)")
+    if name not in fields or name in NESTED_FIELDS:
+        hint = f" (search its settings as {name}.NAME)" if name in NESTED_FIELDS else ""
+        known = sorted(fields - set(NESTED_FIELDS) - set(RESERVED_FIELDS))
+        dotted = ", ".join(f"{n}.NAME" for n in NESTED_FIELDS)
+        raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(known)}, {dotted})")
     if name in spec.fixed:
         raise SpecError(f"{where(loc)}: also set in fixed; give it in one place")
     if name == "seed" and spec.repeats > 1:
@@ -111,7 +122,7 @@ def _check_configs(spec: SweepSpec, fields: set[str], where: Where) -> None:
             loc = ("configs", i, key)
             if key == "base_policies":
                 raise SpecError(f"{where(loc)}: set with the top-level key 'base_policies'")
-            if key.startswith("optim."):
+            if nested(key) is not None:
                 continue
             if key not in fields:
                 raise SpecError(f"{where(loc)}: unknown trial field (known: {', '.join(sorted(fields))})")

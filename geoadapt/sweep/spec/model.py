@@ -44,6 +44,14 @@ OPTUNA_ALGORITHMS = ("tpe", "cmaes", "gp")
 KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
 #: Trial fields the spec sets elsewhere (``targets``, ``base_policies``, ``repeats``): not in ``fixed``/``space``.
 RESERVED_FIELDS = {"goal": "targets", "base_policies": "base_policies", "task": "task"}
+#: Trial fields that are dicts, searched key by key as ``optim.lr``, ``env.friction``, ``eval_env.mass``.
+NESTED_FIELDS = ("optim", "env", "eval_env")
+
+
+def nested(name: str) -> tuple[str, str] | None:
+    """``("env", "friction")`` for ``env.friction``; None for a plain field."""
+    head, dot, key = name.partition(".")
+    return (head, key) if dot and head in NESTED_FIELDS else None
 
 
 class SpecError(UsageError):

@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from geoadapt.sweep.spec.entry import TrialEntry
-from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SpecError, SweepSpec
+from geoadapt.sweep.spec.model import NESTED_FIELDS, OPTUNA_ALGORITHMS, SpecError, SweepSpec
 from geoadapt.sweep.spec.space import (
     _enumerate,
     _fixed_goal,
@@ -132,10 +132,10 @@ def _source(spec: SweepSpec, field_name: str) -> tuple:
     space = searched(spec)
     if field_name in space:
         return ("space", field_name)
-    if field_name == "optim":
-        optim_keys = [k for k in space if k.startswith("optim.")]
-        if optim_keys:
-            return ("space", optim_keys[0])
+    if field_name in NESTED_FIELDS:
+        keys = [k for k in space if k.startswith(f"{field_name}.")]
+        if keys:
+            return ("space", keys[0])
     for i, entry in enumerate(spec.configs or []):
         if field_name in entry:
             return ("configs", i, field_name)

@@ -26,16 +26,17 @@ from typing import Any
 import numpy as np
 
 from geoadapt.sweep.spec.entry import TrialEntry
-from geoadapt.sweep.spec.model import Param, SpecError, SweepSpec
+from geoadapt.sweep.spec.model import Param, SpecError, SweepSpec, nested
 from geoadapt.trial import pair_reason
 
 PAIR = "target_class+optimiser"
 
 
 def _set(cfg: dict[str, Any], name: str, value: Any) -> None:
-    if name.startswith("optim."):
-        cfg.setdefault("optim", {})
-        cfg["optim"] = {**cfg["optim"], name[len("optim."):]: value}
+    inner = nested(name)
+    if inner is not None:
+        field_name, key = inner
+        cfg[field_name] = {**cfg.get(field_name, {}), key: value}
     elif name == "goal":
         cfg["goal"] = tuple(value)
     else:
@@ -43,8 +44,9 @@ def _set(cfg: dict[str, Any], name: str, value: Any) -> None:
 
 
 def _get(cfg: dict[str, Any], name: str) -> Any:
-    if name.startswith("optim."):
-        return cfg.get("optim", {}).get(name[len("optim."):], _MISSING)
+    inner = nested(name)
+    if inner is not None:
+        return cfg.get(inner[0], {}).get(inner[1], _MISSING)
     return cfg.get(name, _MISSING)
 
 
