@@ -67,7 +67,7 @@ class BasePolicy:
     """A loaded, frozen base policy and its manifest entry."""
 
     name: str
-    goal: tuple[float, float]
+    goal: tuple[float, ...]
     policy: GaussianMLPPolicy
     manifest: dict[str, Any]
 
@@ -77,7 +77,7 @@ class StoreEntry:
     """A trained policy and the facts :func:`save_store` writes into its manifest entry."""
 
     name: str
-    goal: tuple[float, float]
+    goal: tuple[float, ...]  # two numbers (CarGoal) or three (Sawyer reach)
     seed: int
     policy: GaussianMLPPolicy
     env: dict[str, Any]
@@ -127,7 +127,7 @@ def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
             torch.save(state, tmp / weights)
             records.append({
                 "name": e.name,
-                "goal": [float(e.goal[0]), float(e.goal[1])],
+                "goal": [float(v) for v in e.goal],
                 "seed": int(e.seed),
                 "env": e.env,
                 "policy": e.policy.config.to_dict(),
@@ -204,8 +204,8 @@ def _validate_manifest(manifest: Any, where: Path) -> None:
             if isinstance(value, bool) or not isinstance(value, types):
                 raise StoreError(f"{label}.{key} has the wrong type ({type(value).__name__})")
         goal = entry["goal"]
-        if len(goal) != 2 or not all(isinstance(v, int | float) and math.isfinite(v) for v in goal):
-            raise StoreError(f"{label}.goal must be two finite numbers, got {goal!r}")
+        if len(goal) not in (2, 3) or not all(isinstance(v, int | float) and math.isfinite(v) for v in goal):
+            raise StoreError(f"{label}.goal must be two or three finite numbers, got {goal!r}")
         if entry["name"] in seen:
             raise StoreError(f"{label}.name {entry['name']!r} is duplicated")
         seen.add(entry["name"])
@@ -242,7 +242,7 @@ def _load_policy(path: Path, entry: dict[str, Any]) -> BasePolicy:
     if not all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point()):
         raise StoreError(f"{weights_path}: weights contain NaN or infinite values")
     policy.freeze()
-    goal = (float(entry["goal"][0]), float(entry["goal"][1]))
+    goal = tuple(float(v) for v in entry["goal"])
     return BasePolicy(name=entry["name"], goal=goal, policy=policy, manifest=dict(entry))
 
 
