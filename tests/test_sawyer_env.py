@@ -305,3 +305,29 @@ def test_a_missing_metaworld_is_a_clear_import_error() -> None:
             "except ImportError as e:\n    assert isinstance(e, MetaWorldMissingError); print(e)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "pip install 'geoadapt[metaworld]'" in out.stdout
+
+
+# -- base policies ----------------------------------------------------------------------------------------------
+@pytest.mark.smoke
+def test_shipped_store_loads_and_each_policy_reaches_its_goal_not_the_target() -> None:
+    from geoadapt.policies.store import load_store
+    from geoadapt.rl.sawyer_bases import _Actor, default_sawyer_store_path, evaluate_sawyer
+
+    bases = load_store(default_sawyer_store_path())
+    assert [b.name for b in bases] == ["az75", "az90", "az105"]
+    assert [b.goal for b in bases] == list(BASE_GOALS)
+    for base in bases:
+        assert base.manifest["env"]["id"] == SAWYER_ENV_ID and base.manifest["success_rate"] >= 0.95
+        assert base.policy.config.obs_dim == OBS_DIM and base.policy.config.act_dim == ACT_DIM
+        assert evaluate_sawyer(_Actor(base.policy), base.goal, episodes=50, seed=123)["eval/success_rate"] >= 0.95
+    # the target is off-distribution: no base reaches it as it is
+    assert evaluate_sawyer(_Actor(bases[2].policy), TARGET_GOAL, episodes=20, seed=123)["eval/success_rate"] == 0.0
+
+
+@pytest.mark.learning
+def test_ppo_learns_to_reach_a_goal_in_thirty_thousand_steps() -> None:
+    from geoadapt.rl.sawyer_bases import train_sawyer_base_policy
+
+    entry = train_sawyer_base_policy(BASE_GOALS[1], seed=0, steps=30_720, eval_episodes=100)
+    assert entry.env_steps == 30_720 and entry.name == "az90"
+    assert entry.success_rate >= 0.9

@@ -115,9 +115,11 @@ TARGET_AZIMUTH_DEG = 120.0
 
 
 def goal_at(azimuth_deg: float, radius: float = GOAL_RADIUS, height: float = GOAL_HEIGHT) -> tuple[float, float, float]:
-    """The point at ``azimuth_deg`` (degrees from +x, counter-clockwise seen from above) about the base axis."""
+    """The point at ``azimuth_deg`` (degrees from +x, counter-clockwise seen from above) about the base axis, at
+    ``radius`` from it and ``height`` (coordinates within 1e-12 of zero are zero: 90 degrees gives x = 0.0)."""
     a = math.radians(azimuth_deg)
-    return (BASE_AXIS_XY[0] + radius * math.cos(a), BASE_AXIS_XY[1] + radius * math.sin(a), float(height))
+    x, y = BASE_AXIS_XY[0] + radius * math.cos(a), BASE_AXIS_XY[1] + radius * math.sin(a)
+    return (0.0 if abs(x) < 1e-12 else x, 0.0 if abs(y) < 1e-12 else y, float(height))
 
 
 #: Base goals: 0.75 m from the base axis, 0.25 m high, at azimuths 75, 90 and 105 degrees (90 is straight ahead
