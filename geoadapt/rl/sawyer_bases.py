@@ -4,7 +4,7 @@ The same recipe as CarGoal's (:mod:`geoadapt.rl.base_policies`) on :class:`~geoa
 SawyerReachVectorEnv`: the policy's initial weights depend only on the seed, PPO trains it for a budget of env
 steps, and the frozen policy's success rate is measured over 200 deterministic episodes from seed 10000 (one
 episode per sub-env, :func:`evaluate_sawyer`). :data:`SAWYER_PPO_CONFIG` holds the settings that train every
-base goal to the bar (see its comment for what was measured).
+base goal to the bar (its comment says what was measured).
 
 Retrain the shipped store (``geoadapt/data/sawyer_reach``)::
 
@@ -42,8 +42,12 @@ from geoadapt.rl.ppo import PPOConfig, train_ppo
 from geoadapt.rollout import Rollout
 
 SAWYER_POLICY_CONFIG = PolicyConfig(obs_dim=OBS_DIM, act_dim=ACT_DIM)
-#: PPO for a Sawyer base: CarGoal's base settings (gamma 0.99, 64 arms x 16 steps per rollout) on a
-#: 150-step episode.
+#: PPO for a Sawyer base: CarGoal's base settings (gamma 0.99, 64 arms x 16 steps per rollout, lr 2e-3 annealed,
+#: 10 epochs x 2 minibatches) on the env's own 150-step episodes, 200k env steps. Measured (success over
+#: deterministic episodes from seed 10000): 200k steps gave 200/200 on each of the three base goals (seed 0,
+#: about 55 s of one core each, episodes of ~15-19 steps); 30,720 steps already gave 98-100% over 100 episodes on
+#: the 90-degree goal and on the target for seeds 0, 1 and 2 (about 10 s each). The 200k budget buys sharper
+#: policies (action std ~0.4) and margin.
 SAWYER_PPO_CONFIG = PPOConfig(total_env_steps=200_000, gamma=0.99, num_envs=64, num_steps=16)
 EVAL_EPISODES = 200
 EVAL_SEED = 10_000
