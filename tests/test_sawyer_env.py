@@ -310,8 +310,9 @@ def test_a_missing_metaworld_is_a_clear_import_error() -> None:
 # -- base policies ----------------------------------------------------------------------------------------------
 @pytest.mark.smoke
 def test_shipped_store_loads_and_each_policy_reaches_its_goal_not_the_target() -> None:
+    from geoadapt.evaluation import PolicyActor
     from geoadapt.policies.store import load_store
-    from geoadapt.rl.sawyer_bases import _Actor, default_sawyer_store_path, evaluate_sawyer
+    from geoadapt.rl.sawyer_bases import default_sawyer_store_path, evaluate_sawyer
 
     bases = load_store(default_sawyer_store_path())
     assert [b.name for b in bases] == ["az75", "az90", "az105"]
@@ -319,9 +320,9 @@ def test_shipped_store_loads_and_each_policy_reaches_its_goal_not_the_target() -
     for base in bases:
         assert base.manifest["env"]["id"] == SAWYER_ENV_ID and base.manifest["success_rate"] >= 0.95
         assert base.policy.config.obs_dim == OBS_DIM and base.policy.config.act_dim == ACT_DIM
-        assert evaluate_sawyer(_Actor(base.policy), base.goal, episodes=50, seed=123)["eval/success_rate"] >= 0.95
+        assert evaluate_sawyer(PolicyActor(base.policy), base.goal, episodes=50, seed=123)["eval/success_rate"] >= 0.95
     # the target is off-distribution: no base reaches it as it is
-    assert evaluate_sawyer(_Actor(bases[2].policy), TARGET_GOAL, episodes=20, seed=123)["eval/success_rate"] == 0.0
+    assert evaluate_sawyer(PolicyActor(bases[2].policy), TARGET_GOAL, episodes=20, seed=123)["eval/success_rate"] == 0.0
 
 
 @pytest.mark.learning

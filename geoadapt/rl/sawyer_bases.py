@@ -35,7 +35,7 @@ from geoadapt.envs.sawyer import (
     check_goal,
     goal_at,
 )
-from geoadapt.evaluation import _Deterministic, _switches
+from geoadapt.evaluation import PolicyActor, _Deterministic, _switches
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
 from geoadapt.policies.store import StoreEntry, save_store
 from geoadapt.rl.ppo import PPOConfig, train_ppo
@@ -113,14 +113,6 @@ def sawyer_env_config(env: SawyerReachVectorEnv, num_envs: int) -> dict[str, Any
     }
 
 
-class _Actor:
-    def __init__(self, policy: torch.nn.Module) -> None:
-        self.policy = policy
-
-    def act(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.policy(obs)
-
-
 def train_sawyer_base_policy(
     goal: Sequence[float],
     seed: int,
@@ -143,7 +135,7 @@ def train_sawyer_base_policy(
     recorded_env = sawyer_env_config(env, config.num_envs)
     env.close()
     policy.freeze()
-    scores = evaluate_sawyer(_Actor(policy), goal, episodes=eval_episodes, seed=EVAL_SEED, **env_kwargs)
+    scores = evaluate_sawyer(PolicyActor(policy), goal, episodes=eval_episodes, seed=EVAL_SEED, **env_kwargs)
     return StoreEntry(
         name=sawyer_goal_name(goal),
         goal=goal,
