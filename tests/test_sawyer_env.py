@@ -235,7 +235,7 @@ def test_expert_is_metaworlds_policy_with_the_goal_written_in() -> None:
 @pytest.mark.smoke
 @pytest.mark.parametrize("goal", [*BASE_GOALS, TARGET_GOAL], ids=["base75", "base90", "base105", "target120"])
 def test_expert_reaches_every_goal_from_every_start(goal) -> None:
-    from geoadapt.rl.sawyer_bases import evaluate_sawyer
+    from geoadapt.evaluation import evaluate
 
     class Expert:
         def act(self, obs):
@@ -243,7 +243,7 @@ def test_expert_reaches_every_goal_from_every_start(goal) -> None:
 
             return torch.as_tensor(sawyer_expert_action(obs.numpy(), goal))
 
-    scores = evaluate_sawyer(Expert(), goal, episodes=40, seed=10_000)
+    scores = evaluate(Expert(), goal, episodes=40, seed=10_000, task="sawyer_reach")
     assert scores["eval/success_rate"] == 1.0
     assert scores["eval/mean_episode_length"] < 70
 
@@ -310,25 +310,27 @@ def test_a_missing_metaworld_is_a_clear_import_error() -> None:
 # -- base policies ----------------------------------------------------------------------------------------------
 @pytest.mark.smoke
 def test_shipped_store_loads_and_each_policy_reaches_its_goal_not_the_target() -> None:
-    from geoadapt.evaluation import PolicyActor
+    from geoadapt.evaluation import PolicyActor, evaluate
     from geoadapt.policies.store import load_store
-    from geoadapt.rl.sawyer_bases import default_sawyer_store_path, evaluate_sawyer
+    from geoadapt.tasks import get_task
 
-    bases = load_store(default_sawyer_store_path())
+    bases = load_store(get_task("sawyer_reach").store_path())
     assert [b.name for b in bases] == ["az75", "az90", "az105"]
     assert [b.goal for b in bases] == list(BASE_GOALS)
     for base in bases:
         assert base.manifest["env"]["id"] == SAWYER_ENV_ID and base.manifest["success_rate"] >= 0.95
         assert base.policy.config.obs_dim == OBS_DIM and base.policy.config.act_dim == ACT_DIM
-        assert evaluate_sawyer(PolicyActor(base.policy), base.goal, episodes=50, seed=123)["eval/success_rate"] >= 0.95
+        scores = evaluate(PolicyActor(base.policy), base.goal, episodes=50, seed=123, task="sawyer_reach")
+        assert scores["eval/success_rate"] >= 0.95
     # the target is off-distribution: no base reaches it as it is
-    assert evaluate_sawyer(PolicyActor(bases[2].policy), TARGET_GOAL, episodes=20, seed=123)["eval/success_rate"] == 0.0
+    scores = evaluate(PolicyActor(bases[2].policy), TARGET_GOAL, episodes=20, seed=123, task="sawyer_reach")
+    assert scores["eval/success_rate"] == 0.0
 
 
 @pytest.mark.learning
 def test_ppo_learns_to_reach_a_goal_in_thirty_thousand_steps() -> None:
-    from geoadapt.rl.sawyer_bases import train_sawyer_base_policy
+    from geoadapt.rl.base_policies import train_base_policy
 
-    entry = train_sawyer_base_policy(BASE_GOALS[1], seed=0, steps=30_720, eval_episodes=100)
+    entry = train_base_policy(BASE_GOALS[1], seed=0, steps=30_720, task="sawyer_reach", eval_episodes=100)
     assert entry.env_steps == 30_720 and entry.name == "az90"
     assert entry.success_rate >= 0.9

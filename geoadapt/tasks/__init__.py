@@ -6,8 +6,9 @@ only when that task is used)."""
 from geoadapt.goals import Goal, as_goal, goal_name, parse_goal
 from geoadapt.tasks.base import TASKS, Geometry, Task, TaskError, get_task, known_tasks, register
 from geoadapt.tasks.cargoal import BASE_GOALS, TARGET_GOAL, CarGoal
+from geoadapt.tasks.sawyer import SawyerReach
 
 DEFAULT_TASK = "cargoal"
 
-__all__ = ["BASE_GOALS", "DEFAULT_TASK", "TARGET_GOAL", "TASKS", "CarGoal", "Geometry", "Goal", "Task", "TaskError",
+__all__ = ["BASE_GOALS", "DEFAULT_TASK", "TARGET_GOAL", "TASKS", "CarGoal", "Geometry", "SawyerReach", "Goal", "Task", "TaskError",
            "as_goal", "get_task", "goal_name", "known_tasks", "parse_goal", "register"]

@@ -144,6 +144,14 @@ class Task:
     def train_steps(self) -> int:
         return self.train_episode_steps or self.max_episode_steps
 
+    # -- parameters ---------------------------------------------------------------------------------------------
+    def env_kwargs(self, params: Any) -> dict[str, Any]:
+        """The env keyword arguments of ``params`` (a trial's ``env``), validated (``ValueError`` naming the key)."""
+        params = dict(params or {})
+        if params:
+            raise ValueError(f"env: task {self.name} takes no parameters (got {', '.join(sorted(params))})")
+        return params
+
     # -- envs -------------------------------------------------------------------------------------------------
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         """A vector env of ``num_envs`` sub-envs on ``goal`` (conventions in the module docstring); ``kwargs``
