@@ -10,5 +10,5 @@ from geoadapt.tasks.sawyer import SawyerReach
 
 DEFAULT_TASK = "cargoal"
 
-__all__ = ["BASE_GOALS", "DEFAULT_TASK", "TARGET_GOAL", "TASKS", "CarGoal", "Geometry", "SawyerReach", "Goal", "Task", "TaskError",
-           "as_goal", "get_task", "goal_name", "known_tasks", "parse_goal", "register"]
+__all__ = ["BASE_GOALS", "DEFAULT_TASK", "TARGET_GOAL", "TASKS", "CarGoal", "Geometry", "Goal", "SawyerReach", "Task",
+           "TaskError", "as_goal", "get_task", "goal_name", "known_tasks", "parse_goal", "register"]
