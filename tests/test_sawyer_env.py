@@ -334,3 +334,32 @@ def test_ppo_learns_to_reach_a_goal_in_thirty_thousand_steps() -> None:
     entry = train_base_policy(BASE_GOALS[1], seed=0, steps=30_720, task="sawyer_reach", eval_episodes=100)
     assert entry.env_steps == 30_720 and entry.name == "az90"
     assert entry.success_rate >= 0.9
+
+
+# -- the task in a trial -------------------------------------------------------------------------------------------
+@pytest.mark.smoke
+@pytest.mark.parametrize("target_class,optimiser", [
+    (c, o) for c in ("obs_align", "action_align", "action_realign", "residual", "soft_switch", "hard_switch",
+                     "scratch") for o in ("cem", "sgd", "bc", "awr", "ppo")])
+def test_every_pair_runs_on_the_arm_or_is_refused_with_its_reason(target_class, optimiser) -> None:
+    """Every class x optimiser on the shipped arm store, tiny budgets: it runs (scores of the arm's evaluation), or
+    is refused by the trial's validation with its reason, as on CarGoal."""
+    from geoadapt.trial import TrialConfig, pair_reason, run_trial
+
+    cfg = {"task": "sawyer_reach", "target_class": target_class, "optimiser": optimiser,
+           "demo_timesteps": 0 if optimiser == "ppo" else 96, "iterations": 2, "env_steps": 256, "eval_episodes": 3,
+           "optim": {"cem": {"population": 8, "minibatch": 32},
+                     "awr": {"num_envs": 4, "num_steps": 16, "policy_steps": 2, "value_steps": 2},
+                     "ppo": {"num_envs": 4, "num_steps": 16, "epochs": 1}}.get(optimiser, {})}
+    reason = pair_reason(target_class, optimiser)
+    if reason is not None:
+        with pytest.raises(ValueError, match="does not apply"):
+            TrialConfig.model_validate(cfg)
+        return
+    result = run_trial(cfg)
+    m = result.metrics
+    assert 0.0 <= m["eval/success_rate"] <= 1.0 and m["eval/episodes"] == 3
+    assert m["data/demo_timesteps"] == (0 if optimiser == "ppo" else 96)
+    assert (m["data/env_steps"] > 0) == (optimiser in ("awr", "ppo"))
+    if target_class == "obs_align" and optimiser != "ppo":  # the arm's prior: translations only (world-frame actions)
+        assert all(p["theta_deg"] == 0.0 and "shift_z" in p for p in result.info["member_priors"].values())

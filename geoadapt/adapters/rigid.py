@@ -94,15 +94,21 @@ def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: 
         return torch.nan_to_num(objective.population_losses(adapter, rows, flat), nan=math.inf)
 
     k = geometry.shift_dim
-    theta = torch.arange(search.grid, dtype=torch.float32) * (2 * math.pi / search.grid) - math.pi
-    grid = torch.cat([theta[:, None], torch.zeros((search.grid, k))], 1)
+    if geometry.obs_rotation:
+        theta = torch.arange(search.grid, dtype=torch.float32) * (2 * math.pi / search.grid) - math.pi
+        theta_std = search.theta_std
+    else:  # its actions rotate with the frame: an observation alignment can only translate (Geometry)
+        theta, theta_std = torch.zeros(1), 0.0
+    grid = torch.cat([theta[:, None], torch.zeros((len(theta), k))], 1)
     mu = grid[losses(grid).argmin()].clone()
     shift_std = geometry.length_scale if search.shift_std is None else search.shift_std
-    std = torch.tensor([search.theta_std, *([shift_std] * k)])
+    std = torch.tensor([theta_std, *([shift_std] * k)])
     for _ in range(search.iterations):
         pop = torch.cat([mu[None], mu + std * torch.randn((search.population - 1, 1 + k), generator=generator)])
         elites = pop[torch.topk(losses(pop), search.elites, largest=False).indices]
         mu, std = elites.mean(0), elites.std(0).clamp(min=1e-3)
+        if not geometry.obs_rotation:
+            std[0] = 0.0
     a, b = rigid_affine(mu[None], adapter.obs_dim, geometry)
     adapter.set_flat(adapter.pack(a, b)[0])
     with torch.no_grad():

@@ -24,6 +24,7 @@ from geoadapt.losses import nll_loss
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.rollout import Roller, Transitions
 from geoadapt.rl.ppo import ValueNet
+from geoadapt.tasks import get_task
 
 DEFAULT_ENV_STEPS = 16_384
 OFFLINE_ITERATIONS = 5
@@ -82,11 +83,11 @@ class _Learner:
     """AWR's state through a fit: the buffer, the value net and both optimisers, and one generator for the
     minibatches of both fits."""
 
-    def __init__(self, adapter: Adapter, settings: AWRSettings, buffer: Transitions | None, seed: int) -> None:
+    def __init__(self, adapter: Adapter, settings: AWRSettings, buffer: Transitions | None, seed: int,
+                 obs_dim: int) -> None:
         self.adapter, self.s, self.buffer = adapter, settings, buffer
         self.gen = torch.Generator().manual_seed(int(seed))
-        self.value = ValueNet(adapter.bases[0].config.obs_dim if adapter.bases else 8,
-                              generator=torch.Generator().manual_seed(int(seed) + 1))
+        self.value = ValueNet(obs_dim, generator=torch.Generator().manual_seed(int(seed) + 1))
         if buffer is not None:
             self.value.obs_norm.update(torch.as_tensor(buffer.obs))
         self.v_opt = torch.optim.Adam(self.value.parameters(), lr=settings.value_lr)
@@ -156,7 +157,7 @@ class AWR(Optimiser):
         buffer = demo_transitions(context)
         if buffer is None and online_iters == 0:
             raise ValueError("awr needs demonstrations or an env-step budget")
-        learner = _Learner(adapter, s, buffer, context.seed)
+        learner = _Learner(adapter, s, buffer, context.seed, get_task(context.task).obs_dim)
         roller = Roller(context.open_rollouts(s.num_envs, context.seed), context.seed) if online_iters else None
         result = FitResult(loss=float("nan"))
         last_returns: list[float] = []

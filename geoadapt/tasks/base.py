@@ -46,17 +46,26 @@ class Geometry:
     ``positions``: groups of observation indices, each a point (x, y[, z]) in the frame the goal lives in; a
     translation of the goal moves every group by the same shift, and a rotation about the vertical axis rotates
     the first two coordinates of each. ``planar_vectors``: index pairs (a heading, a velocity) that rotate with the
-    plane and do not translate. ``length_scale``: a typical distance of the task (metres), the scale of a prior's
-    search over shifts."""
+    plane and do not translate. ``action_vectors``: action index pairs that are world-frame vectors on the plane (a
+    Cartesian displacement), which a rotation of the frame would rotate too: an observation alignment alone cannot
+    express a rotation of such a task (its actions would need rotating back), only its translations.
+    ``length_scale``: a typical distance of the task (metres), the scale of a prior's search over shifts."""
 
     positions: tuple[tuple[int, ...], ...]
     planar_vectors: tuple[tuple[int, int], ...] = ()
+    action_vectors: tuple[tuple[int, int], ...] = ()
     length_scale: float = 1.0
 
     def __post_init__(self) -> None:
         dims = {len(p) for p in self.positions}
         if not self.positions or len(dims) != 1 or dims.pop() not in (2, 3):
             raise ValueError("Geometry.positions must be one or more groups of 2 or of 3 indices, all alike")
+
+    @property
+    def obs_rotation(self) -> bool:
+        """A rotation of the frame maps the task onto itself through the observations alone (its actions do not
+        rotate: CarGoal's steer, gas and brake are the car's own)."""
+        return not self.action_vectors
 
     @property
     def shift_dim(self) -> int:

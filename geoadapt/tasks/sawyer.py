@@ -38,7 +38,7 @@ class SawyerReach(Task):
     base_goals = sawyer.BASE_GOALS
     target_goal = sawyer.TARGET_GOAL
     max_episode_steps = sawyer.MAX_EPISODE_STEPS
-    geometry = Geometry(positions=sawyer.OBS_POSITIONS, length_scale=0.1)
+    geometry = Geometry(positions=sawyer.OBS_POSITIONS, action_vectors=((0, 1),), length_scale=0.1)
     store = "sawyer_reach"
     extra, requires = "metaworld", ("metaworld", "mujoco")
     expert_version = "metaworld-SawyerReachV3Policy-v1"
