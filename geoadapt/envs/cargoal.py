@@ -20,6 +20,7 @@ PHYSICS_DT = 1.0 / PHYSICS_HZ
 DEFAULT_FRAME_SKIP = 4  # 12.5 Hz control: one policy decision holds its action for 4 physics steps
 MAX_EPISODE_STEPS = 1000
 DEFAULT_GOAL = (30.0, 0.0)  # the first of the task's base goals (geoadapt.tasks.cargoal)
+TWO_PI = 2.0 * math.pi
 
 # Observation layout (float32, world frame). Under a rigid motion of the plane x -> R x + t the position
 # maps to R p + t, the heading (cos, sin) and the velocity to R(.), yaw rate and steering are unchanged:
@@ -53,17 +54,50 @@ class RewardWeights:
     scale: float = 0.1
 
 
-def sample_start(rng: np.random.Generator, start_radius: float) -> tuple[float, float, float]:
-    """Start pose ``(x, y, heading)``: position uniform on a disc of ``start_radius`` around the origin,
-    heading uniform on the circle, at rest with straight wheels.
+def sample_start(
+    rng: np.random.Generator, start_radius: float, start_heading: float = 0.0, start_heading_range: float = TWO_PI
+) -> tuple[float, float, float]:
+    """Start pose ``(x, y, heading)``: position uniform on a disc of ``start_radius`` around the origin, heading
+    uniform on the interval of width ``start_heading_range`` centred on ``start_heading`` (by default the whole
+    circle, ``[-pi, pi)``), with straight wheels.
 
-    The distribution is invariant under rotations about the origin, so the states a rigid re-alignment of
-    a goal (a rotation) produces are exactly the states a base policy was trained from.
+    Always three draws of ``rng.random()`` (radius, bearing, heading) whatever the parameters, so the same seed
+    gives the same start positions under any heading interval; at the defaults the arithmetic is exactly that of
+    ``2 pi u - pi``. With the whole circle the distribution is invariant under rotations about the origin, so the
+    states a rigid re-alignment of a goal (a rotation) produces are exactly the states a base policy was trained
+    from; a narrower interval breaks that symmetry.
     """
     r = start_radius * math.sqrt(rng.random())
     phi = 2.0 * math.pi * rng.random()
-    heading = 2.0 * math.pi * rng.random() - math.pi
+    # (w u - w / 2) + h: with w = 2 pi (w / 2 == pi exactly) and h = 0 this is bit for bit 2 pi u - pi.
+    heading = start_heading_range * rng.random() - start_heading_range / 2.0 + start_heading
     return r * math.cos(phi), r * math.sin(phi), heading
+
+
+def start_velocity(heading: float, start_speed: float) -> tuple[float, float]:
+    """World-frame start velocity: ``start_speed`` (m/s) forward along ``heading``; exactly ``(0.0, 0.0)`` at
+    rest (no signed zeros)."""
+    if start_speed == 0.0:
+        return 0.0, 0.0
+    return start_speed * math.cos(heading), start_speed * math.sin(heading)
+
+
+def check_start(
+    start_radius: float, start_heading: float, start_heading_range: float, start_speed: float
+) -> tuple[float, float, float, float]:
+    """The start-distribution arguments as floats; ``ValueError`` naming the first one out of range."""
+    values = {"start_radius": start_radius, "start_heading": start_heading,
+              "start_heading_range": start_heading_range, "start_speed": start_speed}
+    out = {k: float(v) for k, v in values.items()}
+    for name, value in out.items():
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value}")
+    if out["start_radius"] < 0 or out["start_speed"] < 0:
+        bad = "start_radius" if out["start_radius"] < 0 else "start_speed"
+        raise ValueError(f"{bad} must be non-negative, got {out[bad]}")
+    if not 0.0 <= out["start_heading_range"] <= TWO_PI:
+        raise ValueError(f"start_heading_range must be in [0, 2 pi], got {out['start_heading_range']}")
+    return out["start_radius"], out["start_heading"], out["start_heading_range"], out["start_speed"]
 
 
 def heading_error(x: Any, y: Any, angle: Any, gx: Any, gy: Any) -> Any:
@@ -95,7 +129,10 @@ class CarGoalEnv(gym.Env):
 
     ## Action
     ``Box([-1, 0, 0], [1, 1, 1])``: steering command (full left lock at +1; the front wheels turn towards
-    it at a limited rate), throttle, brake. As in CarRacing; there is no reverse gear.
+    it at a limited rate), throttle, brake. As in CarRacing; there is no reverse gear. The clipped action is
+    executed through the car's actuator (``steer_gain``, ``steer_offset``, ``throttle_gain`` of
+    :class:`~geoadapt.envs.dynamics.CarParams`; identity by default), so a mirrored, biased or weaker actuator
+    leaves the action space unchanged.
 
     ## Observation
     ``Box(8,)`` float32, world frame, **without the goal**: ``x, y`` (m), ``cos, sin`` of the heading,
@@ -109,7 +146,9 @@ class CarGoalEnv(gym.Env):
 
     ## Starting state
     See :func:`sample_start`: uniform on a disc of radius ``start_radius`` (3 m) around the origin, heading
-    uniform on the circle, at rest.
+    uniform on the interval of width ``start_heading_range`` (rad, default 2 pi: the whole circle) centred on
+    ``start_heading`` (rad, default 0), moving forward at ``start_speed`` (m/s, default 0: at rest), straight
+    wheels.
 
     ## Episode end
     Terminated with ``info["is_success"] = True`` when the car enters the goal region (``goal_radius``,
@@ -119,8 +158,10 @@ class CarGoalEnv(gym.Env):
 
     ## Arguments
     ``goal=(x, y)``, ``frame_skip``, ``goal_radius``, ``arena_half_size``, ``start_radius``,
-    ``render_mode`` (``"rgb_array"``), and any field of :class:`~geoadapt.envs.dynamics.CarParams` as a
-    keyword (e.g. ``friction=0.7``) for a dynamics variant.
+    ``start_heading``, ``start_heading_range``, ``start_speed``, ``render_mode`` (``"rgb_array"``), and any
+    field of :class:`~geoadapt.envs.dynamics.CarParams` as a keyword (e.g. ``friction=0.7``, ``steer_gain=-1``)
+    for a dynamics or actuator variant. The time limit is ``gymnasium.make``'s ``max_episode_steps`` (a
+    ``TimeLimit`` wrapper), not an argument of this class.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": PHYSICS_HZ / DEFAULT_FRAME_SKIP}
@@ -132,6 +173,9 @@ class CarGoalEnv(gym.Env):
         goal_radius: float = 2.5,
         arena_half_size: float = 50.0,
         start_radius: float = 3.0,
+        start_heading: float = 0.0,
+        start_heading_range: float = TWO_PI,
+        start_speed: float = 0.0,
         render_mode: str | None = None,
         reward_weights: RewardWeights | None = None,
         **car_params: float,
@@ -140,7 +184,9 @@ class CarGoalEnv(gym.Env):
         self.frame_skip = check_frame_skip(frame_skip)
         self.goal_radius = float(goal_radius)
         self.arena_half_size = float(arena_half_size)
-        self.start_radius = float(start_radius)
+        self.start_radius, self.start_heading, self.start_heading_range, self.start_speed = check_start(
+            start_radius, start_heading, start_heading_range, start_speed
+        )
         self.params = CarParams.from_overrides(car_params)
         self.reward_weights = reward_weights or RewardWeights()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -164,11 +210,11 @@ class CarGoalEnv(gym.Env):
     # -- Gymnasium API ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        x, y, heading = sample_start(self.np_random, self.start_radius)
+        x, y, heading = sample_start(self.np_random, self.start_radius, self.start_heading, self.start_heading_range)
         body = self._body
         body.position = (x, y)
         body.angle = heading
-        body.velocity = (0.0, 0.0)
+        body.velocity = start_velocity(heading, self.start_speed)
         body.angular_velocity = 0.0
         self._steer = 0.0
         self._dist = math.hypot(self.goal[0] - x, self.goal[1] - y)

@@ -7,6 +7,8 @@ Gymnasium's ``box2d/car_dynamics.py``:
 
 * rate-limited steering of the front wheels (the steering angle is part of the state),
 * engine force with throttle on the rear axle (no reverse gear), brakes on both axles,
+* an actuator between the driver's (clipped) command and the car: a steering gain and offset (a mirrored or
+  biased steering rack) and a throttle gain (a weaker or stronger engine), see :class:`CarParams`,
 * tyre grip: each axle's lateral force opposes its lateral slip velocity, and the axle's total force is
   capped by a friction circle ``mu * normal_load``; past it the tyre slides, so the car skids, drifts and
   understeers when asked to turn too fast or to accelerate hard while turning,
@@ -28,7 +30,24 @@ import numpy as np
 
 @dataclass(frozen=True)
 class CarParams:
-    """Physical parameters of the car. Any of them can be overridden through ``gymnasium.make`` kwargs."""
+    """Physical parameters of the car. Any of them can be overridden through ``gymnasium.make`` kwargs.
+
+    The last three fields are the actuator, acting on the executed command (the action after it is clipped into
+    the action box, so the policy's action space is unchanged):
+
+    * ``steer_gain`` and ``steer_offset``: the front wheels turn towards the angle
+      ``clip(steer_gain * command * max_steer + steer_offset, -max_steer, max_steer)`` (radians) instead of
+      ``command * max_steer``. ``steer_gain = -1`` mirrors the steering (full left command, full right lock);
+      ``steer_offset`` biases it (a mis-aligned rack: the wheels sit at ``steer_offset`` for a straight
+      command). The mechanical lock ``max_steer`` still bounds the wheels, so a biased or amplified command
+      saturates there.
+    * ``throttle_gain``: the rear axle's drive force is ``throttle_gain * gas * engine_force`` (not capped at
+      ``engine_force``: a gain above 1 is a stronger engine).
+
+    At their defaults (1, 0, 1) every operation they add is exact: ``x * 1.0 == x``; ``x + 0.0 == x`` except that a
+    target of ``-0.0`` becomes ``+0.0``, which moves the wheels by exactly the same step; and a clip into the lock
+    the target is already in. So the default dynamics are bit-identical to a car without an actuator model.
+    """
 
     mass: float = 1000.0  # kg
     length: float = 4.2  # m, body length (for the moment of inertia and rendering)
@@ -45,6 +64,9 @@ class CarParams:
     rolling_resistance: float = 80.0  # N per m/s of forward speed, per axle
     air_drag: float = 4.0  # N per (m/s)^2
     gravity: float = 9.81  # m/s^2
+    steer_gain: float = 1.0  # front-wheel target = steer_gain * command * max_steer + steer_offset (any sign)
+    steer_offset: float = 0.0  # rad, added to the front-wheel target angle; |steer_offset| <= max_steer
+    throttle_gain: float = 1.0  # drive force = throttle_gain * gas * engine_force (>= 0)
 
     @property
     def moment(self) -> float:
@@ -69,13 +91,23 @@ class CarParams:
         params = cls(**{k: float(v) for k, v in overrides.items()})
         for f in fields(cls):
             value = getattr(params, f.name)
-            if not math.isfinite(value) or (value < 0 and f.name != "brake_bias") or value > 1e9:
+            if f.name in _SIGNED:
+                if not math.isfinite(value) or abs(value) > 1e9:
+                    raise ValueError(f"car parameter {f.name} must be finite, got {value}")
+            elif not math.isfinite(value) or (value < 0 and f.name != "brake_bias") or value > 1e9:
                 raise ValueError(f"car parameter {f.name} must be finite and non-negative, got {value}")
+        if abs(params.steer_offset) > params.max_steer:
+            raise ValueError(f"car parameter steer_offset must be within +-max_steer ({params.max_steer}), "
+                             f"got {params.steer_offset}")
         if not 0.0 <= params.brake_bias <= 1.0:
             raise ValueError(f"car parameter brake_bias must be in [0, 1], got {params.brake_bias}")
         if params.mass <= 0 or params.wheelbase <= 0:
             raise ValueError("car parameters mass and front_axle + rear_axle must be positive")
         return params
+
+
+#: Fields that may be negative.
+_SIGNED = frozenset({"steer_gain", "steer_offset"})
 
 
 def _scalar_clip(x: float, lo: float, hi: float) -> float:
@@ -93,9 +125,12 @@ ARRAY_OPS = SimpleNamespace(
 
 
 def steer_towards(xp: Any, steer: Any, command: Any, p: CarParams, dt: float) -> Any:
-    """Move the front-wheel angle towards ``command * max_steer`` at most ``steer_rate * dt``."""
+    """Move the front-wheel angle towards the actuator's target for ``command`` in [-1, 1] (``command * max_steer``
+    through the steering gain and offset, within the lock: :class:`CarParams`) at most ``steer_rate * dt``."""
     step = p.steer_rate * dt
-    return steer + xp.clip(command * p.max_steer - steer, -step, step)
+    # (command * gain) * max_steer: with gain 1 and offset 0 this is exactly command * max_steer, already in the lock.
+    target = xp.clip(command * p.steer_gain * p.max_steer + p.steer_offset, -p.max_steer, p.max_steer)
+    return steer + xp.clip(target - steer, -step, step)
 
 
 def chassis_forces(
@@ -104,7 +139,7 @@ def chassis_forces(
     """World-frame force ``(fx, fy)`` and torque on the chassis from tyres and drag.
 
     ``angle`` is the heading, ``(vx, vy)`` the world-frame velocity of the centre of mass, ``omega`` the yaw
-    rate, ``steer`` the front-wheel angle, ``gas`` and ``brake`` in [0, 1].
+    rate, ``steer`` the front-wheel angle, ``gas`` and ``brake`` in [0, 1] (the gas through ``throttle_gain``).
     """
     c, s = xp.cos(angle), xp.sin(angle)
     # Velocity in the car frame: u forward, w to the left.
@@ -132,7 +167,7 @@ def chassis_forces(
     # Rear axle: not steered; contact point moves at (u, w - omega * b).
     w_rear = w - omega * p.rear_axle
     brake_dir_r = xp.clip(u * 2.0, -1.0, 1.0)
-    long_r = gas * p.engine_force - (brake * p.brake_force * (1.0 - p.brake_bias)) * brake_dir_r
+    long_r = gas * p.throttle_gain * p.engine_force - (brake * p.brake_force * (1.0 - p.brake_bias)) * brake_dir_r
     long_r = long_r - p.rolling_resistance * u
     lat_r = -p.cornering_stiffness * w_rear
     total_r = xp.sqrt(long_r * long_r + lat_r * lat_r)

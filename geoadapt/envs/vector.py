@@ -22,12 +22,15 @@ from geoadapt.envs.cargoal import (
     OBS_DIM,
     PHYSICS_DT,
     PHYSICS_HZ,
+    TWO_PI,
     RewardWeights,
     check_frame_skip,
+    check_start,
     clip_action,
     heading_error,
     observation_box,
     sample_start,
+    start_velocity,
     step_reward,
 )
 from geoadapt.envs.dynamics import ARRAY_OPS, CarParams, chassis_forces, steer_towards
@@ -60,7 +63,10 @@ class CarGoalVectorEnv(VectorEnv):
     next episode, and ``info["final_obs"]`` (rows where ``info["_final_obs"]`` is true) holds the last
     observation of the episode that ended. ``info["is_success"]`` and ``info["distance"]`` are arrays.
 
-    ``goal=(x, y)`` sets every car's goal; ``goals=[(x, y), ...]`` one per car.
+    ``goal=(x, y)`` sets every car's goal; ``goals=[(x, y), ...]`` one per car. The other arguments are those
+    of :class:`CarGoalEnv` (the start distribution, any field of :class:`~geoadapt.envs.dynamics.CarParams`,
+    the actuator's included), plus ``num_envs`` and ``max_episode_steps`` (the time limit, applied here rather
+    than by a wrapper; None: none).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -74,6 +80,9 @@ class CarGoalVectorEnv(VectorEnv):
         goal_radius: float = 2.5,
         arena_half_size: float = 50.0,
         start_radius: float = 3.0,
+        start_heading: float = 0.0,
+        start_heading_range: float = TWO_PI,
+        start_speed: float = 0.0,
         max_episode_steps: int | None = MAX_EPISODE_STEPS,
         render_mode: str | None = None,
         reward_weights: RewardWeights | None = None,
@@ -87,7 +96,9 @@ class CarGoalVectorEnv(VectorEnv):
         self.frame_skip = check_frame_skip(frame_skip)
         self.goal_radius = float(goal_radius)
         self.arena_half_size = float(arena_half_size)
-        self.start_radius = float(start_radius)
+        self.start_radius, self.start_heading, self.start_heading_range, self.start_speed = check_start(
+            start_radius, start_heading, start_heading_range, start_speed
+        )
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.params = CarParams.from_overrides(car_params)
         self.reward_weights = reward_weights or RewardWeights()
@@ -175,8 +186,8 @@ class CarGoalVectorEnv(VectorEnv):
 
     def _reset_cars(self, state: np.ndarray, mask: np.ndarray) -> None:
         for i in np.flatnonzero(mask):
-            x, y, heading = sample_start(self._rngs[i], self.start_radius)
-            state[i] = (x, y, heading, 0.0, 0.0, 0.0)
+            x, y, heading = sample_start(self._rngs[i], self.start_radius, self.start_heading, self.start_heading_range)
+            state[i] = (x, y, heading, *start_velocity(heading, self.start_speed), 0.0)
             self._dist[i] = math.hypot(self.goals[i, 0] - x, self.goals[i, 1] - y)
             self._d0[i] = max(self._dist[i], 1.0)
         self._steer[mask] = 0.0
