@@ -11,7 +11,9 @@ A task is a subclass of :class:`Task` that declares, as class attributes and met
 * its geometry (:class:`Geometry`): which observation dimensions are positions that move with the goal, which are
   planar vectors that rotate, so that geometric priors (:mod:`geoadapt.adapters.rigid`) come from the task's own
   symmetry, not from one robot's constants;
-* its shipped base-policy store (:meth:`Task.store_path`) and the optional package extra it needs.
+* its shipped base-policy store (:meth:`Task.store_path`) and the optional package extra it needs;
+* its env parameters (:attr:`Task.params_model`, validated by :meth:`Task.env_kwargs`): what a trial's ``env:`` may
+  set (a dynamics variant, a start distribution, the time limit), passed as keyword arguments to the task's envs.
 
 Tasks are found by name in :data:`TASKS` (:func:`register` adds one) or by dotted path, ``mypkg.tasks:MyTask``
 (:func:`get_task`).
@@ -21,13 +23,15 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-from collections.abc import Sequence
+import numbers
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+import pydantic
 
 from geoadapt.errors import UsageError
 from geoadapt.goals import Goal, as_goal, goal_name, parse_goal
@@ -62,6 +66,31 @@ class Geometry:
     def shift_dim(self) -> int:
         """Coordinates of a translation: 2 on the plane, 3 in space."""
         return len(self.positions[0])
+
+
+def _real(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError("must be a number")
+    return float(value)
+
+
+def _integer(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError("must be an integer")
+    return int(value)
+
+
+#: Field types of an env parameter model: a real number (any int or float, NumPy's included; not a bool or a
+#: string), an integer. Bounds go on the field: ``mass: RealParam | None = pydantic.Field(None, gt=0)``.
+RealParam = Annotated[float, pydantic.BeforeValidator(_real)]
+IntParam = Annotated[int, pydantic.BeforeValidator(_integer)]
+
+
+class EnvParams(pydantic.BaseModel):
+    """Base of a task's env parameter model (:attr:`Task.params_model`): unknown keys refused, numbers finite. Every
+    field is Optional, None meaning "the env's default". With no fields (this class): a task without parameters."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class VectorAsEnv(gym.Env):
@@ -115,6 +144,9 @@ class Task:
     """bump when the expert or the env changes behaviour, so that cached demo sets are not reused"""
     base_ppo: ClassVar[dict[str, Any]] = {}
     """PPO settings of its base policies, over the PPOConfig defaults (geoadapt.rl.base_policies)"""
+    params_model: ClassVar[type[pydantic.BaseModel]] = EnvParams
+    """the env parameters a trial may set (its ``env:``): a pydantic model with ``extra="forbid"``, every field
+    Optional with None meaning the env's default; validated and turned into env kwargs by :meth:`env_kwargs`"""
 
     # -- dependencies ---------------------------------------------------------------------------------------
     def require(self) -> None:
@@ -145,6 +177,25 @@ class Task:
         return self.train_episode_steps or self.max_episode_steps
 
     # -- envs -------------------------------------------------------------------------------------------------
+    def env_kwargs(self, params: Mapping[str, Any] | None, *, label: str = "env") -> dict[str, Any]:
+        """``params`` (a trial's ``env:``) validated against :attr:`params_model`, as the keyword arguments of
+        :meth:`make_vec`, :meth:`make_env` and :meth:`make_demo_env`: only the keys given (None values dropped), so
+        every other parameter stays the env's own default. ``ValueError`` in one line, prefixed with ``label``,
+        naming an unknown key (and the known ones) or a bad value."""
+        if params is None:
+            return {}
+        if not isinstance(params, Mapping):
+            raise ValueError(f"{label}: expected a mapping of parameter names to values, got {type(params).__name__}")
+        known = self.params_model.model_fields
+        for key in params:
+            if key not in known:
+                raise ValueError(f"{label}: unknown parameter {key!r} (known: {', '.join(sorted(known)) or 'none'})")
+        try:
+            model = self.params_model.model_validate(dict(params))
+        except pydantic.ValidationError as exc:
+            raise ValueError(_one_line(exc, label)) from None
+        return {k: getattr(model, k) for k in params if getattr(model, k) is not None}
+
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         """A vector env of ``num_envs`` sub-envs on ``goal`` (conventions in the module docstring); ``kwargs``
         the env's own options (``max_episode_steps``, ...)."""
@@ -187,6 +238,15 @@ class Task:
 
     def __repr__(self) -> str:
         return f"<task {self.name}>"
+
+
+def _one_line(exc: pydantic.ValidationError, label: str) -> str:
+    err = exc.errors()[0]
+    msg = err["msg"].removeprefix("Value error, ").removeprefix("Input ")  # "should be greater than 0"
+    if not err["loc"]:  # the model's own check across fields
+        return f"{label}: {msg}"
+    name = ".".join(str(p) for p in err["loc"])
+    return f"{label}: parameter {name!r} {msg[:1].lower()}{msg[1:]}, got {err['input']!r}"
 
 
 #: The registered tasks by name (:func:`register`).

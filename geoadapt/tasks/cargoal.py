@@ -3,27 +3,84 @@
 The three base goals lie 30 m from the start region at 0, 90 and 180 degrees. The default target goal lies at 45
 degrees, also 30 m away: outside the convex hull of the base goals (the paper's switching setting), and an exact
 rotation of a base goal (so an observation alignment can express it exactly).
+
+Its env parameters (:class:`CarGoalParams`, a trial's ``env:``) are the car's physics and actuator
+(:class:`~geoadapt.envs.dynamics.CarParams`), the goal region's radius, the start distribution and the time limit.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import pydantic
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from geoadapt.envs import ENV_ID, MAX_EPISODE_STEPS
-from geoadapt.envs.cargoal import ACT_DIM, OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION
+from geoadapt.envs.cargoal import ACT_DIM, OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION, TWO_PI
+from geoadapt.envs.dynamics import CarParams
 from geoadapt.expert import expert_action
 from geoadapt.goals import Goal
-from geoadapt.tasks.base import Geometry, Task, register
+from geoadapt.tasks.base import EnvParams, Geometry, IntParam, RealParam, Task, register
 
 GOAL_DISTANCE = 30.0
 BASE_GOALS: tuple[Goal, ...] = ((30.0, 0.0), (0.0, 30.0), (-30.0, 0.0))
 TARGET_GOAL: Goal = (GOAL_DISTANCE * math.cos(math.pi / 4), GOAL_DISTANCE * math.sin(math.pi / 4))
+
+
+def _param(description: str, **bounds: float) -> Any:
+    return pydantic.Field(None, description=description, **bounds)
+
+
+class CarGoalParams(EnvParams):
+    """CarGoal's env parameters: every field None by default, meaning the env's own default (in brackets). Bounds
+    are those of a sensible car; the env checks the rest (a positive wheelbase, ``|steer_offset| <= max_steer``),
+    and so does this model, through :meth:`CarParams.from_overrides`."""
+
+    # the car's physics (geoadapt.envs.dynamics.CarParams)
+    mass: RealParam | None = _param("kg [1000]", gt=0, le=1e6)
+    length: RealParam | None = _param("m, body length: moment of inertia and drawing [4.2]", gt=0, le=100)
+    width: RealParam | None = _param("m [1.8]", gt=0, le=100)
+    front_axle: RealParam | None = _param("m, centre of mass to front axle [1.3]", ge=0, le=50)
+    rear_axle: RealParam | None = _param("m, centre of mass to rear axle [1.3]", ge=0, le=50)
+    engine_force: RealParam | None = _param("N at full throttle, rear axle [5000]", ge=0, le=1e7)
+    brake_force: RealParam | None = _param("N at full brake [9000]", ge=0, le=1e7)
+    brake_bias: RealParam | None = _param("fraction of braking on the front axle [0.6]", ge=0, le=1)
+    max_steer: RealParam | None = _param("rad, front-wheel angle at full lock [0.6]", gt=0, le=math.pi / 2)
+    steer_rate: RealParam | None = _param("rad/s, how fast the front wheels turn [2.5]", gt=0, le=100)
+    cornering_stiffness: RealParam | None = _param("N per m/s of lateral slip, per axle [12000]", gt=0, le=1e8)
+    friction: RealParam | None = _param("tyre-road friction coefficient mu [1.0]", gt=0, le=10)
+    rolling_resistance: RealParam | None = _param("N per m/s of forward speed, per axle [80]", ge=0, le=1e6)
+    air_drag: RealParam | None = _param("N per (m/s)^2 [4]", ge=0, le=1e4)
+    gravity: RealParam | None = _param("m/s^2 [9.81]", gt=0, le=100)
+    # the actuator, on the clipped command (the action space is unchanged)
+    steer_gain: RealParam | None = _param("front-wheel target = gain * command * max_steer + offset; -1 mirrors "
+                                          "the steering [1]", ge=-10, le=10)
+    steer_offset: RealParam | None = _param("rad, added to the front-wheel target, within +-max_steer [0]",
+                                            ge=-math.pi / 2, le=math.pi / 2)
+    throttle_gain: RealParam | None = _param("drive force = gain * gas * engine_force [1]", ge=0, le=10)
+    # the task
+    goal_radius: RealParam | None = _param("m, success within this distance of the goal [2.5]", gt=0, le=50)
+    start_radius: RealParam | None = _param("m, start position uniform on this disc about the origin [3]",
+                                            ge=0, le=50)
+    start_heading: RealParam | None = _param("rad, centre of the start heading interval [0]",
+                                             ge=-TWO_PI, le=TWO_PI)
+    start_heading_range: RealParam | None = _param("rad, width of the start heading interval [2 pi: any heading]",
+                                                   ge=0, le=TWO_PI)
+    start_speed: RealParam | None = _param("m/s, start speed forward along the heading [0: at rest]", ge=0, le=50)
+    max_episode_steps: IntParam | None = _param("decisions per episode, the time limit [the task's: 1000 in "
+                                                "evaluation and demos, 200 in training]", ge=1, le=1_000_000)
+
+    @pydantic.model_validator(mode="after")
+    def _a_car(self) -> CarGoalParams:
+        CarParams.from_overrides({k: v for k in _CAR_FIELDS if (v := getattr(self, k)) is not None})
+        return self
+
+
+_CAR_FIELDS = tuple(f.name for f in fields(CarParams))
 
 
 @register
@@ -45,6 +102,7 @@ class CarGoal(Task):
     store = "base_policies"
     expert_version = "pursuit-speed-v1"
     base_ppo = {"gamma": 0.99, "num_envs": 64, "num_steps": 16}
+    params_model = CarGoalParams
 
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         return gym.make_vec(ENV_ID, num_envs=int(num_envs), goal=goal, **kwargs)
@@ -75,6 +133,9 @@ class CarGoal(Task):
             "goal_radius": env.goal_radius,
             "arena_half_size": env.arena_half_size,
             "start_radius": env.start_radius,
+            "start_heading": env.start_heading,
+            "start_heading_range": env.start_heading_range,
+            "start_speed": env.start_speed,
             "reward_weights": asdict(env.reward_weights),
             "car_params": asdict(env.params),
         }
