@@ -178,7 +178,7 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     @classmethod
     def _task_params(cls, v: dict[str, Any], info: pydantic.ValidationInfo) -> dict[str, Any]:
         if "task" in info.data:
-            get_task(info.data["task"]).env_kwargs(v)  # ValueError naming the parameter
+            get_task(info.data["task"]).env_kwargs(v, label=info.field_name)  # ValueError naming the parameter
         return v
 
     @pydantic.field_validator("demo_timesteps")
@@ -264,7 +264,7 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     @property
     def eval_kwargs(self) -> dict[str, Any]:
         """The evaluation env's: ``env`` with ``eval_env`` over it."""
-        return self.task_spec.env_kwargs({**self.env, **self.eval_env})
+        return self.task_spec.env_kwargs({**self.env, **self.eval_env}, label="eval_env")
 
     @property
     def store(self) -> str | Path | None:

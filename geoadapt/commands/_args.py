@@ -21,9 +21,45 @@ def goal_arg(text: str) -> Goal:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_task_argument(p: argparse.ArgumentParser) -> None:
+def setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` with the value as an int, a float, a bool (true/false) or else the text."""
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, raw = text.split("=", 1)
+    value: object = raw
+    if raw.lower() in ("true", "false"):
+        value = raw.lower() == "true"
+    else:
+        for cast in (int, float):
+            try:
+                value = cast(raw)
+                break
+            except ValueError:
+                continue
+    return key.strip(), value
+
+
+def add_task_argument(p: argparse.ArgumentParser, eval_env: bool = False) -> None:
+    """``--task`` and ``--env KEY=VALUE`` (repeatable: the task's parameters), and ``--eval-env`` when asked."""
     p.add_argument("--task", default=DEFAULT_TASK, metavar="NAME",
                    help="task: a registered name (cargoal, sawyer_reach) or module:Class (default cargoal)")
+    p.add_argument("--env", type=setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="a task parameter (repeatable), e.g. --env friction=0.3 --env steer_gain=-1")
+    if eval_env:
+        p.add_argument("--eval-env", type=setting, action="append", default=[], metavar="KEY=VALUE",
+                       help="a task parameter of the evaluation alone, over --env (repeatable)")
+
+
+def env_of(task, args: argparse.Namespace, flag: str = "env") -> dict:
+    """The env keyword arguments of ``--env`` (or ``--eval-env`` over it), validated by the task: one line naming
+    the flag and the parameter otherwise."""
+    params = dict(args.env)
+    if flag == "eval_env":
+        params.update(dict(args.eval_env))
+    try:
+        return task.env_kwargs(params, label=f"--{flag.replace('_', '-')}")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def task_of(args: argparse.Namespace):

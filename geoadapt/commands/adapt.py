@@ -13,26 +13,17 @@ from typing import Any
 
 import pydantic
 
-from geoadapt.commands._args import add_task_argument, goal_arg, noise_std, non_negative_int, positive_int, unit_float
+from geoadapt.commands._args import (
+    add_task_argument,
+    goal_arg,
+    noise_std,
+    non_negative_int,
+    positive_int,
+    setting,
+    unit_float,
+)
 from geoadapt.errors import UsageError
 from geoadapt.metrics import ConsoleWriter, MetricsSink
-
-
-def _setting(text: str) -> tuple[str, Any]:
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    key, raw = text.split("=", 1)
-    value: Any = raw
-    if raw.lower() in ("true", "false"):
-        value = raw.lower() == "true"
-    else:
-        for cast in (int, float):
-            try:
-                value = cast(raw)
-                break
-            except ValueError:
-                continue
-    return key.strip(), value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="target policy class (geoadapt.adapters.ADAPTERS): obs_align, hard_switch, scratch, ...")
     p.add_argument("--optimiser", required=True, metavar="NAME",
                    help="optimiser (geoadapt.optim.OPTIMISERS): cem, sgd, bc, awr, ppo, ...")
-    add_task_argument(p)
+    add_task_argument(p, eval_env=True)
     p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
                    help="target goal (default: the task's target; CarGoal's is 45 deg at 30 m)")
     p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
@@ -58,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env-steps", type=non_negative_int, default=None, metavar="N", help="env-step budget (awr, ppo)")
     p.add_argument("--iterations", type=positive_int, default=None, metavar="N", help="optimiser iterations")
     p.add_argument("--eval-episodes", type=positive_int, default=100, metavar="N")
-    p.add_argument("--optim", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--optim", type=setting, action="append", default=[], metavar="KEY=VALUE",
                    help="an optimiser setting (repeatable), e.g. --optim population=256")
     p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
     p.add_argument("--artifacts", default=None, metavar="DIR", help="write adapter.npz, config.json, episode.gif")
@@ -87,7 +78,8 @@ def build_config(args: argparse.Namespace):
         "seed": args.seed, "demo_noise": args.demo_noise, "epsilon": args.epsilon, "alpha": args.alpha,
         "prior": args.prior, "env_steps": args.env_steps,
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
-        "base_policies": args.base_policies, "task": args.task,
+        "base_policies": args.base_policies, "task": args.task, "env": dict(args.env),
+        "eval_env": dict(args.eval_env),
     }
     if args.goal is not None:
         fields["goal"] = args.goal
@@ -99,7 +91,7 @@ def build_config(args: argparse.Namespace):
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"]) or "config"
         msg = str(err["msg"]).removeprefix("Value error, ")
-        if loc in ("target_class", "optimiser", "task", "goal"):
+        if loc in ("target_class", "optimiser", "task", "goal", "env", "eval_env"):
             loc = f"--{loc.replace('_', '-')}"
         raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None
 

@@ -7,6 +7,7 @@ import json
 
 from geoadapt.commands._args import (
     add_task_argument,
+    env_of,
     goal_arg,
     noise_std,
     non_negative_int,
@@ -30,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     task = task_of(args)
-    demos = generate_demos(task_goal(task, args.goal), args.timesteps, args.seed, noise=args.noise, task=args.task)
+    goal, env = task_goal(task, args.goal), env_of(task, args)
+    demos = generate_demos(goal, args.timesteps, args.seed, noise=args.noise, task=args.task, **env)
     save_demos(demos, args.out)
     successes = int(demos.terminated.sum())
     print(json.dumps({"out": str(args.out), "timesteps": len(demos), "episodes": demos.num_episodes,

@@ -12,7 +12,15 @@ import argparse
 import json
 from pathlib import Path
 
-from geoadapt.commands._args import add_task_argument, goal_arg, non_negative_int, positive_int, task_goal, task_of
+from geoadapt.commands._args import (
+    add_task_argument,
+    env_of,
+    goal_arg,
+    non_negative_int,
+    positive_int,
+    task_goal,
+    task_of,
+)
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
 # project modules that import it are imported inside the functions that use them, never at module level here.
@@ -37,11 +45,12 @@ def run(args: argparse.Namespace) -> int:
 
     task = task_of(args)
     goal = task_goal(task, args.goal) if args.goal is not None else None
+    env = env_of(task, args)
     torch.set_num_threads(1)
     rows = []
     for base in load_store(args.base_policies or task.store_path()):
         on = goal if goal is not None else base.goal
-        scores = evaluate(PolicyActor(base.policy), on, episodes=args.episodes, seed=args.seed, task=task)
+        scores = evaluate(PolicyActor(base.policy), on, episodes=args.episodes, seed=args.seed, task=task, **env)
         rows.append({"name": base.name, "goal": [float(v) for v in on],
                      "eval/success_rate": scores["eval/success_rate"],
                      "eval/mean_return": scores["eval/mean_return"]})

@@ -18,7 +18,15 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
-from geoadapt.commands._args import add_task_argument, goal_arg, non_negative_int, positive_int, task_goal, task_of
+from geoadapt.commands._args import (
+    add_task_argument,
+    env_of,
+    goal_arg,
+    non_negative_int,
+    positive_int,
+    task_goal,
+    task_of,
+)
 from geoadapt.errors import UsageError
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
@@ -66,7 +74,7 @@ def _init_worker(progress: Any) -> None:
 
 
 def _train_one(task_name: str, goal: tuple[float, ...], seed: int, steps: int | None,
-               episodes: int) -> dict[str, Any]:
+               episodes: int, env: dict[str, Any]) -> dict[str, Any]:
     """Worker: train and measure one policy; returns its entry with the weights as NumPy arrays."""
     from geoadapt.rl.base_policies import base_ppo_config, train_base_policy  # heavy (torch): see the imports
     from geoadapt.tasks import get_task
@@ -80,7 +88,7 @@ def _train_one(task_name: str, goal: tuple[float, ...], seed: int, steps: int | 
         if progress is not None:
             progress.put((name, env_steps, budget, metrics.get("train/success_rate", float("nan"))))
 
-    entry = train_base_policy(goal, seed, budget, task=task, eval_episodes=episodes, on_update=report)
+    entry = train_base_policy(goal, seed, budget, task=task, eval_episodes=episodes, on_update=report, env_kwargs=env)
     state = {k: v.numpy().copy() for k, v in entry.policy.state_dict().items()}
     fields = {k: getattr(entry, k) for k in ("name", "goal", "seed", "env", "ppo", "env_steps", "success_rate",
                                              "eval_episodes", "mean_return", "extra")}
@@ -124,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from geoadapt.policies.store import StoreEntry, save_store
 
     task = task_of(args)
+    env = env_of(task, args)
     goals = [task_goal(task, g, "--goals") for g in args.goals] if args.goals else list(task.base_goals)
     names = [task.goal_name(g) for g in goals]
     if len(set(names)) != len(names):
@@ -142,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         ctx_queue: Any = queue_module.SimpleQueue()
         _init_worker(ctx_queue)
         for goal in goals:
-            res = _train_one(args.task, goal, args.seed, args.steps, args.episodes)
+            res = _train_one(args.task, goal, args.seed, args.steps, args.episodes, env)
             while not ctx_queue.empty():
                 display.update(*ctx_queue.get())
             results[res["name"]] = res
@@ -152,7 +161,8 @@ def run(args: argparse.Namespace) -> int:
         progress = ctx.Queue()
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(progress,)) as pool:
-            pending = {pool.submit(_train_one, args.task, g, args.seed, args.steps, args.episodes) for g in goals}
+            pending = {pool.submit(_train_one, args.task, g, args.seed, args.steps, args.episodes, env)
+                       for g in goals}
             while pending:
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while True:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import torch
 
@@ -61,22 +62,27 @@ def train_base_policy(
     policy: GaussianMLPPolicy | None = None,
     eval_episodes: int = EVAL_EPISODES,
     on_update: Callable[[dict[str, float], int], None] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> StoreEntry:
     """Train a base policy of ``task`` for ``goal`` with PPO (the task's settings, ``ppo`` to override) for
     ``steps`` env steps (None: the settings' budget), then measure its success rate over ``eval_episodes``
     deterministic episodes (:func:`geoadapt.evaluation.evaluate`, seed 10000). ``policy``: the (seeded) policy to
-    train in place, for callers that watch it during training (default: :func:`seeded_policy` of ``seed``)."""
+    train in place, for callers that watch it during training (default: :func:`seeded_policy` of ``seed``).
+    ``env_kwargs``: the task's parameters (``Task.env_kwargs``) for training and the measurement alike (a tighter
+    time limit among them also cuts the training episodes)."""
     spec = get_task(task)
     ppo = ppo or base_ppo_config(spec)
     config = replace(ppo, total_env_steps=int(steps if steps is not None else ppo.total_env_steps))
-    env = spec.make_vec(config.num_envs, goal=goal, max_episode_steps=spec.train_steps)
+    env_kwargs = dict(env_kwargs or {})
+    limit = min(spec.train_steps, int(env_kwargs.get("max_episode_steps") or spec.train_steps))
+    env = spec.make_vec(config.num_envs, goal=goal, **{**env_kwargs, "max_episode_steps": limit})
     if policy is None:
         policy = seeded_policy(policy_config or PolicyConfig(obs_dim=spec.obs_dim, act_dim=spec.act_dim), seed)
     result = train_ppo(policy, env, config, seed, on_update=on_update)
     recorded_env = spec.env_config(env, config.num_envs)
     env.close()
     policy.freeze()
-    scores = evaluate(PolicyActor(policy), goal, episodes=eval_episodes, seed=EVAL_SEED, task=spec)
+    scores = evaluate(PolicyActor(policy), goal, episodes=eval_episodes, seed=EVAL_SEED, task=spec, **env_kwargs)
     return StoreEntry(
         name=spec.goal_name(goal),
         goal=tuple(float(v) for v in goal),

@@ -186,14 +186,6 @@ class Task:
         return self.train_episode_steps or self.max_episode_steps
 
     # -- parameters ---------------------------------------------------------------------------------------------
-    def env_kwargs(self, params: Any) -> dict[str, Any]:
-        """The env keyword arguments of ``params`` (a trial's ``env``), validated (``ValueError`` naming the key)."""
-        params = dict(params or {})
-        if params:
-            raise ValueError(f"env: task {self.name} takes no parameters (got {', '.join(sorted(params))})")
-        return params
-
-    # -- envs -------------------------------------------------------------------------------------------------
     def env_kwargs(self, params: Mapping[str, Any] | None, *, label: str = "env") -> dict[str, Any]:
         """``params`` (a trial's ``env:``) validated against :attr:`params_model`, as the keyword arguments of
         :meth:`make_vec`, :meth:`make_env` and :meth:`make_demo_env`: only the keys given (None values dropped), so
@@ -213,6 +205,7 @@ class Task:
             raise ValueError(_one_line(exc, label)) from None
         return {k: getattr(model, k) for k in params if getattr(model, k) is not None}
 
+    # -- envs -------------------------------------------------------------------------------------------------
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         """A vector env of ``num_envs`` sub-envs on ``goal`` (conventions in the module docstring); ``kwargs``
         the env's own options (``max_episode_steps``, ...)."""
