@@ -131,6 +131,7 @@ class Rollout:
         self._return = np.zeros(self.num_envs)
         self._length = np.zeros(self.num_envs, dtype=np.int64)
         self._fresh = True  # no step since the reset: the actor's reset(all) is due
+        self._release: Callable[[bool], np.ndarray] | None = None  # the env's hold_ended, while cars are held
 
     def collect(self, actor: Actor, steps: int) -> Segment:
         """Exactly ``steps`` decisions per car; every episode that ends is counted."""
@@ -140,7 +141,9 @@ class Rollout:
 
     def first_episodes(self, actor: Actor) -> Segment:
         """Step until every car has ended the episode it is in; only those episodes are counted (and only their
-        ends reset the actor). Cars that finish early keep stepping in their next episode meanwhile."""
+        ends reset the actor). Cars that finish early keep stepping in their next episode meanwhile, unless the env
+        can hold them where they ended (``env.hold_ended``: independent sub-envs, so nothing of the counted
+        episodes changes); held cars are reset, and their observations refreshed, before the stream's next use."""
         return self._run(actor, None)
 
     def _run(self, actor: Actor, steps: int | None) -> Segment:
@@ -149,7 +152,12 @@ class Rollout:
         if self._fresh and reset is not None:
             reset(np.ones(n, dtype=bool))
         self._fresh = False
+        if self._release is not None:  # cars held by the last first_episodes: reset them now
+            self.obs, self._release = self._release(False), None
         counted = np.ones(n, dtype=bool)  # whose current episode is still counted
+        hold = getattr(self.env, "hold_ended", None) if steps is None else None
+        if hold is not None:
+            hold(True)
         rec = _Recorder()
         t = 0
         while (t < steps) if steps is not None else counted.any():
@@ -179,6 +187,7 @@ class Rollout:
                 reset(ended)
             self.obs = next_obs
             t += 1
+        self._release = hold
         return rec.segment(self.obs)
 
     def close(self) -> None:

@@ -363,3 +363,46 @@ def test_every_pair_runs_on_the_arm_or_is_refused_with_its_reason(target_class, 
     assert (m["data/env_steps"] > 0) == (optimiser in ("awr", "ppo"))
     if target_class == "obs_align" and optimiser != "ppo":  # the arm's prior: translations only (world-frame actions)
         assert all(p["theta_deg"] == 0.0 and "shift_z" in p for p in result.info["member_priors"].values())
+
+
+@pytest.mark.smoke
+def test_an_evaluation_holding_ended_arms_scores_exactly_what_stepping_them_on_scores() -> None:
+    """``first_episodes`` holds each arm where its scored episode ended (``hold_ended``); the scores are those of
+    an env that steps them on into their next episodes, and a stream used again after it continues correctly."""
+    import torch
+
+    from geoadapt.evaluation import PolicyActor, evaluate
+    from geoadapt.policies.store import load_store
+    from geoadapt.rollout import Rollout
+    from geoadapt.tasks import get_task
+
+    class NoHold:
+        """The same env without hold_ended (as every env without independent sub-envs)."""
+
+        def __init__(self, env):
+            self.env = env
+
+        def __getattr__(self, name):
+            if name == "hold_ended":
+                raise AttributeError(name)
+            return getattr(self.env, name)
+
+    task = get_task("sawyer_reach")
+    base = load_store(task.store_path())[1]
+    actor = PolicyActor(base.policy)
+    original = task.make_vec
+    for goal in (base.goal, TARGET_GOAL):
+        held = evaluate(actor, goal, episodes=12, seed=5, task=task, max_episode_steps=40)
+        task.make_vec = lambda *a, **k: NoHold(original(*a, **k))
+        try:
+            stepped = evaluate(actor, goal, episodes=12, seed=5, task=task, max_episode_steps=40)
+        finally:
+            del task.make_vec
+        assert held == stepped
+    rollout = Rollout(task.make_vec(4, goal=base.goal), seed=3)
+    with torch.no_grad():
+        first = rollout.first_episodes(lambda obs: actor.act(torch.as_tensor(obs)).numpy())
+        assert len(first.episodes.car) == 4 and first.episodes.success.all()
+        after = rollout.collect(lambda obs: actor.act(torch.as_tensor(obs)).numpy(), 30)
+    assert after.episodes.success.all() and len(after.episodes.car) >= 4  # every arm was reset and reached again
+    assert np.all(after.rewards[0] != 0.0)  # no arm still held

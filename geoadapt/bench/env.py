@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -20,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vector-steps", type=positive_int, default=300, help="env steps for each vector timing")
     p.add_argument("--episodes", type=positive_int, default=200, help="expert episodes per goal")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="processes an evaluation's episodes are split over (other tasks; default 2, the cores here)")
 
 
 def _time_single(env: gym.Env, steps: int, seed: int) -> float:
@@ -63,21 +66,41 @@ def expert_success(goal: tuple[float, ...], episodes: int, seed: int, task=None)
     return float(success.mean())
 
 
-def _evaluation_rate(task, episodes: int, seed: int) -> dict:
-    """An evaluation as ``geoadapt evaluate`` runs it: the first base policy, ``episodes`` sub-envs, one process."""
+def _evaluate_chunk(task_name: str, goal: tuple[float, ...], episodes: int, seed: int, barrier: Any) -> dict:
+    """One worker's share of an evaluation, timed from a barrier all workers pass together (start-up excluded)."""
     import torch
 
     from geoadapt.evaluation import PolicyActor, evaluate
     from geoadapt.policies.store import load_store
 
     torch.set_num_threads(1)
+    task = get_task(task_name)
     base = load_store(task.store_path())[0]
+    evaluate(PolicyActor(base.policy), goal, episodes=2, seed=seed, task=task)  # warm: imports, model, torch
+    barrier.wait()
     start = time.perf_counter()
-    scores = evaluate(PolicyActor(base.policy), base.goal, episodes=episodes, seed=seed, task=task)
-    wall = time.perf_counter() - start
-    steps = scores["eval/mean_episode_length"] * episodes
-    return {"episodes": episodes, "env_steps": int(steps), "wall_s": round(wall, 3), "env_steps_per_s": steps / wall,
-            "success_rate": scores["eval/success_rate"]}
+    scores = evaluate(PolicyActor(base.policy), goal, episodes=episodes, seed=seed, task=task)
+    return {"wall_s": time.perf_counter() - start, "env_steps": scores["eval/mean_episode_length"] * episodes,
+            "successes": scores["eval/success_rate"] * episodes}
+
+
+def _evaluation_rate(task, goal: tuple[float, ...], episodes: int, seed: int, workers: int) -> dict:
+    """An evaluation of the first shipped base policy on ``goal``, its episodes split over ``workers`` processes in
+    contiguous chunks (as the sweep's rollout workers split them: chunk ``j`` from ``seed + start``), each stepping
+    its chunk's envs together. env steps/s = all scored env steps / the slowest worker's wall time."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    sizes = [episodes // workers + (1 if j < episodes % workers else 0) for j in range(workers)]
+    starts = [sum(sizes[:j]) for j in range(workers)]
+    barrier = ctx.Manager().Barrier(workers)
+    with ctx.Pool(workers) as pool:
+        parts = pool.starmap(_evaluate_chunk, [(task.name, tuple(goal), n, seed + s0, barrier)
+                                               for n, s0 in zip(sizes, starts, strict=True)])
+    wall = max(p["wall_s"] for p in parts)
+    steps = sum(p["env_steps"] for p in parts)
+    return {"episodes": episodes, "workers": workers, "env_steps": int(round(steps)), "wall_s": round(wall, 3),
+            "env_steps_per_s": steps / wall, "success_rate": sum(p["successes"] for p in parts) / episodes}
 
 
 def _label(goal) -> str:
@@ -90,8 +113,11 @@ def run(args: argparse.Namespace) -> dict:
         result: dict = {"task": task.name}
         for n in (1, 16, 64):
             result[f"vector_{n}"] = {"env_steps_per_s": _time_vector(task, n, args.vector_steps, args.seed)}
-        if task.store_path() is not None:
-            result["evaluation"] = _evaluation_rate(task, args.episodes, 10_000)
+        if task.store_path() is not None:  # short successful episodes (reset-heavy), and 150-step failing ones
+            own, target = task.base_goals[0], task.target_goal
+            for name, goal in (("evaluation_own_goal", own), ("evaluation_target_goal", target)):
+                result[name] = {f"workers_{n}": _evaluation_rate(task, goal, args.episodes, 10_000, n)
+                                for n in sorted({1, args.workers})}
         result["expert_success_rate"] = {
             _label(g): expert_success(g, args.episodes, args.seed, task) for g in (*task.base_goals, task.target_goal)}
         return result

@@ -232,6 +232,11 @@ def _as_actions(actions: Any, n: int) -> np.ndarray:
     return np.clip(a, -1, 1)
 
 
+#: The reach model (welds set as Meta-World's reset sets them) and its rest pose, by model path: loading the XML
+#: and settling the arm cost ~0.3 s, which every evaluation's new env would otherwise pay again.
+_SHARED: dict[str, tuple[Any, np.ndarray]] = {}
+
+
 class _SawyerSim:
     """``n`` copies of Meta-World's reach-v3 physics: one ``MjModel``, ``n`` ``MjData``, batched observations."""
 
@@ -242,11 +247,15 @@ class _SawyerSim:
         self._mj, self._rotation = mujoco, Rotation
         self.n = int(n)
         self.settle_frames = settle_frames
-        model = mujoco.MjModel.from_xml_path(path)
-        # Meta-World's reset_mocap_welds: the weld that drags the hand after the mocap body.
-        for i in range(model.eq_data.shape[0]):
-            if model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD:
-                model.eq_data[i] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 5.0]
+        cached = _SHARED.get(path)  # the model and the rest pose, once per process (neither changes after)
+        if cached is None:
+            model = mujoco.MjModel.from_xml_path(path)
+            # Meta-World's reset_mocap_welds: the weld that drags the hand after the mocap body.
+            for i in range(model.eq_data.shape[0]):
+                if model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD:
+                    model.eq_data[i] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 5.0]
+        else:
+            model = cached[0]
         self.model = model
         self.datas = [mujoco.MjData(model) for _ in range(self.n)]
         self._bodies = np.array([model.body(b).id for b in ("hand", "rightclaw", "leftclaw", "obj")])
@@ -262,11 +271,14 @@ class _SawyerSim:
         self.site = np.zeros((self.n, len(self._sites), 3))
         self.xmat = np.zeros((self.n, 9))
         self.prev = np.zeros((self.n, 18))
-        # Meta-World's reset for the default hand start, once: the rest pose every episode starts from.
-        scratch = mujoco.MjData(model)
-        self._metaworld_reset(scratch, np.asarray(HAND_INIT_POS, dtype=np.float64))
-        self._template = np.empty(mujoco.mj_stateSize(model, self._state_spec))
-        mujoco.mj_getState(model, scratch, self._template, self._state_spec)
+        if cached is None:
+            # Meta-World's reset for the default hand start, once: the rest pose every episode starts from.
+            scratch = mujoco.MjData(model)
+            self._metaworld_reset(scratch, np.asarray(HAND_INIT_POS, dtype=np.float64))
+            template = np.empty(mujoco.mj_stateSize(model, self._state_spec))
+            mujoco.mj_getState(model, scratch, template, self._state_spec)
+            _SHARED[path] = cached = (model, template)
+        self._template = cached[1]
 
     # -- physics ------------------------------------------------------------------------------------------
     def _hold(self, d: Any, target: np.ndarray, frames: int) -> None:
@@ -303,15 +315,18 @@ class _SawyerSim:
         self.mocap[i] = d.mocap_pos[self._mocap_id]
         self._read_row(i)
 
-    def step(self, a: np.ndarray) -> None:
-        """One env step of every sub-env for clipped actions ``a`` (n, 4); Meta-World's arithmetic and order."""
+    def step(self, a: np.ndarray, active: np.ndarray | None = None) -> None:
+        """One env step of every sub-env (``active``: of those rows alone) for clipped actions ``a`` (n, 4);
+        Meta-World's arithmetic and order."""
         mj, m = self._mj, self.model
-        self.mocap = np.clip(self.mocap + a[:, :3] * ACTION_SCALE, MOCAP_LOW, MOCAP_HIGH)
+        moved = np.clip(self.mocap + a[:, :3] * ACTION_SCALE, MOCAP_LOW, MOCAP_HIGH)
+        self.mocap = moved if active is None else np.where(active[:, None], moved, self.mocap)
         grip = a[:, 3].astype(np.float64)
         mocap_id = self._mocap_id
         bodies, sites, geom = self._bodies, self._sites, self._geom
         xpos, site, xmat = self.xpos, self.site, self.xmat
-        for i, d in enumerate(self.datas):
+        for i in range(self.n) if active is None else np.flatnonzero(active):
+            d = self.datas[i]
             d.mocap_pos[mocap_id] = self.mocap[i]
             g = grip[i]
             d.ctrl[0] = g
@@ -431,6 +446,9 @@ class SawyerReachVectorEnv(VectorEnv):
         self._dist = np.zeros(self.num_envs)
         self._d0 = np.ones(self.num_envs)
         self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        self._holding = False
+        self._held = np.zeros(self.num_envs, dtype=bool)
+        self._last_obs = np.zeros((self.num_envs, OBS_DIM), dtype=np.float32)
         self._started = False
 
     def _check_starts(self) -> None:
@@ -468,14 +486,17 @@ class SawyerReachVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         sim = self._sim
-        sim.step(_as_actions(actions, self.num_envs))
+        held = self._held
+        sim.step(_as_actions(actions, self.num_envs), ~held if held.any() else None)
         obs = sim.observe(clip=True).astype(np.float32)
+        if held.any():  # a held arm keeps its last observation (observe moved its previous-frame copy on)
+            obs[held] = self._last_obs[held]
         dist = np.linalg.norm(sim.tcp() - self.goals, axis=1)
-        success = dist <= SUCCESS_RADIUS
-        reward = self.reward_weights(self._dist, dist, self._d0, success)
+        success = (dist <= SUCCESS_RADIUS) & ~held
+        reward = np.where(held, 0.0, self.reward_weights(self._dist, dist, self._d0, success))
         self._dist = dist
-        self._elapsed += 1
-        truncated = ~success
+        self._elapsed += ~held
+        truncated = ~success & ~held
         if self.max_episode_steps is not None:
             truncated &= self._elapsed >= self.max_episode_steps
         else:
@@ -490,9 +511,11 @@ class SawyerReachVectorEnv(VectorEnv):
                 raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}")
             self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
         everyone = np.ones(self.num_envs, dtype=bool)
+        self._held[:] = False
         self._reset_rows(everyone)
         self._started = True
         obs = self._reset_obs(np.flatnonzero(everyone))
+        self._last_obs = obs.copy()
         return obs, {"is_success": np.zeros(self.num_envs, bool), "distance": self._dist.copy()}
 
     def step(self, actions):
@@ -502,10 +525,29 @@ class SawyerReachVectorEnv(VectorEnv):
         if done.any():
             info["final_obs"] = obs.copy()
             info["_final_obs"] = done
-            self._reset_rows(done)
-            rows = np.flatnonzero(done)
-            obs[rows] = self._reset_obs(rows)
+            if self._holding:  # held where they ended, not reset (hold_ended)
+                self._held |= done
+            else:
+                self._reset_rows(done)
+                rows = np.flatnonzero(done)
+                obs[rows] = self._reset_obs(rows)
+        self._last_obs = obs.copy()
         return obs, reward, terminated, truncated, info
+
+    def hold_ended(self, on: bool) -> np.ndarray:
+        """``on``: from now, an arm whose episode ends is held where it ended instead of reset: it is neither
+        stepped nor reset, keeps its last observation, earns 0 and never ends again. An evaluation holds them
+        (:meth:`geoadapt.rollout.Rollout.first_episodes` scores each arm's first episode alone): every arm is its
+        own ``MjData`` with its own generator, so the other arms' episodes are exactly what they would be, and the
+        ended ones cost nothing (a reset costs ~0.8 ms, ~40 steps of physics). Off: the held arms are reset now (as
+        autoreset would have, from their own generators) and the observation of every arm is returned."""
+        self._holding = bool(on)
+        if not on and self._held.any():
+            rows = np.flatnonzero(self._held)
+            self._held[:] = False
+            self._reset_rows(np.isin(np.arange(self.num_envs), rows))
+            self._last_obs[rows] = self._reset_obs(rows)
+        return self._last_obs.copy()
 
     def hand_positions(self) -> np.ndarray:
         """``(num_envs, 3)`` float64 hand positions now (the observation's 0:3 before float32 rounding)."""
