@@ -406,3 +406,34 @@ def test_an_evaluation_holding_ended_arms_scores_exactly_what_stepping_them_on_s
         after = rollout.collect(lambda obs: actor.act(torch.as_tensor(obs)).numpy(), 30)
     assert after.episodes.success.all() and len(after.episodes.car) >= 4  # every arm was reset and reached again
     assert np.all(after.rewards[0] != 0.0)  # no arm still held
+
+
+@pytest.mark.smoke
+def test_the_arm_without_its_extra_and_a_goal_outside_its_workspace_are_one_line_and_exit_2(tmp_path) -> None:
+    """Without metaworld (blocked in a subprocess), a command and a spec naming sawyer_reach say which extra to
+    install; a goal outside the arm's workspace is refused naming the bound; nothing is written."""
+    spec = tmp_path / "arm.yaml"
+    spec.write_text("name: arm\ntask: sawyer_reach\nfixed: {target_class: obs_align, optimiser: cem}\n")
+    out = tmp_path / "d.npz"
+    code = ("import sys; sys.modules['metaworld'] = None; sys.modules['mujoco'] = None\n"
+            "from geoadapt.cli import main\n"
+            f"print(main(['evaluate', '--task', 'sawyer_reach', '--episodes', '2']))\n"
+            f"print(main(['sweep', 'run', {str(spec)!r}, '--dry-run']))\n"
+            f"print(main(['demos', '--task', 'sawyer_reach', '--goal', '0,0.7,0.2', '--timesteps', '5', "
+            f"'--out', {str(out)!r}]))\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.stdout.split() == ["2", "2", "2"], run.stderr
+    errors = run.stderr.strip().splitlines()
+    assert len(errors) == 3 and all("pip install 'geoadapt[metaworld]'" in e for e in errors), errors
+    assert "Traceback" not in run.stderr and not out.exists()
+    from geoadapt.cli import main
+
+    for argv in (["adapt", "--task", "sawyer_reach", "--goal", "0.9,0.7,0.2", "--target-class", "obs_align",
+                  "--optimiser", "cem"],
+                 ["demos", "--task", "sawyer_reach", "--goal", "0,0.7,0.9", "--timesteps", "5", "--out", str(out)],
+                 ["evaluate", "--task", "sawyer_reach", "--goal", "0,0.7"]):
+        run = subprocess.run([sys.executable, "-m", "geoadapt.cli", *argv], capture_output=True, text=True,
+                             timeout=120)
+        assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+        assert "goal" in run.stderr and "Traceback" not in run.stderr
+    assert not out.exists()

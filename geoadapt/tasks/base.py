@@ -161,7 +161,11 @@ class Task:
     def require(self) -> None:
         """Raise :class:`TaskError` naming the extra to install when a module the task needs is missing."""
         for module in self.requires:
-            if importlib.util.find_spec(module) is None:
+            try:
+                missing = importlib.util.find_spec(module) is None
+            except (ImportError, ValueError):  # a module blocked (None in sys.modules) or broken is missing too
+                missing = True
+            if missing:
                 raise TaskError(f"task {self.name} needs the {self.extra!r} extra: pip install "
                                 f"'geoadapt[{self.extra}]' (module {module} is not installed)")
 
