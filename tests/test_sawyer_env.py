@@ -426,7 +426,6 @@ def test_the_arm_without_its_extra_and_a_goal_outside_its_workspace_are_one_line
     errors = run.stderr.strip().splitlines()
     assert len(errors) == 3 and all("pip install 'geoadapt[metaworld]'" in e for e in errors), errors
     assert "Traceback" not in run.stderr and not out.exists()
-    from geoadapt.cli import main
 
     for argv in (["adapt", "--task", "sawyer_reach", "--goal", "0.9,0.7,0.2", "--target-class", "obs_align",
                   "--optimiser", "cem"],
