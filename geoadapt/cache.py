@@ -114,12 +114,13 @@ class ArtifactCache:
 
 
 # -- demo sets --------------------------------------------------------------------------------------------
-def demo_recipe(goal: Sequence[float], timesteps: int, seed: int, env_kwargs: Mapping[str, Any] | None = None,
-                noise: float = 0.0, task: str = DEFAULT_TASK) -> dict[str, Any]:
+def demo_recipe(goal: Sequence[float], timesteps: int | None, seed: int, env_kwargs: Mapping[str, Any] | None = None,
+                noise: float = 0.0, task: str = DEFAULT_TASK, episodes: int | None = None) -> dict[str, Any]:
     """``noise`` (the demonstrator's DART noise) enters the recipe only when > 0, and ``task`` only when it is not
     the default: CarGoal's noise-free demo sets keep their keys. ``expert`` is the task's expert version (bumped
     when the expert or the env changes behaviour, so that old demo sets are not reused)."""
-    recipe = {"kind": "demos", "goal": [float(v) for v in goal], "timesteps": int(timesteps),
+    size = {"timesteps": int(timesteps)} if episodes is None else {"episodes": int(episodes)}
+    recipe = {"kind": "demos", "goal": [float(v) for v in goal], **size,
               "seed": int(seed), "expert": get_task(task, require=False).expert_version,
               "env": dict(sorted((env_kwargs or {}).items())), "format": FORMAT_VERSION}
     if noise:
@@ -129,14 +130,16 @@ def demo_recipe(goal: Sequence[float], timesteps: int, seed: int, env_kwargs: Ma
     return recipe
 
 
-def cached_demos(goal: Sequence[float], timesteps: int, seed: int, cache: ArtifactCache | None = None,
-                 noise: float = 0.0, task: str = DEFAULT_TASK, **env_kwargs: Any):
-    """Expert demos of ``task`` for (goal, size, seed, noise), built once and shared through the cache."""
+def cached_demos(goal: Sequence[float], timesteps: int | None = None, seed: int = 0, cache: ArtifactCache | None = None,
+                 noise: float = 0.0, task: str = DEFAULT_TASK, episodes: int | None = None, **env_kwargs: Any):
+    """Expert demos of ``task`` for (goal, size in timesteps or in episodes, seed, noise), built once and shared
+    through the cache."""
     cache = cache or ArtifactCache()
 
     def build(tmp: Path) -> None:
-        save_demos(generate_demos(goal, timesteps, seed, noise=noise, task=task, **env_kwargs), tmp)
+        save_demos(generate_demos(goal, timesteps, seed, noise=noise, task=task, episodes=episodes, **env_kwargs),
+                   tmp)
 
-    recipe = demo_recipe(goal, timesteps, seed, env_kwargs, noise=noise, task=task)
+    recipe = demo_recipe(goal, timesteps, seed, env_kwargs, noise=noise, task=task, episodes=episodes)
     path = cache.get_or_build(recipe, build, suffix=".npz")
     return load_demos(path)

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import os
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ import numpy as np
 from geoadapt.envs.cargoal import DEFAULT_FRAME_SKIP
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
-from geoadapt.rollout import Rollout
+from geoadapt.rollout import Rollout, concat_segments
 from geoadapt.tasks import DEFAULT_TASK, Goal, Task, as_goal, get_task
 
 FORMAT_VERSION = 1
@@ -90,6 +90,19 @@ class Demos:
     def dones(self) -> np.ndarray:
         return self.terminated | self.truncated
 
+    def take(self, rows: np.ndarray) -> Demos:
+        """The timesteps at ``rows`` (in order) as a demo set: episodes renumbered 0, 1, ...; a row whose episode
+        continues past the selection is marked truncated (a cut, as the file's last row)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        episode = self.episode[rows]
+        truncated = self.truncated[rows].copy()
+        last = np.append(episode[1:] != episode[:-1], True)  # the selection's last row of each episode
+        truncated |= last & ~self.terminated[rows]
+        renumbered = np.concatenate([[0], np.cumsum(episode[1:] != episode[:-1])]).astype(np.int64)
+        return replace(self, obs=self.obs[rows], actions=self.actions[rows], next_obs=self.next_obs[rows],
+                       rewards=self.rewards[rows], terminated=self.terminated[rows], truncated=truncated,
+                       episode=renumbered)
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             "obs": self.obs,
@@ -104,6 +117,19 @@ class Demos:
             **({"noise": np.float64(self.noise)} if self.noise else {}),
             **({"task": np.asarray(self.task)} if self.task != DEFAULT_TASK else {}),
         }
+
+
+def split_demos(demos: Demos, held_fraction: float = 0.25) -> tuple[Demos, Demos]:
+    """``(fit, held)``: the last ``held_fraction`` of the episodes (at least one) held out for model selection,
+    the rest to fit; a set of one episode holds out the last ``held_fraction`` of its timesteps instead."""
+    n = demos.num_episodes
+    if n >= 2:
+        held_episodes = max(1, round(held_fraction * n))
+        held = demos.episode >= n - held_episodes
+    else:
+        cut = max(1, min(len(demos) - 1, round((1.0 - held_fraction) * len(demos))))
+        held = np.arange(len(demos)) >= cut
+    return demos.take(np.flatnonzero(~held)), demos.take(np.flatnonzero(held))
 
 
 class _Demonstrator:
@@ -124,17 +150,20 @@ class _Demonstrator:
         return action
 
 
-def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, task: str | Task = DEFAULT_TASK,
-                   **env_kwargs) -> Demos:
-    """Roll the scripted expert for exactly ``timesteps`` timesteps of whole episodes (the last one cut).
+def generate_demos(goal: Goal, timesteps: int | None, seed: int, noise: float = 0.0, task: str | Task = DEFAULT_TASK,
+                   episodes: int | None = None, **env_kwargs) -> Demos:
+    """Roll the scripted expert for exactly ``timesteps`` timesteps of whole episodes (the last one cut), or for
+    exactly ``episodes`` whole episodes.
 
     The first episode is reset with ``seed``, later ones continue the env's generator: the same goal,
     count, seed and ``noise`` always give the same demos. ``noise`` > 0: DART noise injection (module
     docstring), drawn from its own generator seeded with ``seed``. One car, in the task's demo env
     (``Task.make_demo_env``; CarGoal's is the single-car env, its scalar physics, stepped as a one-car vector env).
     """
-    if timesteps <= 0:
-        raise ValueError(f"timesteps must be positive, got {timesteps}")
+    if (timesteps is None) == (episodes is None):
+        raise ValueError("give either timesteps or episodes")
+    if (timesteps if timesteps is not None else episodes) <= 0:
+        raise ValueError(f"{'timesteps' if timesteps is not None else 'episodes'} must be positive")
     if not (noise >= 0.0 and np.isfinite(noise)):
         raise ValueError(f"noise must be a finite std >= 0, got {noise}")
     name = task if isinstance(task, str) else task.name
@@ -145,7 +174,10 @@ def generate_demos(goal: Goal, timesteps: int, seed: int, noise: float = 0.0, ta
     rollout = Rollout(env, seed)
     space = env.single_action_space
     expert = _Demonstrator(task, goal, noise, np.random.default_rng([int(seed), 0xDA27]), space.low, space.high)
-    segment = rollout.collect(expert, timesteps)
+    if episodes is not None:  # whole episodes, one after another: the same stream as that many timesteps
+        segment = concat_segments([rollout.first_episodes(expert) for _ in range(int(episodes))])
+    else:
+        segment = rollout.collect(expert, timesteps)
     rollout.close()
     dones = segment.dones[:, 0]
     truncated = segment.truncated[:, 0].copy()

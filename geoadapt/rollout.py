@@ -28,8 +28,8 @@ transport whose worker side is a :class:`StreamServer`. Every source gives the s
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -111,6 +111,16 @@ class _Recorder:
         episodes = Episodes(np.asarray(e["car"], np.int64), np.asarray(e["returns"], np.float64),
                             np.asarray(e["lengths"], np.int64), np.asarray(e["success"], bool))
         return Segment(**{k: np.stack(v) for k, v in self.cols.items()}, last_obs=last_obs, episodes=episodes)
+
+
+def concat_segments(segments: Sequence[Segment]) -> Segment:
+    """Consecutive segments of one stream as one (time-major arrays joined; episodes listed in order)."""
+    first, last = segments[0], segments[-1]
+    join = {k: np.concatenate([getattr(s, k) for s in segments]) for k in
+            ("obs", "actions", "rewards", "terminated", "truncated", "next_obs")}
+    episodes = Episodes(*(np.concatenate([getattr(s.episodes, f) for s in segments])
+                          for f in ("car", "returns", "lengths", "success")))
+    return replace(first, **join, last_obs=last.last_obs, episodes=episodes)
 
 
 def _final_rows(info: dict[str, Any], done: np.ndarray) -> np.ndarray:

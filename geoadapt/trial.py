@@ -26,7 +26,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -37,7 +37,7 @@ from PIL import Image
 
 from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
-from geoadapt.demos import Demos
+from geoadapt.demos import Demos, split_demos
 from geoadapt.evaluation import evaluate
 from geoadapt.files import atomic_open
 from geoadapt.losses import Objective, default_objective, demo_batch
@@ -100,6 +100,13 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """target goal (CarGoal: (x, y) in metres); empty: the task's default target"""
     demo_timesteps: int = 2000
     """expert demo timesteps (>= 0; ignored, recorded as 0, by an optimiser that learns from no demos)"""
+    demo_episodes: int | None = None
+    """expert demo episodes, whole ones (>= 1): the demos' size in episodes instead of ``demo_timesteps``, which it
+    replaces (learning from one or two demonstrations)"""
+    selection: Literal["train", "held_out"] = "train"
+    """model selection: ``train`` keeps the ensemble member of lowest training loss; ``held_out`` fits on all but
+    a quarter of the demo episodes (of the last quarter of the one episode there is) and on the rest chooses the
+    member, and whether the optimiser's fit beats the class's prior alone (obs_align's rigid T), by held-out loss"""
     seed: int = 0
     """seed of the demos, the adapter's init and the optimiser"""
     demo_noise: float | None = None
@@ -188,6 +195,13 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"demo_timesteps must be >= 0, got {v}")
         return v
 
+    @pydantic.field_validator("demo_episodes")
+    @classmethod
+    def _episodes(cls, v: int | None) -> int | None:
+        if v is not None and v < 1:
+            raise ValueError(f"demo_episodes must be >= 1, got {v}")
+        return v
+
     @pydantic.field_validator("demo_noise")
     @classmethod
     def _noise(cls, v: float | None) -> float | None:
@@ -231,7 +245,8 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         if reason is not None:
             raise ValueError(f"target_class {self.target_class} with optimiser {self.optimiser} does not apply: "
                              f"{reason}")
-        reason = self.optimiser_class.budget_reason(self.demo_timesteps, self.env_steps)
+        demos = self.demo_timesteps if self.demo_episodes is None else self.demo_episodes
+        reason = self.optimiser_class.budget_reason(demos, self.env_steps)
         if reason is not None:
             raise ValueError(reason)
         try:
@@ -279,13 +294,20 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
 
     @property
     def demo_steps(self) -> int:
-        """The demo timesteps the trial builds and records (0 for an optimiser that learns from no demos)."""
+        """The demo timesteps the trial asks for (0 for an optimiser that learns from no demos; with
+        ``demo_episodes``, the episodes' timesteps are known once they are built: ``len(demos)``)."""
+        if self.demo_episodes is not None:
+            return 0 if self.optimiser_class.demo_timesteps_used(1) == 0 else -1
         return self.optimiser_class.demo_timesteps_used(self.demo_timesteps)
+
+    @property
+    def uses_demos(self) -> bool:
+        return self.demo_steps != 0
 
     @property
     def effective_demo_noise(self) -> float:
         """The demonstrator's noise std the demos are built with (0 when there are no demos)."""
-        return float(self.class_fields().demo_noise) if self.demo_steps > 0 else 0.0
+        return float(self.class_fields().demo_noise) if self.uses_demos else 0.0
 
     def resolved(self) -> dict[str, Any]:
         """The config as JSON values with what was used filled in (what a sweep records as MLflow params): the
@@ -294,8 +316,10 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         out = self.model_dump(mode="json")
         used = self.class_fields().model_dump(mode="json")
         for name in CLASS_FIELDS:
-            if name in used and not (name == "demo_noise" and self.demo_steps == 0):
+            if name in used and not (name == "demo_noise" and not self.uses_demos):
                 out[name] = used[name]
+        if self.demo_episodes is not None:  # the episodes' timesteps are the run's data/demo_timesteps
+            out["demo_timesteps"] = None
         return out
 
     def defaulted(self) -> list[str]:
@@ -332,15 +356,17 @@ class Ensemble:
     env_steps: int
     iterations: int
     any_diverged: bool
+    member_kept: dict[str, str] = field(default_factory=dict)  # held-out selection: "fit" or "prior" per member
 
 
 def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demos | None:
     """The trial's demos (None when it uses none). Demo sets are content-addressed and built once per (goal,
     size, seed, noise) for every trial and sweep, in ``cache`` (None: the default cache directory)."""
-    if config.demo_steps == 0:
+    if not config.uses_demos:
         return None
-    return cached_demos(config.goal, config.demo_steps, config.seed, cache=cache, noise=config.effective_demo_noise,
-                        task=config.task, **config.env_kwargs)
+    size = {"episodes": config.demo_episodes} if config.demo_episodes is not None else {"timesteps": config.demo_steps}
+    return cached_demos(config.goal, seed=config.seed, cache=cache, noise=config.effective_demo_noise,
+                        task=config.task, **size, **config.env_kwargs)
 
 
 def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, report: Report | None,
@@ -355,11 +381,14 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     env_budget = config.env_steps
     if env_budget is not None and opt_cls.uses_env and len(members) > 1:
         env_budget = env_budget // len(members)
-    budget = Budget(demo_timesteps=config.demo_steps, env_steps=env_budget, iterations=config.iterations)
+    fit_demos, held = split_demos(demos) if config.selection == "held_out" and demos is not None else (demos, None)
+    budget = Budget(demo_timesteps=len(fit_demos) if fit_demos is not None else 0, env_steps=env_budget,
+                    iterations=config.iterations)
     fields = config.class_fields()
     best: Member | None = None
     losses: dict[str, float] = {}
     priors: dict[str, dict[str, float]] = {}
+    kept: dict[str, str] = {}
     env_steps = iterations = 0
     any_diverged = False
     for index in members:
@@ -369,14 +398,17 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
         label = entries[index].name if index is not None else config.target_class
         # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
         objective = default_objective(adapter, getattr(fields, "alpha", None))
-        batch, prior = _prepare(adapter, objective, demos, config)
+        batch, prior = _prepare(adapter, objective, fit_demos, config)
         if prior is not None:
             priors[label] = prior
-        context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
+        at_prior = adapter.get_flat().clone() if prior is not None and held is not None else None
+        context = FitContext(goal=config.goal, demos=fit_demos, batch=batch, objective=objective, seed=config.seed,
                              report=report, step_offset=iterations, report_every=config.eval_every or 50,
                              prior_fitted=prior is not None, rollouts=rollouts, task=config.task,
                              env=config.env_kwargs)
         fit = optimiser.fit(adapter, context, budget)
+        if held is not None and not fit.diverged:
+            fit, kept[label] = held_out_choice(adapter, objective, held, fit, at_prior)
         env_steps += fit.env_steps
         iterations += fit.iterations
         any_diverged |= fit.diverged
@@ -384,7 +416,26 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
         if best is None or fit.selection_loss < best.fit.selection_loss:
             best = Member(index, label, adapter, fit)
     assert best is not None
-    return Ensemble(best, objective, losses, priors, env_steps, iterations, any_diverged)
+    return Ensemble(best, objective, losses, priors, env_steps, iterations, any_diverged, kept)
+
+
+def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: FitResult,
+                    at_prior: torch.Tensor | None) -> tuple[FitResult, str]:
+    """The member's held-out loss as its selection criterion, and whether the optimiser's fit (``"fit"``) or the
+    class's prior alone (``"prior"``, the parameters ``at_prior``) is kept: the lower held-out loss, the prior on a
+    tie (the simpler model)."""
+    batch = demo_batch(held, adapter)
+    with torch.no_grad():
+        fitted_loss = float(objective(adapter, batch))
+        if at_prior is None:
+            return replace(fit, selection=fitted_loss), "fit"
+        fitted = adapter.get_flat().clone()
+        adapter.set_flat(at_prior)
+        prior_loss = float(objective(adapter, batch))
+    if prior_loss <= fitted_loss or not math.isfinite(fitted_loss):
+        return replace(fit, selection=prior_loss), "prior"
+    adapter.set_flat(fitted)
+    return replace(fit, selection=fitted_loss), "fit"
 
 
 def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig) -> tuple[Any, Any]:
@@ -416,6 +467,7 @@ def trial_info(config: TrialConfig, ensemble: Ensemble) -> dict[str, Any]:
         "chosen_base_index": best.index,
         "member_losses": ensemble.member_losses,
         **({"member_priors": ensemble.member_priors} if ensemble.member_priors else {}),
+        **({"member_kept": ensemble.member_kept} if ensemble.member_kept else {}),
         "n_trainable_params": best.adapter.num_params,
         "diverged": bool(best.fit.diverged),
         "any_member_diverged": bool(ensemble.any_diverged),
@@ -456,7 +508,8 @@ def run_trial(
     fit_s = time.perf_counter() - fit_start
     metrics = evaluate_best(ensemble.best, config, evaluator)
     metrics.update({
-        "data/demo_timesteps": float(config.demo_steps),
+        "data/demo_timesteps": float(len(demos) if demos is not None else 0),
+        **({"data/demo_episodes": float(demos.num_episodes)} if config.demo_episodes is not None and demos else {}),
         "data/env_steps": float(ensemble.env_steps),
         "train/loss": float(ensemble.best.fit.loss),
         "train/iterations": float(ensemble.iterations),

@@ -38,6 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="target goal (default: the task's target; CarGoal's is 45 deg at 30 m)")
     p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
                    help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
+    p.add_argument("--demo-episodes", type=positive_int, default=None, metavar="N",
+                   help="expert demo episodes instead of --demo-timesteps (whole episodes: one or two demonstrations)")
+    p.add_argument("--selection", choices=("train", "held_out"), default="train",
+                   help="model selection: lowest training loss, or held-out demo episodes (base, and fit vs prior)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--demo-noise", type=noise_std, default=None, metavar="STD",
                    help="std of the demonstrator's DART action noise (default: 0.5 for switching classes, else 0)")
@@ -79,6 +83,7 @@ def build_config(args: argparse.Namespace):
         "prior": args.prior, "env_steps": args.env_steps,
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
         "base_policies": args.base_policies, "task": args.task, "env": dict(args.env),
+        "demo_episodes": args.demo_episodes, "selection": args.selection,
         "eval_env": dict(args.eval_env),
     }
     if args.goal is not None:

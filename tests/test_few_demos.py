@@ -1,0 +1,53 @@
+"""Learning from one or two demonstrations: demo sets sized in whole episodes, and model selection on held-out
+demo episodes (the member, and whether the optimiser's fit beats the class's prior alone)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from adapt_fixtures import one_thread  # noqa: F401 (autouse fixture)
+
+from geoadapt.demos import generate_demos, split_demos
+from geoadapt.tasks import TARGET_GOAL
+from geoadapt.trial import TrialConfig, run_trial
+
+
+@pytest.mark.exact
+def test_a_demo_set_splits_by_episodes_or_by_time_for_one_episode():
+    demos = generate_demos(TARGET_GOAL, None, 3, episodes=4)
+    fit, held = split_demos(demos)
+    assert (fit.num_episodes, held.num_episodes) == (3, 1) and len(fit) + len(held) == len(demos)
+    assert np.array_equal(np.concatenate([fit.obs, held.obs]), demos.obs)
+    assert held.episode[0] == 0 and held.terminated[-1] == demos.terminated[-1]
+    one = generate_demos(TARGET_GOAL, None, 3, episodes=1)
+    fit, held = split_demos(one)
+    assert fit.num_episodes == held.num_episodes == 1 and len(held) == round(0.25 * len(one))
+    assert fit.truncated[-1] and not fit.terminated[-1]  # the fit part of the episode ends in a cut
+    assert held.terminated[-1]
+
+
+@pytest.mark.exact
+def test_episodes_are_the_same_stream_as_their_timesteps():
+    by_episodes = generate_demos(TARGET_GOAL, None, 7, episodes=2)
+    by_steps = generate_demos(TARGET_GOAL, len(by_episodes), 7)
+    assert by_episodes.num_episodes == 2 and np.array_equal(by_episodes.obs, by_steps.obs)
+    assert np.array_equal(by_episodes.actions, by_steps.actions)
+
+
+@pytest.mark.smoke
+def test_a_trial_from_two_demonstrations_with_held_out_selection(tmp_path):
+    config = TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=2, selection="held_out",
+                         iterations=20, eval_episodes=10)
+    assert config.resolved()["demo_timesteps"] is None and config.resolved()["demo_episodes"] == 2
+    result = run_trial(config, cache_dir=tmp_path)
+    m, info = result.metrics, result.info
+    assert m["data/demo_episodes"] == 2 and m["data/demo_timesteps"] == len(
+        generate_demos(TARGET_GOAL, None, 0, episodes=2))
+    assert set(info["member_kept"]) == set(info["member_losses"]) and set(info["member_kept"].values()) <= {
+        "fit", "prior"}
+    # the member kept is the one of lowest held-out loss
+    assert info["chosen_base"] == min(info["member_losses"], key=info["member_losses"].get)
+    with pytest.raises(ValueError, match="demo_episodes must be >= 1"):
+        TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=0)
+    ppo = TrialConfig(target_class="scratch", optimiser="ppo", demo_episodes=2)
+    assert not ppo.uses_demos  # an optimiser that learns from no demos builds none
