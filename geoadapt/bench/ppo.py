@@ -80,7 +80,7 @@ class _Watch:
 
     def __init__(self, task: Any, goal: Any, every: int | None, episodes: int, threshold: float) -> None:
         self.task, self.goal, self.every, self.episodes, self.threshold = task, goal, every, episodes, threshold
-        self.next, self.start, self.eval_s = every or 0, time.perf_counter(), 0.0
+        self.next, self.start, self.eval_s, self.eval_cpu_s = every or 0, time.perf_counter(), 0.0, 0.0
         self.curve: list[tuple[int, float]] = []
         self.reached: tuple[int, float] | None = None
 
@@ -91,9 +91,10 @@ class _Watch:
         from geoadapt.rl.base_policies import EVAL_SEED
 
         self.next = (env_steps // self.every + 1) * self.every
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rate = evaluate(actor, self.goal, episodes=self.episodes, seed=EVAL_SEED, task=self.task)["eval/success_rate"]
         self.eval_s += time.perf_counter() - t0
+        self.eval_cpu_s += time.process_time() - c0
         self.curve.append((int(env_steps), float(rate)))
         if self.reached is None and rate >= self.threshold:
             self.reached = (int(env_steps), time.perf_counter() - self.start - self.eval_s)
@@ -168,7 +169,7 @@ def _learn_and_score(task: Any, model: Any, venv: Any | None, goal: tuple[float,
     model.learn(total_timesteps=budget, callback=callback)
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     if watch is not None:  # its evaluations are not training time
-        wall, cpu = wall - watch.eval_s, cpu - watch.eval_s
+        wall, cpu = wall - watch.eval_s, cpu - watch.eval_cpu_s
     if venv is not None:
         venv.training = False
     scores = evaluate(_SB3Actor(model, venv), goal, episodes=episodes, seed=EVAL_SEED, task=task)
@@ -188,7 +189,7 @@ def _run_ours(task: Any, goal: tuple[float, ...], steps: int, seed: int, episode
     entry = train_base_policy(goal, seed, steps, task=task, policy=policy, eval_episodes=episodes,
                               on_update=lambda metrics, env_steps: watch(actor, env_steps))
     wall = entry.extra["train_wall_s"] - watch.eval_s
-    cpu = entry.extra["train_cpu_s"] - watch.eval_s
+    cpu = entry.extra["train_cpu_s"] - watch.eval_cpu_s
     return {**_row(entry.env_steps, wall, cpu, entry.success_rate, entry.mean_return), **watch.row()}
 
 
