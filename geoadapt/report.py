@@ -41,6 +41,9 @@ SWITCH_RATE = "eval/switch_rate"
 THRESHOLD = 0.9
 #: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
 NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "trial_key", "name"}
+#: Trial fields added after runs were first logged, shown only when set to other than their default (a run logged
+#: before them has no such param; one logged since has it at its default: the same configuration).
+QUIET_DEFAULTS = {"selection": "train"}
 #: Tag of a trial run listing the params its class's defaults filled in (``TrialConfig.defaulted``): the table
 #: shows a configuration as it was given, so those are left out as the ``None`` of older runs are.
 DEFAULTED_TAG = "geoadapt.defaulted"
@@ -126,8 +129,8 @@ class TrialRun:
 
     def config_key(self) -> tuple[tuple[str, str], ...]:
         """The configuration, seeds aside; the task as :attr:`task` reads it (absent in runs before tasks)."""
-        return tuple(sorted([(k, v) for k, v in self.params.items() if k not in NON_CONFIG_PARAMS | {"task"}]
-                            + [("task", self.task)]))
+        return tuple(sorted([(k, v) for k, v in self.params.items() if k not in NON_CONFIG_PARAMS | {"task"}
+                             and QUIET_DEFAULTS.get(k) != v] + [("task", self.task)]))
 
 
 @dataclass
@@ -208,13 +211,37 @@ def sample_efficiency(trials: Sequence[TrialRun]) -> dict[str, list[tuple[int, f
     optimiser learns from demos)."""
     out: dict[str, list] = {}
     demo_users = [t for t in trials if t.learns_from_demos]
-    for method, runs in sorted(_group(demo_users, lambda t: t.method).items()):
+    for method, runs in sorted(_group(demo_users, _curve_label).items()):
         points = []
-        for demos, group in sorted(_group(runs, lambda t: int(t.number("demo_timesteps") or 0)).items()):
+        for demos, group in sorted(_group(runs, _demo_size).items()):
             mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in group])
             points.append((demos, mean, lo, hi, len(group)))
         out[method] = points
     return out
+
+
+#: what a curve's x is, and fields that are the same experiment whatever their value
+_CURVE_FREE = NON_CONFIG_PARAMS | {"demo_timesteps", "demo_episodes", "target_class", "optimiser", "goal", "task"}
+
+
+def _demo_size(t: TrialRun) -> int:
+    """A run's x on a sample-efficiency curve: its demo episodes, else its demo timesteps."""
+    return int(t.number("demo_episodes") or t.number("demo_timesteps") or 0)
+
+
+def _curve_label(t: TrialRun) -> str:
+    """``class + optimiser``, with the run's other given settings (``ε=0.1, α=0.5``, ...) when it has any: runs
+    that differ in anything but the demo size and the seed are separate curves, never pooled."""
+    extra = {k: v for k, v in t.params.items() if k not in _CURVE_FREE and k not in t.defaulted
+             and v not in ("None", "{}", "") and QUIET_DEFAULTS.get(k) != v}
+    label = t.method + (" (episodes)" if t.number("demo_episodes") else "")
+    return label + (f" ({', '.join(f'{k}={v}' for k, v in sorted(extra.items()))})" if extra else "")
+
+
+def _fmt_mean_ci(values: Sequence[float]) -> str:
+    """``mean [low, high]`` over seeds; one seed has no interval and says so."""
+    mean, lo, hi = mean_ci(values)
+    return f"{mean:.3f} [{lo:.3f}, {hi:.3f}]" if len(values) > 1 else f"{mean:.3f} (1 seed: no interval)"
 
 
 def demos_needed(curve: Sequence[tuple[int, float, float, float, int]], threshold: float = THRESHOLD) -> int | None:
@@ -246,10 +273,14 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     curves = sample_efficiency(trials)
     by_opt: dict[str, dict[str, list]] = {}
     for method, points in curves.items():
-        cls, _, opt = method.partition(" + ")
-        by_opt.setdefault(opt, {})[cls] = points
+        cls, _, rest = method.partition(" + ")
+        opt, _, extra = rest.partition(" (")  # a curve's own settings stay on its line, not on its panel
+        by_opt.setdefault(opt, {})[f"{cls} ({extra}" if extra else cls] = points
     classes = sorted({cls for panel in by_opt.values() for cls in panel})
-    colours = dict(zip(classes, plt.get_cmap("tab10").colors, strict=False))
+    colours = dict(zip(classes, plt.get_cmap("tab10").colors * 3, strict=False))
+    # lines that coincide (several classes at 1.0) stay visible: own marker and dash, and a small offset in x
+    styles = {c: ("osD^vPX*"[i % 8], ["-", "--", "-.", ":"][i % 4], 1.0 + 0.035 * (i - (len(classes) - 1) / 2))
+              for i, c in enumerate(classes)}
     n = max(1, len(by_opt))
     fig, axes = plt.subplots(1, n, figsize=(2.6 * n + 2.2, 3.8), sharey=True, squeeze=False)
     scratch_ppo = [t for t in trials if t.from_scratch_online]
@@ -257,8 +288,10 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     ticks = sorted({p[0] for points in curves.values() for p in points if p[0] > 0})
     for ax, (opt, panel) in zip(axes[0], sorted(by_opt.items()), strict=False):
         for cls, points in sorted(panel.items()):
-            x = [p[0] for p in points]
-            ax.plot(x, [p[1] for p in points], marker="o", markersize=3, label=cls, color=colours[cls])
+            marker, dash, shift = styles[cls]
+            x = [p[0] * shift for p in points]
+            ax.plot(x, [p[1] for p in points], marker=marker, markersize=3.5, linestyle=dash, label=cls,
+                    color=colours[cls])
             ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.15, color=colours[cls])
         if ppo_mean is not None:
             ax.axhline(ppo_mean, color="k", linestyle="--", linewidth=1)
@@ -271,7 +304,8 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("success rate")
-    handles = [plt.Line2D([], [], color=colours[c], marker="o", markersize=3, label=c) for c in classes]
+    handles = [plt.Line2D([], [], color=colours[c], marker=styles[c][0], linestyle=styles[c][1], markersize=3.5,
+                          label=c) for c in classes]
     if ppo_mean is not None:
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
         handles.append(plt.Line2D([], [], color="k", linestyle="--", label=f"PPO from scratch:\n{ppo_mean:.0%} after "
@@ -351,15 +385,18 @@ def fig_switching_training(trials: Sequence[TrialRun], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     drawn = 0
     for eps, runs in _by_epsilon(trials).items():
-        histories = [t.history.get(SUCCESS, []) for t in runs]
-        steps = sorted({s for h in histories for s, _ in h})
-        if len(steps) < 2:
-            continue
-        means = [np.mean([v for h in histories for s, v in h if s == step]) for step in steps]
-        ax.plot(steps, means, marker=".", label=f"ε = {eps:g}")
-        drawn += 1
+        # runs evaluated during training only (eval_every): a run's final score alone is no training curve, and
+        # optimisers (whose iterations differ) are lines of their own
+        for opt, group in sorted(_group([t for t in runs if len(t.history.get(SUCCESS, [])) > 2],
+                                        lambda t: t.optimiser).items()):
+            histories = [t.history[SUCCESS] for t in group]
+            steps = sorted({s for h in histories for s, _ in h})
+            means = [np.mean([v for h in histories for s, v in h if s == step]) for step in steps]
+            ax.plot(steps, means, marker=".", label=f"ε = {eps:g} ({opt}, {len(group)} runs)")
+            drawn += 1
     if not drawn:
-        ax.text(0.5, 0.5, "no per-iteration evaluation logged", ha="center", va="center", transform=ax.transAxes)
+        ax.text(0.5, 0.5, "no evaluation during training logged (eval_every unset)", ha="center", va="center",
+                transform=ax.transAxes)
     ax.set_xlabel("training iteration")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
@@ -402,7 +439,7 @@ def _fmt_config(trial: TrialRun) -> str:
     if used is not None and "demo_timesteps" in params:
         params["demo_timesteps"] = str(int(used)) if used else "None"
     keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal", "task"}
-            and k not in trial.defaulted and v not in ("None", "{}")}
+            and k not in trial.defaulted and v not in ("None", "{}") and QUIET_DEFAULTS.get(k) != v}
     return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
 
 
@@ -418,42 +455,19 @@ def results_table(runs: SweepRuns) -> str:
 def _task_table(runs: SweepRuns) -> str:
     complete = runs.complete
     lines = [f"# Results: experiment `{runs.experiment}`", "",
-             f"{len(runs.trials)} trial runs: {len(complete)} complete, {len(runs.incomplete)} missing or incomplete.",
-             "", "## Best configuration per target class", "",
-             "| class | best configuration | seeds | success (mean [95% CI]) | IQM | switch rate |",
-             "| --- | --- | ---: | --- | ---: | ---: |"]
-    for cls, group in sorted(_group(complete, lambda t: t.target_class).items()):
-        configs = _group(group, lambda t: t.config_key())
-        best = max(configs.values(), key=lambda g: (np.mean([t.metrics[SUCCESS] for t in g]), len(g)))
-        values = [t.metrics[SUCCESS] for t in best]
-        mean, lo, hi = mean_ci(values)
-        switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
-        lines.append(f"| {cls} | {_fmt_config(best[0])} | {len(best)} | {mean:.3f} [{lo:.3f}, {hi:.3f}] | "
-                     f"{iqm(values):.3f} | {switch:.4f} |")
-    lines += ["", f"## Demo timesteps needed for >= {THRESHOLD:.0%} mean success", "",
-              "| class + optimiser | demo timesteps tried | success at each (mean over seeds) | needed |",
-              "| --- | --- | --- | ---: |"]
-    for method, curve in sample_efficiency(complete).items():
-        needed = demos_needed(curve)
-        tried = ", ".join(str(p[0]) for p in curve)
-        rates = ", ".join(f"{p[1]:.2f}" for p in curve)
-        lines.append(f"| {method} | {tried} | {rates} | {needed if needed is not None else 'not reached'} |")
+             f"{len(runs.trials)} trial runs: {len(complete)} complete, {len(runs.incomplete)} missing or incomplete."]
+    from_demos = [t for t in complete if t.learns_from_demos]
+    online = [t for t in complete if not t.learns_from_demos]
+    lines += _best_table("Best configuration per target class", from_demos)
+    if online:  # env steps and no demos: another kind of data, ranked apart
+        lines += _best_table("Learning from the target's reward alone (env steps, no demos)", online)
+    lines += _needed_table(complete)
     scratch_ppo = [t for t in complete if t.from_scratch_online]
     if scratch_ppo:
-        mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
-        lines += ["", f"PPO from scratch (no demos): success {mean:.3f} [{lo:.3f}, {hi:.3f}] "
+        lines += ["", f"PPO from scratch (no demos): success {_fmt_mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])} "
                       f"after {steps:,} env steps."]
-    groups = _by_epsilon(complete, alpha=None)
-    if groups:
-        lines += ["", "## Hard switching against ε", "", "| ε | α | optimiser | runs | success | switch rate |",
-                  "| ---: | --- | --- | ---: | ---: | ---: |"]
-        for eps, group in groups.items():
-            by_alpha_opt = _group(group, lambda t: (f"{_alpha(t):g}", t.optimiser))
-            for (alpha, opt), sub in sorted(by_alpha_opt.items()):
-                success = np.mean([t.metrics[SUCCESS] for t in sub])
-                switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
-                lines.append(f"| {eps:g} | {alpha} | {opt} | {len(sub)} | {success:.3f} | {switch:.4f} |")
+    lines += _epsilon_table(complete)
     lines += ["", "## Missing or incomplete runs", ""]
     if runs.incomplete:
         lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
@@ -462,6 +476,50 @@ def _task_table(runs: SweepRuns) -> str:
     else:
         lines.append("None: every trial run finished with its metrics.")
     return "\n".join(lines) + "\n"
+
+
+def _best_table(title: str, trials: Sequence[TrialRun]) -> list[str]:
+    lines = ["", f"## {title}", "",
+             "| class | best configuration | seeds | success (mean [95% CI]) | IQM | switch rate |",
+             "| --- | --- | ---: | --- | ---: | ---: |"]
+    for cls, group in sorted(_group(trials, lambda t: t.target_class).items()):
+        configs = _group(group, lambda t: t.config_key())
+        best = max(configs.values(), key=lambda g: (np.mean([t.metrics[SUCCESS] for t in g]), len(g)))
+        values = [t.metrics[SUCCESS] for t in best]
+        switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
+        lines.append(f"| {cls} | {_fmt_config(best[0])} | {len(best)} | {_fmt_mean_ci(values)} | "
+                     f"{iqm(values):.3f} | {switch:.4f} |")
+    return lines
+
+
+def _needed_table(trials: Sequence[TrialRun]) -> list[str]:
+    lines = ["", f"## Demo timesteps needed for >= {THRESHOLD:.0%} mean success", "",
+             "| class + optimiser | demo timesteps tried | success at each (mean over seeds) | seeds | needed |",
+             "| --- | --- | --- | --- | ---: |"]
+    for method, curve in sample_efficiency(trials).items():
+        needed = demos_needed(curve)
+        tried = ", ".join(str(p[0]) for p in curve)
+        rates = ", ".join(f"{p[1]:.2f}" for p in curve)
+        seeds = ", ".join(str(p[4]) for p in curve)
+        lines.append(f"| {method} | {tried} | {rates} | {seeds} | {needed if needed is not None else 'not reached'} |")
+    return lines
+
+
+def _epsilon_table(trials: Sequence[TrialRun]) -> list[str]:
+    """Hard switching per ε, α, optimiser and demo size (one row per experiment, never averaged over them)."""
+    groups = _by_epsilon(trials, alpha=None)
+    if not groups:
+        return []
+    lines = ["", "## Hard switching against ε", "",
+             "| ε | α | optimiser | demo timesteps | runs | success | switch rate |",
+             "| ---: | --- | --- | ---: | ---: | ---: | ---: |"]
+    for eps, group in groups.items():
+        by_setting = _group(group, lambda t: (f"{_alpha(t):g}", t.optimiser, _demo_size(t)))
+        for (alpha, opt, demos), sub in sorted(by_setting.items()):
+            success = np.mean([t.metrics[SUCCESS] for t in sub])
+            switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
+            lines.append(f"| {eps:g} | {alpha} | {opt} | {demos} | {len(sub)} | {success:.3f} | {switch:.4f} |")
+    return lines
 
 
 # -- the command's work -----------------------------------------------------------------------------------

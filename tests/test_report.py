@@ -72,10 +72,10 @@ def test_table_from_runs(store):
     assert len(runs.trials) == 10 and len(runs.incomplete) == 1
     table = results_table(runs)
     assert "10 trial runs: 9 complete, 1 missing or incomplete." in table
-    assert "| obs_align + cem | 250, 2000 | 0.65, 0.94 | 2000 |" in table
+    assert "| obs_align + cem | 250, 2000 | 0.65, 0.94 | 2, 2 | 2000 |" in table
     assert "| broken | FAILED | action_realign + sgd" in table
     assert "PPO from scratch (no demos): success 0.900" in table and "200,000 env steps" in table
-    assert "| 0.2 | 0.9 | sgd | 2 | 0.800 | 0.0500 |" in table
+    assert "| 0.2 | 0.9 | sgd | 2000 | 2 | 0.800 | 0.0500 |" in table
 
 
 @pytest.mark.smoke
@@ -158,7 +158,7 @@ def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_pat
         tables.append(results_table(load_sweep_runs(client, "same")))
     assert tables[0] == tables[1]
     assert "| hard_switch | demo_timesteps=500, epsilon=0.1, optimiser=sgd | 2 |" in tables[0]
-    assert "| 0 | 0.5 | sgd | 2 | 0.705 | 0.2000 |" in tables[0] and "| 0.1 | 0.9 | sgd | 2 |" in tables[0]
+    assert "| 0 | 0.5 | sgd | 500 | 2 | 0.705 | 0.2000 |" in tables[0] and "| 0.1 | 0.9 | sgd | 500 | 2 |" in tables[0]
     assert "PPO from scratch (no demos): success 0.605" in tables[0]
 
 
@@ -180,3 +180,29 @@ def test_an_experiment_over_two_tasks_gets_a_table_per_task_never_pooled():
     assert "2 trial runs" in arm and "| obs_align | demo_timesteps=500, optimiser=cem | 2 | 0.300" in arm
     one = results_table(SweepRuns("car", "1", [], trials[:2]))
     assert one.startswith("# Results: experiment `car`\n")  # one task: the table as it always was
+
+
+@pytest.mark.exact
+def test_an_honest_table_one_seed_has_no_interval_and_unlike_runs_stay_apart():
+    """One seed prints no interval; runs that learn from env steps alone are ranked apart from those learning from
+    demos; curves differing in a setting other than the demo size are separate rows; the ε table keeps demo sizes
+    apart."""
+    from geoadapt.report import SweepRuns, TrialRun, results_table
+
+    def run(i, cls, opt, demos, rate, seed=0, **extra):
+        params = {"target_class": cls, "optimiser": opt, "demo_timesteps": str(demos), "seed": str(seed),
+                  **{k: str(v) for k, v in extra.items()}}
+        return TrialRun(f"r{i}", f"t{i}", "FINISHED", params, {
+            "eval/success_rate": rate, "eval/switch_rate": 0.1, "data/demo_timesteps": float(demos),
+            "data/env_steps": 0.0 if opt != "ppo" else 1000.0})
+
+    trials = [run(0, "scratch", "sgd", 500, 0.4), run(1, "scratch", "ppo", 0, 1.0),
+              run(2, "hard_switch", "bc", 500, 0.5, epsilon=0.1), run(3, "hard_switch", "bc", 500, 0.9, epsilon=0.3),
+              run(4, "hard_switch", "bc", 2000, 0.7, epsilon=0.1)]
+    table = results_table(SweepRuns("honest", "1", [], trials))
+    best, online = table.split("## Learning from the target's reward alone (env steps, no demos)")
+    assert "| scratch | demo_timesteps=500, optimiser=sgd | 1 | 0.400 (1 seed: no interval) |" in best
+    assert "| scratch | optimiser=ppo | 1 | 1.000 (1 seed: no interval) |" in online
+    assert "| hard_switch + bc (epsilon=0.1) | 500, 2000 | 0.50, 0.70 | 1, 1 | not reached |" in table
+    assert "| hard_switch + bc (epsilon=0.3) | 500 | 0.90 | 1 | 500 |" in table
+    assert "| 0.1 | 0.9 | bc | 500 | 1 | 0.500 |" in table and "| 0.1 | 0.9 | bc | 2000 | 1 | 0.700 |" in table
