@@ -121,7 +121,7 @@ def demo_recipe(goal: Sequence[float], timesteps: int | None, seed: int, env_kwa
     when the expert or the env changes behaviour, so that old demo sets are not reused)."""
     size = {"timesteps": int(timesteps)} if episodes is None else {"episodes": int(episodes)}
     recipe = {"kind": "demos", "goal": [float(v) for v in goal], **size,
-              "seed": int(seed), "expert": get_task(task, require=False).expert_version,
+              "seed": int(seed), "expert": get_task(task, require=False).expert_id(dict(env_kwargs or {})),
               "env": dict(sorted((env_kwargs or {}).items())), "format": FORMAT_VERSION}
     if noise:
         recipe["noise"] = float(noise)

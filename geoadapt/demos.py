@@ -137,12 +137,13 @@ class _Demonstrator:
     clipped to the action box) and records its own noise-free action, the label, at every step."""
 
     def __init__(self, task: Task, goal: Goal, noise: float, rng: np.random.Generator, low: np.ndarray,
-                 high: np.ndarray):
+                 high: np.ndarray, env_params: dict | None = None):
         self.task, self.goal, self.noise, self.rng, self.low, self.high = task, np.asarray(goal), noise, rng, low, high
+        self.env_params = env_params or {}
         self.labels: list[np.ndarray] = []
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        action = self.task.expert(obs, self.goal)
+        action = self.task.expert(obs, self.goal, **self.env_params)
         self.labels.append(action[0])
         if self.noise > 0.0:
             return np.clip(action + self.noise * self.rng.standard_normal(self.task.act_dim), self.low,
@@ -173,7 +174,8 @@ def generate_demos(goal: Goal, timesteps: int | None, seed: int, noise: float = 
     frame_skip = task.frame_skip(env)
     rollout = Rollout(env, seed)
     space = env.single_action_space
-    expert = _Demonstrator(task, goal, noise, np.random.default_rng([int(seed), 0xDA27]), space.low, space.high)
+    expert = _Demonstrator(task, goal, noise, np.random.default_rng([int(seed), 0xDA27]), space.low, space.high,
+                           env_kwargs)
     if episodes is not None:  # whole episodes, one after another: the same stream as that many timesteps
         segment = concat_segments([rollout.first_episodes(expert) for _ in range(int(episodes))])
     else:

@@ -26,3 +26,19 @@ def expert_action(obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
     gas = np.clip(0.5 * (target_speed - forward), 0.0, 1.0)
     brake = np.clip(0.4 * (forward - target_speed - 1.0), 0.0, 1.0)
     return np.stack([steer, gas, brake], axis=1).astype(np.float32)
+
+
+def actuated_expert_action(obs: np.ndarray, goals: np.ndarray, steer_gain: float = 1.0, steer_offset: float = 0.0,
+                           throttle_gain: float = 1.0, max_steer: float = 0.6) -> np.ndarray:
+    """:func:`expert_action` for a car whose actuators are changed (``geoadapt.envs.dynamics.CarParams``): the
+    expert knows them, and commands what makes the wheels turn to the angle and the engine pull the force it
+    means (clipped to the action box; a gain of 0 leaves that actuator unusable). At the default actuators, exactly
+    :func:`expert_action`."""
+    action = expert_action(obs, goals)
+    if steer_gain != 1.0 or steer_offset != 0.0:
+        wheel = action[:, 0].astype(np.float64) * max_steer
+        command = (wheel - steer_offset) / (steer_gain * max_steer) if steer_gain else np.zeros_like(wheel)
+        action[:, 0] = np.clip(command, -1.0, 1.0)
+    if throttle_gain != 1.0:
+        action[:, 1] = np.clip(action[:, 1] / throttle_gain, 0.0, 1.0) if throttle_gain else 0.0
+    return action

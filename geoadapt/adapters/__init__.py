@@ -16,6 +16,7 @@ from geoadapt.adapters.action_align import ActionAlign
 from geoadapt.adapters.action_realign import ActionRealign
 from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter
 from geoadapt.adapters.hard_switch import HardSwitch, hysteresis
+from geoadapt.adapters.obs_action_align import ObsActionAlign
 from geoadapt.adapters.obs_align import ObsAlign
 from geoadapt.adapters.residual import Residual
 from geoadapt.adapters.scratch import Scratch
@@ -30,6 +31,7 @@ ADAPTERS: dict[str, type[Adapter]] = {
     "hard_switch": HardSwitch,
     "residual": Residual,
     "scratch": Scratch,
+    "obs_action_align": ObsActionAlign,
 }
 
 

@@ -8,7 +8,7 @@ from typing import Literal
 import torch
 
 from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter, affine, identity_affine
-from geoadapt.adapters.rigid import fit_rigid_prior
+from geoadapt.adapters.rigid import fit_rigid_prior, rigid_affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
 from geoadapt.tasks.base import Geometry
 from geoadapt.tasks.cargoal import CarGoal
@@ -61,6 +61,10 @@ class ObsAlign(SingleBaseAdapter):
         """Flat parameter vectors [P, D*D + D] of ``P`` maps (A [P, D, D], b [P, D]), in :meth:`get_flat`'s
         order (A row-major, then b)."""
         return torch.cat([a.reshape(len(a), -1), b], 1)
+
+    def rigid_flat(self, params: torch.Tensor, geometry: Geometry) -> torch.Tensor:
+        """Flat parameter vectors of the rigid motions ``params`` [P, 1 + k] (:func:`rigid_affine`)."""
+        return self.pack(*rigid_affine(params, self.obs_dim, geometry))
 
     def fit_prior(self, objective, batch, generator: torch.Generator,
                   geometry: Geometry = CarGoal.geometry) -> dict[str, float] | None:

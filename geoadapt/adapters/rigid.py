@@ -54,6 +54,17 @@ def rigid_affine(params: torch.Tensor, obs_dim: int = CarGoal.obs_dim,
     return a, b
 
 
+def rigid_action_affine(params: torch.Tensor, act_dim: int,
+                        geometry: Geometry) -> tuple[torch.Tensor, torch.Tensor]:
+    """The action side of a rigid motion ``params`` [P, 1 + k]: the geometry's action vectors rotated back by
+    -theta (what a base acting in its own frame must be turned by), every other action dimension unchanged."""
+    c, s = torch.cos(-params[:, 0]), torch.sin(-params[:, 0])
+    a = torch.eye(act_dim, dtype=params.dtype).repeat(len(params), 1, 1)
+    for i, j in geometry.action_vectors:
+        a[:, i, i], a[:, i, j], a[:, j, i], a[:, j, j] = c, -s, s, c
+    return a, torch.zeros(len(params), act_dim, dtype=params.dtype)
+
+
 @dataclass(frozen=True)
 class RigidPrior:
     """The rigid motion found: ``theta`` (radians), ``shift`` (metres) and its loss on all the demos."""
@@ -90,11 +101,12 @@ def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: 
         torch.randperm(len(batch), generator=generator)[: search.rows])
 
     def losses(params: torch.Tensor) -> torch.Tensor:
-        flat = adapter.pack(*rigid_affine(params, adapter.obs_dim, geometry))
+        flat = adapter.rigid_flat(params, geometry)
         return torch.nan_to_num(objective.population_losses(adapter, rows, flat), nan=math.inf)
 
     k = geometry.shift_dim
-    if geometry.obs_rotation:
+    rotation = geometry.obs_rotation or getattr(adapter, "rotates_actions", False)
+    if rotation:
         theta = torch.arange(search.grid, dtype=torch.float32) * (2 * math.pi / search.grid) - math.pi
         theta_std = search.theta_std
     else:  # its actions rotate with the frame: an observation alignment can only translate (Geometry)
@@ -107,10 +119,9 @@ def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: 
         pop = torch.cat([mu[None], mu + std * torch.randn((search.population - 1, 1 + k), generator=generator)])
         elites = pop[torch.topk(losses(pop), search.elites, largest=False).indices]
         mu, std = elites.mean(0), elites.std(0).clamp(min=1e-3)
-        if not geometry.obs_rotation:
+        if not rotation:
             std[0] = 0.0
-    a, b = rigid_affine(mu[None], adapter.obs_dim, geometry)
-    adapter.set_flat(adapter.pack(a, b)[0])
+    adapter.set_flat(adapter.rigid_flat(mu[None], geometry)[0])
     with torch.no_grad():
         loss = float(objective(adapter, batch))
     theta_wrapped = math.remainder(float(mu[0]), 2 * math.pi)

@@ -233,10 +233,15 @@ class Task:
         render)."""
         return None
 
-    def expert(self, obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    def expert(self, obs: np.ndarray, goals: np.ndarray, **env_params: Any) -> np.ndarray:
         """The scripted expert's actions ``(n, act_dim)`` for observations ``(n, obs_dim)`` and the true goals
-        ``(n, goal_dim)`` (or one goal)."""
+        ``(n, goal_dim)`` (or one goal); ``env_params``: the env's parameters (``env_kwargs``), which an expert
+        that should act well under changed dynamics may read."""
         raise NotImplementedError
+
+    def expert_id(self, env_params: dict[str, Any]) -> str:
+        """The expert's identity for the demo cache under ``env_params`` (default: :attr:`expert_version`)."""
+        return self.expert_version
 
     def position(self, obs: np.ndarray) -> np.ndarray:
         """The robot's position in observations ``(..., obs_dim)`` (the first position group)."""

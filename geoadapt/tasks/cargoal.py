@@ -22,7 +22,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from geoadapt.envs import ENV_ID, MAX_EPISODE_STEPS
 from geoadapt.envs.cargoal import ACT_DIM, OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION, TWO_PI
 from geoadapt.envs.dynamics import CarParams
-from geoadapt.expert import expert_action
+from geoadapt.expert import actuated_expert_action, expert_action
 from geoadapt.goals import Goal
 from geoadapt.tasks.base import EnvParams, Geometry, IntParam, RealParam, Task, register
 
@@ -120,8 +120,17 @@ class CarGoal(Task):
     def make_render_env(self, goal: Goal, **kwargs: Any) -> Any:
         return gym.make(ENV_ID, goal=goal, render_mode="rgb_array", **kwargs)
 
-    def expert(self, obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        return expert_action(obs, goals)
+    def expert_id(self, env_params: dict[str, Any]) -> str:
+        """Under changed actuators the expert compensates them: another expert, for the demo cache."""
+        actuated = any(env_params.get(k) is not None for k in ("steer_gain", "steer_offset", "throttle_gain"))
+        return self.expert_version + ("+actuated-v1" if actuated else "")
+
+    def expert(self, obs: np.ndarray, goals: np.ndarray, **env_params: Any) -> np.ndarray:
+        """The pursuit expert; under changed actuators (``steer_gain``, ``steer_offset``, ``throttle_gain``) it
+        compensates them, as a driver who knows the car would (:func:`geoadapt.expert.actuated_expert_action`)."""
+        actuator = {k: float(env_params[k]) for k in ("steer_gain", "steer_offset", "throttle_gain", "max_steer")
+                    if env_params.get(k) is not None}
+        return actuated_expert_action(obs, goals, **actuator) if actuator else expert_action(obs, goals)
 
     def env_config(self, env: Any, num_envs: int) -> dict[str, Any]:
         return {

@@ -53,7 +53,7 @@ class SawyerReach(Task):
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> sawyer.SawyerReachVectorEnv:
         return sawyer.SawyerReachVectorEnv(int(num_envs), goal=goal, **kwargs)
 
-    def expert(self, obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    def expert(self, obs: np.ndarray, goals: np.ndarray, **env_params: Any) -> np.ndarray:
         return sawyer.sawyer_expert_action(obs, goals)
 
     def goal_name(self, goal) -> str:
