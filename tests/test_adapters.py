@@ -17,7 +17,7 @@ from geoadapt.adapters.soft_switch import SoftSwitch
 
 pytestmark = pytest.mark.exact
 
-SINGLE = ("obs_align", "action_align", "action_realign", "residual")
+SINGLE = ("obs_align", "action_align", "action_realign", "residual", "obs_action_align")
 
 
 @pytest.fixture(scope="module")
@@ -202,3 +202,28 @@ def test_adapters_import_neither_losses_nor_optimisers():
              for m in _run_time_imports(ast.parse(path.read_text()))
              if m.startswith(("geoadapt.losses", "geoadapt.optim"))}
     assert not wrong
+
+
+@pytest.mark.exact
+def test_the_composed_prior_turns_world_frame_actions_back_by_the_rotation():
+    """obs_action_align's rigid motion: T_s rotates the positions by theta, T_a the action vectors by -theta, the
+    gripper (no vector) untouched; at the identity it is its base exactly."""
+    import math
+
+    import torch
+
+    from geoadapt.adapters import build_adapter
+    from geoadapt.adapters.rigid import rigid_action_affine
+    from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
+    from geoadapt.tasks import get_task
+
+    geometry = get_task("sawyer_reach", require=False).geometry
+    a, b = rigid_action_affine(torch.tensor([[math.pi / 2, 0.1, 0.2, 0.3]]), 4, geometry)
+    assert torch.allclose(a[0] @ torch.tensor([1.0, 0.0, 0.5, 0.7]), torch.tensor([0.0, -1.0, 0.5, 0.7]), atol=1e-6)
+    assert torch.count_nonzero(b) == 0
+    base = GaussianMLPPolicy(PolicyConfig(obs_dim=39, act_dim=4), generator=torch.Generator().manual_seed(0))
+    adapter = build_adapter("obs_action_align", [base], 0)
+    obs = torch.randn(5, 39, generator=torch.Generator().manual_seed(1))
+    assert torch.allclose(adapter.mean_log_std(obs)[0], base(obs), atol=1e-6)
+    flat = adapter.rigid_flat(torch.tensor([[0.3, 0.0, 0.0, 0.0]]), geometry)
+    assert flat.shape == (1, 39 * 39 + 39 + 16 + 4) == (1, adapter.num_params)

@@ -339,8 +339,8 @@ def test_ppo_learns_to_reach_a_goal_in_thirty_thousand_steps() -> None:
 # -- the task in a trial -------------------------------------------------------------------------------------------
 @pytest.mark.smoke
 @pytest.mark.parametrize("target_class,optimiser", [
-    (c, o) for c in ("obs_align", "action_align", "action_realign", "residual", "soft_switch", "hard_switch",
-                     "scratch") for o in ("cem", "sgd", "bc", "awr", "ppo")])
+    (c, o) for c in ("obs_align", "action_align", "action_realign", "residual", "obs_action_align", "soft_switch",
+                     "hard_switch", "scratch") for o in ("cem", "sgd", "bc", "awr", "ppo")])
 def test_every_pair_runs_on_the_arm_or_is_refused_with_its_reason(target_class, optimiser) -> None:
     """Every class x optimiser on the shipped arm store, tiny budgets: it runs (scores of the arm's evaluation), or
     is refused by the trial's validation with its reason, as on CarGoal."""
@@ -363,6 +363,8 @@ def test_every_pair_runs_on_the_arm_or_is_refused_with_its_reason(target_class, 
     assert (m["data/env_steps"] > 0) == (optimiser in ("awr", "ppo"))
     if target_class == "obs_align" and optimiser != "ppo":  # the arm's prior: translations only (world-frame actions)
         assert all(p["theta_deg"] == 0.0 and "shift_z" in p for p in result.info["member_priors"].values())
+    if target_class == "obs_action_align" and optimiser != "ppo":  # composed: rotations too, the actions turned back
+        assert any(p["theta_deg"] != 0.0 for p in result.info["member_priors"].values())
 
 
 @pytest.mark.smoke

@@ -64,7 +64,7 @@ def test_every_pair_runs_on_a_tiny_budget(target_class, optimiser, entries):
     else:
         assert m["data/env_steps"] == 0
     assert seen and seen == sorted(seen)
-    single = target_class in ("obs_align", "action_align", "action_realign", "residual")
+    single = target_class in ("obs_align", "action_align", "action_realign", "residual", "obs_action_align")
     assert (result.info["chosen_base"] in {"base0", "base1", "base2"}) if single else result.info["chosen_base"] is None
     assert result.adapter_state and result.info["n_trainable_params"] == sum(v.size for k, v in
                                                                            result.adapter_state.items()
