@@ -1,4 +1,5 @@
-"""``geoadapt sweep run SPEC`` / ``resume NAME_OR_PATH`` / ``diff A B`` / ``best NAME_OR_PATH``: tracked sweeps.
+"""``geoadapt sweep run SPEC`` / ``resume`` / ``list`` / ``status`` / ``cancel`` / ``diff A B`` / ``best``: tracked
+sweeps.
 
 ``run`` validates the spec (any error: one line naming the field, exit 2, before Ray starts), then runs it on
 an in-process Ray bound to 127.0.0.1 (or the cluster at ``--address`` / ``RAY_ADDRESS``), tracking every trial in
@@ -6,7 +7,8 @@ MLflow (``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``
 ``--dry-run`` prints the trial count and the first trials' configs and starts nothing. ``resume`` finishes a
 sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run. ``diff`` prints what
 differs between two sweeps' specs and recorded versions; ``best`` writes the best configs as a runnable spec and,
-with ``--reevaluate N``, re-runs them on N fresh seeds beside the sweep's estimate.
+with ``--reevaluate N``, re-runs them on N fresh seeds beside the sweep's estimate. ``list``, ``status`` and
+``cancel`` read the sweep directories alone (:mod:`geoadapt.sweep.manage`): no Ray, no MLflow, no torch.
 
 The sweep packages are imported inside the handlers: the CLI imports every command module when it starts, a spec
 brings the trial model (torch) and a run brings Ray, and a dry run or a bad spec must not import Ray or MLflow.
@@ -20,13 +22,15 @@ import sys
 
 from geoadapt.commands._args import positive_int, writable_file
 
-SWEEP_HELP = "sweep directory, or a sweep name under ./sweep_runs"
+SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
+STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="sweep_command", required=True, metavar="ACTION", parser_class=type(p))
     r = sub.add_parser("run", help="validate a spec and run its sweep", description="validate a spec and run it")
-    r.add_argument("spec", metavar="SPEC", help="sweep spec (YAML, e.g. sweeps/example.yaml)")
+    r.add_argument("spec", metavar="SPEC", help="sweep spec (YAML, e.g. sweeps/example.yaml), or the name of a "
+                   "shipped one (e.g. quickstart)")
     r.add_argument("--address", metavar="ADDR", help="Ray cluster to join (default: RAY_ADDRESS, else in-process)")
     r.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI (default: spec, MLFLOW_TRACKING_URI, "
                    "else sqlite:///./mlflow.db)")
@@ -38,6 +42,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
     s.add_argument("--address", metavar="ADDR", help="Ray cluster to join (default: RAY_ADDRESS, else in-process)")
     s.add_argument("--quiet", action="store_true", help="no live progress on stderr")
+    s.add_argument("--tracking-uri", metavar="URI", help="the sweep's MLflow server at a new address (it moved): "
+                   "replaces the recorded URI, and the run journal records the change")
+    s.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
+    ls = sub.add_parser("list", help="every sweep under a storage root: status, done/total, best",
+                        description="every sweep under --storage: its status (running, finished, interrupted, "
+                        "failed), trials done of total and best value so far, from the sweep directories alone")
+    ls.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
+    ls.add_argument("--json", action="store_true", help="print JSON")
+    st = sub.add_parser("status", help="one sweep's status and its running trials",
+                        description="one sweep's status, trials done of total, best so far and running trials")
+    st.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
+    st.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
+    st.add_argument("--json", action="store_true", help="print JSON")
+    c = sub.add_parser("cancel", help="stop a running sweep so that resume finishes it",
+                       description="stop a running sweep as Ctrl-C would (SIGINT to its driver): its trials end, "
+                       "their runs are marked killed, and `geoadapt sweep resume` finishes it later")
+    c.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
+    c.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
+    c.add_argument("--wait", type=positive_int, default=None, metavar="S",
+                   help="wait up to S seconds for the driver to exit")
     d = sub.add_parser("diff", help="what differs between two sweeps' specs and versions",
                        description="print what differs between two sweeps: spec fields (defaults filled in, "
                        "flattened) and recorded code and package versions")
@@ -118,9 +142,47 @@ def _resume_hint(outcome) -> None:
           f"geoadapt sweep resume {outcome.sweep_dir}", file=sys.stderr)
 
 
-def run(args: argparse.Namespace) -> int:
-    from geoadapt.sweep.spec import load_spec
+def _manage(args: argparse.Namespace) -> int:
+    """``list`` / ``status`` / ``cancel``: the sweep directories alone, never Ray or MLflow."""
+    from geoadapt.sweep.manage import cancel_sweep, format_list, format_status, list_sweeps, sweep_status
+    from geoadapt.sweep.tracking.directory import find_sweep
 
+    if args.sweep_command == "list":
+        rows = list_sweeps(args.storage)
+        print(json.dumps(rows, default=str) if args.json else format_list(rows))
+    elif args.sweep_command == "status":
+        status = sweep_status(find_sweep(args.sweep, args.storage), trials=True)
+        print(json.dumps(status, default=str) if args.json else format_status(status))
+    else:
+        result = cancel_sweep(args.sweep, args.storage, wait_s=float(args.wait or 0))
+        print(json.dumps(result))
+        if not result["stopped"]:
+            print(f"geoadapt sweep: asked the driver (pid {result['pid']}) to stop; resume later with: "
+                  f"{result['resume']}", file=sys.stderr)
+    return 0
+
+
+def _resumable(args: argparse.Namespace) -> bool:
+    """Before Ray starts: a finished sweep says so (exit 0), a sweep whose driver is alive is refused."""
+    from geoadapt.errors import UsageError
+    from geoadapt.sweep.manage import sweep_status
+    from geoadapt.sweep.tracking.directory import find_sweep
+
+    status = sweep_status(find_sweep(args.sweep, args.storage))
+    if status["status"] == "finished":
+        print(json.dumps(status, default=str))
+        print(f"geoadapt sweep: {status['name']} is finished ({status['done']}/{status['total']} trials done, "
+              f"{status['failed']} failed); nothing to resume", file=sys.stderr)
+        return False
+    if status["pid"] is not None:
+        raise UsageError(f"sweep {status['name']} is running (driver pid {status['pid']} on {status['host']}); "
+                         f"stop it with `geoadapt sweep cancel {status['path']}` first")
+    return True
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.sweep_command in ("list", "status", "cancel"):
+        return _manage(args)
     if args.sweep_command == "diff":
         from geoadapt.sweep.records import format_diff, sweep_diff
 
@@ -130,6 +192,8 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep_command == "best":
         return _best(args)
     if args.sweep_command == "run":
+        from geoadapt.sweep.spec import load_spec
+
         loaded = load_spec(args.spec)
         if args.dry_run:
             print(json.dumps(_dry_run(loaded, args.show), indent=1, default=str))
@@ -139,9 +203,13 @@ def run(args: argparse.Namespace) -> int:
         outcome = run_sweep(loaded, address=args.address, tracking_uri=args.tracking_uri, storage=args.storage,
                             progress=not args.quiet)
     else:
+        if not _resumable(args):
+            return 0
         from geoadapt.sweep.run.runner import resume_sweep
+        from geoadapt.sweep.tracking.directory import find_sweep
 
-        outcome = resume_sweep(args.sweep, address=args.address, progress=not args.quiet)
+        outcome = resume_sweep(find_sweep(args.sweep, args.storage), address=args.address, progress=not args.quiet,
+                               tracking_uri=args.tracking_uri)
     print(json.dumps(outcome.as_dict()))
     if outcome.interrupted:
         _resume_hint(outcome)

@@ -21,21 +21,24 @@ callback share travels explicitly: the trainable's :class:`~geoadapt.sweep.run.t
 with ``tune.with_parameters``) and the callback's constructor, never environment variables.
 
 ``load_spec``, ``parse_spec`` and ``run_sweep`` / ``resume_sweep`` / ``init_ray`` / ``SweepOutcome`` are
-importable from here; the run's names are loaded on first use, so that importing this package (and validating a
-spec) does not import Ray.
+importable from here, each loaded on first use, so that importing this package does not import torch (the spec's
+checks) and validating a spec does not import Ray.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from geoadapt.sweep.spec import LoadedSpec, SpecError, SweepSpec, TrialEntry, load_spec, parse_spec
-
+_SPEC = ("LoadedSpec", "SpecError", "SweepSpec", "TrialEntry", "load_spec", "parse_spec")
 _RUN = ("SweepOutcome", "init_ray", "resume_sweep", "run_sweep")
-__all__ = ["LoadedSpec", "SpecError", "SweepSpec", "TrialEntry", "load_spec", "parse_spec", *_RUN]
+__all__ = [*_SPEC, *_RUN]
 
 
 def __getattr__(name: str) -> Any:
+    if name in _SPEC:  # the spec's checks import the trial model (torch): only when a spec is read
+        from geoadapt.sweep import spec  # noqa: PLC0415
+
+        return getattr(spec, name)
     if name in _RUN:
         from geoadapt.sweep.run import runner  # noqa: PLC0415 (Ray, only when a sweep runs)
 

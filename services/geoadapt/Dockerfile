@@ -21,7 +21,7 @@ RUN pip install "torch==${TORCH_VERSION}" --index-url "${TORCH_INDEX_URL}"
 WORKDIR /opt/geoadapt
 COPY pyproject.toml README.md ./
 COPY geoadapt ./geoadapt
-COPY sweeps ./sweeps
+COPY geoadapt/sweeps ./sweeps
 RUN pip install .
 # geoadapt itself needs only ray[tune]. The head's dashboard (8265) needs ray[default] (without it none starts),
 # its client server (10001) ray[client] (without it `ray start --head --ray-client-server-port=...` exits with

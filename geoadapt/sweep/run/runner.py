@@ -43,6 +43,7 @@ from geoadapt.sweep.tracking.directory import (
     sweep_dir_for,
     write_meta,
 )
+from geoadapt.sweep.tracking.driver import DriverLock
 from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map, resolve_tracking_uri
 from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
 from geoadapt.tasks import get_task
@@ -220,29 +221,43 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
     _tune_env(loaded.plan.total)
     prov = provenance()
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    try:
-        _start_tracking(loaded, sweep_dir, uri, prov)
-    except UsageError:
-        shutil.rmtree(sweep_dir, ignore_errors=True)  # nothing half-written
-        raise
-    write_meta(sweep_dir, {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""),
-                           "tracking_uri": uri, "spec_hash": loaded.hash, **spec.objective.record(),
-                           "cache_dir": cache_dir_for(sweep_dir), "provenance": prov})
-    return _execute(loaded, sweep_dir, address, faults, progress, restore=False)
+    with DriverLock(sweep_dir, "run") as lock:  # held while this driver lives (sweep list / status / cancel)
+        try:
+            _start_tracking(loaded, sweep_dir, uri, prov)
+        except UsageError:
+            shutil.rmtree(sweep_dir, ignore_errors=True)  # nothing half-written
+            raise
+        write_meta(sweep_dir, {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""),
+                               "tracking_uri": uri, "spec_hash": loaded.hash, **spec.objective.record(),
+                               "trials": loaded.plan.total, "cache_dir": cache_dir_for(sweep_dir),
+                               "provenance": prov})
+        outcome = _execute(loaded, sweep_dir, address, faults, progress, restore=False)
+        lock.finish("interrupted" if outcome.interrupted else "finished")
+    return outcome
 
 
 def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults: tuple[FaultPlan, ...] = (),
-                 progress: bool = True) -> SweepOutcome:
-    """Finish a sweep whose driver stopped (Ctrl-C, SIGKILL, a lost node): no finished trial is rerun and every
-    trial keeps its one MLflow run."""
+                 progress: bool = True, tracking_uri: str | None = None) -> SweepOutcome:
+    """Finish a sweep whose driver stopped (Ctrl-C, ``sweep cancel``, SIGKILL, a lost node): no finished trial is
+    rerun and every trial keeps its one MLflow run. ``tracking_uri``: the sweep's MLflow server under a new address
+    (the journal records the move; the sweep's runs must be there)."""
     sweep_dir = find_sweep(name_or_path)
     meta = read_meta(sweep_dir)
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
     _check_same_plan(loaded, sweep_dir)
-    _tune_env(loaded.plan.total)
-    _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
-    restore = (sweep_dir / TUNE_DIR / "tuner.pkl").is_file()  # else the driver died before Tune started
-    return _execute(loaded, sweep_dir, address, faults, progress, restore=restore)
+    with DriverLock(sweep_dir, "resume") as lock:  # a sweep whose driver is alive is refused here
+        if tracking_uri is not None and tracking_uri != meta["tracking_uri"]:
+            SweepTracker(sweep_dir).move_to(tracking_uri)
+            meta["tracking_uri"] = tracking_uri
+            write_meta(sweep_dir, meta)
+        if "trials" not in meta:  # recorded by earlier code without the count (sweep list reads it)
+            write_meta(sweep_dir, {**meta, "trials": loaded.plan.total})
+        _tune_env(loaded.plan.total)
+        _start_tracking(loaded, sweep_dir, meta["tracking_uri"])
+        restore = (sweep_dir / TUNE_DIR / "tuner.pkl").is_file()  # else the driver died before Tune started
+        outcome = _execute(loaded, sweep_dir, address, faults, progress, restore=restore)
+        lock.finish("interrupted" if outcome.interrupted else "finished")
+    return outcome
 
 
 #: The run map of sweeps started before the journal (one JSON document rewritten at every change).

@@ -109,11 +109,32 @@ def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
     return LoadedSpec(spec, text, path, lines)
 
 
+#: The example specs shipped inside the package (``sweeps/`` at the top of the repository links here).
+SHIPPED_SPECS = Path(__file__).resolve().parents[2] / "sweeps"
+
+
+def shipped_specs() -> list[str]:
+    """The names of the shipped specs (``geoadapt sweep run NAME``)."""
+    return sorted(p.stem for p in SHIPPED_SPECS.glob("*.yaml")) if SHIPPED_SPECS.is_dir() else []
+
+
+def spec_path(text: str | Path) -> Path:
+    """A spec file: ``text`` as a path, else (a bare name such as ``quickstart``, no such file here) the shipped
+    spec of that name."""
+    path = Path(text)
+    if path.is_file() or path.parent != Path("."):
+        return path
+    shipped = SHIPPED_SPECS / (path.name if path.suffix in (".yaml", ".yml") else f"{path.name}.yaml")
+    return shipped if shipped.is_file() else path
+
+
 def load_spec(path: str | Path) -> LoadedSpec:
-    """Read and validate a spec file; a missing or unreadable file is a :class:`SpecError` naming it."""
-    path = Path(path)
+    """Read and validate a spec file (or a shipped spec by name: :func:`spec_path`); a missing or unreadable file is
+    a :class:`SpecError` naming it."""
+    path = spec_path(path)
     if not path.is_file():
-        raise SpecError(f"{path}: spec file not found")
+        names = shipped_specs()
+        raise SpecError(f"{path}: spec file not found" + (f" (shipped specs: {', '.join(names)})" if names else ""))
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_write
-from geoadapt.sweep.spec.model import SweepSpec
+
+if TYPE_CHECKING:
+    from geoadapt.sweep.spec.model import SweepSpec
 
 DEFAULT_ROOT = "sweep_runs"
 SWEEP_FILE = "sweep.json"
@@ -25,13 +27,14 @@ def sweep_dir_for(spec: SweepSpec, storage: str | Path | None = None) -> Path:
     return (Path(storage or spec.storage or DEFAULT_ROOT) / spec.name).resolve()
 
 
-def find_sweep(name_or_path: str | Path) -> Path:
-    """A sweep directory from its path or its name under ``./sweep_runs``."""
-    for candidate in (Path(name_or_path), Path(DEFAULT_ROOT) / str(name_or_path)):
+def find_sweep(name_or_path: str | Path, root: str | Path | None = None) -> Path:
+    """A sweep directory from its path or its name under ``root`` (default ``./sweep_runs``)."""
+    root = Path(root) if root is not None else Path(DEFAULT_ROOT)
+    for candidate in (Path(name_or_path), root / str(name_or_path)):
         if (candidate / SWEEP_FILE).is_file():
             return candidate.resolve()
-    raise UsageError(f"{name_or_path}: not a sweep directory or the name of one under ./{DEFAULT_ROOT} "
-                     f"(no {SWEEP_FILE})")
+    shown = f"./{DEFAULT_ROOT}" if str(root) == DEFAULT_ROOT else str(root)
+    raise UsageError(f"{name_or_path}: not a sweep directory or the name of one under {shown} (no {SWEEP_FILE})")
 
 
 def read_meta(sweep_dir: Path) -> dict[str, Any]:

@@ -29,12 +29,14 @@ from mlflow.entities import Metric, Param, RunTag, ViewType
 from mlflow.tracking import MlflowClient
 
 from geoadapt.errors import UsageError
+from geoadapt.sweep.tracking.journal import RUN_JOURNAL, _apply, read_run_map, replay
 from geoadapt.version import code_version
 
-RUN_JOURNAL = "mlflow_runs.jsonl"
 _BATCH = 1000  # MLflow's limit on metrics per log_batch call
 _PARAM_BATCH = 100  # and on params per call
 TOKEN_TAG = "geoadapt.create_token"
+__all__ = ["RUN_JOURNAL", "MlflowWriter", "SweepTracker", "flatten_params", "read_run_map", "replay",
+           "resolve_tracking_uri"]
 
 
 def resolve_tracking_uri(cli_uri: str | None = None, spec_uri: str | None = None, cwd: Path | None = None) -> str:
@@ -69,46 +71,6 @@ def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str
         else:
             out[name] = str(value)
     return out
-
-
-def _apply(state: dict[str, Any], record: dict[str, Any]) -> None:
-    """One journal record onto the map: ``trial`` (and ``seed``, a seed index) name the entry it updates; a record
-    without ``trial`` updates the sweep's own fields."""
-    record = dict(record)
-    if "intent" in record:  # a run about to be created (SweepTracker._create_run)
-        state.setdefault("intents", {})[record["intent"]] = record["token"]
-        return
-    key, seed = record.pop("trial", None), record.pop("seed_index", None)
-    if key is None:
-        state.update(record)
-        return
-    entry = state["trials"].setdefault(key, {})
-    if seed is not None:
-        entry = entry.setdefault("seeds", {}).setdefault(str(seed), {})
-    entry.update(record)
-
-
-def replay(path: Path) -> dict[str, Any]:
-    """The run map a journal records (module docstring)."""
-    state: dict[str, Any] = {"trials": {}}
-    lines = path.read_text().split("\n")
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            if i >= len(lines) - 2:  # the last line, cut short by a killed driver
-                break
-            raise UsageError(f"{path}: line {i + 1}: not a run-map record") from None
-        _apply(state, record)
-    return state
-
-
-def read_run_map(sweep_dir: str | Path) -> dict[str, Any]:
-    """A sweep's trial -> run map: ``{"tracking_uri", "experiment", "experiment_id", "parent_run_id", "trials":
-    {key: {"run_id", "name", "status", "last_step", "seeds": {index: {...}}}}}``."""
-    return replay(Path(sweep_dir) / RUN_JOURNAL)
 
 
 class MlflowWriter:
@@ -211,6 +173,23 @@ class SweepTracker:
         items = [Param(k, str(v)[:6000]) for k, v in params.items()]
         for i in range(0, len(items), _PARAM_BATCH):
             self.client.log_batch(run_id, params=items[i:i + _PARAM_BATCH])
+
+    def move_to(self, tracking_uri: str) -> None:
+        """The sweep's MLflow server under a new URI (it moved): checked to hold the sweep's parent run, then
+        recorded in the journal (the old URI beside the new one), so that every later driver tracks there."""
+        old = self.tracking_uri
+        if tracking_uri == old:
+            return
+        parent = self.state["parent_run_id"]
+        if parent is not None:
+            try:
+                MlflowClient(tracking_uri=tracking_uri).get_run(parent)
+            except Exception as exc:  # unreachable, or not the server that holds this sweep
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+                raise UsageError(f"--tracking-uri {tracking_uri}: the sweep's parent run {parent} (tracked at {old}) "
+                                 f"is not there: {first[:300]}") from None
+        self._note(tracking_uri=tracking_uri, tracking_moved={"from": old, "to": tracking_uri, "at": time.time()})
+        self._client = None
 
     # -- the sweep's parent run -------------------------------------------------------------------------------
     @property
