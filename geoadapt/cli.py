@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 
 from geoadapt.errors import UsageError
@@ -25,8 +26,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: What argparse takes for a negative number rather than an option: besides ``-3`` and ``-.5``, comma-separated
+#: numbers whose first is negative (a goal ``-21.2,21.2``, ``-30,0``), so that ``--goal -21.2,21.2`` and
+#: ``--goals 30,0 -30,0`` parse as values. No option of geoadapt starts with a dash and a digit.
+NEGATIVE_NUMBERS = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$")
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports errors on one line (no usage dump) with exit code 2."""
+    """argparse that reports errors on one line (no usage dump) with exit code 2, and takes negative goals
+    (:data:`NEGATIVE_NUMBERS`) as values."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBERS
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -38,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text.replace("%", "%%"), description=help_text)  # help is %-formatted
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser

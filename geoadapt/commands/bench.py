@@ -24,7 +24,8 @@ BENCHES: dict[str, tuple[str, str]] = {
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="bench", required=True, metavar="NAME", parser_class=type(p))
     for name, (module_name, help_text) in BENCHES.items():
-        b = sub.add_parser(name, help=help_text, description=help_text)
+        # argparse %-formats a help string ("90% success" would garble --help): escape it; a description is not
+        b = sub.add_parser(name, help=help_text.replace("%", "%%"), description=help_text)
         b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         importlib.import_module(module_name).add_arguments(b)
         b.set_defaults(_bench_module=module_name)

@@ -31,10 +31,56 @@ from geoadapt.tasks import get_task
 
 _MAX_CHECKED = 512  # representative configs validated for model-based search
 
+#: The sweep trainable's own times, beside the trial function's metrics (geoadapt.sweep.run.trainable).
+_TRAINABLE_TIMES = ("time/trial_fn_s", "time/bases_s")
+#: The final metrics a trial reports, by ``trial_fn``: :func:`geoadapt.trial.run_trial`'s (its evaluation,
+#: :data:`geoadapt.trial.EVAL_METRICS`, and its data/, train/ and time/ keys) and the no-op trial's.
+FINAL_METRICS: dict[str, tuple[str, ...]] = {
+    "run_trial": (*trial.EVAL_METRICS, "data/demo_timesteps", "data/env_steps", "train/loss", "train/iterations",
+                  "time/fit_s", "time/wall_s", *_TRAINABLE_TIMES),
+    "noop": ("eval/success_rate", "train/loss", "time/wall_s", *_TRAINABLE_TIMES),
+}
+#: The per-iteration metrics the optimisers report (``FitContext.emit``), with ``eval_every``'s evaluations.
+ITERATION_METRICS: dict[str, tuple[str, ...]] = {
+    "run_trial": ("train/loss", "train/iteration", "train/lr", "train/elite_loss", "train/sigma_mean",
+                  "train/mean_weight", "train/value_loss", "train/policy_loss", "train/entropy", "train/approx_kl",
+                  "train/clip_frac", "train/explained_variance", "train/grad_norm", "train/episodes",
+                  "train/episode_return", "train/episode_length", "train/success_rate", "train/env_steps",
+                  "train/env_steps_per_s", "train/rollout_s", "train/early_stop", "train/skipped_nonfinite",
+                  "eval/success_rate", "eval/switch_rate"),
+    "noop": ("train/loss",),
+}
+_SEED_STATS = ("mean", "std", "min", "max")  # a seed group's statistics of a metric (geoadapt.sweep.run.seeds)
+
+
+def known_metrics(spec: SweepSpec, per_iteration: bool = False) -> list[str]:
+    """The metrics the spec's trials report: final ones (the sweep's ``metric``), and with ``per_iteration`` the
+    per-iteration ones too (``early_stopping.metric``). A seed group adds each metric's statistics over its seeds
+    (``eval/success_rate/std``) and ``seeds/n``."""
+    names = list(FINAL_METRICS[spec.trial_fn])
+    if per_iteration:
+        names += [m for m in ITERATION_METRICS[spec.trial_fn] if m not in names]
+    if spec.seeds_per_trial > 1:
+        names += [f"{m}/{s}" for m in list(names) for s in _SEED_STATS] + ["seeds/n"]
+    return names
+
+
+def _check_metrics(spec: SweepSpec, where: Where) -> None:
+    """``metric`` and ``early_stopping.metric`` name metrics the trials report (a typo would rank nothing)."""
+    final = known_metrics(spec)
+    if spec.metric not in final:
+        shown = ", ".join(FINAL_METRICS[spec.trial_fn])
+        raise SpecError(f"{where(('metric',))}: no trial reports {spec.metric!r} (known: {shown})")
+    es = spec.early_stopping
+    if es is not None and es.metric is not None and es.metric not in known_metrics(spec, per_iteration=True):
+        shown = ", ".join(dict.fromkeys((*FINAL_METRICS[spec.trial_fn], *ITERATION_METRICS[spec.trial_fn])))
+        raise SpecError(f"{where(('early_stopping', 'metric'))}: no trial reports {es.metric!r} (known: {shown})")
+
 
 def check_space(spec: SweepSpec, where: Where) -> Plan:
     """Check the spec against the trial's fields, names and pairs; return its plan (module docstring)."""
     fields = set(trial.TrialConfig.model_fields)
+    _check_metrics(spec, where)
     _check_fixed(spec, fields, where)
     if spec.trial_fn == "run_trial":
         try:

@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 from pydantic import ValidationError
 
-from geoadapt.sweep.spec.check import check_space
 from geoadapt.sweep.spec.model import SpecError, SweepSpec
-from geoadapt.sweep.spec.plan import Plan
+
+if TYPE_CHECKING:
+    from geoadapt.sweep.spec.plan import Plan
 
 
 class LoadedSpec:
@@ -24,6 +26,9 @@ class LoadedSpec:
         self.path = path
         self.lines = lines
         self.hash = hashlib.sha256(text.encode()).hexdigest()[:16]
+        # the checks import the trial model (torch): only once the document is known to be a sane mapping
+        from geoadapt.sweep.spec.check import check_space  # noqa: PLC0415
+
         self.plan: Plan = check_space(spec, self.where)  # the trial list, planned and validated once
 
     def where(self, loc: tuple) -> str:
@@ -48,11 +53,28 @@ def _where(path: Path | None, loc: tuple, lines: dict[tuple, int]) -> str:
     return f"{src}: {_fmt_loc(loc)}" + (f" (line {line})" if line is not None and loc else "")
 
 
+#: Bounds on a spec document, checked before it is built: its size, and its nodes with every alias expanded (a
+#: "billion laughs" document of nested aliases is a few lines that expand to 10^9 nodes). The largest shipped
+#: spec has under 200 nodes.
+MAX_SPEC_BYTES = 1_000_000
+MAX_SPEC_NODES = 100_000
+MAX_SPEC_DEPTH = 64
+
+
 def _line_map(text: str, path: Path | None) -> dict[tuple, int]:
-    """Map each key path (and list index) of the YAML document to its 1-based line; reject duplicate keys."""
+    """Map each key path (and list index) of the YAML document to its 1-based line; reject duplicate keys, and a
+    document past the bounds above."""
     lines: dict[tuple, int] = {}
+    count = 0
 
     def walk(node: yaml.Node, loc: tuple) -> None:
+        nonlocal count
+        count += 1
+        if count > MAX_SPEC_NODES or len(loc) > MAX_SPEC_DEPTH:
+            what = f"more than {MAX_SPEC_NODES} nodes" if count > MAX_SPEC_NODES else \
+                f"nesting deeper than {MAX_SPEC_DEPTH}"
+            raise SpecError(f"{path or 'spec'}: the document expands to {what} (aliases of aliases?); a spec is "
+                            "far smaller")
         if isinstance(node, yaml.MappingNode):
             seen: set[str] = set()
             for key_node, value_node in node.value:
@@ -92,6 +114,8 @@ def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple
 
 def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
     """Parse and validate spec text: the typed model, then the space against the trial's fields and names."""
+    if len(text) > MAX_SPEC_BYTES:
+        raise SpecError(f"{path or 'spec'}: {len(text)} characters, more than a spec's {MAX_SPEC_BYTES}")
     try:
         lines = _line_map(text, path)
         data = yaml.safe_load(text)
@@ -136,6 +160,8 @@ def load_spec(path: str | Path) -> LoadedSpec:
         names = shipped_specs()
         raise SpecError(f"{path}: spec file not found" + (f" (shipped specs: {', '.join(names)})" if names else ""))
     try:
+        if path.stat().st_size > 4 * MAX_SPEC_BYTES:  # not read at all (parse_spec bounds the characters)
+            raise SpecError(f"{path}: {path.stat().st_size} bytes, more than a spec's {MAX_SPEC_BYTES}")
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: cannot read spec ({exc.__class__.__name__})") from None
