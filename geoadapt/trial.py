@@ -239,7 +239,10 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         except pydantic.ValidationError as exc:
             err = exc.errors()[0]
             where = ".".join(str(p) for p in err["loc"])
-            raise ValueError(f"optim.{where}: {err['msg']}") from None
+            known = ", ".join(self.optimiser_class.settings_model.model_fields)
+            msg = f"unknown setting of {self.optimiser} (known: {known})" if err["type"] == "extra_forbidden" else \
+                err["msg"]
+            raise ValueError(f"optim.{where}: {msg}") from None
         return self
 
     # -- what the trial uses, from the class's and the optimiser's own declarations ---------------------------

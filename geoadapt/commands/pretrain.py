@@ -43,7 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="PPO env-step budget per policy (default: the task's, CarGoal 200000)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="seed of every policy")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="store directory to write (default: the package's shipped store)")
+                   help="store directory to write (required: the default would overwrite the package's shipped "
+                   "store; give --force to do that)")
+    p.add_argument("--force", action="store_true",
+                   help="without --out, overwrite the store shipped inside the package")
     p.add_argument("--episodes", type=positive_int, default=200, metavar="N",
                    help="evaluation episodes per policy for the recorded success rate")
     p.add_argument("--workers", type=positive_int, default=None, metavar="N",
@@ -63,6 +66,18 @@ def _check_out(out: Path) -> None:
         parent = parent.parent
     if not os.access(parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
         raise UsageError(f"--out {out}: not writable")
+
+
+def _check_budget(task, steps: int | None) -> None:
+    """``--steps`` buys at least one PPO rollout of the task's settings (else no update would run)."""
+    if steps is None:
+        return
+    from geoadapt.rl.base_policies import base_ppo_config  # heavy (torch): see the note at the imports
+
+    ppo = base_ppo_config(task)
+    if steps < ppo.batch_size:
+        raise UsageError(f"--steps {steps}: less than one PPO rollout of task {task.name} ({ppo.batch_size} env "
+                         f"steps: {ppo.num_envs} envs x {ppo.num_steps} steps); give at least {ppo.batch_size}")
 
 
 def _init_worker(progress: Any) -> None:
@@ -140,6 +155,10 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else task.store_path()
     if out is None:
         raise UsageError(f"--out: task {task.name} ships no store; name the directory to write")
+    if args.out is None and not args.force:
+        raise UsageError(f"--out: name the store directory to write (without it pretrain would overwrite the store "
+                         f"shipped inside the package, {out}; --force does that)")
+    _check_budget(task, args.steps)
     _check_out(out)
     workers = args.workers or min(len(goals), os.cpu_count() or 1)
     workers = max(1, min(workers, len(goals)))
