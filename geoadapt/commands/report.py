@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from geoadapt.errors import UsageError
@@ -20,15 +21,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     # MLflow and the modules that use it are imported here, not at module level: the CLI imports every subcommand
     # module to build its parser, and a command that needs no tracking (a bad sweep spec, too) must not import MLflow.
+    # Its INFO lines and artifact progress bars would go to stderr, which is for this command's own messages.
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     from mlflow.tracking import MlflowClient
 
     from geoadapt.report import write_report
-    from geoadapt.sweep.tracking.mlflow_runs import resolve_tracking_uri
+    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 
     out = args.out if args.out is not None else Path("report") / args.experiment
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
-    client = MlflowClient(tracking_uri=resolve_tracking_uri(args.tracking_uri))
+    uri = resolve_tracking_uri(args.tracking_uri)
+    require_store(uri, "--tracking-uri" if args.tracking_uri else "tracking uri")  # reading never creates a store
+    client = MlflowClient(tracking_uri=uri)
+    if client.get_experiment_by_name(args.experiment) is None:
+        names = sorted(e.name for e in client.search_experiments(max_results=1000) if e.name != "Default")
+        raise UsageError(f"--experiment: no MLflow experiment named {args.experiment!r} at {uri} (experiments: "
+                         f"{', '.join(names) if names else 'none'})")
     summary = write_report(client, args.experiment, out, log_to_parent=not args.no_log)
     print(json.dumps(summary))
     return 0

@@ -61,9 +61,19 @@ def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: value}
 
 
+#: A key absent on one side whose other side holds one of these says nothing (``early_stopping: None`` beside a
+#: sweep whose early_stopping has fields: those fields are the difference).
+_EMPTY = (None, "{}")
+
+
 def _changes(a: dict[str, Any], b: dict[str, Any]) -> dict[str, list[Any]]:
-    return {k: [a.get(k, ABSENT), b.get(k, ABSENT)] for k in sorted(set(a) | set(b)) if a.get(k, ABSENT) != b.get(
-        k, ABSENT)}
+    out = {}
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k, ABSENT), b.get(k, ABSENT)
+        if va == vb or (va == ABSENT and vb in _EMPTY) or (vb == ABSENT and va in _EMPTY):
+            continue
+        out[k] = [va, vb]
+    return out
 
 
 def sweep_diff(a: str | Path, b: str | Path) -> dict[str, Any]:

@@ -47,6 +47,24 @@ def resolve_tracking_uri(cli_uri: str | None = None, spec_uri: str | None = None
     return f"sqlite:///{(cwd or Path.cwd()).resolve() / 'mlflow.db'}"
 
 
+def local_store(uri: str) -> Path | None:
+    """The file a sqlite URI names, or the directory of a ``file:`` (or plain path) store; None for a server."""
+    if uri.startswith("sqlite:///"):
+        return Path(uri[len("sqlite:///"):])
+    if uri.startswith("file:"):
+        return Path(uri[len("file://"):] if uri.startswith("file://") else uri[len("file:"):])
+    if "://" not in uri:
+        return Path(uri)
+    return None
+
+
+def require_store(uri: str, flag: str = "--tracking-uri") -> None:
+    """Refuse to read from a local store that does not exist: MLflow would create an empty one to find nothing in."""
+    path = local_store(uri)
+    if path is not None and not path.exists():
+        raise UsageError(f"{flag} {uri}: no MLflow store at {path} (nothing is tracked there)")
+
+
 def _artifact_location(uri: str, experiment: str) -> str | None:
     """Where a new experiment keeps artifacts: next to a sqlite file; the server's choice over HTTP."""
     if uri.startswith("sqlite:///"):
@@ -182,6 +200,7 @@ class SweepTracker:
             return
         parent = self.state["parent_run_id"]
         if parent is not None:
+            require_store(tracking_uri)
             try:
                 MlflowClient(tracking_uri=tracking_uri).get_run(parent)
             except Exception as exc:  # unreachable, or not the server that holds this sweep
