@@ -77,9 +77,12 @@ with DriverLock(sys.argv[1], "run") as lock:
 """
 
 
-def _hold(sweep_dir: Path) -> subprocess.Popen:
-    """A stand-in driver: holds the sweep's lock until signalled (SIGINT: an interrupted driver, as Tune's)."""
-    proc = subprocess.Popen([sys.executable, "-c", _HOLDER, str(sweep_dir)], stdout=subprocess.PIPE, text=True)
+def _hold(sweep_dir: Path, ignore_sigint: bool = False) -> subprocess.Popen:
+    """A stand-in driver: holds the sweep's lock until signalled (SIGINT: an interrupted driver, as Tune's); with
+    ``ignore_sigint``, started as a shell starts a background job (SIGINT ignored)."""
+    prefix = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN)\n" if ignore_sigint else ""
+    proc = subprocess.Popen([sys.executable, "-c", prefix + _HOLDER, str(sweep_dir)], stdout=subprocess.PIPE,
+                            text=True)
     assert proc.stdout.readline().strip() == "locked"
     return proc
 
@@ -137,9 +140,10 @@ def test_a_live_driver_reads_as_running_and_a_killed_one_as_interrupted(tmp_path
 
 
 @pytest.mark.exact
-def test_cancel_signals_the_driver_and_refuses_a_sweep_that_is_not_running(tmp_path):
+@pytest.mark.parametrize("ignore_sigint", [False, True])
+def test_cancel_signals_the_driver_and_refuses_a_sweep_that_is_not_running(tmp_path, ignore_sigint):
     sweep_dir = _fake_sweep(tmp_path, "c", 4, {"a": "FINISHED", "b": "RUNNING"})
-    proc = _hold(sweep_dir)
+    proc = _hold(sweep_dir, ignore_sigint)
     try:
         result = cancel_sweep("c", tmp_path, wait_s=10)
         assert result["pid"] == proc.pid and result["stopped"] and result["signal"] == "SIGINT"

@@ -14,7 +14,9 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import signal
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -86,6 +88,7 @@ class DriverLock:
         self.fd: int | None = None
         self.info: dict[str, Any] = {}
         self.outcome: str | None = None
+        self._sigint = None
 
     def __enter__(self) -> DriverLock:
         self.sweep_dir.mkdir(parents=True, exist_ok=True)
@@ -99,6 +102,11 @@ class DriverLock:
                              f"{info.get('host', '?')}); stop it with `geoadapt sweep cancel {self.sweep_dir}` "
                              "first") from None
         self.fd = fd
+        # `sweep cancel` is a SIGINT: a driver started in the background by a shell inherits SIGINT ignored, and
+        # would never see it (Tune installs its own handler only once its loop starts)
+        self._sigint = None
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+            self._sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
         self.info = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time(),
                      "command": self.command}
         os.ftruncate(fd, 0)
@@ -122,6 +130,9 @@ class DriverLock:
                     first = str(exc).strip().splitlines()[0] if str(exc).strip() else exc_type.__name__
                     self.finish("failed", f"{exc_type.__name__}: {first}"[:500])
         finally:
+            if self._sigint is not None:
+                signal.signal(signal.SIGINT, self._sigint)
+                self._sigint = None
             if self.fd is not None:
                 fcntl.flock(self.fd, fcntl.LOCK_UN)
                 os.close(self.fd)
