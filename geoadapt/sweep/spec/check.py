@@ -36,7 +36,8 @@ _TRAINABLE_TIMES = ("time/trial_fn_s", "time/bases_s")
 #: The final metrics a trial reports, by ``trial_fn``: :func:`geoadapt.trial.run_trial`'s (its evaluation,
 #: :data:`geoadapt.trial.EVAL_METRICS`, and its data/, train/ and time/ keys) and the no-op trial's.
 FINAL_METRICS: dict[str, tuple[str, ...]] = {
-    "run_trial": (*trial.EVAL_METRICS, "data/demo_timesteps", "data/env_steps", "train/loss", "train/iterations",
+    "run_trial": (*trial.EVAL_METRICS, "data/demo_timesteps", "data/demo_episodes", "data/env_steps", "train/loss",
+                  "train/iterations",
                   "time/fit_s", "time/wall_s", *_TRAINABLE_TIMES),
     "noop": ("eval/success_rate", "train/loss", "time/wall_s", *_TRAINABLE_TIMES),
 }
