@@ -245,6 +245,8 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         if reason is not None:
             raise ValueError(f"target_class {self.target_class} with optimiser {self.optimiser} does not apply: "
                              f"{reason}")
+        if self.demo_episodes is not None and "demo_timesteps" in self.model_fields_set:
+            raise ValueError("give demo_episodes or demo_timesteps, not both")
         demos = self.demo_timesteps if self.demo_episodes is None else self.demo_episodes
         reason = self.optimiser_class.budget_reason(demos, self.env_steps)
         if reason is not None:

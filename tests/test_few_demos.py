@@ -51,3 +51,18 @@ def test_a_trial_from_two_demonstrations_with_held_out_selection(tmp_path):
         TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=0)
     ppo = TrialConfig(target_class="scratch", optimiser="ppo", demo_episodes=2)
     assert not ppo.uses_demos  # an optimiser that learns from no demos builds none
+
+
+@pytest.mark.smoke
+def test_demo_episodes_with_demo_timesteps_and_zero_episodes_are_one_line_and_exit_2(capsys):
+    from geoadapt.cli import main
+
+    with pytest.raises(ValueError, match="give demo_episodes or demo_timesteps, not both"):
+        TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=2, demo_timesteps=500)
+    base = ["adapt", "--target-class", "obs_align", "--optimiser", "sgd"]
+    assert main([*base, "--demo-episodes", "2", "--demo-timesteps", "500"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not both" in err and len(err.splitlines()) == 1
+    with pytest.raises(SystemExit) as exit_info:
+        main([*base, "--demo-episodes", "0"])
+    assert exit_info.value.code == 2 and "positive integer" in capsys.readouterr().err

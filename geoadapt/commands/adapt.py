@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_task_argument(p, eval_env=True)
     p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
                    help="target goal (default: the task's target; CarGoal's is 45 deg at 30 m)")
-    p.add_argument("--demo-timesteps", type=non_negative_int, default=2000, metavar="N",
+    p.add_argument("--demo-timesteps", type=non_negative_int, default=None, metavar="N",  # None: 2,000
                    help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
     p.add_argument("--demo-episodes", type=positive_int, default=None, metavar="N",
                    help="expert demo episodes instead of --demo-timesteps (whole episodes: one or two demonstrations)")
@@ -78,8 +78,8 @@ def build_config(args: argparse.Namespace):
     from geoadapt.trial import TrialConfig
 
     fields: dict[str, Any] = {
-        "target_class": args.target_class, "optimiser": args.optimiser, "demo_timesteps": args.demo_timesteps,
-        "seed": args.seed, "demo_noise": args.demo_noise, "epsilon": args.epsilon, "alpha": args.alpha,
+        "target_class": args.target_class, "optimiser": args.optimiser, "seed": args.seed,
+        "demo_noise": args.demo_noise, "epsilon": args.epsilon, "alpha": args.alpha,
         "prior": args.prior, "env_steps": args.env_steps,
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
         "base_policies": args.base_policies, "task": args.task, "env": dict(args.env),
@@ -88,8 +88,11 @@ def build_config(args: argparse.Namespace):
     }
     if args.goal is not None:
         fields["goal"] = args.goal
-    if args.optimiser in OPTIMISERS:  # the config records the demo timesteps the optimiser uses (none: 0)
-        fields["demo_timesteps"] = OPTIMISERS[args.optimiser].demo_timesteps_used(args.demo_timesteps)
+    if args.demo_timesteps is not None or args.demo_episodes is None:  # given, or the default size (2,000)
+        requested = 2000 if args.demo_timesteps is None else args.demo_timesteps
+        # the config records the demo timesteps the optimiser uses (none: 0)
+        used = OPTIMISERS[args.optimiser].demo_timesteps_used(requested) if args.optimiser in OPTIMISERS else requested
+        fields["demo_timesteps"] = used
     try:
         return TrialConfig(**fields)
     except pydantic.ValidationError as exc:
