@@ -33,7 +33,7 @@ from geoadapt.envs.render import render_frame
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
 from geoadapt.optim import OPTIMISERS, Optimiser
-from geoadapt.stats import iqm
+from geoadapt.stats import compare, iqm
 from geoadapt.tasks import BASE_GOALS, DEFAULT_TASK, TaskError, get_task
 
 SUCCESS = "eval/success_rate"
@@ -468,6 +468,7 @@ def _task_table(runs: SweepRuns) -> str:
         lines += ["", f"PPO from scratch (no demos): success {_fmt_mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])} "
                       f"after {steps:,} env steps."]
     lines += _epsilon_table(complete)
+    lines += _trust_table(complete)
     lines += ["", "## Missing or incomplete runs", ""]
     if runs.incomplete:
         lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
@@ -502,6 +503,41 @@ def _needed_table(trials: Sequence[TrialRun]) -> list[str]:
         rates = ", ".join(f"{p[1]:.2f}" for p in curve)
         seeds = ", ".join(str(p[4]) for p in curve)
         lines.append(f"| {method} | {tried} | {rates} | {seeds} | {needed if needed is not None else 'not reached'} |")
+    return lines
+
+
+#: methods compared pairwise at each demo size in the trust table (the best by IQM; all pairs of them)
+TRUST_TOP = 6
+
+
+def _trust_table(trials: Sequence[TrialRun]) -> list[str]:
+    """Which method to trust: at each demo size, every pair of the best methods (by IQM, with >= 2 seeds) with the
+    probability of improvement and the IQM difference, each with its 95% stratified-bootstrap CI
+    (:func:`geoadapt.stats.compare`). Methods with one seed are named, not compared (n = 1)."""
+    by_size: dict[int, dict[str, list[float]]] = defaultdict(dict)
+    for (method, size), group in _group([t for t in trials if t.learns_from_demos],
+                                        lambda t: (_curve_label(t), _demo_size(t))).items():
+        by_size[size][method] = [t.metrics[SUCCESS] for t in group]
+    if not by_size:
+        return []
+    lines = ["", "## Which method to trust", "",
+             f"At each demo size, every pair of the {TRUST_TOP} best methods by IQM (>= 2 seeds each): the probability "
+             "that a run of the first beats a run of the second, and the difference in IQM, with 95% "
+             "stratified-bootstrap CIs over seeds.", "",
+             "| demo size | method A | method B | P(A > B) [95% CI] | IQM(A) - IQM(B) [95% CI] |",
+             "| ---: | --- | --- | --- | --- |"]
+    single: list[str] = []
+    for size, methods in sorted(by_size.items()):
+        many = {m: v for m, v in methods.items() if len(v) >= 2}
+        single += [f"{m} at {size}" for m, v in sorted(methods.items()) if len(v) < 2]
+        ranked = sorted(many, key=lambda m: (-iqm(many[m]), m))[:TRUST_TOP]
+        for i, a in enumerate(ranked):
+            for b in ranked[i + 1:]:
+                c = compare(many[a], many[b])
+                lines.append(f"| {size} | {a} | {b} | {c['poi']:.2f} [{c['poi_low']:.2f}, {c['poi_high']:.2f}] | "
+                             f"{c['iqm_diff']:+.3f} [{c['iqm_diff_low']:+.3f}, {c['iqm_diff_high']:+.3f}] |")
+    if single:
+        lines += ["", f"Not compared (n = 1, no interval): {', '.join(single)}."]
     return lines
 
 

@@ -37,3 +37,36 @@ def iqm(values: Sequence[float]) -> float:
     xs = sorted(values)
     k = len(xs) // 4
     return mean(xs[k:len(xs) - k])
+
+
+def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
+    """P(X > Y) over every pair of a run of X and a run of Y, ties counting half (Agarwal et al. 2021's
+    probability of improvement, for one task: the Mann-Whitney U statistic over ``len(x) * len(y)``)."""
+    if not x or not y or has_nan(x) or has_nan(y):
+        return math.nan
+    wins = sum((a > b) + 0.5 * (a == b) for a in x for b in y)
+    return float(wins / (len(x) * len(y)))
+
+
+def compare(x: Sequence[float], y: Sequence[float], resamples: int = 2000, seed: int = 0,
+            confidence: float = 0.95) -> dict[str, float]:
+    """Method X against method Y from their per-seed scores: the probability of improvement and the difference in
+    IQM, each with a percentile CI from the stratified bootstrap (the seeds of each method resampled apart, as
+    Agarwal et al. 2021 resample runs within each task). Needs two seeds on each side (``ValueError`` otherwise:
+    one seed has no interval)."""
+    import numpy as np
+
+    if len(x) < 2 or len(y) < 2:
+        raise ValueError(f"a comparison needs >= 2 seeds per method, got n = {len(x)} and n = {len(y)}")
+    rng = np.random.default_rng(seed)
+    xa, ya = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    poi, diff = np.empty(resamples), np.empty(resamples)
+    for i in range(resamples):
+        xs = xa[rng.integers(0, len(xa), len(xa))]
+        ys = ya[rng.integers(0, len(ya), len(ya))]
+        poi[i] = ((xs[:, None] > ys[None, :]) + 0.5 * (xs[:, None] == ys[None, :])).mean()
+        diff[i] = iqm(list(xs)) - iqm(list(ys))
+    lo, hi = (1.0 - confidence) / 2 * 100, (1.0 + confidence) / 2 * 100
+    return {"poi": probability_of_improvement(x, y), "poi_low": float(np.percentile(poi, lo)),
+            "poi_high": float(np.percentile(poi, hi)), "iqm_diff": iqm(list(x)) - iqm(list(y)),
+            "iqm_diff_low": float(np.percentile(diff, lo)), "iqm_diff_high": float(np.percentile(diff, hi))}

@@ -206,3 +206,28 @@ def test_an_honest_table_one_seed_has_no_interval_and_unlike_runs_stay_apart():
     assert "| hard_switch + bc (epsilon=0.1) | 500, 2000 | 0.50, 0.70 | 1, 1 | not reached |" in table
     assert "| hard_switch + bc (epsilon=0.3) | 500 | 0.90 | 1 | 500 |" in table
     assert "| 0.1 | 0.9 | bc | 500 | 1 | 0.500 |" in table and "| 0.1 | 0.9 | bc | 2000 | 1 | 0.700 |" in table
+
+
+@pytest.mark.exact
+def test_which_method_to_trust_probability_of_improvement_and_iqm_difference():
+    from geoadapt.report import SweepRuns, TrialRun, results_table
+    from geoadapt.stats import compare, probability_of_improvement
+
+    assert probability_of_improvement([1.0, 0.9], [0.5, 0.9]) == pytest.approx((1 + 0.5 + 1 + 1) / 4)
+    c = compare([1.0, 1.0, 0.9, 1.0], [0.2, 0.3, 0.1, 0.2])
+    assert c["poi"] == 1.0 and c["poi_low"] == 1.0 and c["iqm_diff"] == pytest.approx(0.8)
+    assert c["iqm_diff_low"] > 0.5 and c["iqm_diff_high"] < 1.0
+    assert compare([0.1, 0.2], [0.1, 0.2], seed=1) == compare([0.1, 0.2], [0.1, 0.2], seed=1)  # seeded
+    with pytest.raises(ValueError, match="n = 1"):
+        compare([0.5], [0.4, 0.3])
+
+    def run(i, cls, rate, seed):
+        return TrialRun(f"r{i}", f"t{i}", "FINISHED", {"target_class": cls, "optimiser": "sgd", "demo_timesteps": "500",
+                                                      "seed": str(seed)},
+                        {"eval/success_rate": rate, "eval/switch_rate": 0.0, "data/demo_timesteps": 500.0})
+
+    trials = [run(0, "obs_align", 1.0, 0), run(1, "obs_align", 0.9, 1), run(2, "scratch", 0.5, 0),
+              run(3, "scratch", 0.6, 1), run(4, "residual", 0.7, 0)]
+    table = results_table(SweepRuns("trust", "1", [], trials))
+    assert "| 500 | obs_align + sgd | scratch + sgd | 1.00 [1.00, 1.00] | +0.400 [+0.300, +0.500] |" in table
+    assert "Not compared (n = 1, no interval): residual + sgd at 500." in table
