@@ -536,8 +536,8 @@ def _trust_table(trials: Sequence[TrialRun]) -> list[str]:
                 c = compare(many[a], many[b])
                 lines.append(f"| {size} | {a} | {b} | {c['poi']:.2f} [{c['poi_low']:.2f}, {c['poi_high']:.2f}] | "
                              f"{c['iqm_diff']:+.3f} [{c['iqm_diff_low']:+.3f}, {c['iqm_diff_high']:+.3f}] |")
-    if len(lines) == 6:  # no pair had two seeds on each side
-        lines = lines[:3]
+    if len(lines) == 7:  # no pair had two seeds on each side: no table
+        lines = lines[:2]
     if single:
         lines += ["", f"Not compared (n = 1, no interval): {', '.join(single)}."]
     return lines
