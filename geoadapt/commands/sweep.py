@@ -114,6 +114,8 @@ def _dry_run(loaded, show: int) -> dict:
 
 
 def _resume_hint(outcome) -> None:
+    if outcome.tracking_outage:  # stopped (or finished its trials) with MLflow writes queued
+        print(f"geoadapt sweep: {outcome.tracking_outage}", file=sys.stderr)
     print(f"geoadapt sweep: interrupted with {outcome.finished}/{outcome.total} trials finished; resume with: "
           f"geoadapt sweep resume {outcome.sweep_dir}", file=sys.stderr)
 

@@ -7,6 +7,15 @@ The driver's bookkeeping per trial does not grow with the sweep: the run map is 
 writes only the JSON results log of each trial (``result.json``, which drills and tests read; no CSV or
 TensorBoard files), and Tune snapshots its experiment state, whose size grows with the trial count, at a period
 that grows with it too (:func:`checkpoint_period_s`).
+
+A tracking server that goes away mid-sweep does not stop it: the tracker's writes queue in the sweep's outbox
+(:mod:`geoadapt.sweep.tracking.outbox`) and are sent, in order, when it is back. MLflow's own HTTP retries are
+made short in the driver (one attempt, 10 s timeout, unless the user set ``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` /
+``MLFLOW_HTTP_REQUEST_TIMEOUT``) so that a down server fails fast into the outbox; the Ray processes an
+in-process driver starts get the values the user had. Past ``tracking.outage_limit_s`` the sweep stops as an
+interruption does (one line naming the outage, then the resume hint); when all trials are done and writes are
+still queued, the driver waits for the server up to the same limit. Either way the queue stays in the sweep's
+directory and ``sweep resume`` sends it first (it needs the server back to start).
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ from geoadapt.sweep.run.trainable import SweepContext, sweep_trainable
 from geoadapt.sweep.spec.entry import TUNE_KEY
 from geoadapt.sweep.spec.load import LoadedSpec, parse_spec
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
-from geoadapt.sweep.tracking.callback import TrackingCallback
+from geoadapt.sweep.tracking.callback import TrackingCallback, TrackingOutage
 from geoadapt.sweep.tracking.directory import (
     SWEEP_FILE,
     TUNE_DIR,
@@ -44,11 +53,13 @@ from geoadapt.sweep.tracking.directory import (
     write_meta,
 )
 from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map, resolve_tracking_uri
+from geoadapt.sweep.tracking.outbox import DRIVER_HTTP_ENV, OUTBOX_FILE, driver_http_env
 from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
 from geoadapt.tasks import get_task
 
 LOCAL_CPUS = 2
 _USER_CHECKPOINT_S = os.environ.get("TUNE_GLOBAL_CHECKPOINT_S")  # the user's own setting wins
+_USER_HTTP_ENV = {k: os.environ.get(k, "") for k in DRIVER_HTTP_ENV}  # before the driver's own (for Ray workers)
 
 
 @dataclass
@@ -63,13 +74,14 @@ class SweepOutcome:
     interrupted: bool
     best: dict[str, Any] | None
     wall_s: float
-    runs: dict[str, str] = field(default_factory=dict)  # trial key -> MLflow run id
+    runs: dict[str, str | None] = field(default_factory=dict)  # trial key -> MLflow run id (None: not created yet)
+    tracking_outage: str | None = None  # why the sweep stopped with MLflow writes still queued (one line)
 
     def as_dict(self) -> dict[str, Any]:
         return {"sweep_dir": str(self.sweep_dir), "tracking_uri": self.tracking_uri,
                 "parent_run_id": self.parent_run_id, "trials": self.total, "finished": self.finished,
                 "failed": self.failed, "stopped_early": self.stopped, "interrupted": self.interrupted,
-                "best": self.best, "wall_s": round(self.wall_s, 3)}
+                "best": self.best, "wall_s": round(self.wall_s, 3), "tracking_outage": self.tracking_outage}
 
 
 def init_ray(address: str | None = None, tracking_uri: str | None = None) -> bool:
@@ -81,13 +93,23 @@ def init_ray(address: str | None = None, tracking_uri: str | None = None) -> boo
         return False
     address = address or os.environ.get("RAY_ADDRESS")
     common: dict[str, Any] = {"namespace": NAMESPACE, "log_to_driver": False, "logging_level": "WARNING"}
-    if tracking_uri:
-        common["runtime_env"] = {"env_vars": {"MLFLOW_TRACKING_URI": tracking_uri}}
+    env_vars = {"MLFLOW_TRACKING_URI": tracking_uri} if tracking_uri else {}
+    if not address:  # workers of an in-process Ray inherit the driver's environment: not its HTTP settings
+        env_vars.update(_worker_http_env())
+    if env_vars:
+        common["runtime_env"] = {"env_vars": env_vars}
     if address:
         ray.init(address=address, **common)
     else:
         ray.init(num_cpus=LOCAL_CPUS, include_dashboard=False, _node_ip_address="127.0.0.1", **common)
     return True
+
+
+def _worker_http_env() -> dict[str, str]:
+    """MLflow's HTTP settings for the Ray processes the driver starts: the user's, else MLflow's defaults."""
+    from mlflow import environment_variables as mlflow_env  # noqa: PLC0415 (only a starting driver needs it)
+
+    return {k: v or str(getattr(mlflow_env, k).default) for k, v in _USER_HTTP_ENV.items()}
 
 
 def checkpoint_period_s(total: int) -> float:
@@ -108,8 +130,7 @@ def _tune_env(total: int) -> None:
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no Tune tables (the callback shows progress)
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")  # stdout is the command's JSON
-    os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "3")
-    os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "30")
+    driver_http_env()  # a down tracking server fails fast into the outbox (module docstring)
 
 
 def cache_dir_for(sweep_dir: Path) -> str:
@@ -157,6 +178,10 @@ def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     return pool
 
 
+def _tracker(sweep_dir: Path, spec: SweepSpec, tracking_uri: str | None = None) -> SweepTracker:
+    return SweepTracker(sweep_dir, tracking_uri, spec.experiment, retry_max_s=spec.tracking.retry_max_s)
+
+
 def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, callback: TrackingCallback):
     spec = loaded.spec
     if spec.search.algorithm in OPTUNA_ALGORITHMS:
@@ -190,7 +215,7 @@ def _trial_name(trial: Any) -> str:
 def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None,
                     prov: dict[str, Any] | None = None) -> SweepTracker:
     spec = loaded.spec
-    tracker = SweepTracker(sweep_dir, tracking_uri, spec.experiment)
+    tracker = _tracker(sweep_dir, spec, tracking_uri)
     prov = prov if prov is not None else provenance()
     params = {"sweep": spec.name, "algorithm": spec.search.algorithm, "num_samples": spec.search.num_samples,
               "search_seed": spec.search.seed, "repeats": spec.repeats, **spec.objective.record(),
@@ -198,12 +223,16 @@ def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | Non
               "trials": loaded.plan.total, "git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"],
               **{f"version.{k}": v for k, v in prov["packages"].items()}}
     try:
-        tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov))
-    except Exception as exc:  # an unreachable server or a bad URI: one line, before Ray starts
+        # first what an earlier driver left queued (a resume after an outage), then the parent run
+        if tracker.pump(budget_s=600.0, force=True):
+            tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov))
+    except Exception as exc:  # a bad URI or request: one line, before Ray starts
         if isinstance(exc, UsageError):
             raise
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
         raise UsageError(f"tracking uri {tracker.tracking_uri}: {first}") from None
+    if tracker.pending:  # the server does not answer: a sweep starts (or resumes) only with it there
+        raise UsageError(f"tracking uri {tracker.tracking_uri}: {tracker.outbox.last_error}")
     return tracker
 
 
@@ -273,7 +302,7 @@ def _restored_tuner(sweep_dir: Path, spec: SweepSpec, ctx: SweepContext, progres
     # Tune restores the callbacks from its pickle and offers no public way to reach them
     for callback in tuner._local_tuner.get_run_config().callbacks or ():
         if isinstance(callback, TrackingCallback):
-            callback.attach(progress)
+            callback.attach(progress, spec.tracking.outage_limit_s, spec.tracking.retry_max_s)
     return tuner
 
 
@@ -289,7 +318,9 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
         if restore:
             tuner = _restored_tuner(sweep_dir, spec, ctx, progress)
         else:
-            callback = TrackingCallback(str(sweep_dir), spec.objective, loaded.plan, progress=progress)
+            callback = TrackingCallback(str(sweep_dir), spec.objective, loaded.plan, progress=progress,
+                                        outage_limit_s=spec.tracking.outage_limit_s,
+                                        retry_max_s=spec.tracking.retry_max_s)
             tuner = _new_tuner(loaded, sweep_dir, ctx, callback)
         try:
             results = tuner.fit()
@@ -297,17 +328,34 @@ def _execute(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: t
             interrupted = done < len(results) or len(results) < loaded.plan.total
         except KeyboardInterrupt:
             interrupted = True
+        except Exception as exc:  # the tracking callback gave up on the server where it could not stop Tune
+            if not _caused_by(exc, TrackingOutage):
+                raise
+            interrupted = True
     finally:
         if started:
             ray.shutdown()
     return _finish(loaded, sweep_dir, interrupted, time.perf_counter() - start)
 
 
+def _caused_by(exc: BaseException, kind: type) -> bool:
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, kind):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: float) -> SweepOutcome:
-    """Close the books: runs left RUNNING become KILLED (a resume continues them), the parent gets a summary."""
+    """Close the books: runs left RUNNING become KILLED (a resume continues them), the parent gets a summary, and
+    what the outbox holds is sent (waiting for an away server up to the outage limit, counted from when it went)."""
     spec = loaded.spec
     objective = spec.objective
-    tracker = SweepTracker(sweep_dir)
+    tracker = SweepTracker(sweep_dir, retry_max_s=spec.tracking.retry_max_s)
+    tracker.pump(budget_s=60.0, force=True)
     tracker.kill_running()
     finished = failed = stopped = 0
     best = None
@@ -323,7 +371,7 @@ def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: floa
             continue
         value = record["metrics"].get(spec.metric)
         if value is not None and not math.isnan(value) and objective.better(value, best and best["value"]):
-            best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry["run_id"],
+            best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry.get("run_id"),
                     "name": entry["name"]}
     total = loaded.plan.total
     interrupted = interrupted or finished + failed < total
@@ -331,6 +379,15 @@ def _finish(loaded: LoadedSpec, sweep_dir: Path, interrupted: bool, wall_s: floa
     if best is not None:
         summary[f"best/{spec.metric}"] = best["value"]
     tracker.end_sweep("KILLED" if interrupted else "FINISHED", summary)
+    outage = None
+    limit = spec.tracking.outage_limit_s
+    if tracker.pending and not tracker.outbox.settle(limit):
+        box = tracker.outbox
+        outage = (f"tracking server {tracker.tracking_uri} away for {box.outage_s:.0f} s (tracking.outage_limit_s "
+                  f"{limit:g}): {len(box)} MLflow writes kept in {sweep_dir / OUTBOX_FILE} for `sweep resume`; "
+                  f"last error: {box.last_error}")
+        interrupted = True
     return SweepOutcome(sweep_dir=sweep_dir, tracking_uri=tracker.tracking_uri, parent_run_id=tracker.parent_run_id,
                         total=total, finished=finished, failed=failed, stopped=stopped, interrupted=interrupted,
-                        best=best, wall_s=wall_s, runs={k: e["run_id"] for k, e in tracker.state["trials"].items()})
+                        best=best, wall_s=wall_s, tracking_outage=outage,
+                        runs={k: e.get("run_id") for k, e in tracker.state["trials"].items()})

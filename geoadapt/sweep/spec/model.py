@@ -161,9 +161,27 @@ class Seeds(_Model):
     aggregate: Literal["mean", "iqm", "lcb"] = "mean"
 
 
+#: How long the tracking server may be away before the sweep stops (resumable), and the cap of the retry backoff.
+OUTAGE_LIMIT_S = 300.0
+RETRY_MAX_S = 15.0
+
+
 class Tracking(_Model):
+    """Where trials are tracked, and how a tracking server that goes away is ridden through: the driver queues its
+    writes and retries them (backoff doubling from 1 s up to ``retry_max_s``) while trials run on; once the server
+    has been away for ``outage_limit_s`` seconds, the sweep stops as Ctrl-C stops it, its writes kept for
+    ``sweep resume`` (:mod:`geoadapt.sweep.tracking.outbox`)."""
+
     experiment: StrictStr | None = None  # default: the sweep's name
     uri: StrictStr | None = None  # default: --tracking-uri, then MLFLOW_TRACKING_URI, then the embedded store
+    outage_limit_s: Annotated[float, Field(gt=0, le=7 * 24 * 3600)] = OUTAGE_LIMIT_S
+    retry_max_s: Annotated[float, Field(ge=0.1, le=3600)] = RETRY_MAX_S
+
+    @model_validator(mode="after")
+    def _retry_within_limit(self) -> Tracking:
+        if self.retry_max_s > self.outage_limit_s:
+            raise ValueError(f"retry_max_s {self.retry_max_s:g} exceeds outage_limit_s {self.outage_limit_s:g}")
+        return self
 
 
 class Rollouts(_Model):

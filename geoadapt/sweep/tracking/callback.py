@@ -3,13 +3,22 @@
 Tune pickles callbacks into the experiment state and gives the unpickled copy back on ``Tuner.restore``; this
 callback therefore keeps only the sweep directory, the objective and the plan, and reads the trial -> run map
 from disk in ``setup``, so a resumed sweep continues its runs instead of duplicating them. Whether to show
-progress belongs to the driver that runs it, not to the pickle: :meth:`TrackingCallback.attach` sets it.
+progress, and how long the tracking server may stay away, belong to the driver that runs it, not to the pickle:
+:meth:`TrackingCallback.attach` sets them.
+
+When the tracking server is away, the tracker's writes queue in its outbox (:mod:`.outbox`) and the sweep goes
+on; the callback retries them (with the outbox's backoff) at every Tune step. Once the server has been away for
+longer than ``outage_limit_s`` (the spec's ``tracking.outage_limit_s``), the callback stops the sweep as Ctrl-C
+does (Tune's own stop signal: its state is saved, running trials are left for ``sweep resume``), and the queued
+writes stay on disk for the driver that resumes it.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -18,7 +27,7 @@ from typing import Any
 from ray.tune import Callback
 
 from geoadapt.sweep.spec.entry import TrialEntry
-from geoadapt.sweep.spec.model import Objective
+from geoadapt.sweep.spec.model import OUTAGE_LIMIT_S, RETRY_MAX_S, Objective
 from geoadapt.sweep.spec.plan import Plan
 from geoadapt.sweep.tracking.directory import read_done, write_done
 from geoadapt.sweep.tracking.mlflow_runs import MlflowWriter, SweepTracker
@@ -26,6 +35,10 @@ from geoadapt.sweep.tracking.report import TrialReport
 
 _FLUSH_ROWS = 200
 _FLUSH_S = 2.0
+
+
+class TrackingOutage(Exception):
+    """The tracking server stayed away past the sweep's limit (raised only where Tune's stop signal is not there)."""
 
 
 def format_eta(seconds: float) -> str:
@@ -38,11 +51,13 @@ class TrackingCallback(Callback):
     """Per trial: one MLflow run (created or continued at start), per-iteration metrics batched with their step,
     final metrics, artifacts from the final checkpoint, status. Progress (with an ETA) on stderr."""
 
-    def __init__(self, sweep_dir: str, objective: Objective, plan: Plan, progress: bool = True) -> None:
+    def __init__(self, sweep_dir: str, objective: Objective, plan: Plan, progress: bool = True,
+                 outage_limit_s: float = OUTAGE_LIMIT_S, retry_max_s: float = RETRY_MAX_S) -> None:
         self.sweep_dir = sweep_dir
         self.objective = objective
         self.plan = plan
         self.progress = progress
+        self.outage_limit_s, self.retry_max_s = outage_limit_s, retry_max_s
         self._init_runtime()
 
     def _init_runtime(self) -> None:
@@ -53,17 +68,23 @@ class TrackingCallback(Callback):
         self._last_line = ""
         self._start: tuple[float, int] | None = None  # (time, trials done) when this driver first looked
         self._eta = ("", -1)  # (text, trials done when computed)
+        self.stopped_for_outage = False
 
     def __getstate__(self) -> dict:
-        return {k: getattr(self, k) for k in ("sweep_dir", "objective", "plan", "progress")}
+        return {k: getattr(self, k) for k in ("sweep_dir", "objective", "plan", "progress", "outage_limit_s",
+                                              "retry_max_s")}
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
+        self.__dict__.update({"outage_limit_s": OUTAGE_LIMIT_S, "retry_max_s": RETRY_MAX_S, **state})
         self._init_runtime()
 
-    def attach(self, progress: bool) -> None:
-        """The running driver's choice (a restored callback carries the first driver's)."""
+    def attach(self, progress: bool, outage_limit_s: float | None = None, retry_max_s: float | None = None) -> None:
+        """The running driver's choices (a restored callback carries the first driver's)."""
         self.progress = progress
+        if outage_limit_s is not None:
+            self.outage_limit_s = outage_limit_s
+        if retry_max_s is not None:
+            self.retry_max_s = retry_max_s
 
     def entry(self, trial: Any) -> TrialEntry:
         return TrialEntry.from_tune(trial.config, self.plan.trials)
@@ -74,11 +95,24 @@ class TrackingCallback(Callback):
     @property
     def tracker(self) -> SweepTracker:
         if self._tracker is None:
-            self._tracker = SweepTracker(self.sweep_dir)
+            self._tracker = SweepTracker(self.sweep_dir, retry_max_s=self.retry_max_s)
         return self._tracker
 
     def setup(self, **info: Any) -> None:
-        self._tracker = SweepTracker(self.sweep_dir)  # the map on disk, not the pickled past
+        self._tracker = SweepTracker(self.sweep_dir, retry_max_s=self.retry_max_s)  # the map on disk, not the pickle
+
+    # -- the outbox -----------------------------------------------------------------------------------------------
+    def _pump(self) -> None:
+        """Retry what the outbox holds (if its backoff allows); past the outage limit, stop the sweep."""
+        tracker = self.tracker
+        if tracker.pump() or self.stopped_for_outage:
+            return
+        if tracker.outbox.outage_s > self.outage_limit_s:
+            self.stopped_for_outage = True
+            if getattr(signal.getsignal(signal.SIGUSR1), "__name__", "") == "signal_interrupt_tune_run":
+                os.kill(os.getpid(), signal.SIGUSR1)  # Tune's own graceful stop (as Ctrl-C)
+            else:  # Tune runs outside the main thread: no stop signal to send
+                raise TrackingOutage(f"tracking server away for {tracker.outbox.outage_s:.0f} s")
 
     # -- runs ---------------------------------------------------------------------------------------------------
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -120,8 +154,7 @@ class TrackingCallback(Callback):
 
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self.flush(self.key(trial))
-        self.tracker.client.set_tag(self.tracker.trial(self.key(trial))["run_id"], "geoadapt.retries",
-                                    str(trial.run_metadata.num_failures))
+        self.tracker.set_tag(self.key(trial), "geoadapt.retries", str(trial.run_metadata.num_failures))
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = self.key(trial)
@@ -165,6 +198,7 @@ class TrackingCallback(Callback):
     def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
         if time.monotonic() - self._last_flush > _FLUSH_S:
             self.flush()
+        self._pump()
         self._print(trials)
 
     def _print(self, trials: list, force: bool = False, now: float | None = None) -> None:

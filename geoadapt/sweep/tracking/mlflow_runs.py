@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 import uuid
 from collections.abc import Iterable, Mapping
@@ -29,6 +30,7 @@ from mlflow.entities import Metric, Param, RunTag, ViewType
 from mlflow.tracking import MlflowClient
 
 from geoadapt.errors import UsageError
+from geoadapt.sweep.tracking.outbox import OUTBOX_FILE, Outbox, drop_cut_line
 from geoadapt.version import code_version
 
 RUN_JOURNAL = "mlflow_runs.jsonl"
@@ -134,13 +136,32 @@ class MlflowWriter:
     close = flush
 
 
-class SweepTracker:
-    """MLflow runs of one sweep, keyed by stable trial keys, with the map persisted in ``sweep_dir``."""
+Ref = str | list | None  # a run by its place in the map: None the sweep's, "key" a trial's, [key, index] a seed's
 
-    def __init__(self, sweep_dir: str | Path, tracking_uri: str | None = None, experiment: str | None = None) -> None:
+
+def _intent(ref: Ref) -> str:
+    """The write-ahead intent of a run (its token's name in the journal)."""
+    if ref is None:
+        return "sweep"
+    return ref if isinstance(ref, str) else f"{ref[0]}#seed{ref[1]}"
+
+
+class SweepTracker:
+    """MLflow runs of one sweep, keyed by stable trial keys, with the map persisted in ``sweep_dir``.
+
+    Every write goes through the sweep's :class:`~geoadapt.sweep.tracking.outbox.Outbox` as an operation that names
+    runs by their place in the map (:data:`Ref`), resolved to MLflow run ids when it is sent: while the tracking
+    server answers, each is sent at once, as before; while it does not, they queue in order (on disk too) and the
+    tracker's methods return as if they had been written (the map records the intended state: a queued run's
+    entry has no ``run_id`` yet). ``retry_max_s`` caps the outbox's backoff."""
+
+    def __init__(self, sweep_dir: str | Path, tracking_uri: str | None = None, experiment: str | None = None,
+                 retry_max_s: float = 15.0) -> None:
         self.sweep_dir = Path(sweep_dir)
         self.map_path = self.sweep_dir / RUN_JOURNAL
+        self.retry_max_s = retry_max_s
         if self.map_path.is_file():
+            drop_cut_line(self.map_path)  # a killed driver's last line: this driver appends after it
             self.state = replay(self.map_path)
             if tracking_uri is not None and tracking_uri != self.state["tracking_uri"]:
                 raise UsageError(f"{self.map_path}: this sweep tracks to {self.state['tracking_uri']}, "
@@ -151,6 +172,8 @@ class SweepTracker:
             self.state = {"tracking_uri": tracking_uri, "experiment": experiment, "experiment_id": None,
                           "parent_run_id": None, "trials": {}}
         self._client = None
+        self._outbox: Outbox | None = None
+        self._created: dict[str, str] = {}  # intent -> run id, created by this driver and not yet in the map
 
     # -- plumbing ---------------------------------------------------------------------------------------------
     @property
@@ -163,8 +186,24 @@ class SweepTracker:
             self._client = MlflowClient(tracking_uri=self.tracking_uri)
         return self._client
 
+    @property
+    def outbox(self) -> Outbox:
+        """The sweep's outbox, loaded (with what an earlier driver left queued) on first use."""
+        if self._outbox is None:
+            self._outbox = Outbox(self.sweep_dir / OUTBOX_FILE, self._send, max_s=self.retry_max_s)
+        return self._outbox
+
+    def pump(self, budget_s: float = 1.0, force: bool = False) -> bool:
+        """Send what is queued, if the backoff allows; True if nothing is left (see :meth:`Outbox.pump`)."""
+        return self.outbox.pump(budget_s, force)
+
+    @property
+    def pending(self) -> int:
+        """Writes queued in the outbox (this driver's and any an earlier one left)."""
+        return len(self.outbox)
+
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_client": None}
+        return {**self.__dict__, "_client": None, "_outbox": None}
 
     def _note(self, key: str | None = None, seed_index: int | str | None = None, **fields: Any) -> None:
         """Apply a change to the map and append it to the journal (the first change writes the sweep's fields)."""
@@ -191,26 +230,116 @@ class SweepTracker:
             self._note(experiment_id=exp_id)
         return self.state["experiment_id"]
 
-    def _create_run(self, intent: str, run_name: str, tags: Mapping[str, str]) -> str:
-        """Create a run exactly once across driver deaths: journal a token, then create the run tagged with it; if
-        the journal already holds a token for ``intent`` (a driver died after writing it), the run it tags, if
-        MLflow made one, is the run."""
-        token = self.state.get("intents", {}).get(intent)
-        if token is not None:
-            found = self.client.search_runs([self._experiment_id()], f"tags.`{TOKEN_TAG}` = '{token}'",
-                                            run_view_type=ViewType.ALL, max_results=1)
-            if found:
-                return found[0].info.run_id
+    # -- runs by reference ------------------------------------------------------------------------------------
+    def _entry_of(self, ref: Ref) -> dict | None:
+        if ref is None:
+            return None
+        entry = self.state["trials"].get(ref if isinstance(ref, str) else ref[0])
+        if entry is not None and not isinstance(ref, str):
+            entry = entry.get("seeds", {}).get(str(ref[1]))
+        return entry
+
+    def _known_run(self, ref: Ref) -> str | None:
+        if ref is None:
+            return self.state["parent_run_id"] or self._created.get("sweep")
+        entry = self._entry_of(ref)
+        return (entry or {}).get("run_id") or self._created.get(_intent(ref))
+
+    def _run_id(self, ref: Ref) -> str:
+        """The MLflow run of ``ref``, when an operation that writes to it is sent: from the map, else (a driver died
+        between MLflow creating it and the map recording it) the run its write-ahead token tags."""
+        run_id = self._known_run(ref)
+        if run_id is None:
+            token = self.state.get("intents", {}).get(_intent(ref))
+            run_id = self._find_token(token) if token is not None else None
+            if run_id is None:
+                raise RuntimeError(f"the MLflow run of {_intent(ref)} was never created")
+            self._bind(ref, run_id)
+        return run_id
+
+    def _find_token(self, token: str) -> str | None:
+        found = self.client.search_runs([self._experiment_id()], f"tags.`{TOKEN_TAG}` = '{token}'",
+                                        run_view_type=ViewType.ALL, max_results=1)
+        return found[0].info.run_id if found else None
+
+    def _bind(self, ref: Ref, run_id: str) -> None:
+        """Record a created run: a trial's or seed's in the map at once (before anything else can fail, so that no
+        retry ever makes a second one); the sweep's once its params and spec are written (:meth:`start_sweep`)."""
+        if ref is None:
+            self._created["sweep"] = run_id
+        elif isinstance(ref, str):
+            self._note(ref, run_id=run_id)
         else:
+            self._note(ref[0], ref[1], run_id=run_id)
+
+    def _creating(self, ref: Ref) -> bool:
+        """A creation of ``ref``'s run is queued (by this driver or one before it)."""
+        ref = list(ref) if isinstance(ref, tuple) else ref
+        return any(op["op"] == "create_run" and op["run"] == ref for _, op in self.outbox.queue)
+
+    def _put(self, op: str, ref: Ref, **fields: Any) -> None:
+        self.outbox.put({"op": op, "run": ref, **fields})
+
+    def _create_run(self, ref: Ref, run_name: str, tags: Mapping[str, str], tag_refs: Mapping[str, Ref] = {}
+                    ) -> None:
+        """Create a run exactly once across driver deaths and outages: journal a token, then create the run tagged
+        with it; if the journal already holds a token for the run (a driver died after writing it), or a send of
+        the creation may have reached the server, the run that token tags, if MLflow made one, is the run."""
+        intent = _intent(ref)
+        token = self.state.get("intents", {}).get(intent)
+        tried = token is not None
+        if token is None:
             token = uuid.uuid4().hex
             self._note(intent=intent, token=token)
-        run = self.client.create_run(self._experiment_id(), run_name=run_name, tags={**tags, TOKEN_TAG: token})
-        return run.info.run_id
+        self._put("create_run", ref, name=run_name, tags=dict(tags), tag_refs=dict(tag_refs), token=token,
+                  tried=tried, start_ms=int(time.time() * 1000))
 
-    def _log_params(self, run_id: str, params: Mapping[str, str]) -> None:
-        items = [Param(k, str(v)[:6000]) for k, v in params.items()]
-        for i in range(0, len(items), _PARAM_BATCH):
-            self.client.log_batch(run_id, params=items[i:i + _PARAM_BATCH])
+    # -- sending ----------------------------------------------------------------------------------------------
+    def _send(self, op: dict[str, Any]) -> None:
+        """Perform one queued operation (the outbox's ``send``)."""
+        kind, ref = op["op"], op["run"]
+        if kind == "create_run":
+            run_id = self._find_token(op["token"]) if op.get("tried") else None
+            if run_id is None:
+                tags = {**op["tags"], **{k: self._run_id(r) for k, r in op["tag_refs"].items()},
+                        TOKEN_TAG: op["token"]}
+                run_id = self.client.create_run(self._experiment_id(), start_time=op.get("start_ms"), tags=tags,
+                                                run_name=op["name"]).info.run_id
+            self._bind(ref, run_id)
+            return
+        if kind == "bind_sweep":
+            self._note(parent_run_id=self._run_id(None))
+            return
+        run_id = self._run_id(ref)
+        if kind == "log_batch":
+            params = [Param(k, v) for k, v in op.get("params", ())]
+            params += [Param(k, self._run_id(r)) for k, r in op.get("param_refs", {}).items()]
+            self.client.log_batch(run_id, metrics=[Metric(k, v, ts, s) for k, v, ts, s in op.get("metrics", ())],
+                                  params=params, tags=[RunTag(k, v) for k, v in op.get("tags", ())])
+        elif kind == "set_terminated":
+            self.client.set_terminated(run_id, status=op["status"], end_time=op.get("end_ms"))
+        elif kind == "update_run":
+            self.client.update_run(run_id, status=op["status"])
+        elif kind == "set_tag":
+            self.client.set_tag(run_id, op["key"], op["value"])
+        elif kind == "log_text":
+            self.client.log_text(run_id, op["text"], op["path"])
+        elif kind == "log_artifacts":
+            if Path(op["dir"]).is_dir():
+                self.client.log_artifacts(run_id, op["dir"])
+            else:  # the trial's checkpoint went away while the server was: say so, go on
+                print(f"geoadapt sweep: artifacts of {_intent(ref)} not found at {op['dir']}; not logged",
+                      file=sys.stderr)
+        else:
+            raise ValueError(f"unknown tracker operation {kind!r}")
+
+    def _log_params(self, ref: Ref, params: Mapping[str, str], refs: Mapping[str, Ref] = {}) -> None:
+        items = [[k, str(v)[:6000]] for k, v in params.items()]
+        for i in range(0, max(len(items), 1), _PARAM_BATCH):
+            batch = items[i:i + _PARAM_BATCH]
+            extra = dict(refs) if i == 0 else {}
+            if batch or extra:
+                self._put("log_batch", ref, params=batch, param_refs=extra)
 
     # -- the sweep's parent run -------------------------------------------------------------------------------
     @property
@@ -218,72 +347,82 @@ class SweepTracker:
         return self.state["parent_run_id"]
 
     def start_sweep(self, name: str, spec_text: str, spec_hash: str, params: Mapping[str, Any],
-                    tags: Mapping[str, str] | None = None) -> str:
+                    tags: Mapping[str, str] | None = None) -> str | None:
         """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact."""
-        if self.state["parent_run_id"] is not None:
-            self.client.update_run(self.state["parent_run_id"], status="RUNNING")
+        if self.state["parent_run_id"] is not None or self._creating(None):
+            self._put("update_run", None, status="RUNNING")
             return self.state["parent_run_id"]
         tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version().label,
                 "geoadapt.role": "sweep", **(tags or {})}
-        run_id = self._create_run("sweep", name, tags)
-        self._log_params(run_id, flatten_params(params))
-        self.client.log_text(run_id, spec_text, "spec.yaml")
-        self._note(parent_run_id=run_id)
-        return run_id
+        self._create_run(None, name, tags)
+        self._log_params(None, flatten_params(params))
+        self._put("log_text", None, text=spec_text, path="spec.yaml")
+        self._put("bind_sweep", None)
+        return self.state["parent_run_id"]
 
     def end_sweep(self, status: str, summary: Mapping[str, float] | None = None) -> None:
-        run_id = self.state["parent_run_id"]
-        if run_id is None:
+        if self.state["parent_run_id"] is None and not self._creating(None):
             return
         if summary:
-            self.log_final(run_id, summary)
-        self.client.set_terminated(run_id, status=status)
+            self.log_final(None, summary)
+        self._put("set_terminated", None, status=status, end_ms=int(time.time() * 1000))
 
     # -- trials -----------------------------------------------------------------------------------------------
     def trial(self, key: str) -> dict | None:
         return self.state["trials"].get(key)
 
-    def start_trial(self, key: str, name: str, params: Mapping[str, Any], tags: Mapping[str, str] | None = None) -> str:
-        """The run of trial ``key``: created once, continued (status RUNNING again) on a retry or resume."""
+    def _exists(self, ref: Ref) -> bool:
+        """The run of ``ref`` was created (its id is in the map) or its creation is queued."""
+        return self._known_run(ref) is not None or self._creating(ref)
+
+    def start_trial(self, key: str, name: str, params: Mapping[str, Any], tags: Mapping[str, str] | None = None
+                    ) -> str | None:
+        """The run of trial ``key``: created once, continued (status RUNNING again) on a retry or resume. Returns
+        its id (``None`` while its creation is queued)."""
         entry = self.state["trials"].get(key)
-        if entry is not None:
+        if entry is not None and self._exists(key):
             if entry["status"] != "FINISHED":
-                self.client.update_run(entry["run_id"], status="RUNNING")
+                self._put("update_run", key, status="RUNNING")
                 self._note(key, status="RUNNING")
-            return entry["run_id"]
-        all_tags = {"mlflow.parentRunId": self.state["parent_run_id"], "geoadapt.trial_key": key,
-                    "geoadapt.role": "trial", **(tags or {})}
-        run_id = self._create_run(key, name, all_tags)
-        # record the run before anything else can fail, so that no retry ever makes a second one
-        self._note(key, run_id=run_id, name=name, status="RUNNING", last_step=-1)
-        self._log_params(run_id, flatten_params(params))
-        return run_id
+            return self._known_run(key)
+        all_tags = {"geoadapt.trial_key": key, "geoadapt.role": "trial", **(tags or {})}
+        if entry is None:
+            self._note(key, name=name, status="RUNNING", last_step=-1)
+        elif entry["status"] != "RUNNING":
+            self._note(key, status="RUNNING")
+        self._create_run(key, name, all_tags, {"mlflow.parentRunId": None})
+        self._log_params(key, flatten_params(params))
+        return self._known_run(key)
 
     def _entry(self, key: str, seed: int | str | None = None) -> dict:
         entry = self.state["trials"][key]
         return entry if seed is None else entry["seeds"][str(seed)]
 
-    def start_seeds(self, key: str, seeds: list[int], params: Mapping[str, Any]) -> list[str]:
+    @staticmethod
+    def _ref(key: str, seed: int | str | None) -> Ref:
+        return key if seed is None else [key, str(seed)]
+
+    def start_seeds(self, key: str, seeds: list[int], params: Mapping[str, Any]) -> list[str | None]:
         """The seed runs of seed-group trial ``key``, children of its group run: created once each (recorded in
         the run map before their params), continued on a retry or resume. Each carries the group's params with
         its own ``seed`` and ``seed_index``."""
         group = self.state["trials"][key]
-        runs = group.setdefault("seeds", {})
         ids = []
         for i, seed in enumerate(seeds):
-            entry = runs.get(str(i))
-            if entry is None:
-                tags = {"mlflow.parentRunId": group["run_id"], "geoadapt.trial_key": key, "geoadapt.role": "seed",
-                        "geoadapt.seed_index": str(i), "geoadapt.sweep_run_id": self.state["parent_run_id"]}
-                run_id = self._create_run(f"{key}#seed{i}", f"{group['name']}-seed{seed}", tags)
-                self._note(key, i, run_id=run_id, seed=seed, status="RUNNING", last_step=-1)
-                entry = runs[str(i)]
-                self._log_params(entry["run_id"], flatten_params({**params, "seed": seed, "seed_index": i,
-                                                                  "group_run_id": group["run_id"]}))
+            ref = self._ref(key, i)
+            entry = group.get("seeds", {}).get(str(i))
+            if entry is None or not self._exists(ref):
+                tags = {"geoadapt.trial_key": key, "geoadapt.role": "seed", "geoadapt.seed_index": str(i)}
+                if entry is None:
+                    self._note(key, i, seed=seed, status="RUNNING", last_step=-1)
+                self._create_run(ref, f"{group['name']}-seed{seed}", tags,
+                                 {"mlflow.parentRunId": key, "geoadapt.sweep_run_id": None})
+                self._log_params(ref, flatten_params({**params, "seed": seed, "seed_index": i}),
+                                 {"group_run_id": key})
             elif entry["status"] != "FINISHED":
-                self.client.update_run(entry["run_id"], status="RUNNING")
+                self._put("update_run", ref, status="RUNNING")
                 self._note(key, i, status="RUNNING")
-            ids.append(entry["run_id"])
+            ids.append(self._known_run(ref))
         return ids
 
     def end_seeds(self, key: str, status: str, finals: Mapping[str, Mapping[str, float]] | None = None) -> None:
@@ -304,22 +443,26 @@ class SweepTracker:
     def log_steps(self, key: str, rows: Iterable[tuple[str, float, int]], seed: int | None = None) -> int:
         """Per-iteration metrics ``(name, value, step)`` in batches (of the seed run ``seed`` of a group when
         given); steps already logged (a retried or resumed trial reports them again) are skipped. Returns how
-        many values were written."""
+        many values were written (or queued)."""
         entry = self._entry(key, seed)
         last = entry["last_step"]
         now = self._now()
-        metrics = [Metric(k, float(v), now, int(s)) for k, v, s in rows if s > last]
+        metrics = [[k, float(v), now, int(s)] for k, v, s in rows if s > last]
         for i in range(0, len(metrics), _BATCH):
-            self.client.log_batch(entry["run_id"], metrics=metrics[i:i + _BATCH])
+            self._put("log_batch", self._ref(key, seed), metrics=metrics[i:i + _BATCH])
         if metrics:
-            self._note(key, seed, last_step=max(m.step for m in metrics))
+            self._note(key, seed, last_step=max(m[3] for m in metrics))
         return len(metrics)
 
-    def log_final(self, run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
+    def log_final(self, ref: Ref, metrics: Mapping[str, float], step: int = 0) -> None:
         now = self._now()
-        rows = [Metric(k, float(v), now, step) for k, v in metrics.items() if isinstance(v, (int, float))]
+        rows = [[k, float(v), now, step] for k, v in metrics.items() if isinstance(v, (int, float))]
         for i in range(0, len(rows), _BATCH):
-            self.client.log_batch(run_id, metrics=rows[i:i + _BATCH])
+            self._put("log_batch", ref, metrics=rows[i:i + _BATCH])
+
+    def set_tag(self, key: str, name: str, value: str) -> None:
+        """A tag on trial ``key``'s run."""
+        self._put("set_tag", key, key=name, value=value)
 
     def end_trial(self, key: str, status: str, metrics: Mapping[str, float] | None = None,
                   artifacts_dir: str | Path | None = None, tags: Mapping[str, str] | None = None) -> None:
@@ -332,33 +475,36 @@ class SweepTracker:
     def _end(self, key: str, seed_index: str | None, status: str, metrics: Mapping[str, float] | None = None,
              artifacts_dir: str | Path | None = None, tags: Mapping[str, str] | None = None) -> None:
         entry = self._entry(key, seed_index)
-        run_id = entry["run_id"]
+        ref = self._ref(key, seed_index)
         now = self._now()
         step = max(entry["last_step"], 0)
-        rows = [Metric(k, float(v), now, step) for k, v in (metrics or {}).items() if isinstance(v, (int, float))]
-        tag_rows = [RunTag(k, str(v)[:5000]) for k, v in (tags or {}).items()]
+        rows = [[k, float(v), now, step] for k, v in (metrics or {}).items() if isinstance(v, (int, float))]
+        tag_rows = [[k, str(v)[:5000]] for k, v in (tags or {}).items()]
         for i in range(0, max(len(rows), 1), _BATCH - 100):  # one call for metrics and tags (<= 1000 entities)
             batch_tags = tag_rows if i == 0 else []
             if rows[i:i + _BATCH - 100] or batch_tags:
-                self.client.log_batch(run_id, metrics=rows[i:i + _BATCH - 100], tags=batch_tags)
+                self._put("log_batch", ref, metrics=rows[i:i + _BATCH - 100], tags=batch_tags)
         if artifacts_dir is not None and Path(artifacts_dir).is_dir() and any(Path(artifacts_dir).iterdir()):
-            self.client.log_artifacts(run_id, str(artifacts_dir))
-        self.client.set_terminated(run_id, status=status)
+            self._put("log_artifacts", ref, dir=str(artifacts_dir))
+        self._put("set_terminated", ref, status=status, end_ms=int(time.time() * 1000))
         self._note(key, seed_index, status=status)
 
     def kill_running(self, keep: Iterable[str] = ()) -> list[str]:
         """Mark runs left RUNNING (by a dead or interrupted driver) as KILLED, except those about to continue."""
         keep = set(keep)
         killed = []
+        end_ms = int(time.time() * 1000)
         for key, entry in list(self.state["trials"].items()):
             if key in keep:
                 continue
             for index, seed_entry in list(entry.get("seeds", {}).items()):
                 if seed_entry["status"] == "RUNNING":
-                    self.client.set_terminated(seed_entry["run_id"], status="KILLED")
+                    if self._exists([key, index]):
+                        self._put("set_terminated", [key, index], status="KILLED", end_ms=end_ms)
                     self._note(key, index, status="KILLED")
             if entry["status"] == "RUNNING":
-                self.client.set_terminated(entry["run_id"], status="KILLED")
+                if self._exists(key):
+                    self._put("set_terminated", key, status="KILLED", end_ms=end_ms)
                 self._note(key, status="KILLED")
                 killed.append(key)
         return killed
