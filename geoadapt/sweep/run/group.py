@@ -18,6 +18,7 @@ import queue
 import shutil
 import tempfile
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,19 +36,24 @@ class FaultPlan:
     """Deliberate faults for tests and drills: a trial whose config matches ``match`` fails ``times`` times (per
     key) after ``after_reports`` per-iteration reports, by raising (``raise``) or by its worker process dying
     (``exit``); ``nan`` makes it diverge instead (NaN losses and scores, ``diverged`` in its info, as
-    ``run_trial`` reports a diverged fit). ``marker_dir`` counts the failures so far."""
+    ``run_trial`` reports a diverged fit), and ``slow`` makes each of its reports take ``seconds`` longer (a trial
+    that lasts, for drills of faults elsewhere while trials run). ``marker_dir`` counts the failures so far."""
 
     match: dict[str, Any]
     marker_dir: str
     mode: str = "raise"
     after_reports: int = 1
     times: int = 1
+    seconds: float = 0.0  # the delay of a ``slow`` trial's every report
 
     def applies(self, cfg: dict[str, Any]) -> bool:
         return all(cfg.get(k) == v for k, v in self.match.items())
 
     def fire(self, key: str) -> None:
         if self.mode == "nan":
+            return
+        if self.mode == "slow":
+            time.sleep(self.seconds)
             return
         marker = Path(self.marker_dir) / f"{key}.{self.mode}.failed"
         count = int(marker.read_text()) if marker.exists() else 0
