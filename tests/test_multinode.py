@@ -447,3 +447,79 @@ def test_compose_shares_the_sweep_storage_at_one_path():
     command = " ".join(command) if isinstance(command, list) else command
     storage = command.split("--storage", 1)[1].split()[0].strip('"')
     assert storage == target or storage.startswith(target + "/"), (storage, target)
+
+
+# -- a worker node lost mid-sweep (last: it leaves the cluster with one node) -----------------------------------
+NODE_LOSS_SPEC = """\
+name: nodeloss
+trial_fn: noop
+fixed: {target_class: obs_align, optimiser: sgd, iterations: 6}
+space:
+  seed: {grid: [0, 1, 2, 3, 4, 5, 6, 7]}
+resources: {cpu: 1}
+max_concurrent_trials: 2
+failure: {max_retries: 2}
+tracking: {experiment: geoadapt-nodeloss}
+"""
+
+# `geoadapt sweep run` with slow no-op trials (each report 0.5 s late), so that trials are running when the node goes
+SLOW_DRIVER = """\
+import functools, sys
+from geoadapt import cli
+from geoadapt.sweep.run import FaultPlan, runner
+faults = (FaultPlan({"target_class": "obs_align"}, sys.argv[1], mode="slow", seconds=float(sys.argv[2])),)
+runner.run_sweep = functools.partial(runner.run_sweep, faults=faults)
+sys.exit(cli.main(sys.argv[3:]))
+"""
+
+
+def _trial_procs(sid: int) -> list[int]:
+    return [pid for pid in _session_pids({sid})
+            if (read_proc(f"/proc/{pid}/cmdline") or b"").startswith(b"ray::ImplicitFunc")]
+
+
+def test_a_worker_node_lost_mid_sweep_has_its_trials_retried_elsewhere(multinode):
+    """The worker node's raylet is SIGKILLed (by pid) while a trial runs on it: Tune retries the node's trials on the
+    head (``failure.max_retries`` is Tune's ``max_failures``) and every trial still has exactly one FINISHED run."""
+    from mlflow.tracking import MlflowClient
+
+    cluster, uri, work = multinode["cluster"], multinode["uri"], multinode["work"]
+    spec = work / "nodeloss.yaml"
+    spec.write_text(NODE_LOSS_SPEC)
+    sweep_dir = work / "nodeloss-runs" / "nodeloss"
+    t0 = time.perf_counter()
+    driver = subprocess.Popen([PY, "-c", SLOW_DRIVER, str(work / "markers"), "0.5", "sweep", "run", str(spec),
+                               "--address", cluster.address, "--tracking-uri", uri, "--storage",
+                               str(work / "nodeloss-runs"), "--quiet"], cwd=work, env=_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not (_trial_procs(cluster.worker_sid) and list((sweep_dir / "done").glob("*.json"))):
+            assert driver.poll() is None, driver.stderr.read()[-3000:]
+            assert time.monotonic() < deadline, "no trial ran on the worker node"
+            time.sleep(0.2)
+        raylets = [pid for pid in _session_pids({cluster.worker_sid})
+                   if (read_proc(f"/proc/{pid}/cmdline") or b"").split(b"\0")[0].endswith(b"/raylet")]
+        assert len(raylets) == 1
+        done_at_kill = len(list((sweep_dir / "done").glob("*.json")))
+        t_kill = time.perf_counter()
+        os.kill(raylets[0], signal.SIGKILL)
+        stdout, stderr = driver.communicate(timeout=300)
+    finally:
+        if driver.poll() is None:
+            os.killpg(driver.pid, signal.SIGKILL)
+            driver.communicate()
+    sys.stderr.write(f"\nnode loss: raylet killed at {t_kill - t0:.1f} s ({done_at_kill}/8 trials done), sweep "
+                     f"{time.perf_counter() - t0:.1f} s, rc {driver.returncode}\n")
+    assert driver.returncode == 0, stderr[-4000:]
+    outcome = json.loads(stdout.strip().splitlines()[-1])
+    assert outcome["trials"] == 8 and outcome["finished"] == 8 and outcome["failed"] == 0
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("geoadapt-nodeloss")
+    runs = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'trial'")
+    assert len(runs) == 8 and len({r.data.tags["geoadapt.trial_key"] for r in runs}) == 8
+    assert all(r.info.status == "FINISHED" for r in runs)
+    assert any(int(r.data.tags["geoadapt.retries"]) >= 1 for r in runs)  # the lost node's trial ran again
+    for run in runs:
+        steps = {m.step for m in client.get_metric_history(run.info.run_id, "train/loss")}
+        assert steps == set(range(6)), steps

@@ -153,8 +153,10 @@ class TrackingCallback(Callback):
         self._last_flush = time.monotonic()
 
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self.flush(self.key(trial))
-        self.tracker.set_tag(self.key(trial), "geoadapt.retries", str(trial.run_metadata.num_failures))
+        key = self.key(trial)
+        self.flush(key)
+        if self.tracker.trial(key) is not None:  # else it failed before it started (its node lost as it was placed)
+            self.tracker.set_tag(key, "geoadapt.retries", str(trial.run_metadata.num_failures))
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = self.key(trial)
