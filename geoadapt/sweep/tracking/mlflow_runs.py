@@ -11,6 +11,15 @@ the new run, so that a driver killed between MLflow creating the run and the jou
 a resumed sweep finds the run by, instead of making a second one. Per-iteration metrics go through
 ``MlflowClient.log_batch`` (one value per call costs ~9 ms on the sqlite store here, a batch of 200 ~39 ms in all).
 
+A tracking server that goes away does not stop the sweep: every write is an operation of the sweep's ordered
+outbox (:mod:`.outbox`), sent at once while the server answers, queued (in memory and in ``outbox.jsonl``) and
+retried with capped backoff while it does not. The map records what was asked for (a trial FINISHED, its last
+logged step) when the write is queued, not when it arrives; a run whose creation is still queued has no
+``run_id`` in the map yet, and the operations behind it name it by its place in the map, resolved when they are
+sent. Nothing is dropped: per-iteration metrics queued during an outage are sent when the server is back, by
+this driver or, if the sweep stopped first (``tracking.outage_limit_s``), by ``sweep resume``, which sends the
+queue left on disk before anything else.
+
 Tracking URI, first given wins: ``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else the
 embedded default: ``sqlite:///<cwd>/mlflow.db`` with artifacts in ``<cwd>/mlartifacts/<experiment>``.
 """
