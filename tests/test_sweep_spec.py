@@ -96,6 +96,11 @@ BAD_SPECS = {
                          "search: {algorithm: tpe, num_samples: 2}\n", ["configs", "grid"]),
     "configs_bad_value": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\nconfigs:\n"
                           "  - {iterations: 0}\n", ["configs[0].iterations", ">= 1"]),
+    "outage_limit_zero": (GOOD + "tracking: {outage_limit_s: 0}\n", ["tracking.outage_limit_s", "line 7"]),
+    "outage_limit_text": (GOOD + "tracking: {outage_limit_s: soon}\n", ["tracking.outage_limit_s", "line 7"]),
+    "retry_past_the_limit": (GOOD + "tracking: {outage_limit_s: 10, retry_max_s: 60}\n",
+                             ["tracking", "retry_max_s 60 exceeds outage_limit_s 10"]),
+    "tracking_unknown_key": (GOOD + "tracking: {outage_limit: 10}\n", ["tracking.outage_limit", "line 7"]),
 }
 
 
