@@ -34,9 +34,12 @@ def test_env_and_eval_env_are_validated_by_the_task_model():
 def test_env_reaches_the_demos_and_eval_env_the_evaluation_alone(tmp_path):
     cache = ArtifactCache(tmp_path)
     plain = trial_demos(TrialConfig(**BASE), cache)
+    heavy = trial_demos(TrialConfig(**BASE, env={"mass": 2500}), cache)
     mirrored = trial_demos(TrialConfig(**BASE, env={"steer_gain": -1}), cache)
     evaluated_elsewhere = trial_demos(TrialConfig(**BASE, eval_env={"steer_gain": -1}), cache)
-    assert (plain.obs != mirrored.obs).any()  # the demos were collected under the parameters (another cache key)
+    assert (plain.obs != heavy.obs).any()  # the demos were collected under the parameters (another cache key)
+    # the expert knows the mirrored steering: it commands the opposite steer and drives the same path
+    assert (mirrored.obs == plain.obs).all() and (mirrored.actions[:, 0] == -plain.actions[:, 0]).all()
     assert (plain.obs == evaluated_elsewhere.obs).all()  # eval_env leaves the demos alone
     seen = []
 
