@@ -1,0 +1,127 @@
+"""Load a trained adapter back: from a trial's artifacts directory (``adapter.npz`` + ``config.json``, what
+``geoadapt adapt --artifacts DIR`` and every sweep trial write) or from an MLflow run id (its artifacts).
+
+``load_adapter(source)`` rebuilds the trial's target class over the same frozen base policies (the store its
+config names, else the task's shipped one), takes the member the trial kept (``info["chosen_base_index"]``) and
+the task's action box, loads the adapter's own state (``numpy.load`` with ``allow_pickle=False``: no code is
+unpickled), and returns a :class:`LoadedAdapter` that acts on observations. A missing, corrupt or mismatched file
+is a :class:`~geoadapt.errors.UsageError` naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pydantic
+import torch
+
+from geoadapt.errors import UsageError
+
+ADAPTER_FILE, CONFIG_FILE = "adapter.npz", "config.json"
+
+
+@dataclass
+class LoadedAdapter:
+    """A trained adapter, ready to act: ``act(obs)`` maps observations ``(n, obs_dim)`` (or one) to the
+    deterministic actions ``(n, act_dim)`` the trial was evaluated with."""
+
+    adapter: Any
+    config: Any
+    info: dict[str, Any]
+    metrics: dict[str, float]
+    source: str
+
+    def act(self, obs: Any) -> np.ndarray:
+        obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
+        with torch.no_grad():
+            return self.adapter.act(torch.as_tensor(obs)).numpy()
+
+    def evaluate(self, episodes: int = 100, goal: Any = None, seed: int = 10_000, **env: Any) -> dict[str, Any]:
+        """The trial's evaluation (:func:`geoadapt.evaluation.evaluate`) on its goal (or ``goal``), with its
+        evaluation parameters and ``env`` over them."""
+        from geoadapt.evaluation import evaluate
+
+        config = self.config
+        target = config.task_spec.check_goal(goal) if goal is not None else config.goal
+        self.adapter.eval()
+        return evaluate(self.adapter, target, episodes=episodes, seed=seed, task=config.task,
+                        **{**config.eval_kwargs, **env})
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such file (an artifacts directory holds {CONFIG_FILE} and "
+                         f"{ADAPTER_FILE})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UsageError(f"{path}: not a readable trial config ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or not isinstance(doc.get("info"), dict):
+        raise UsageError(f"{path}: not a trial config (expected the keys config, metrics and info)")
+    return doc
+
+
+def _read_state(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise UsageError(f"{path}: no such adapter file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise UsageError(f"{path}: not a readable adapter file ({exc})") from None
+
+
+def _artifacts_of_run(run_id: str, tracking_uri: str | None) -> Path:
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
+
+    uri = resolve_tracking_uri(tracking_uri)
+    require_store(uri)
+    client = MlflowClient(tracking_uri=uri)
+    out = Path(tempfile.mkdtemp(prefix="geoadapt-adapter-"))
+    try:
+        for name in (CONFIG_FILE, ADAPTER_FILE):
+            client.download_artifacts(run_id, name, str(out))
+    except MlflowException as exc:
+        raise UsageError(f"--run-id {run_id}: no adapter in that run at {uri} ({str(exc).splitlines()[0]})") from None
+    return out
+
+
+def load_adapter(source: str | Path, tracking_uri: str | None = None) -> LoadedAdapter:
+    """The adapter of a trial: ``source`` an artifacts directory, else an MLflow run id (module docstring)."""
+    from geoadapt.adapters import build_adapter
+    from geoadapt.policies.store import load_store
+    from geoadapt.trial import TrialConfig
+
+    directory = Path(source)
+    if not directory.is_dir():
+        if any(sep in str(source) for sep in ("/", "\\")):
+            raise UsageError(f"{source}: no such artifacts directory")
+        directory = _artifacts_of_run(str(source), tracking_uri)
+    doc = _read_config(directory / CONFIG_FILE)
+    state = _read_state(directory / ADAPTER_FILE)
+    try:
+        config = TrialConfig.model_validate(doc["config"])
+    except pydantic.ValidationError as exc:
+        err = exc.errors()[0]
+        raise UsageError(f"{directory / CONFIG_FILE}: config.{'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+    bases = load_store(config.store)
+    index = doc["info"].get("chosen_base_index")
+    adapter = build_adapter(config.target_class, [b.policy for b in bases], index, seed=config.seed,
+                            fields=config.class_fields())
+    adapter.set_action_box(*config.task_spec.action_bounds)
+    try:
+        adapter.load_adapter_state(state)
+    except (RuntimeError, KeyError, ValueError) as exc:
+        raise UsageError(f"{directory / ADAPTER_FILE}: does not fit a {config.target_class} adapter over these base "
+                         f"policies ({str(exc).splitlines()[0]})") from None
+    adapter.eval()
+    return LoadedAdapter(adapter, config, doc["info"], dict(doc.get("metrics") or {}), str(source))
