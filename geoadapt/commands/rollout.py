@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, setting, writable_file
@@ -25,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # MLflow's INFO lines and artifact progress bars (a --run-id download) stay off stderr, as in report
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     import numpy as np
     import torch
     from PIL import Image
