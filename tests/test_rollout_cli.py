@@ -53,3 +53,21 @@ def test_a_corrupt_or_missing_adapter_is_one_line_and_exit_2(trial_dir, tmp_path
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_rollout_from_an_mlflow_run(trial_dir, tmp_path, capsys):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    exp = client.create_experiment("loaded", artifact_location=(tmp_path / "artifacts").as_uri())
+    run_id = client.create_run(exp).info.run_id
+    client.log_artifacts(run_id, str(trial_dir))
+    capsys.readouterr()
+    assert main(["rollout", "--run-id", run_id, "--tracking-uri", uri, "--episodes", "20", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["eval/success_rate"] == json.loads((trial_dir / "config.json").read_text())["metrics"][
+        "eval/success_rate"]
+    assert main(["rollout", "--run-id", "0" * 32, "--tracking-uri", uri]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--run-id" in err and len(err.splitlines()) == 1
