@@ -5,6 +5,7 @@ nor Ray (``sweep list`` / ``status`` read it)."""
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,19 +31,25 @@ def _apply(state: dict[str, Any], record: dict[str, Any]) -> None:
     entry.update(record)
 
 
-def replay(path: Path) -> dict[str, Any]:
-    """The run map a journal records (module docstring)."""
-    state: dict[str, Any] = {"trials": {}}
-    lines = path.read_text().split("\n")
+def json_lines(text: str, path: Path, what: str) -> Iterator[dict[str, Any]]:
+    """The records of an append-only JSON-lines file's ``text`` (the run journal, the tracker's outbox): a last line
+    cut short by a killed writer is dropped, any other unreadable line is a :class:`UsageError` naming ``path``."""
+    lines = text.split("\n")
     for i, line in enumerate(lines):
         if not line.strip():
             continue
         try:
-            record = json.loads(line)
+            yield json.loads(line)
         except json.JSONDecodeError:
-            if i >= len(lines) - 2:  # the last line, cut short by a killed driver
-                break
-            raise UsageError(f"{path}: line {i + 1}: not a run-map record") from None
+            if i >= len(lines) - 2:  # the last line, cut short by a killed writer
+                return
+            raise UsageError(f"{path}: line {i + 1}: not a {what}") from None
+
+
+def replay(path: Path) -> dict[str, Any]:
+    """The run map a journal records (module docstring)."""
+    state: dict[str, Any] = {"trials": {}}
+    for record in json_lines(path.read_text(), path, "run-map record"):
         _apply(state, record)
     return state
 

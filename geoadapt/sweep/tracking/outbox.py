@@ -30,6 +30,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from geoadapt.sweep.tracking.journal import json_lines
+
 OUTBOX_FILE = "outbox.jsonl"
 #: MLflow's HTTP settings in the driver: one attempt, a short timeout, so a server that is away fails fast into
 #: the outbox (which retries) instead of blocking the Tune loop in MLflow's own retries. A value the user set wins.
@@ -85,17 +87,7 @@ class Outbox:
         if not self.path.is_file():
             return
         ops: dict[int, dict[str, Any]] = {}
-        text = drop_cut_line(self.path)
-        lines = text.split("\n")
-        for i, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError:
-                if i >= len(lines) - 2:  # the last line, cut short by a killed driver
-                    break
-                raise
+        for record in json_lines(drop_cut_line(self.path), self.path, "tracking outbox record"):
             if "down_since" in record:  # when the outage began (wall clock), None once the server answered again
                 self.down_since = record["down_since"]
             elif "ack" in record:
