@@ -11,7 +11,9 @@ from dataclasses import fields
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_envs import rollout
 
+from geoadapt.bench.env import expert_success
 from geoadapt.envs import ENV_ID, CarGoalEnv, CarParams
 from geoadapt.envs.cargoal import TWO_PI
 from geoadapt.expert import expert_action
@@ -100,15 +102,7 @@ def _expert_hashes(**kwargs) -> tuple[str, int, str, int]:
     return h.hexdigest(), successes, h1.hexdigest(), successes1
 
 
-def _rollout(env, seed: int, actions: np.ndarray) -> np.ndarray:
-    obs, _ = env.reset(seed=seed)
-    out = [obs]
-    for a in actions:
-        obs, reward, terminated, truncated, _ = env.step(a)
-        out.append(np.append(obs, reward))
-        if terminated or truncated:
-            break
-    return np.concatenate([np.ravel(o) for o in out])
+_rollout = rollout  # one episode's observations and rewards (tests/test_envs.py)
 
 
 ACTIONS = np.random.default_rng(321).uniform([-1, 0, 0], [1, 1, 1], size=(300, 3)).astype(np.float32)
@@ -258,17 +252,8 @@ def test_out_of_range_env_parameters_are_refused_by_both_envs(bad):
 
 # -- the expert under variants ---------------------------------------------------------------------------------------
 def _expert_success(goal, episodes: int, **kwargs) -> float:
-    task = get_task("cargoal")
-    env = task.make_vec(episodes, goal=goal, **kwargs)
-    obs, _ = env.reset(seed=0)
-    done, success = np.zeros(episodes, bool), np.zeros(episodes, bool)
-    while not done.all():
-        obs, _, terminated, truncated, info = env.step(task.expert(obs, np.asarray(goal)))
-        ended = (terminated | truncated) & ~done
-        success[ended] = info["is_success"][ended]
-        done |= terminated | truncated
-    env.close()
-    return float(success.mean())
+    """The expert, not told the parameters, over one episode each of ``episodes`` cars under them."""
+    return expert_success(goal, episodes, 0, get_task("cargoal"), **kwargs)
 
 
 @pytest.mark.smoke

@@ -51,9 +51,11 @@ def _time_vector(task, num_envs: int, steps: int, seed: int) -> float:
     return rate
 
 
-def expert_success(goal: tuple[float, ...], episodes: int, seed: int, task=None) -> float:
+def expert_success(goal: tuple[float, ...], episodes: int, seed: int, task=None, **env_kwargs) -> float:
+    """The scripted expert's success over one episode of each of ``episodes`` envs (``env_kwargs``: the env's
+    parameters, which the expert is not told)."""
     task = task or get_task(DEFAULT_TASK)
-    env = task.make_vec(episodes, goal=goal)
+    env = task.make_vec(episodes, goal=goal, **env_kwargs)
     obs, _ = env.reset(seed=seed)
     done = np.zeros(episodes, bool)
     success = np.zeros(episodes, bool)
