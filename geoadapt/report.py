@@ -28,13 +28,11 @@ import numpy as np
 
 from geoadapt.adapters import ADAPTERS, Adapter
 from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
-from geoadapt.envs import CarParams
-from geoadapt.envs.render import render_frame
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
 from geoadapt.optim import OPTIMISERS, Optimiser
 from geoadapt.stats import compare, iqm
-from geoadapt.tasks import BASE_GOALS, DEFAULT_TASK, TaskError, get_task
+from geoadapt.tasks import DEFAULT_TASK, TaskError, get_task
 
 SUCCESS = "eval/success_rate"
 SWITCH_RATE = "eval/switch_rate"
@@ -320,44 +318,27 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
 
 def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequence[float], path: Path,
              label: str = "") -> Path:
-    """A task's adapted trajectory seen from above: the base goals, the target and the path (CarGoal: its frame)."""
-    if task == DEFAULT_TASK:
-        return fig_cargoal(trajectory, (float(goal[0]), float(goal[1])), path, label)
+    """A task's adapted trajectory: on the task's own scene where it draws one (``Task.trajectory_frame``:
+    CarGoal's arena), else seen from above; the base goals and the target with it."""
     try:
-        bases = get_task(task, require=False).base_goals
+        spec = get_task(task, require=False)
     except TaskError:
-        bases = ()
+        spec = None
+    drawn = spec.trajectory_frame(trajectory, goal) if spec is not None else None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 5.4))
-    if trajectory:
-        path_xy = np.asarray(trajectory, dtype=float)[:, :2]
-        ax.plot(path_xy[:, 0], path_xy[:, 1], color="k", lw=1.2, label="adapted policy")
-        ax.plot(*path_xy[0], "ko", ms=4)
-    for g in bases:
-        ax.plot(g[0], g[1], "o", color="tab:blue", ms=9)
-    ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
-    ax.set_aspect("equal")
-    ax.set_title(f"{task} from above: base goals (blue), target (green)\n{label}", fontsize=9)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    return _save(fig, path)
-
-
-def fig_cargoal(trajectory: Sequence[tuple[float, float]] | None, goal: tuple[float, float], path: Path,
-                label: str = "") -> Path:
-    traj = list(trajectory or [(0.0, 0.0)])
-    x, y = traj[-1]
-    if len(traj) > 1:
-        (x0, y0), (x1, y1) = traj[-2], traj[-1]
-        angle = math.atan2(y1 - y0, x1 - x0)
+    if drawn is not None:
+        ax.imshow(drawn[0], extent=drawn[1])
     else:
-        angle = 0.0
-    frame = render_frame(goal=goal, goal_radius=2.5, arena_half_size=50.0, pose=(x, y, angle), steer=0.0,
-                         params=CarParams(), trail=traj, extra_goals=BASE_GOALS, size=480)
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.2, 5.4))
-    ax.imshow(frame, extent=(-50, 50, -50, 50))
-    ax.set_title(f"CarGoal: base goals (blue), target (green)\n{label}", fontsize=9)
+        if trajectory:
+            path_xy = np.asarray(trajectory, dtype=float)[:, :2]
+            ax.plot(path_xy[:, 0], path_xy[:, 1], color="k", lw=1.2, label="adapted policy")
+            ax.plot(*path_xy[0], "ko", ms=4)
+        for g in spec.base_goals if spec is not None else ():
+            ax.plot(g[0], g[1], "o", color="tab:blue", ms=9)
+        ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
+        ax.set_aspect("equal")
+    ax.set_title(f"{task}: base goals (blue), target (green)\n{label}", fontsize=9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     return _save(fig, path)

@@ -243,6 +243,12 @@ class Task:
         """The expert's identity for the demo cache under ``env_params`` (default: :attr:`expert_version`)."""
         return self.expert_version
 
+    def trajectory_frame(self, trajectory: Sequence[Sequence[float]] | None,
+                         goal: Goal) -> tuple[np.ndarray, tuple[float, float, float, float]] | None:
+        """An RGB image of an adapted trajectory on the task's scene and its (x0, x1, y0, y1) extent in metres, for
+        the report's figure (None: the report draws the path from above)."""
+        return None
+
     def position(self, obs: np.ndarray) -> np.ndarray:
         """The robot's position in observations ``(..., obs_dim)`` (the first position group)."""
         return np.asarray(obs)[..., list(self.geometry.positions[0])]

@@ -114,6 +114,19 @@ class CarGoal(Task):
         """One car in the single-car env (its scalar physics, not the batched env's) as a one-car vector env."""
         return SyncVectorEnv([lambda: gym.make(ENV_ID, goal=goal, **kwargs)], autoreset_mode=AutoresetMode.SAME_STEP)
 
+    def trajectory_frame(self, trajectory, goal):
+        """The car at the trajectory's end, its trail, the base goals and the target on the arena."""
+        from geoadapt.envs import CarParams
+        from geoadapt.envs.render import render_frame
+
+        traj = [tuple(p[:2]) for p in (trajectory or [(0.0, 0.0)])]
+        x, y = traj[-1]
+        angle = math.atan2(y - traj[-2][1], x - traj[-2][0]) if len(traj) > 1 else 0.0
+        frame = render_frame(goal=(float(goal[0]), float(goal[1])), goal_radius=2.5, arena_half_size=50.0,
+                             pose=(x, y, angle), steer=0.0, params=CarParams(), trail=traj,
+                             extra_goals=self.base_goals, size=480)
+        return frame, (-50.0, 50.0, -50.0, 50.0)
+
     def frame_skip(self, env: Any) -> int:
         return int(env.envs[0].unwrapped.frame_skip)
 
