@@ -97,23 +97,30 @@ def _artifacts_of_run(run_id: str, tracking_uri: str | None) -> Path:
 
 def load_adapter(source: str | Path, tracking_uri: str | None = None) -> LoadedAdapter:
     """The adapter of a trial: ``source`` an artifacts directory, else an MLflow run id (module docstring)."""
-    from geoadapt.adapters import build_adapter
-    from geoadapt.policies.store import load_store
-    from geoadapt.trial import TrialConfig
-
     directory = Path(source)
     if not directory.is_dir():
         if any(sep in str(source) for sep in ("/", "\\")):
             raise UsageError(f"{source}: no such artifacts directory")
         directory = _artifacts_of_run(str(source), tracking_uri)
-    doc = _read_config(directory / CONFIG_FILE)
-    state = _read_state(directory / ADAPTER_FILE)
+    return load_adapter_files(directory / CONFIG_FILE, directory / ADAPTER_FILE, source=str(source))
+
+
+def load_adapter_files(config_path: Path, adapter_path: Path, store: str | Path | None = None,
+                       source: str | None = None) -> LoadedAdapter:
+    """The adapter of a trial from its ``config.json`` and ``adapter.npz``, over the base policies of ``store``
+    (None: the store the config names, else the task's shipped one; an MLflow model carries its own)."""
+    from geoadapt.adapters import build_adapter
+    from geoadapt.policies.store import load_store
+    from geoadapt.trial import TrialConfig
+
+    doc = _read_config(config_path)
+    state = _read_state(adapter_path)
     try:
         config = TrialConfig.model_validate(doc["config"])
     except pydantic.ValidationError as exc:
         err = exc.errors()[0]
-        raise UsageError(f"{directory / CONFIG_FILE}: config.{'.'.join(map(str, err['loc']))}: {err['msg']}") from None
-    bases = load_store(config.store)
+        raise UsageError(f"{config_path}: config.{'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+    bases = load_store(store if store is not None else config.store)
     index = doc["info"].get("chosen_base_index")
     adapter = build_adapter(config.target_class, [b.policy for b in bases], index, seed=config.seed,
                             fields=config.class_fields())
@@ -121,7 +128,8 @@ def load_adapter(source: str | Path, tracking_uri: str | None = None) -> LoadedA
     try:
         adapter.load_adapter_state(state)
     except (RuntimeError, KeyError, ValueError) as exc:
-        raise UsageError(f"{directory / ADAPTER_FILE}: does not fit a {config.target_class} adapter over these base "
+        raise UsageError(f"{adapter_path}: does not fit a {config.target_class} adapter over these base "
                          f"policies ({str(exc).splitlines()[0]})") from None
     adapter.eval()
-    return LoadedAdapter(adapter, config, doc["info"], dict(doc.get("metrics") or {}), str(source))
+    metrics = dict(doc.get("metrics") or {})
+    return LoadedAdapter(adapter, config, doc["info"], metrics, source or str(config_path.parent))

@@ -41,6 +41,7 @@ from geoadapt.demos import Demos, split_demos
 from geoadapt.evaluation import evaluate
 from geoadapt.files import atomic_open
 from geoadapt.losses import Objective, default_objective, demo_batch
+from geoadapt.mlflow_model import DATASET_FILE, demo_dataset, save_adapter_model
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
 from geoadapt.policies.store import load_store
@@ -524,7 +525,7 @@ def run_trial(
     adapter = ensemble.best.adapter
     result = TrialResult(metrics=metrics, info=trial_info(config, ensemble), adapter_state=adapter.adapter_state())
     if artifacts_dir is not None:
-        write_artifacts(Path(artifacts_dir), config, result, adapter)
+        write_artifacts(Path(artifacts_dir), config, result, adapter, demos)
     return result
 
 
@@ -571,15 +572,28 @@ def render_episode(actor: Any, goal: tuple[float, ...], seed: int = 10_000, max_
     return frames
 
 
-def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any) -> None:
-    """adapter.npz (the adapter's own state), config.json (config, metrics, info), episode.gif and
-    trajectory.json (the (x, y) path of that same first evaluation episode), each written atomically."""
+def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any,
+                    demos: Demos | None = None) -> None:
+    """adapter.npz (the adapter's own state), config.json (config, metrics, info), model/ (both as an MLflow
+    pyfunc model over the base policies: :mod:`geoadapt.mlflow_model`), dataset.json (the demos as an MLflow
+    dataset), episode.gif and trajectory.json (the (x, y) path of that same first evaluation episode), each
+    written atomically."""
     directory.mkdir(parents=True, exist_ok=True)
     with atomic_open(directory / "adapter.npz", "wb") as f:
         np.savez(f, **result.adapter_state)
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
     with atomic_open(directory / "config.json") as f:
         json.dump(doc, f, indent=2, default=str)
+    task = config.task_spec
+    save_adapter_model(directory, Path(config.store), task.obs_dim, task.act_dim,
+                       {"task": config.task, "target_class": config.target_class, "optimiser": config.optimiser,
+                        "seed": config.seed, "goal": list(config.goal)})
+    if demos is not None:
+        source = {"generator": "geoadapt.demos.generate_demos", "task": config.task, "goal": list(config.goal),
+                  "seed": demos.seed, "noise": demos.noise, "episodes": demos.num_episodes, "timesteps": len(demos),
+                  "expert": task.expert_id(config.env_kwargs), **{f"env.{k}": v for k, v in config.env_kwargs.items()}}
+        with atomic_open(directory / DATASET_FILE) as f:
+            json.dump(demo_dataset(demos.obs, demos.actions, source, name="demos"), f)
     path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True, task=config.task,
                     **config.eval_kwargs)["trajectory"]
     with atomic_open(directory / "trajectory.json") as f:

@@ -71,3 +71,65 @@ def test_rollout_from_an_mlflow_run(trial_dir, tmp_path, capsys):
     assert main(["rollout", "--run-id", "0" * 32, "--tracking-uri", uri]) == 2
     err = capsys.readouterr().err.strip()
     assert "--run-id" in err and len(err.splitlines()) == 1
+
+
+class PyfuncActor:
+    """Drives an env with an MLflow pyfunc model: the evaluation's actor interface over ``model.predict``."""
+
+    def __init__(self, model):
+        self.model, self.fresh = model, None
+
+    def act(self, obs):
+        import torch
+
+        params = {"reset": self.fresh.tolist()} if self.fresh is not None else None
+        self.fresh = None
+        return torch.as_tensor(self.model.predict(obs.numpy(), params=params))
+
+    def reset(self, mask):  # the rows whose episodes begin: passed with the next step's observations
+        self.fresh = np.asarray(mask, dtype=bool) if self.fresh is None else self.fresh | mask
+
+
+@pytest.fixture(scope="module")
+def switch_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("switch") / "artifacts"
+    assert main(["adapt", "--target-class", "hard_switch", "--optimiser", "sgd", "--demo-timesteps", "300",
+                 "--iterations", "20", "--eval-episodes", "10", "--artifacts", str(out), "--json"]) == 0
+    return out
+
+
+def test_a_hard_switch_model_keeps_its_hysteresis_per_episode(switch_dir):
+    import mlflow.pyfunc
+
+    from geoadapt.evaluation import evaluate
+
+    model = mlflow.pyfunc.load_model(str(switch_dir / "model"))
+    trial = json.loads((switch_dir / "config.json").read_text())
+    scores = evaluate(PyfuncActor(model), tuple(trial["config"]["goal"]), episodes=10, seed=10_000)
+    for key in ("eval/success_rate", "eval/mean_return", "eval/mean_episode_length"):  # the same actions, step by step
+        assert scores[key] == pytest.approx(trial["metrics"][key]), key
+
+
+def test_the_adapter_is_an_mlflow_pyfunc_model_that_drives(trial_dir):
+    import mlflow.pyfunc
+    import yaml
+
+    from geoadapt.evaluation import evaluate
+
+    spec = yaml.safe_load((trial_dir / "model" / "MLmodel").read_text())
+    flavor = spec["flavors"]["python_function"]
+    assert flavor["loader_module"] == "mlflow.pyfunc.loaders.code_model"  # models from code: nothing pickled
+    assert not list((trial_dir / "model").rglob("*.pkl"))
+    model = mlflow.pyfunc.load_model(str(trial_dir / "model"))
+    inputs, outputs = model.metadata.get_input_schema(), model.metadata.get_output_schema()
+    assert inputs.inputs[0].shape == (-1, 8) and outputs.inputs[0].shape == (-1, 3)
+    obs = np.random.default_rng(0).normal(size=(5, 8)).astype(np.float32)
+    np.testing.assert_array_equal(model.predict(obs), geoadapt.load_adapter(trial_dir).act(obs))
+    trial = json.loads((trial_dir / "config.json").read_text())
+    goal = tuple(trial["config"]["goal"])
+    scores = evaluate(PyfuncActor(model), goal, episodes=20, seed=10_000)
+    assert scores["eval/success_rate"] == trial["metrics"]["eval/success_rate"]
+    assert scores["eval/mean_return"] == pytest.approx(trial["metrics"]["eval/mean_return"])
+    dataset = json.loads((trial_dir / "dataset.json").read_text())
+    assert dataset["name"] == "demos" and json.loads(dataset["profile"])["features_shape"] == [300, 8]
+    assert json.loads(dataset["source"])["tags"]["timesteps"] == "300"

@@ -5,6 +5,8 @@ loading its store once. Trials are tiny (100 demo timesteps, 2 iterations, 4 eva
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import signal
@@ -93,7 +95,12 @@ def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow
         history = client.get_metric_history(child.info.run_id, "train/loss")
         assert len({m.step for m in history}) >= 2  # per-iteration values with their steps
         arts = {a.path for a in client.list_artifacts(child.info.run_id)}
-        assert {"adapter.npz", "config.json", "episode.gif"} <= arts
+        assert {"adapter.npz", "config.json", "episode.gif", "model"} <= arts
+        assert "model/MLmodel" in {a.path for a in client.list_artifacts(child.info.run_id, "model")}
+        (demo_input,) = child.inputs.dataset_inputs  # the demo set, as an mlflow.data input
+        assert demo_input.dataset.name == "demos" and json.loads(demo_input.dataset.profile)["features_shape"] == [
+            100, 8]
+        assert [(t.key, t.value) for t in demo_input.tags] == [("mlflow.data.context", "training")]
         assert child.info.artifact_uri.startswith("mlflow-artifacts:")  # proxied through the server
         assert child.data.tags["geoadapt.info.chosen_base"]  # the trial used the actor's bases
     assert pairs == {("obs_align", "cem"), ("obs_align", "sgd"), ("hard_switch", "cem"), ("hard_switch", "sgd")}
@@ -104,6 +111,36 @@ def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow
     assert {e["run_id"] for e in run_map["trials"].values()} == {c.info.run_id for c in children}
     # four trials in two worker processes, and the store was read from disk once, by the actor
     assert _base_loads(ray_local, sweep_store) == 1
+    _register_and_drive(outcome, children, mlflow_server, tmp_path)
+
+
+def _register_and_drive(outcome, children, uri, tmp_path):
+    """``sweep best --register``: the winners become versions of a registered model that loads with
+    ``mlflow.pyfunc.load_model`` and drives as the trial did."""
+    import mlflow.pyfunc
+    from test_rollout_cli import PyfuncActor
+
+    from geoadapt.cli import main
+    from geoadapt.evaluation import evaluate
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["sweep", "best", str(outcome.sweep_dir), "--top", "2", "--register", "e2e-adapter"]) == 0
+    rows = json.loads(out.getvalue())["registered"]
+    assert [r["version"] for r in rows] == [1, 2] and [r["rank"] for r in rows] == [1, 2]
+    by_run = {c.info.run_id: c for c in children}
+    mlflow.set_tracking_uri(uri)
+    try:
+        for row in rows:
+            trial = by_run[row["run_id"]]
+            assert row["value"] == trial.data.metrics["eval/success_rate"]
+            model = mlflow.pyfunc.load_model(row["uri"])
+            goal = model.unwrap_python_model().loaded.config.goal
+            scores = evaluate(PyfuncActor(model), goal, episodes=int(trial.data.metrics["eval/episodes"]), seed=10_000)
+            assert scores["eval/success_rate"] == trial.data.metrics["eval/success_rate"]
+            assert scores["eval/mean_return"] == pytest.approx(trial.data.metrics["eval/mean_return"], rel=1e-5)
+    finally:
+        mlflow.set_tracking_uri(None)
 
 
 def test_optuna_tpe_conditional_space_on_embedded_store(tmp_path, ray_local, sweep_store, monkeypatch):

@@ -77,6 +77,14 @@ def task_goal(task, goal: Goal, flag: str = "--goal") -> Goal:
         raise UsageError(f"{flag}: {exc}") from None
 
 
+def model_name(text: str) -> str:
+    """A registered model's name: printable, no slash (``models:/NAME/VERSION`` must parse), at most 256 chars."""
+    name = text.strip()
+    if not name or len(name) > 256 or "/" in name or not name.isprintable():
+        raise argparse.ArgumentTypeError(f"expected a model name (printable, no '/', 1-256 characters), got {text!r}")
+    return name
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)

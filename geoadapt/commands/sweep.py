@@ -20,7 +20,7 @@ import argparse
 import json
 import sys
 
-from geoadapt.commands._args import positive_int, writable_file
+from geoadapt.commands._args import model_name, positive_int, writable_file
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
 STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
@@ -77,6 +77,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument("--name", metavar="NAME", help="name of the written spec (default: <sweep>-best)")
     b.add_argument("--reevaluate", type=positive_int, metavar="N", help="re-run the configs on N fresh seeds")
     b.add_argument("--address", metavar="ADDR", help="Ray cluster to join for --reevaluate")
+    b.add_argument("--register", type=model_name, metavar="MODEL",
+                   help="register each config's best trial (its adapter model) as a version of MODEL in the MLflow "
+                   "model registry; prints JSON")
+    b.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI for --register (default: the sweep's)")
     b.add_argument("--quiet", action="store_true", help="no live progress on stderr")
 
 
@@ -98,6 +102,10 @@ def _best(args: argparse.Namespace) -> int:
     summary = {"sweep": str(sweep.path), "out": str(args.out) if args.out else None, "metric": sweep.spec.metric,
                "configs": [{"rank": i + 1, "name": b.name, "value": b.value, "trials": b.trials, "seeds": b.seeds}
                            for i, b in enumerate(best)]}
+    if args.register:
+        from geoadapt.sweep.tracking.registry import register_winners
+
+        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri)
     if args.reevaluate:
         if args.address:
             import os
@@ -106,7 +114,7 @@ def _best(args: argparse.Namespace) -> int:
         result = reevaluate(sweep, best, doc, args.reevaluate, progress=not args.quiet)
         print(json.dumps({**summary, "reevaluation": result}, default=str))
         return 130 if result["interrupted"] else 0
-    if args.out is None:
+    if args.out is None and not args.register:
         print(text, end="")
     else:
         print(json.dumps(summary, default=str))

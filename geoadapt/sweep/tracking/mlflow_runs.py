@@ -35,10 +35,12 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from mlflow.entities import Metric, Param, RunTag, ViewType
+from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunTag, ViewType
 from mlflow.tracking import MlflowClient
+from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
 from geoadapt.errors import UsageError
+from geoadapt.mlflow_model import DATASET_FILE
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, _apply, read_run_map, replay
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE, Outbox, drop_cut_line
 from geoadapt.version import code_version
@@ -126,6 +128,16 @@ class MlflowWriter:
 
 
 Ref = str | list | None  # a run by its place in the map: None the sweep's, "key" a trial's, [key, index] a seed's
+
+
+def _read_dataset(path: Path) -> dict[str, str] | None:
+    """The demo set's MLflow dataset (:func:`geoadapt.mlflow_model.demo_dataset`), None if absent or unreadable."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    fields = ("name", "digest", "source_type", "source", "schema", "profile")
+    return {k: doc.get(k) for k in fields} if isinstance(doc, dict) and doc.get("digest") else None
 
 
 def _intent(ref: Ref) -> str:
@@ -319,6 +331,9 @@ class SweepTracker:
             else:  # the trial's checkpoint went away while the server was: say so, go on
                 print(f"geoadapt sweep: artifacts of {_intent(ref)} not found at {op['dir']}; not logged",
                       file=sys.stderr)
+        elif kind == "log_inputs":
+            self.client.log_inputs(run_id, [DatasetInput(Dataset(**op["dataset"]),
+                                                         [InputTag(MLFLOW_DATASET_CONTEXT, "training")])])
         else:
             raise ValueError(f"unknown tracker operation {kind!r}")
 
@@ -493,6 +508,9 @@ class SweepTracker:
                 self._put("log_batch", ref, metrics=rows[i:i + _BATCH - 100], tags=batch_tags)
         if artifacts_dir is not None and Path(artifacts_dir).is_dir() and any(Path(artifacts_dir).iterdir()):
             self._put("log_artifacts", ref, dir=str(artifacts_dir))
+            dataset = _read_dataset(Path(artifacts_dir) / DATASET_FILE)
+            if dataset is not None:
+                self._put("log_inputs", ref, dataset=dataset)
         self._put("set_terminated", ref, status=status, end_ms=int(time.time() * 1000))
         self._note(key, seed_index, status=status)
 
