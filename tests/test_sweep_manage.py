@@ -268,3 +268,11 @@ def test_cancel_a_real_sweep_then_resume_finishes_it(tmp_path):
     assert json.loads(resumed.stdout.strip().splitlines()[-1])["finished"] == 60
     status = sweep_status(sweep_dir)
     assert status["status"] == "finished" and status["done"] == 60 and status["best"] is not None
+    # no-op trials log no adapter model: registering their winner is refused in one line, and nothing is registered
+    for name, message in (("m", "holds no adapter model"), ("a/b", "--register")):
+        reg = subprocess.run([*cli, "best", "cancelme", "--register", name], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=120)
+        assert reg.returncode == 2 and message in reg.stderr and len(reg.stderr.strip().splitlines()) == 1, reg.stderr
+    from mlflow.tracking import MlflowClient
+
+    assert MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").search_registered_models() == []
