@@ -317,6 +317,24 @@ def test_rollout_pool_matches_one_evaluation(ray_local, sweep_store):
         assert pooled["eval/episodes"] == 5
         for key in ("eval/success_rate", "eval/mean_return", "eval/mean_episode_length", "eval/switch_rate"):
             assert pooled[key] == pytest.approx(direct[key], rel=1e-6, abs=1e-9), key
+    assert evaluator.rollouts is not None
+
+    # a worker that is gone (its node died): its chunks run in the trial's process, with the same numbers, and
+    # training rollouts come from a local env
+    ray_local.kill(pool[1], no_restart=True)
+    degraded = PoolEvaluator(names)  # the next trial's copy
+    adapter = build_adapter("hard_switch", policies, None, 0.1, 0)
+    adapter.eval()
+    direct = evaluate(adapter, TARGET_GOAL, episodes=5, seed=321)
+    pooled = degraded(adapter, TARGET_GOAL, episodes=5, seed=321)
+    for key in ("eval/success_rate", "eval/mean_return", "eval/mean_episode_length", "eval/switch_rate"):
+        assert pooled[key] == pytest.approx(direct[key], rel=1e-6, abs=1e-9), key
+    assert degraded.workers()[1] is None and degraded.rollouts is None
+    # one that dies after the trial looked it up: the evaluation still completes, here
+    ray_local.kill(pool[0], no_restart=True)
+    assert degraded(adapter, TARGET_GOAL, episodes=5, seed=321)["eval/mean_return"] == pytest.approx(
+        direct["eval/mean_return"], rel=1e-6)
+    assert degraded.workers() == [None, None]
 
 
 @pytest.mark.parametrize("algorithm", ["cmaes", "gp"])

@@ -157,25 +157,34 @@ def combine(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 class PoolEvaluator:
-    """``evaluator`` hook of ``run_trial``: the evaluation split over the rollout workers (module docstring)."""
+    """``evaluator`` hook of ``run_trial``: the evaluation split over the rollout workers (module docstring).
+
+    A worker that is gone (its node died, its process was killed) is not waited for: the chunks it would have run
+    are evaluated in the trial's own process, with the same seeds, so the numbers are those the pool would give;
+    and a trial that starts while a worker is gone takes its training rollouts from a local env (``rollouts`` is
+    None). A worker that dies in the middle of a training rollout fails that trial, which is retried."""
 
     def __init__(self, names: Sequence[str]) -> None:
         self.names = tuple(names)
-        self._workers: list[ray.actor.ActorHandle] | None = None
+        self._workers: list[ray.actor.ActorHandle | None] | None = None
 
     def __getstate__(self) -> dict:
         return {"names": self.names, "_workers": None}
 
-    def workers(self) -> list[ray.actor.ActorHandle]:
+    def workers(self) -> list[ray.actor.ActorHandle | None]:
+        """The pool's handles, looked up and pinged once per trial: None for a worker that is gone."""
         if self._workers is None:
-            self._workers = [ray.get_actor(n, namespace=NAMESPACE) for n in self.names]
+            self._workers = [_alive_worker(n) for n in self.names]
         return self._workers
 
     @property
     def rollouts(self) -> Any:
-        """The pool as the source of AWR's and PPO's training rollouts (``run_trial`` hands it to the optimiser)."""
+        """The pool as the source of AWR's and PPO's training rollouts (``run_trial`` hands it to the optimiser);
+        None (a local env) while a worker is gone."""
         from geoadapt.rollout import RemoteRollouts  # the env stack: see the imports' comment
 
+        if any(w is None for w in self.workers()):
+            return None
         return RemoteRollouts(self._stream_call, len(self.names))
 
     def _stream_call(self, worker: int, op: str, *args: Any) -> Any:
@@ -183,13 +192,38 @@ class PoolEvaluator:
 
     def __call__(self, actor: Any, goal: tuple[float, float], episodes: int = 100, seed: int = 10_000,
                  record_trajectory: bool = False, **env_kwargs: Any) -> dict[str, Any]:
+        from geoadapt.evaluation import evaluate  # noqa: PLC0415 (module comment)
+
         workers = self.workers()
         n = max(1, min(len(workers), episodes))
         sizes = [episodes // n + (1 if j < episodes % n else 0) for j in range(n)]
-        actor_ref = ray.put(actor)
-        futures, start = [], 0
+        actor_ref = None
+        chunks, start = [], 0
         for j, size in enumerate(sizes):
             kwargs = {**env_kwargs, "record_trajectory": record_trajectory and j == 0}
-            futures.append(workers[j].evaluate.remote(actor_ref, goal, size, seed + start, kwargs))
+            future = None
+            if workers[j] is not None:
+                actor_ref = actor_ref if actor_ref is not None else ray.put(actor)
+                future = workers[j].evaluate.remote(actor_ref, goal, size, seed + start, kwargs)
+            chunks.append((j, future, size, seed + start, kwargs))
             start += size
-        return combine(ray.get(futures))
+        parts = []
+        for j, future, size, chunk_seed, kwargs in chunks:
+            if future is not None:
+                try:
+                    parts.append(ray.get(future))
+                    continue
+                except (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError):
+                    workers[j] = None  # gone: this chunk and the later ones of this trial run here
+            parts.append(evaluate(actor, goal, episodes=size, seed=chunk_seed, **kwargs))
+        return combine(parts)
+
+
+def _alive_worker(name: str, timeout_s: float = 30.0) -> ray.actor.ActorHandle | None:
+    try:
+        handle = ray.get_actor(name, namespace=NAMESPACE)
+        ray.get(handle.ping.remote(), timeout=timeout_s)
+    except (ValueError, ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError,
+            ray.exceptions.GetTimeoutError):
+        return None
+    return handle
