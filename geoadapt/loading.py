@@ -21,9 +21,10 @@ import numpy as np
 import pydantic
 import torch
 
+from geoadapt.adapters import build_adapter
 from geoadapt.errors import UsageError
-
-ADAPTER_FILE, CONFIG_FILE = "adapter.npz", "config.json"
+from geoadapt.policies.store import load_store
+from geoadapt.trial import ADAPTER_FILE, CONFIG_FILE, TrialConfig
 
 
 @dataclass
@@ -109,10 +110,6 @@ def load_adapter_files(config_path: Path, adapter_path: Path, store: str | Path 
                        source: str | None = None) -> LoadedAdapter:
     """The adapter of a trial from its ``config.json`` and ``adapter.npz``, over the base policies of ``store``
     (None: the store the config names, else the task's shipped one; an MLflow model carries its own)."""
-    from geoadapt.adapters import build_adapter
-    from geoadapt.policies.store import load_store
-    from geoadapt.trial import TrialConfig
-
     doc = _read_config(config_path)
     state = _read_state(adapter_path)
     try:

@@ -77,13 +77,11 @@ def _requirements() -> list[str]:
     return out
 
 
-def save_adapter_model(directory: Path, store: Path, obs_dim: int, act_dim: int, metadata: dict[str, Any]) -> Path:
-    """Write ``directory/model`` (module docstring) from the ``adapter.npz`` and ``config.json`` already in
-    ``directory`` and the base-policy ``store``; written beside and renamed into place, so that it is whole or
-    absent."""
+def save_adapter_model(directory: Path, adapter: Path, config: Path, store: Path, obs_dim: int, act_dim: int,
+                       metadata: dict[str, Any]) -> Path:
+    """Write ``directory/model`` (module docstring) from the trial's ``adapter`` state and ``config`` files and the
+    base-policy ``store``; written beside and renamed into place, so that it is whole or absent."""
     import mlflow.pyfunc
-
-    from geoadapt.loading import ADAPTER_FILE, CONFIG_FILE
 
     directory = Path(directory)
     final = directory / MODEL_DIR
@@ -96,8 +94,7 @@ def save_adapter_model(directory: Path, store: Path, obs_dim: int, act_dim: int,
         staged = Path(tmp) / MODEL_DIR
         mlflow.pyfunc.save_model(
             str(staged), python_model=str(CODE_FILE), signature=_signature(obs_dim, act_dim),
-            artifacts={"adapter": str(directory / ADAPTER_FILE), "config": str(directory / CONFIG_FILE),
-                       "bases": str(bases)},
+            artifacts={"adapter": str(adapter), "config": str(config), "bases": str(bases)},
             pip_requirements=_requirements(), metadata={k: str(v) for k, v in metadata.items()})
         if final.exists():
             shutil.rmtree(final)

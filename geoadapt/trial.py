@@ -57,6 +57,8 @@ EVAL_METRICS = ("eval/success_rate", "eval/mean_return", "eval/switch_rate", "ev
                 "eval/episodes")
 
 Report = Callable[[dict[str, float], int], None]
+#: A trial's artifacts (:func:`write_artifacts`), which :mod:`geoadapt.loading` reads back.
+ADAPTER_FILE, CONFIG_FILE = "adapter.npz", "config.json"
 
 
 def target_classes() -> tuple[str, ...]:
@@ -579,13 +581,14 @@ def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, a
     dataset), episode.gif and trajectory.json (the (x, y) path of that same first evaluation episode), each
     written atomically."""
     directory.mkdir(parents=True, exist_ok=True)
-    with atomic_open(directory / "adapter.npz", "wb") as f:
+    with atomic_open(directory / ADAPTER_FILE, "wb") as f:
         np.savez(f, **result.adapter_state)
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
-    with atomic_open(directory / "config.json") as f:
+    with atomic_open(directory / CONFIG_FILE) as f:
         json.dump(doc, f, indent=2, default=str)
     task = config.task_spec
-    save_adapter_model(directory, Path(config.store), task.obs_dim, task.act_dim,
+    save_adapter_model(directory, directory / ADAPTER_FILE, directory / CONFIG_FILE, Path(config.store),
+                       task.obs_dim, task.act_dim,
                        {"task": config.task, "target_class": config.target_class, "optimiser": config.optimiser,
                         "seed": config.seed, "goal": list(config.goal)})
     if demos is not None:

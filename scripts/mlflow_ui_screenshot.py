@@ -26,6 +26,9 @@ Usage::
 
     .venv/bin/python scripts/mlflow_ui_screenshot.py --backend-store-uri sqlite:///PATH/mlflow.db \\
         --experiment NAME --out docs/mlflow_ui.png [--compare-out docs/mlflow_compare.png] [--port P]
+
+Beside the PNG it writes ``docs/mlflow_ui.json`` (``--manifest``): the runs shown, with their params and metrics,
+which ``tests/test_mlflow_ui_screenshot.py`` holds against the committed results table of the same sweep.
 """
 
 from __future__ import annotations
@@ -102,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", required=True, help="experiment name")
     p.add_argument("--out", required=True, type=_png_path, help="PNG of the runs table")
     p.add_argument("--compare-out", type=_png_path, help="also a PNG of the compare-runs view of the trials")
+    p.add_argument("--manifest", type=Path, help="JSON of the runs the PNG shows, their params and metrics "
+                   "(default: beside --out, .json)")
     p.add_argument("--port", type=_port, help="server port on 127.0.0.1 (default: a free one)")
     p.add_argument("--params", type=_name_list, default=DEFAULT_PARAMS, help="comma-separated param columns")
     p.add_argument("--metrics", type=_name_list, default=DEFAULT_METRICS, help="comma-separated metric columns")
@@ -293,6 +298,23 @@ def local_storage(exp_id: str, page_state: dict[str, Any]) -> dict[str, str]:
     }
 
 
+def manifest(experiment: str, store: str, runs: list[dict[str, Any]], params: list[str], metrics: list[str]
+             ) -> dict[str, Any]:
+    """What the screenshot shows, as data: the trial runs (by name) with the chosen params and metrics, so that a
+    test can hold the picture against the results tables made from the same runs."""
+    _, trials = parents_and_trials(runs)
+    by_id = {r["info"]["run_id"]: r for r in runs}
+    rows = []
+    for run_id in trials or list(by_id):
+        data = by_id[run_id].get("data", {})
+        p = {x["key"]: x.get("value") for x in data.get("params", [])}
+        m = {x["key"]: x.get("value") for x in data.get("metrics", [])}
+        rows.append({"run_name": by_id[run_id]["info"].get("run_name"), "params": {k: p.get(k) for k in params},
+                     "metrics": {k: m.get(k) for k in metrics}})
+    rows.sort(key=lambda r: str(r["run_name"]))
+    return {"experiment": experiment, "store": store, "runs": rows}
+
+
 # -- the browser ----------------------------------------------------------------------------------------------
 def _atomic_png(page: Any, out: Path, **kwargs: Any) -> None:
     atomic_build(out, lambda tmp: page.screenshot(path=tmp, **kwargs), suffix=".png")
@@ -422,6 +444,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--scale: {args.scale} is not in 0.5..3")
         if not 5 <= args.timeout <= 600:
             raise UsageError(f"--timeout: {args.timeout} is not in 5..600")
+        if args.manifest is not None and not args.manifest.parent.is_dir():
+            raise UsageError(f"--manifest: directory {args.manifest.parent} does not exist")
         if args.port is not None and not port_free(args.port):
             raise UsageError(f"--port: {args.port} is already in use on {HOST}")
         t0 = time.monotonic()
@@ -431,6 +455,10 @@ def main(argv: list[str] | None = None) -> int:
                 server.wait_healthy(args.timeout)
                 exp_id, runs = find_runs(server, args.experiment)
                 shoot(server, exp_id, runs, args)
+                doc = manifest(args.experiment, args.backend_store_uri, runs, args.params, args.metrics)
+                manifest_path = args.manifest or args.out.with_suffix(".json")
+                atomic_build(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(doc, indent=1) + "\n"),
+                             suffix=".json")
             finally:
                 server.stop()
     except UsageError as e:
@@ -439,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, OSError, urllib.error.URLError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    outs = [str(args.out)] + ([str(args.compare_out)] if args.compare_out else [])
+    outs = [str(args.out)] + ([str(args.compare_out)] if args.compare_out else []) + [str(manifest_path)]
     print(f"wrote {', '.join(outs)} in {time.monotonic() - t0:.1f} s")
     return 0
 

@@ -148,8 +148,45 @@ def test_screenshot_end_to_end(tmp_path):
         assert width >= 1800 and height >= min_height, (path, width, height)
         assert levels > 20 and 0.02 < ink < 0.6, (path, levels, ink)  # text and icons, not a blank page
         assert path.stat().st_size > 30_000, path
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["compare.png", "store", "ui.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["compare.png", "store", "ui.json", "ui.png"]
+    shown = json.loads((tmp_path / "ui.json").read_text())
+    assert shown["experiment"] == "ui-shot" and [r["run_name"] for r in shown["runs"]] == [
+        f"trial-{i:02d}" for i in range(8)]
+    assert shown["runs"][3]["params"]["demo_timesteps"] == "2000"
+    assert shown["runs"][3]["metrics"]["eval/success_rate"] == 0.65
 
     proc = _run("--backend-store-uri", uri, "--experiment", "no-such-experiment", "--out", str(tmp_path / "x.png"))
     _one_line_error(proc, "--experiment", "no-such-experiment")
     assert not (tmp_path / "x.png").exists()
+
+
+def _needed_table(text: str) -> dict[tuple[str, int], float]:
+    """(class + optimiser, demo timesteps) -> success, from a results page's "Demo timesteps needed" table."""
+    section = text.split("## Demo timesteps needed", 1)[1].split("\n## ", 1)[0]
+    out = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or not cells[1][:1].isdigit():
+            continue
+        pair = re.sub(r" \(.*\)$", "", cells[0])
+        for size, value in zip(cells[1].split(", "), cells[2].split(", "), strict=True):
+            out[(pair, int(size))] = float(value)
+    return out
+
+
+@pytest.mark.exact
+def test_the_docs_screenshot_shows_the_runs_of_the_committed_results():
+    """docs/mlflow_ui.png is taken from the sweep docs/results/quickstart.md was made from: the runs it shows (its
+    manifest, docs/mlflow_ui.json) are the table's runs, with the table's success rates."""
+    shown = json.loads((ROOT / "docs" / "mlflow_ui.json").read_text())
+    text = (ROOT / "docs" / "results" / "quickstart.md").read_text()
+    assert shown["experiment"] == "quickstart"
+    total = int(re.search(r"(\d+) trial runs", text).group(1))
+    assert len(shown["runs"]) == total
+    table = _needed_table(text)
+    seen = {}
+    for run in shown["runs"]:
+        p, m = run["params"], run["metrics"]
+        seen[(f"{p['target_class']} + {p['optimiser']}", int(p["demo_timesteps"]))] = float(
+            f"{m['eval/success_rate']:.2f}")
+    assert seen == table
