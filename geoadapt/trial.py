@@ -109,7 +109,8 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     selection: Literal["train", "held_out"] = "train"
     """model selection: ``train`` keeps the ensemble member of lowest training loss; ``held_out`` fits on all but
     a quarter of the demo episodes (of the last quarter of the one episode there is) and on the rest chooses the
-    member, and whether the optimiser's fit beats the class's prior alone (obs_align's rigid T), by held-out loss"""
+    member, and whether the optimiser's fit beats the class's prior alone (obs_align's rigid T), by held-out loss;
+    the chosen member is then fitted again, the same way, on every demo"""
     seed: int = 0
     """seed of the demos, the adapter's init and the optimiser"""
     demo_noise: float | None = None
@@ -381,50 +382,83 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
                  current: list[Adapter], rollouts: RolloutSource | None = None) -> Ensemble:
     """Fit every member (``Adapter.members``) with the same seed and budget, and keep the lowest-loss one.
     ``current`` holds the adapter being fitted, for evaluations during training; ``rollouts``: where online
-    optimisers take their training rollouts (None: a local vector env)."""
+    optimisers take their training rollouts (None: a local vector env).
+
+    With held-out selection the members are fitted on all but the held-out demos, chosen (and each one's fit or
+    prior kept) by held-out loss; the chosen member is then fitted again, the same way, on every demo: the held-out
+    episodes choose the model, and all the data fits it."""
     policies = [e.policy for e in entries]
     members = config.adapter_class.members(len(policies))
     opt_cls = config.optimiser_class
-    optimiser = opt_cls(config.optim)
     env_budget = config.env_steps
     if env_budget is not None and opt_cls.uses_env and len(members) > 1:
         env_budget = env_budget // len(members)
     fit_demos, held = split_demos(demos) if config.selection == "held_out" and demos is not None else (demos, None)
-    budget = Budget(demo_timesteps=len(fit_demos) if fit_demos is not None else 0, env_steps=env_budget,
-                    iterations=config.iterations)
-    fields = config.class_fields()
+    fitter = _MemberFitter(config, policies, opt_cls(config.optim), report, current, rollouts, env_budget)
     best: Member | None = None
     losses: dict[str, float] = {}
     priors: dict[str, dict[str, float]] = {}
     kept: dict[str, str] = {}
-    env_steps = iterations = 0
     any_diverged = False
     for index in members:
-        adapter = build_adapter(config.target_class, policies, index, seed=config.seed, fields=fields)
-        adapter.set_action_box(*config.task_spec.action_bounds)
-        current[:] = [adapter]
         label = entries[index].name if index is not None else config.target_class
-        # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
-        objective = default_objective(adapter, getattr(fields, "alpha", None))
-        batch, prior = _prepare(adapter, objective, fit_demos, config)
+        member, prior, kept_as = fitter.fit(index, label, fit_demos, held)
         if prior is not None:
             priors[label] = prior
-        at_prior = adapter.get_flat().clone() if prior is not None and held is not None else None
-        context = FitContext(goal=config.goal, demos=fit_demos, batch=batch, objective=objective, seed=config.seed,
-                             report=report, step_offset=iterations, report_every=config.eval_every or 50,
-                             prior_fitted=prior is not None, rollouts=rollouts, task=config.task,
-                             env=config.env_kwargs)
-        fit = optimiser.fit(adapter, context, budget)
-        if held is not None and not fit.diverged:
-            fit, kept[label] = held_out_choice(adapter, objective, held, fit, at_prior)
-        env_steps += fit.env_steps
-        iterations += fit.iterations
-        any_diverged |= fit.diverged
-        losses[label] = fit.selection_loss
-        if best is None or fit.selection_loss < best.fit.selection_loss:
-            best = Member(index, label, adapter, fit)
+        if kept_as is not None:
+            kept[label] = kept_as
+        any_diverged |= member.fit.diverged
+        losses[label] = member.fit.selection_loss
+        if best is None or member.fit.selection_loss < best.fit.selection_loss:
+            best = member
     assert best is not None
-    return Ensemble(best, objective, losses, priors, env_steps, iterations, any_diverged, kept)
+    if held is not None and not best.fit.diverged:
+        chosen = best
+        best, _, _ = fitter.fit(chosen.index, chosen.label, demos, None, prior_only=kept.get(chosen.label) == "prior")
+        any_diverged |= best.fit.diverged
+    return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations, any_diverged, kept)
+
+
+class _MemberFitter:
+    """Fits one ensemble member at a time (:func:`fit_ensemble`), counting env steps and iterations across them."""
+
+    def __init__(self, config: TrialConfig, policies: list[Any], optimiser: Optimiser, report: Report | None,
+                 current: list[Adapter], rollouts: RolloutSource | None, env_budget: int | None) -> None:
+        self.config, self.policies, self.optimiser, self.report = config, policies, optimiser, report
+        self.current, self.rollouts, self.env_budget = current, rollouts, env_budget
+        self.fields = config.class_fields()
+        self.env_steps = self.iterations = 0
+        self.objective: Objective | None = None
+
+    def fit(self, index: int | None, label: str, demos: Demos | None, held: Demos | None,
+            prior_only: bool = False) -> tuple[Member, dict[str, float] | None, str | None]:
+        """The member over base ``index`` fitted on ``demos`` (its prior, then the optimiser; the prior alone when
+        ``prior_only``), with its held-out choice when ``held`` is given: (member, its prior, "fit"/"prior"/None)."""
+        config = self.config
+        adapter = build_adapter(config.target_class, self.policies, index, seed=config.seed, fields=self.fields)
+        adapter.set_action_box(*config.task_spec.action_bounds)
+        self.current[:] = [adapter]
+        # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
+        objective = self.objective = default_objective(adapter, getattr(self.fields, "alpha", None))
+        batch, prior = _prepare(adapter, objective, demos, config)
+        if prior_only and prior is not None:
+            with torch.no_grad():
+                loss = float(objective(adapter, batch))
+            return Member(index, label, adapter, FitResult(loss=loss, iterations=0, env_steps=0)), prior, "prior"
+        at_prior = adapter.get_flat().clone() if prior is not None and held is not None else None
+        budget = Budget(demo_timesteps=len(demos) if demos is not None else 0, env_steps=self.env_budget,
+                        iterations=config.iterations)
+        context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
+                             report=self.report, step_offset=self.iterations, report_every=config.eval_every or 50,
+                             prior_fitted=prior is not None, rollouts=self.rollouts, task=config.task,
+                             env=config.env_kwargs)
+        fit = self.optimiser.fit(adapter, context, budget)
+        kept = None
+        if held is not None and not fit.diverged:
+            fit, kept = held_out_choice(adapter, objective, held, fit, at_prior)
+        self.env_steps += fit.env_steps
+        self.iterations += fit.iterations
+        return Member(index, label, adapter, fit), prior, kept
 
 
 def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: FitResult,

@@ -66,3 +66,25 @@ def test_demo_episodes_with_demo_timesteps_and_zero_episodes_are_one_line_and_ex
     with pytest.raises(SystemExit) as exit_info:
         main([*base, "--demo-episodes", "0"])
     assert exit_info.value.code == 2 and "positive integer" in capsys.readouterr().err
+
+
+@pytest.mark.smoke
+def test_held_out_episodes_choose_the_member_and_every_demo_fits_it(tmp_path, monkeypatch):
+    import geoadapt.trial as trial
+
+    sizes = []
+    prepare = trial._prepare
+
+    def spy(adapter, objective, demos, config):
+        sizes.append(len(demos))
+        return prepare(adapter, objective, demos, config)
+
+    monkeypatch.setattr(trial, "_prepare", spy)
+    config = TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=4, selection="held_out",
+                         iterations=5, eval_episodes=5)
+    result = run_trial(config, cache_dir=tmp_path)
+    demos = generate_demos(TARGET_GOAL, None, 0, episodes=4)
+    fit, _ = split_demos(demos)
+    assert sizes == [len(fit)] * 3 + [len(demos)]  # three members on the fit split, then the chosen one on all
+    assert result.metrics["train/iterations"] == (3 + (result.info["member_kept"][result.info["chosen_base"]]
+                                                       == "fit")) * 5
