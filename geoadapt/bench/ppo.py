@@ -161,10 +161,13 @@ def _run_sb3_defaults(task: Any, goal: tuple[float, ...], steps: int, seed: int,
 
 def _learn_and_score(task: Any, model: Any, venv: Any | None, goal: tuple[float, ...], budget: int,
                      episodes: int, watch: _Watch | None) -> dict[str, Any]:
+    from stable_baselines3.common.logger import Logger
+
     from geoadapt.evaluation import evaluate  # heavy (torch): see the note at the imports
     from geoadapt.rl.base_policies import EVAL_SEED
 
     callback = _sb3_callback(watch, venv) if watch is not None and watch.every is not None else None
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes an empty /tmp/SB3-<date> per run
     start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=budget, callback=callback)
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
