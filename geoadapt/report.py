@@ -227,6 +227,13 @@ def _demo_size(t: TrialRun) -> int:
     return int(t.number("demo_episodes") or t.number("demo_timesteps") or 0)
 
 
+def _data_size(t: TrialRun) -> str:
+    """A run's demo size for a table's cell; for a run that learns from no demos, none, and its env steps."""
+    if t.learns_from_demos:
+        return str(_demo_size(t))
+    return f"none ({int(t.metrics.get('data/env_steps', 0)):,} env steps)"
+
+
 def _curve_label(t: TrialRun) -> str:
     """``class + optimiser``, with the run's other given settings (``ε=0.1, α=0.5``, ...) when it has any: runs
     that differ in anything but the demo size and the seed are separate curves, never pooled."""
@@ -533,8 +540,9 @@ def _epsilon_table(trials: Sequence[TrialRun]) -> list[str]:
              "| ε | α | optimiser | demo timesteps | runs | success | switch rate |",
              "| ---: | --- | --- | ---: | ---: | ---: | ---: |"]
     for eps, group in groups.items():
-        by_setting = _group(group, lambda t: (f"{_alpha(t):g}", t.optimiser, _demo_size(t)))
-        for (alpha, opt, demos), sub in sorted(by_setting.items()):
+        by_setting = _group(group, lambda t: (f"{_alpha(t):g}", t.optimiser, _demo_size(t) if t.learns_from_demos
+                                              else -1, _data_size(t)))
+        for (alpha, opt, _, demos), sub in sorted(by_setting.items()):
             success = np.mean([t.metrics[SUCCESS] for t in sub])
             switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
             lines.append(f"| {eps:g} | {alpha} | {opt} | {demos} | {len(sub)} | {success:.3f} | {switch:.4f} |")

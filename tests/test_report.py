@@ -198,7 +198,7 @@ def test_an_honest_table_one_seed_has_no_interval_and_unlike_runs_stay_apart():
 
     trials = [run(0, "scratch", "sgd", 500, 0.4), run(1, "scratch", "ppo", 0, 1.0),
               run(2, "hard_switch", "bc", 500, 0.5, epsilon=0.1), run(3, "hard_switch", "bc", 500, 0.9, epsilon=0.3),
-              run(4, "hard_switch", "bc", 2000, 0.7, epsilon=0.1)]
+              run(4, "hard_switch", "bc", 2000, 0.7, epsilon=0.1), run(5, "hard_switch", "ppo", 2000, 0.2, epsilon=0.1)]
     table = results_table(SweepRuns("honest", "1", [], trials))
     best, online = table.split("## Learning from the target's reward alone (env steps, no demos)")
     assert "| scratch | demo_timesteps=500, optimiser=sgd | 1 | 0.400 (1 seed: no interval) |" in best
@@ -206,6 +206,7 @@ def test_an_honest_table_one_seed_has_no_interval_and_unlike_runs_stay_apart():
     assert "| hard_switch + bc (epsilon=0.1) | 500, 2000 | 0.50, 0.70 | 1, 1 | not reached |" in table
     assert "| hard_switch + bc (epsilon=0.3) | 500 | 0.90 | 1 | 500 |" in table
     assert "| 0.1 | 0.9 | bc | 500 | 1 | 0.500 |" in table and "| 0.1 | 0.9 | bc | 2000 | 1 | 0.700 |" in table
+    assert "| 0.1 | 0.9 | ppo | none (1,000 env steps) | 1 | 0.200 |" in table  # not the demo size it never used
 
 
 @pytest.mark.exact
