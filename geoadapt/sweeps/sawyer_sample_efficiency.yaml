@@ -3,7 +3,8 @@
 # {250, 500, 1000, 2000, 4000}, 5 seeds, on the arm's default target; with the residual policy, BC from scratch and
 # PPO from scratch as baselines. PPO learns from the target's reward alone with 50,000 env steps (from scratch it
 # reaches 95% success within about 10,000 on this task: geoadapt bench ppo --task sawyer_reach). Pairs that do not
-# apply (scratch + cem) are skipped. Resumable: geoadapt sweep resume sweep_runs/sawyer_sample_efficiency
+# apply (scratch + cem) are skipped. 710 trials; 1 h 40 min on 2 cores (measured end to end, with other runs
+# sharing the cores for part of it). Resumable: geoadapt sweep resume sweep_runs/sawyer_sample_efficiency
 #   geoadapt sweep run sweeps/sawyer_sample_efficiency.yaml && geoadapt report --experiment sawyer_sample_efficiency
 name: sawyer_sample_efficiency
 description: sawyer_reach, target class x optimiser x demo timesteps x 5 seeds, with the from-scratch baselines
