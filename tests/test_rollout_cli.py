@@ -15,12 +15,18 @@ from geoadapt.cli import main
 pytestmark = pytest.mark.smoke
 
 
+def _adapted(tmp_path_factory, target_class: str, iterations: int, episodes: int):
+    """The artifacts directory of one ``geoadapt adapt`` trial (SGD, 300 demo timesteps)."""
+    out = tmp_path_factory.mktemp(target_class) / "artifacts"
+    assert main(["adapt", "--target-class", target_class, "--optimiser", "sgd", "--demo-timesteps", "300",
+                 "--iterations", str(iterations), "--eval-episodes", str(episodes), "--artifacts", str(out),
+                 "--json"]) == 0
+    return out
+
+
 @pytest.fixture(scope="module")
 def trial_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("trial") / "artifacts"
-    assert main(["adapt", "--target-class", "obs_align", "--optimiser", "sgd", "--demo-timesteps", "300",
-                 "--iterations", "30", "--eval-episodes", "20", "--artifacts", str(out), "--json"]) == 0
-    return out
+    return _adapted(tmp_path_factory, "obs_align", iterations=30, episodes=20)
 
 
 def test_rollout_reproduces_the_trial_and_renders_it(trial_dir, tmp_path, capsys):
@@ -92,10 +98,7 @@ class PyfuncActor:
 
 @pytest.fixture(scope="module")
 def switch_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("switch") / "artifacts"
-    assert main(["adapt", "--target-class", "hard_switch", "--optimiser", "sgd", "--demo-timesteps", "300",
-                 "--iterations", "20", "--eval-episodes", "10", "--artifacts", str(out), "--json"]) == 0
-    return out
+    return _adapted(tmp_path_factory, "hard_switch", iterations=20, episodes=10)
 
 
 def test_a_hard_switch_model_keeps_its_hysteresis_per_episode(switch_dir):

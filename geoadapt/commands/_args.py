@@ -77,6 +77,13 @@ def task_goal(task, goal: Goal, flag: str = "--goal") -> Goal:
         raise UsageError(f"{flag}: {exc}") from None
 
 
+def quiet_mlflow() -> None:
+    """Keep MLflow's INFO lines and artifact progress bars off stderr, which is for the command's own messages; call
+    it before MLflow is imported (it reads both at import and download time). A user's own setting wins."""
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
+
 def model_name(text: str) -> str:
     """A registered model's name: printable, no slash (``models:/NAME/VERSION`` must parse), at most 256 chars."""
     name = text.strip()

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
+from geoadapt.commands._args import quiet_mlflow
 from geoadapt.errors import UsageError
 
 
@@ -21,9 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     # MLflow and the modules that use it are imported here, not at module level: the CLI imports every subcommand
     # module to build its parser, and a command that needs no tracking (a bad sweep spec, too) must not import MLflow.
-    # Its INFO lines and artifact progress bars would go to stderr, which is for this command's own messages.
-    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
-    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    quiet_mlflow()
     from mlflow.tracking import MlflowClient
 
     from geoadapt.report import write_report

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, setting, writable_file
+from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, quiet_mlflow, setting, writable_file
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,9 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # MLflow's INFO lines and artifact progress bars (a --run-id download) stay off stderr, as in report
-    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
-    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    quiet_mlflow()  # a --run-id download
     import numpy as np
     import torch
     from PIL import Image

@@ -20,7 +20,7 @@ import argparse
 import json
 import sys
 
-from geoadapt.commands._args import model_name, positive_int, writable_file
+from geoadapt.commands._args import model_name, positive_int, quiet_mlflow, writable_file
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
 STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
@@ -103,6 +103,7 @@ def _best(args: argparse.Namespace) -> int:
                "configs": [{"rank": i + 1, "name": b.name, "value": b.value, "trials": b.trials, "seeds": b.seeds}
                            for i, b in enumerate(best)]}
     if args.register:
+        quiet_mlflow()
         from geoadapt.sweep.tracking.registry import register_winners
 
         summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri)

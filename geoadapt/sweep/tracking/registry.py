@@ -29,9 +29,6 @@ def register_winners(sweep: Sweep, best: list[RankedConfig], model: str, trackin
                      ) -> list[dict[str, Any]]:
     """Register the best trial of each config in ``best`` as a version of ``model`` (module docstring); returns
     one row per version. A trial whose run holds no model is an error naming it, before anything is registered."""
-    import os
-
-    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
