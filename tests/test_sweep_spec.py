@@ -60,7 +60,7 @@ BAD_SPECS = {
                                                                    "line 7"]),
     "unknown_algorithm": (GOOD.replace("algorithm: grid", "algorithm: bayes"), ["search.algorithm", "line 3"]),
     "when_unknown_field": (GOOD + "  epsilon: {grid: [0.1], when: {target_clas: hard_switch}}\n",
-                           ["space.epsilon.when.target_clas", "neither searched nor fixed", "line 7"]),
+                           ["space.epsilon.when.target_clas", "neither searched, fixed nor set", "line 7"]),
     "when_impossible_value": (GOOD + "  epsilon: {grid: [0.1], when: {target_class: soft_switch}}\n",
                               ["space.epsilon.when.target_class", "soft_switch", "line 7"]),
     "grid_with_sampled_param": (GOOD + "  alpha: {uniform: [0.1, 0.9], when: {target_class: hard_switch}}\n",
@@ -88,7 +88,21 @@ BAD_SPECS = {
     "seed_searched_with_seeds": (GOOD + "  seed: {grid: [1, 2]}\nseeds: {per_trial: 2}\n", ["space.seed", "seeds",
                                                                                            "line 7"]),
     "bad_metric_reduction": (GOOD + "metric_reduction: median\n", ["metric_reduction", "line 7"]),
-    "configs_and_space": (GOOD + "configs: [{epsilon: 0.1}]\n", ["configs", "space", "line 7"]),
+    "configs_and_space_overlap": (GOOD + "configs: [{optimiser: cem}]\n", ["configs[0].optimiser",
+                                                                          "searched in space", "line 7"]),
+    "configs_set_the_targets_goal": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\n"
+                                     "targets: [[1, 2], [3, 4]]\nconfigs: [{goal: [5, 6]}]\n",
+                                     ["configs[0].goal", "targets"]),
+    "mapping_of_a_plain_field": (GOOD + "  epsilon: {grid: [{a: 1}], when: {target_class: hard_switch}}\n",
+                                 ["space.epsilon", "mappings", "line 7"]),
+    "env_mapping_and_scalar": (GOOD + "  env: {grid: [{}, 0.4]}\n", ["space.env", "mapping", "line 7"]),
+    "env_whole_and_dotted": (GOOD + "  env: {grid: [{}, {friction: 0.4}]}\n  env.mass: {grid: [1800]}\n",
+                             ["space.env", "env.mass", "one place"]),
+    "env_mapping_and_fixed": (GOOD.replace("eval_episodes: 4}", "eval_episodes: 4, env: {friction: 0.5}}")
+                              + "  env: {grid: [{}, {friction: 0.4}]}\n", ["space.env.grid[1]", "friction",
+                                                                           "fixed.env"]),
+    "env_mapping_unknown_key": (GOOD + "  env: {grid: [{}, {frictoin: 0.4}]}\n", ["env", "frictoin"]),
+    "env_mapping_bad_value": (GOOD + "  env: {grid: [{}, {mass: -1}]}\n", ["env", "mass"]),
     "configs_unknown_field": ("name: t\nfixed: {target_class: obs_align, optimiser: cem}\nconfigs:\n"
                               "  - {iterations: 2}\n  - {iteratons: 3}\n",
                               ["configs[1].iteratons", "unknown trial field", "line 5"]),
@@ -308,6 +322,48 @@ def test_existing_sweep_and_unknown_resume_exit_2(tmp_path, capsys, monkeypatch)
     err = capsys.readouterr().err
     assert "nosuch" in err and "not a sweep directory" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "mlflow.db").exists()
+
+
+CROSSED = """\
+name: t
+targets: [[15, 26], [-18, 18]]
+configs:
+  - {target_class: obs_align, optimiser: cem}
+  - {target_class: scratch, optimiser: ppo, env_steps: 1000}
+space:
+  demo_episodes: {grid: [1, 2], when: {optimiser: cem}}
+  env: {grid: [{}, {friction: 0.4, mass: 1800}, {steer_gain: -1}]}
+  eval_env: {grid: [{}, {start_radius: 15}], when: {env: {}}}
+"""
+
+
+def test_configs_are_crossed_with_the_space_and_whole_env_mappings_are_grid_values():
+    """A ``space`` beside ``configs`` is crossed with every config (its ``when`` may name what a config sets); a
+    whole ``env`` mapping is one grid value (settings that vary together), and a ``when`` may hold on one."""
+    plan = plan_trials(parse_spec(CROSSED).spec)
+    cells = [(c["target_class"], c["optimiser"], c["goal"], c.get("demo_episodes"), json.dumps(c["env"]),
+              json.dumps(c.get("eval_env")))
+             for c in (t.config for t in plan.trials)]
+    assert len(cells) == len(set(cells)) == 2 * (2 * 4 + 4)  # goals x (cem: sizes x conditions + ppo: conditions)
+    assert {(t.config["optimiser"], t.config.get("demo_episodes")) for t in plan.trials} == {
+        ("cem", 1), ("cem", 2), ("ppo", None)}
+    envs = {(json.dumps(t.config["env"], sort_keys=True), json.dumps(t.config.get("eval_env"), sort_keys=True))
+            for t in plan.trials}
+    assert envs == {("{}", "{}"), ("{}", '{"start_radius": 15}'), ('{"friction": 0.4, "mass": 1800}', "null"),
+                    ('{"steer_gain": -1}', "null")}
+    friction = next(t for t in plan.trials if t.config["env"].get("friction") == 0.4)
+    assert TrialConfig.model_validate(friction.config).env == {"friction": 0.4, "mass": 1800}
+    assert "env=friction:0.4,mass:1800" in friction.name and "ppo" in plan.trials[-1].name
+    # a mapping merges over the fixed settings; under Optuna it is one categorical, mapped back exactly
+    fixed = CROSSED.replace("configs:", "fixed: {env: {max_episode_steps: 300}}\nconfigs:")
+    assert {t.config["env"].get("max_episode_steps") for t in plan_trials(parse_spec(fixed).spec).trials} == {300}
+    tpe = parse_spec("name: t\nfixed: {target_class: obs_align, optimiser: cem}\n"
+                     "space:\n  env: {choice: [{}, {friction: 0.4, mass: 1800}]}\n"
+                     "search: {algorithm: tpe, num_samples: 4}\n").spec
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    seen = {json.dumps(TrialEntry.from_tune(DefineByRun(tpe)(study.ask())).config["env"], sort_keys=True)
+            for _ in range(16)}
+    assert seen == {"{}", '{"friction": 0.4, "mass": 1800}'}
 
 
 def test_explicit_configs_and_seed_groups_plan():

@@ -148,3 +148,41 @@ def test_a_seed_finishing_first_checkpoints_without_claiming_a_step(tmp_path):
     assert marker.checkpoint_only and reports[0][1] and marker.step == 0
     assert TrialReport.from_tune(marker.to_tune()).checkpoint_only  # survives Tune's result dict
     assert not row.checkpoint_only and row.step == 0 and row.metrics["train/loss"] == 1.0
+
+
+def test_coalesced_rows_reach_the_callback_each_with_its_step(monkeypatch):
+    """Without a scheduler a trial sends its iteration rows in batches (each ``tune.report`` waits on the driver):
+    rows in between ride in the next report, through Tune's scalars, and the tracking callback logs every row at
+    its own step, its seeds' rows too; a checkpoint or the final report first sends what is pending."""
+    from types import SimpleNamespace
+
+    from geoadapt.sweep.run import trainable
+    from geoadapt.sweep.tracking.callback import TrackingCallback
+
+    now = [0.0]
+    monkeypatch.setattr(trainable.time, "monotonic", lambda: now[0])
+    sent = []
+    coalesced = trainable.Coalesced(lambda report, checkpoint: sent.append((report, checkpoint)), interval=0.5)
+    rows = [TrialReport(step=s, metrics={"train/loss": 1.0 / (s + 1)}, seeds={"0": {"train/loss": float(s)}})
+            for s in range(5)]
+    for row, t in zip(rows, (0.0, 0.2, 0.4, 0.6, 0.8), strict=True):
+        now[0] = t
+        coalesced(row)
+    assert [(r.step, len(r.earlier)) for r, _ in sent] == [(0, 0), (3, 2)]  # 0 at once; 1-3 at 0.6 s; 4 pending
+    final = TrialReport(step=4, metrics={"eval/success_rate": 1.0}, done=True)
+    coalesced(final, True)
+    assert [(r.step, len(r.earlier), c) for r, c in sent[2:]] == [(4, 0, False), (4, 0, True)]
+    assert [r.step for report, _ in sent[:3] for r in report.rows()] == [0, 1, 2, 3, 4]
+
+    tracker = _Tracker()
+    tracker.trial = lambda key: {"seeds": [0]}
+    callback = TrackingCallback.__new__(TrackingCallback)
+    callback._init_runtime()
+    callback._tracker, callback.key = tracker, lambda trial: "k"
+    for report, _ in sent[:3]:
+        callback.on_trial_result(0, [], SimpleNamespace(), TrialReport.from_tune(report.to_tune()).to_tune())
+    callback.flush()
+    logged = {seed: [(m, v, s) for _, batch, sd in tracker.calls if sd == seed for m, v, s in batch]
+              for seed in (None, 0)}
+    assert logged[None] == [("train/loss", 1.0 / (s + 1), s) for s in range(5)]
+    assert logged[0] == [("train/loss", float(s), s) for s in range(5)]

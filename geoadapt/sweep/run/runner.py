@@ -38,7 +38,7 @@ from geoadapt.errors import UsageError
 from geoadapt.sweep.run.actors import NAMESPACE, base_policy_actor, rollout_names, rollout_pool
 from geoadapt.sweep.run.group import FaultPlan
 from geoadapt.sweep.run.search import optuna_search
-from geoadapt.sweep.run.trainable import SweepContext, sweep_trainable
+from geoadapt.sweep.run.trainable import COALESCE_S, SweepContext, sweep_trainable
 from geoadapt.sweep.spec.entry import TUNE_KEY
 from geoadapt.sweep.spec.load import LoadedSpec, parse_spec
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
@@ -145,7 +145,8 @@ def _context(loaded: LoadedSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...],
     spec = loaded.spec
     return SweepContext(sweep_dir=str(sweep_dir), store=_store(spec), planned=loaded.plan.trials,
                         rollout_workers=rollout_names(spec.name, spec.rollout_workers), objective=spec.objective,
-                        trial_fn=spec.trial_fn, faults=tuple(faults), cache_dir=cache_dir or cache_dir_for(sweep_dir))
+                        trial_fn=spec.trial_fn, faults=tuple(faults), cache_dir=cache_dir or cache_dir_for(sweep_dir),
+                        coalesce_s=0.0 if spec.early_stopping is not None else COALESCE_S)
 
 
 def _store(spec: SweepSpec) -> str | None:

@@ -3,7 +3,9 @@
 Tune hands it the trial's :class:`~geoadapt.sweep.spec.entry.TrialEntry` (in its config) and the sweep's
 :class:`SweepContext` (bound with ``tune.with_parameters``). Every iteration's metrics go to ``tune.report`` as a
 :class:`~geoadapt.sweep.tracking.report.TrialReport` (the driver's tracking callback logs them to MLflow in
-batches); the last report carries the final metrics and a checkpoint holding the trial's artifacts
+batches). Each ``tune.report`` waits on the driver, so where no scheduler acts on single iterations the rows of
+up to :data:`COALESCE_S` seconds travel in one report (:class:`Coalesced`): the same rows, each with its step, reach
+MLflow. The last report carries the final metrics and a checkpoint holding the trial's artifacts
 (adapter.npz, config.json, episode.gif) and ``state.json``. The seeds of a trial run in lock step
 (:mod:`geoadapt.sweep.run.group`).
 
@@ -13,12 +15,13 @@ reports that result again: after a resume, no finished trial is rerun.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import math
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,9 +40,11 @@ from geoadapt.sweep.tracking.report import TrialReport
 from geoadapt.trial import TrialConfig, TrialResult, run_trial
 
 STATE = "state.json"
+#: Without a scheduler, iteration rows are sent to Tune at most this often (the rest ride in the next report).
+COALESCE_S = 0.5
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class SweepContext:
     """What every trial of a sweep shares (passed with ``tune.with_parameters``)."""
 
@@ -51,6 +56,7 @@ class SweepContext:
     trial_fn: str = "run_trial"
     faults: tuple[FaultPlan, ...] = ()
     cache_dir: str | None = None  # the artifact cache of every trial (run_trial's cache_dir)
+    coalesce_s: float = 0.0  # iteration rows sent at most this often (0: each on its own, for a scheduler)
 
 
 def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None, cache_dir=None):
@@ -115,6 +121,33 @@ class TuneWriter:
         """Nothing buffered: every report went to Tune when it was written."""
 
 
+class Coalesced:
+    """A group's reporter that sends iteration rows at most every ``interval`` seconds: the rows in between ride in
+    the next report (``TrialReport.earlier``). A checkpoint or a final report first sends what is pending, so a
+    checkpoint never runs ahead of the rows it follows."""
+
+    def __init__(self, send: Any, interval: float) -> None:
+        self.send, self.interval = send, interval
+        self.pending: list[TrialReport] = []
+        self.last = -math.inf
+
+    def __call__(self, report: TrialReport, checkpoint: bool = False) -> None:
+        if report.done or report.checkpoint_only or checkpoint:
+            self.flush()
+            self.send(report, checkpoint)
+            return
+        self.pending.append(report)
+        if time.monotonic() - self.last >= self.interval:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            *earlier, last = self.pending
+            self.pending = []
+            self.send(dataclasses.replace(last, earlier=tuple(earlier)), False)
+        self.last = time.monotonic()
+
+
 def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     """Run one trial (module docstring)."""
     torch.set_num_threads(1)
@@ -127,6 +160,8 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     workdir = Path(tempfile.mkdtemp(prefix="geoadapt-trial-"))
     state = _restore(workdir)
     report = TuneWriter(workdir, state).send
+    if ctx.coalesce_s > 0:
+        report = Coalesced(report, ctx.coalesce_s)
     obj = ctx.objective
     if state.get("final") is None:  # else finished before the worker died: report it again
         setup_start = time.perf_counter()

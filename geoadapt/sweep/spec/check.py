@@ -143,6 +143,13 @@ def _check_space_field(spec: SweepSpec, name: str, fields: set[str], where: Wher
         return
     if name in RESERVED_FIELDS:
         raise SpecError(f"{where(loc)}: set with the top-level key {RESERVED_FIELDS[name]!r}")
+    mappings = [v for v in spec.space[name].values or () if isinstance(v, dict)]
+    if name in NESTED_FIELDS and mappings:
+        _check_mapping_field(spec, name, mappings, where)
+        return
+    if mappings:
+        raise SpecError(f"{where(loc)}: {name} takes single values, not mappings (only "
+                        f"{', '.join(NESTED_FIELDS)} take whole mappings)")
     if name not in fields or name in NESTED_FIELDS:
         hint = f" (search its settings as {name}.NAME)" if name in NESTED_FIELDS else ""
         known = sorted(fields - set(NESTED_FIELDS) - set(RESERVED_FIELDS))
@@ -156,19 +163,39 @@ def _check_space_field(spec: SweepSpec, name: str, fields: set[str], where: Wher
         raise SpecError(f"{where(loc)}: seed is searched and seeds groups them; use one of them")
 
 
+def _check_mapping_field(spec: SweepSpec, name: str, mappings: list[dict], where: Where) -> None:
+    """A whole ``env`` (``eval_env``, ``optim``) searched as mappings: every value one, its keys in no other place."""
+    loc = ("space", name)
+    param = spec.space[name]
+    if len(mappings) != len(param.values):
+        raise SpecError(f"{where(loc)}: every value of {name} is a mapping of its settings ({{}} for the defaults)")
+    dotted = [k for k in spec.space if nested(k) is not None and nested(k)[0] == name]
+    if dotted:
+        raise SpecError(f"{where(loc)}: searched as a whole and as {dotted[0]}; give its settings in one place")
+    fixed = set(spec.fixed.get(name) or {})
+    for i, mapping in enumerate(mappings):
+        both = sorted(fixed & set(mapping))
+        if both:
+            raise SpecError(f"{where((*loc, param.kind, i))}: {both[0]} also set in fixed.{name}; give it in one "
+                            "place")
+
+
 def _check_configs(spec: SweepSpec, fields: set[str], where: Where) -> None:
-    """``configs``: an explicit trial list for the grid algorithm, no space beside it, trial fields only."""
-    if spec.space is not None:
-        raise SpecError(f"{where(('configs',))}: configs (an explicit trial list) and space both given; use one")
+    """``configs``: an explicit trial list for the grid algorithm, trial fields only; a ``space`` beside it is
+    crossed with every config, so no config sets a field the space searches."""
+    searched_fields = {nested(k)[0] if nested(k) else k for k in searched(spec)}
     if spec.search.algorithm != "grid":
         raise SpecError(f"{where(('configs',))}: configs run with the grid algorithm, not {spec.search.algorithm}")
-    if spec.targets is not None and len(spec.targets) > 1:
-        raise SpecError(f"{where(('configs',))}: configs with several targets; give each config its goal")
     for i, entry in enumerate(spec.configs or []):
         for key, value in entry.items():
             loc = ("configs", i, key)
             if key == "base_policies":
                 raise SpecError(f"{where(loc)}: set with the top-level key 'base_policies'")
+            field_name = nested(key)[0] if nested(key) is not None else key
+            if field_name in searched_fields:
+                other = "given by the targets" if key == "goal" else "searched in space"
+                raise SpecError(f"{where(loc)}: also {other}, which every config is crossed with; give it in one "
+                                "place")
             if nested(key) is not None:
                 continue
             if key not in fields:
@@ -222,8 +249,10 @@ def _check_conditions(spec: SweepSpec, where: Where) -> None:
                 possible = space[dep].values
             elif dep in spec.fixed:
                 possible = [spec.fixed[dep]]
+            elif any(dep in c for c in spec.configs or ()):
+                possible = [c[dep] for c in spec.configs if dep in c]
             else:
-                raise SpecError(f"{where(loc)}: {dep} is neither searched nor fixed")
+                raise SpecError(f"{where(loc)}: {dep} is neither searched, fixed nor set by the configs")
             for v in allowed:
                 if v not in possible:
                     raise SpecError(f"{where(loc)}: {v!r} is never a value of {dep} (values: {possible})")

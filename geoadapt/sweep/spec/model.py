@@ -1,12 +1,12 @@
 """Sweep specs: YAML files under ``sweeps/`` mapped onto typed models that reject unknown keys.
 
 A spec names the sweep, the base-policy store, the target goal(s), the fixed part of every trial's
-:class:`geoadapt.trial.TrialConfig`, a search space over any trial field (or an explicit list of ``configs``), the
-search algorithm, repeats over seeds or seed groups (``seeds``), the metric and its reduction, early stopping,
-resources, concurrency, the failure policy and tracking: the typed model alone (loading with line numbers is
-:mod:`geoadapt.sweep.spec.load`). Every error is a :class:`SpecError` (a :class:`~geoadapt.errors.UsageError`)
-whose one-line message names the file, the field and, where the YAML parser knows it, the line. Nothing here
-imports Ray or MLflow.
+:class:`geoadapt.trial.TrialConfig`, a search space over any trial field, explicit ``configs`` (each crossed with
+the space), the search algorithm, repeats over seeds or seed groups (``seeds``), the metric and its reduction,
+early stopping, resources, concurrency, the failure policy and tracking: the typed model alone (loading with line
+numbers is :mod:`geoadapt.sweep.spec.load`). Every error is a :class:`SpecError` (a
+:class:`~geoadapt.errors.UsageError`) whose one-line message names the file, the field and, where the YAML parser
+knows it, the line. Nothing here imports Ray or MLflow.
 
 Example (``sweeps/example.yaml`` is a complete one)::
 
@@ -22,6 +22,7 @@ Example (``sweeps/example.yaml`` is a complete one)::
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
@@ -40,6 +41,10 @@ from pydantic import (
 from geoadapt.errors import UsageError
 
 Scalar = StrictBool | StrictInt | StrictFloat | StrictStr
+#: A whole ``env`` / ``eval_env`` / ``optim`` mapping as one grid or choice value (``env: {grid: [{}, {friction:
+#: 0.4, mass: 1800}]}``): settings that vary together, as Tune's ``grid_search`` over dicts.
+Mapping = dict[StrictStr, Scalar]
+Value = Scalar | Mapping
 OPTUNA_ALGORITHMS = ("tpe", "cmaes", "gp")
 KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
 #: Trial fields the spec sets elsewhere (``targets``, ``base_policies``, ``repeats``): not in ``fixed``/``space``.
@@ -68,15 +73,16 @@ class Param(_Model):
     ``grid``: every value is tried (all combinations with the other grid parameters); ``choice``: sampled
     uniformly; ``uniform`` / ``loguniform``: ``[low, high]`` floats; ``randint``: ``[low, high]`` integers,
     both ends included. ``when: {field: value or [values]}`` makes the parameter exist only in trials where
-    every named field (a fixed or categorical searched field) takes one of those values.
+    every named field (a fixed or categorical searched field, or one the explicit ``configs`` set) takes one of
+    those values. The values of a whole ``env``, ``eval_env`` or ``optim`` are mappings (:data:`Mapping`).
     """
 
-    grid: Annotated[list[Scalar], Field(min_length=1)] | None = None
-    choice: Annotated[list[Scalar], Field(min_length=1)] | None = None
+    grid: Annotated[list[Value], Field(min_length=1)] | None = None
+    choice: Annotated[list[Value], Field(min_length=1)] | None = None
     uniform: tuple[float, float] | None = None
     loguniform: tuple[float, float] | None = None
     randint: tuple[StrictInt, StrictInt] | None = None
-    when: dict[str, Scalar | list[Scalar]] | None = None
+    when: dict[str, Value | list[Value]] | None = None
 
     @model_validator(mode="after")
     def _one_distribution(self) -> Param:
@@ -86,7 +92,7 @@ class Param(_Model):
         kind = given[0]
         if kind in ("grid", "choice"):
             values = getattr(self, kind)
-            if len(set(map(repr, values))) != len(values):
+            if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
                 raise ValueError(f"{kind}: duplicate values {values}")
         else:
             low, high = getattr(self, kind)
@@ -226,7 +232,7 @@ class SweepSpec(_Model):
     targets: Annotated[list[tuple[float, ...]], Field(min_length=1)] | None = None
     fixed: dict[str, Any] = {}
     space: dict[str, Param] | None = None
-    configs: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = None  # explicit trials (grid only)
+    configs: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = None  # explicit, x the space (grid only)
     search: Search = Search()
     repeats: Annotated[StrictInt, Field(gt=0)] = 1
     seeds: Seeds | None = None

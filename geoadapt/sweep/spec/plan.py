@@ -58,15 +58,13 @@ def plan_sweep(spec: SweepSpec, where: Where = _dotted) -> Plan:
 
 
 def _points(spec: SweepSpec, order: list[str], cfg0: dict[str, Any]) -> list[dict[str, Any]]:
-    """The grid points: the explicit ``configs`` over the fixed fields, else every grid combination."""
-    if spec.configs is None:
-        return _enumerate(searched(spec), order, cfg0, lambda p: p.grid)
+    """The grid points: every grid combination, of each explicit config (over the fixed fields) where given."""
     points = []
-    for entry in spec.configs:
+    for entry in spec.configs or [{}]:
         point = copy.deepcopy(cfg0)
         for name, value in entry.items():
             _set(point, name, value)
-        points.append(point)
+        points += _enumerate(searched(spec), order, point, lambda p: p.grid)
     return points
 
 

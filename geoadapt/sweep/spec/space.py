@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from geoadapt.sweep.spec.entry import TrialEntry
-from geoadapt.sweep.spec.model import Param, SpecError, SweepSpec, nested
+from geoadapt.sweep.spec.model import NESTED_FIELDS, Param, SpecError, SweepSpec, nested
 from geoadapt.trial import pair_reason
 
 PAIR = "target_class+optimiser"
@@ -39,6 +39,8 @@ def _set(cfg: dict[str, Any], name: str, value: Any) -> None:
         cfg[field_name] = {**cfg.get(field_name, {}), key: value}
     elif name == "goal":
         cfg["goal"] = tuple(value)
+    elif name in NESTED_FIELDS and isinstance(value, dict):  # a whole mapping, over the fixed settings
+        cfg[name] = {**cfg.get(name, {}), **value}
     else:
         cfg[name] = value
 
@@ -170,6 +172,9 @@ def run_name(cfg: dict[str, Any], spec: SweepSpec) -> str:
             value = f"{value:.3g}"
         elif isinstance(value, tuple):
             value = ",".join(f"{v:g}" for v in value)
+        elif isinstance(value, dict):
+            value = ",".join(f"{k}:{v:.3g}" if isinstance(v, float) else f"{k}:{v}" for k, v in value.items()) \
+                or "default"
         parts.append(f"{short}={value}")
     parts.append(f"s{cfg.get('seed', 0)}")
     return "-".join(parts)
@@ -203,6 +208,9 @@ class DefineByRun:
             kind = param.kind
             if name == "goal":  # the targets: categorical over exact labels, mapped back to the goals
                 labels = {goal_label(g): g for g in param.values}
+                value = labels[trial.suggest_categorical(name, list(labels))]
+            elif kind in ("grid", "choice") and any(isinstance(v, dict) for v in param.values):
+                labels = {json.dumps(v, sort_keys=True): v for v in param.values}  # Optuna takes scalars only
                 value = labels[trial.suggest_categorical(name, list(labels))]
             elif kind in ("grid", "choice"):
                 value = trial.suggest_categorical(name, param.values)

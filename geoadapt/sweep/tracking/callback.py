@@ -135,10 +135,11 @@ class TrackingCallback(Callback):
         if report.done or report.checkpoint_only:  # a checkpoint's report is no iteration's row
             return
         key = self.key(trial)
-        self._writer(key, None).write(report.metrics, report.step)
-        if report.seeds and self.tracker.trial(key).get("seeds"):
-            for index, metrics in report.seeds.items():
-                self._writer(key, int(index)).write({k: v for k, v in metrics.items() if "/" in k}, report.step)
+        seed_runs = self.tracker.trial(key).get("seeds")
+        for row in report.rows():
+            self._writer(key, None).write(row.metrics, row.step)
+            for index, metrics in (row.seeds or {}).items() if seed_runs else ():
+                self._writer(key, int(index)).write({k: v for k, v in metrics.items() if "/" in k}, row.step)
         if sum(map(len, self._writers.values())) >= _FLUSH_ROWS or time.monotonic() - self._last_flush > _FLUSH_S:
             self.flush()
 

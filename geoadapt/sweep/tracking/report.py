@@ -12,9 +12,10 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP, _MARK = (
-    "trial_done", "trial_replayed", "trial_info", "seed_rows", "seed_finals", "step", "trial_checkpoint")
-_RESERVED = {_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP, _MARK}
+_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP, _MARK, _EARLIER = (
+    "trial_done", "trial_replayed", "trial_info", "seed_rows", "seed_finals", "step", "trial_checkpoint",
+    "earlier_rows")
+_RESERVED = {_DONE, _REPLAYED, _INFO, _ROWS, _FINALS, _STEP, _MARK, _EARLIER}
 
 
 def is_metric(key: str, value: Any) -> bool:
@@ -29,7 +30,9 @@ class TrialReport:
     ``replayed``: a finished trial's result reported again after a resume (nothing was rerun); ``seeds``: a seed
     group's per-seed metrics by seed index, this iteration's rows or, when ``done``, each seed's finals;
     ``checkpoint_only``: carries a checkpoint (a seed group's finished seeds), not an iteration's row, so nothing of
-    it is logged as a metric at ``step`` (whose row may not have been reported yet)."""
+    it is logged as a metric at ``step`` (whose row may not have been reported yet); ``earlier``: the iteration
+    rows before this one that were not reported on their own (:class:`geoadapt.sweep.run.trainable.Coalesced`), in
+    order, each its own step, metrics and seeds."""
 
     step: int
     metrics: dict[str, float]
@@ -38,6 +41,11 @@ class TrialReport:
     info: dict[str, Any] | None = None
     seeds: dict[str, dict[str, float]] | None = None
     checkpoint_only: bool = False
+    earlier: tuple[TrialReport, ...] = ()
+
+    def rows(self) -> tuple[TrialReport, ...]:
+        """Every iteration row this report carries, in order: the earlier ones, then its own."""
+        return (*self.earlier, self)
 
     def to_tune(self) -> dict[str, Any]:
         out: dict[str, Any] = {**self.metrics, _STEP: self.step}
@@ -51,6 +59,8 @@ class TrialReport:
             out[_INFO] = json.dumps(self.info, default=str)
         if self.seeds is not None:
             out[_FINALS if self.done else _ROWS] = json.dumps(self.seeds)
+        if self.earlier:
+            out[_EARLIER] = json.dumps([[r.step, r.metrics, r.seeds] for r in self.earlier])
         return out
 
     @classmethod
@@ -60,4 +70,6 @@ class TrialReport:
                    metrics={k: float(v) for k, v in result.items() if is_metric(k, v)},
                    done=bool(result.get(_DONE)), replayed=bool(result.get(_REPLAYED)),
                    info=json.loads(result[_INFO]) if result.get(_INFO) else None,
-                   seeds=json.loads(seeds) if seeds else None, checkpoint_only=bool(result.get(_MARK)))
+                   seeds=json.loads(seeds) if seeds else None, checkpoint_only=bool(result.get(_MARK)),
+                   earlier=tuple(cls(step=int(step), metrics=metrics, seeds=rows)
+                                 for step, metrics, rows in json.loads(result.get(_EARLIER) or "[]")))
