@@ -9,8 +9,12 @@ failed, were killed or lack a final metric are listed as such in the table, neve
 * ``fig2_cargoal.png``: a CarGoal frame with the base goals, the target goal and one adapted trajectory (Fig. 2).
 * ``fig3_switching_training.png``: hard-switching success over training for each epsilon (Fig. 3).
 * ``fig4_switch_rate.png``: switch rate (switches per step) against epsilon, soft switching for reference (Fig. 4).
+* ``fig5_generalisation.png`` (an experiment over several task conditions: goals, ``env``, ``eval_env``): a panel
+  per condition, a line per method against the demo size.
 * ``results.md``: the best configuration per class, the demo timesteps each class x optimiser needs for >= 90%
-  success, and the runs that are missing or incomplete.
+  success, which method to trust (pairs at each demo size), and the runs that are missing or incomplete; over
+  several task conditions, each method on each task, and geometry against learning from scratch on each, methods
+  only ever compared on the same task.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import tempfile
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from itertools import product
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +108,18 @@ class TrialRun:
         """Fig. 2 draws a trajectory of the classes that ask for it first (``Adapter.report_trajectory_first``)."""
         cls = self.adapter_class
         return cls is not None and cls.report_trajectory_first
+
+    @property
+    def geometric(self) -> bool:
+        """The run's class is one of the geometric classes (``Adapter.geometric``)."""
+        cls = self.adapter_class
+        return cls is not None and cls.geometric
+
+    @property
+    def condition(self) -> tuple[tuple[str, str], ...]:
+        """The task the method was tested on, the method aside: the goal and the env and eval_env settings given."""
+        return tuple(sorted((k, v) for k, v in self.params.items() if _is_condition(k) and k not in self.defaulted
+                            and v not in ("None", "{}", "")))
 
     @property
     def from_scratch_online(self) -> bool:
@@ -209,7 +226,8 @@ def sample_efficiency(trials: Sequence[TrialRun]) -> dict[str, list[tuple[int, f
     optimiser learns from demos)."""
     out: dict[str, list] = {}
     demo_users = [t for t in trials if t.learns_from_demos]
-    for method, runs in sorted(_group(demo_users, _curve_label).items()):
+    with_goal = _varies(demo_users, "goal")
+    for method, runs in sorted(_group(demo_users, lambda t: _curve_label(t, with_goal)).items()):
         points = []
         for demos, group in sorted(_group(runs, _demo_size).items()):
             mean, lo, hi = mean_ci([t.metrics[SUCCESS] for t in group])
@@ -220,6 +238,42 @@ def sample_efficiency(trials: Sequence[TrialRun]) -> dict[str, list[tuple[int, f
 
 #: what a curve's x is, and fields that are the same experiment whatever their value
 _CURVE_FREE = NON_CONFIG_PARAMS | {"demo_timesteps", "demo_episodes", "target_class", "optimiser", "goal", "task"}
+
+
+def _is_condition(key: str) -> bool:
+    """A param of the task a method is tested on (the goal, ``env.*``, ``eval_env.*``), not of the method."""
+    return key == "goal" or key.startswith(("env.", "eval_env."))
+
+
+def condition_text(condition: Sequence[tuple[str, str]]) -> str:
+    """``goal (15, 26); friction=0.4, mass=1800; eval start_radius=15``; ``default`` when nothing is set."""
+    goal = [v for k, v in condition if k == "goal"]
+    env = [f"{k.removeprefix('env.')}={v}" for k, v in condition if k.startswith("env.")]
+    evaluation = [f"eval {k.removeprefix('eval_env.')}={v}" for k, v in condition if k.startswith("eval_env.")]
+    parts = [f"goal ({', '.join(f'{float(c):g}' for c in goal[0].split(','))})"] if goal else []
+    parts += [", ".join(env)] if env else []
+    parts += [", ".join(evaluation)] if evaluation else []
+    return "; ".join(parts) or "default"
+
+
+def _conditions(trials: Iterable[TrialRun]) -> list[tuple[tuple[str, str], ...]]:
+    """The distinct task conditions of the runs, in order: those that differ from run to run only (a goal every run
+    shares is no condition)."""
+    trials = list(trials)
+    varying = {k for k in {k for t in trials for k, _ in t.condition} if _varies(trials, k)}
+    return sorted({tuple((k, v) for k, v in t.condition if k in varying) for t in trials})
+
+
+def _varies(trials: Sequence[TrialRun], key: str) -> bool:
+    """Whether ``key`` differs between the runs: an env setting given in some and not in others does (they ran at
+    the default); a goal only where two runs name different ones (runs logged without it ran on the default)."""
+    values = {dict(t.condition).get(key) for t in trials}
+    return len(values - {None}) > 1 if key == "goal" else len(values) > 1
+
+
+def _condition_of(t: TrialRun, conditions: Sequence[tuple[tuple[str, str], ...]]) -> tuple[tuple[str, str], ...]:
+    keys = {k for c in conditions for k, _ in c}
+    return tuple((k, v) for k, v in t.condition if k in keys)
 
 
 def _demo_size(t: TrialRun) -> int:
@@ -234,11 +288,14 @@ def _data_size(t: TrialRun) -> str:
     return f"none ({int(t.metrics.get('data/env_steps', 0)):,} env steps)"
 
 
-def _curve_label(t: TrialRun) -> str:
+def _curve_label(t: TrialRun, with_goal: bool = False, method_only: bool = False) -> str:
     """``class + optimiser``, with the run's other given settings (``ε=0.1, α=0.5``, ...) when it has any: runs
-    that differ in anything but the demo size and the seed are separate curves, never pooled."""
-    extra = {k: v for k, v in t.params.items() if k not in _CURVE_FREE and k not in t.defaulted
-             and v not in ("None", "{}", "") and QUIET_DEFAULTS.get(k) != v}
+    that differ in anything but the demo size and the seed are separate curves, never pooled. ``with_goal``: the
+    goal too (an experiment over several); ``method_only``: none of the task's settings (a table by condition)."""
+    free = _CURVE_FREE - ({"goal"} if with_goal and not method_only else set())
+    extra = {k: v for k, v in t.params.items() if k not in free and k not in t.defaulted
+             and v not in ("None", "{}", "") and QUIET_DEFAULTS.get(k) != v
+             and not (method_only and _is_condition(k))}
     label = t.method + (" (episodes)" if t.number("demo_episodes") else "")
     return label + (f" ({', '.join(f'{k}={v}' for k, v in sorted(extra.items()))})" if extra else "")
 
@@ -318,6 +375,62 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
     fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
     fig.suptitle("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1 - 2.0 / (2.6 * n + 2.2), 1))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def fig_generalisation(trials: Sequence[TrialRun], path: Path) -> Path | None:
+    """An experiment over several task conditions: one panel per condition (a row per goal where goals vary), one
+    line per method against the demo size (mean, 95% band over seeds), a method that learns from env steps alone
+    as a dashed level; None when the experiment has one condition."""
+    conditions = _conditions(trials)
+    if len(conditions) < 2:
+        return None
+    plt = _plt()
+    goals = sorted({dict(c).get("goal") for c in conditions}, key=str)
+    rests = sorted({tuple(kv for kv in c if kv[0] != "goal") for c in conditions})
+    methods = sorted({_curve_label(t, method_only=True) for t in trials})
+    short = {_curve_label(t, method_only=True): t.method for t in trials}  # the legend's names, where unambiguous
+    if len(set(short.values())) < len(methods):
+        short = {m: m for m in methods}
+    colours = dict(zip(methods, plt.get_cmap("tab10").colors * 3, strict=False))
+    markers = dict(zip(methods, "osD^vPX*" * 4, strict=False))
+    sizes = sorted({_demo_size(t) for t in trials if t.learns_from_demos and _demo_size(t) > 0})
+    fig, axes = plt.subplots(len(goals), len(rests), figsize=(2.4 * len(rests) + 2.6, 2.3 * len(goals) + 0.8),
+                             sharex=True, sharey=True, squeeze=False)
+    for (i, goal), (j, rest) in product(enumerate(goals), enumerate(rests)):
+        ax = axes[i][j]
+        runs = [t for t in trials if dict(_condition_of(t, conditions)).get("goal") == goal
+                and tuple(kv for kv in _condition_of(t, conditions) if kv[0] != "goal") == rest]
+        for k, (method, group) in enumerate(sorted(_group(runs, lambda t: _curve_label(t, method_only=True)).items())):
+            demo = [t for t in group if t.learns_from_demos]
+            if not demo:
+                ax.axhline(mean_ci([t.metrics[SUCCESS] for t in group])[0], color=colours[method], linestyle="--",
+                           linewidth=1)
+                continue
+            points = [(size, *mean_ci([t.metrics[SUCCESS] for t in g]))
+                      for size, g in sorted(_group(demo, _demo_size).items())]
+            x = [p[0] * (1.0 + 0.03 * (k - len(methods) / 2)) for p in points]  # equal lines stay visible
+            ax.plot(x, [p[1] for p in points], marker=markers[method], markersize=3, linewidth=1,
+                    color=colours[method])
+            ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.1, color=colours[method])
+        ax.set_xscale("log")
+        ax.set_xticks(sizes, [str(v) for v in sizes], fontsize=7)
+        ax.minorticks_off()
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.set_title(condition_text(((("goal", goal),) if goal else ()) + rest), fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("expert episodes" if any(t.number("demo_episodes") for t in trials) else "demo timesteps",
+                      fontsize=8)
+    for row in axes:
+        row[0].set_ylabel("success rate", fontsize=8)
+    handles = [plt.Line2D([], [], color=colours[m], marker=markers[m], markersize=3, label=short[m])
+               for m in methods]
+    fig.legend(handles=handles, loc="center right", fontsize=6, frameon=False)
+    fig.suptitle("Success on each task condition (mean, 95% bootstrap CI over seeds; dashed: no demos)", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1 - 2.5 / (2.4 * len(rests) + 2.6), 0.97))
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
@@ -451,11 +564,13 @@ def _task_table(runs: SweepRuns) -> str:
         lines += _best_table("Learning from the target's reward alone (env steps, no demos)", online)
     lines += _needed_table(complete)
     scratch_ppo = [t for t in complete if t.from_scratch_online]
-    if scratch_ppo:
+    if scratch_ppo and len(_conditions(scratch_ppo)) == 1:  # else by condition, in the table by task condition
         steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
         lines += ["", f"PPO from scratch (no demos): success {_fmt_mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])} "
                       f"after {steps:,} env steps."]
     lines += _epsilon_table(complete)
+    lines += _condition_table(complete)
+    lines += _geometry_table(complete)
     lines += _trust_table(complete)
     lines += ["", "## Missing or incomplete runs", ""]
     if runs.incomplete:
@@ -494,41 +609,116 @@ def _needed_table(trials: Sequence[TrialRun]) -> list[str]:
     return lines
 
 
-#: methods compared pairwise at each demo size in the trust table (the best by IQM; all pairs of them)
-TRUST_TOP = 6
+#: methods compared pairwise at each demo size in the trust table (the best by IQM; all pairs of them), and in
+#: each task condition of an experiment over several
+TRUST_TOP, TRUST_TOP_BY_CONDITION = 6, 3
 
 
 def _trust_table(trials: Sequence[TrialRun]) -> list[str]:
-    """Which method to trust: at each demo size, every pair of the best methods (by IQM, with >= 2 seeds) with the
+    """Which method to trust: at each demo size (in each task condition, where the experiment has several: methods
+    are compared on the same task only), every pair of the best methods (by IQM, with >= 2 seeds) with the
     probability of improvement and the IQM difference, each with its 95% stratified-bootstrap CI
     (:func:`geoadapt.stats.compare`). Methods with one seed are named, not compared (n = 1)."""
-    by_size: dict[int, dict[str, list[float]]] = defaultdict(dict)
-    for (method, size), group in _group([t for t in trials if t.learns_from_demos],
-                                        lambda t: (_curve_label(t), _demo_size(t))).items():
-        by_size[size][method] = [t.metrics[SUCCESS] for t in group]
-    if not by_size:
+    demo = [t for t in trials if t.learns_from_demos]
+    conditions = _conditions(demo)
+    several = len(conditions) > 1
+    cells: dict[tuple, dict[str, list[float]]] = defaultdict(dict)
+    for (cond, method, size), group in _group(demo, lambda t: (_condition_of(t, conditions),
+                                                             _curve_label(t, method_only=several),
+                                                             _demo_size(t))).items():
+        cells[(cond, size)][method] = [t.metrics[SUCCESS] for t in group]
+    if not cells:
         return []
+    top = TRUST_TOP_BY_CONDITION if several else TRUST_TOP
+    task_head, task_rule = ("| task ", "| --- ") if several else ("", "")
     lines = ["", "## Which method to trust", "",
-             f"At each demo size, every pair of the {TRUST_TOP} best methods by IQM (>= 2 seeds each): the probability "
-             "that a run of the first beats a run of the second, and the difference in IQM, with 95% "
-             "stratified-bootstrap CIs over seeds.", "",
-             "| demo size | method A | method B | P(A > B) [95% CI] | IQM(A) - IQM(B) [95% CI] |",
-             "| ---: | --- | --- | --- | --- |"]
+             f"At each demo size{', on each task,' if several else ','} every pair of the {top} best methods by IQM "
+             "(>= 2 seeds each): the probability that a run of the first beats a run of the second, and the "
+             "difference in IQM, with 95% stratified-bootstrap CIs over seeds.", "",
+             f"{task_head}| demo size | method A | method B | P(A > B) [95% CI] | IQM(A) - IQM(B) [95% CI] |",
+             f"{task_rule}| ---: | --- | --- | --- | --- |"]
+    header = len(lines)
     single: list[str] = []
-    for size, methods in sorted(by_size.items()):
+    for (cond, size), methods in sorted(cells.items()):
         many = {m: v for m, v in methods.items() if len(v) >= 2}
-        single += [f"{m} at {size}" for m, v in sorted(methods.items()) if len(v) < 2]
-        ranked = sorted(many, key=lambda m: (-iqm(many[m]), m))[:TRUST_TOP]
+        where = f" ({condition_text(cond)})" if several else ""
+        single += [f"{m} at {size}{where}" for m, v in sorted(methods.items()) if len(v) < 2]
+        ranked = sorted(many, key=lambda m: (-iqm(many[m]), m))[:top]
+        task = f"| {condition_text(cond)} " if several else ""
         for i, a in enumerate(ranked):
             for b in ranked[i + 1:]:
-                c = compare(many[a], many[b])
-                lines.append(f"| {size} | {a} | {b} | {c['poi']:.2f} [{c['poi_low']:.2f}, {c['poi_high']:.2f}] | "
-                             f"{c['iqm_diff']:+.3f} [{c['iqm_diff_low']:+.3f}, {c['iqm_diff_high']:+.3f}] |")
-    if len(lines) == 7:  # no pair had two seeds on each side: no table
+                lines.append(f"{task}| {size} | {a} | {b} | {_fmt_compare(compare(many[a], many[b]))} |")
+    if len(lines) == header:  # no pair had two seeds on each side: no table
         lines = lines[:2]
     if single:
         lines += ["", f"Not compared (n = 1, no interval): {', '.join(single)}."]
     return lines
+
+
+def _fmt_compare(c: dict[str, float]) -> str:
+    return (f"{c['poi']:.2f} [{c['poi_low']:.2f}, {c['poi_high']:.2f}] | "
+            f"{c['iqm_diff']:+.3f} [{c['iqm_diff_low']:+.3f}, {c['iqm_diff_high']:+.3f}]")
+
+
+def _fmt_cell(values: Sequence[float]) -> str:
+    """A table cell: ``mean [low, high]`` over seeds, or the mean and ``n = 1``."""
+    if not values:
+        return ""
+    mean, lo, hi = mean_ci(values)
+    return f"{mean:.2f} [{lo:.2f}, {hi:.2f}]" if len(values) > 1 else f"{mean:.2f} (n = 1)"
+
+
+def _condition_table(trials: Sequence[TrialRun]) -> list[str]:
+    """An experiment over several task conditions: each method's success on each, at each demo size (mean and 95%
+    CI over seeds); the methods that learn from env steps alone in a column of their own."""
+    conditions = _conditions(trials)
+    if len(conditions) < 2:
+        return []
+    sizes = sorted({_demo_size(t) for t in trials if t.learns_from_demos})
+    episodes = any(t.number("demo_episodes") for t in trials)
+    lines = ["", "## By task condition", "",
+             f"Success (mean [95% CI] over seeds) at each demo size ({'expert episodes' if episodes else 'timesteps'});"
+             " methods that learn from the target's reward alone under \"no demos\", with their env steps.", "",
+             "| task | method | " + " | ".join(str(s) for s in sizes) + " | no demos |",
+             "| --- | --- | " + " | ".join("---:" for _ in sizes) + " | ---: |"]
+    for cond in conditions:
+        runs = [t for t in trials if _condition_of(t, conditions) == cond]
+        for method, group in sorted(_group(runs, lambda t: _curve_label(t, method_only=True)).items()):
+            by_size = _group([t for t in group if t.learns_from_demos], _demo_size)
+            cells = [_fmt_cell([t.metrics[SUCCESS] for t in by_size.get(size, [])]) for size in sizes]
+            online = [t for t in group if not t.learns_from_demos]
+            steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in online])) if online else 0
+            cells.append(f"{_fmt_cell([t.metrics[SUCCESS] for t in online])} ({steps:,} env steps)" if online else "")
+            lines.append(f"| {condition_text(cond)} | {method} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _geometry_table(trials: Sequence[TrialRun]) -> list[str]:
+    """Where geometry wins: on each task condition and demo size, the best geometric class (by IQM) against the
+    best method with no base that learns from the same demos (BC from scratch), with 95% stratified-bootstrap CIs."""
+    demo = [t for t in trials if t.learns_from_demos]
+    conditions = _conditions(demo)
+    if len(conditions) < 2:
+        return []
+    lines = ["", "## Geometry against learning from scratch", "",
+             "On each task and demo size: the best geometric class by IQM (picked on these same seeds, so the "
+             "comparison leans its way) against the best demo learner with no base policy; P(geometry > scratch) and "
+             "the IQM difference with 95% stratified-bootstrap CIs over seeds.", "",
+             "| task | demo size | best geometric | IQM | from scratch | IQM | P(geo > scratch) [95% CI] | "
+             "IQM diff [95% CI] |", "| --- | ---: | --- | ---: | --- | ---: | --- | --- |"]
+    for (cond, size), group in sorted(_group(demo, lambda t: (_condition_of(t, conditions), _demo_size(t))).items()):
+        sides = []
+        for side in (lambda t: t.geometric, lambda t: t.adapter_class is not None and not t.adapter_class.uses_bases):
+            methods = {m: [t.metrics[SUCCESS] for t in g] for m, g in
+                       _group([t for t in group if side(t)], lambda t: _curve_label(t, method_only=True)).items()}
+            methods = {m: v for m, v in methods.items() if len(v) >= 2}
+            sides.append(max(sorted(methods.items()), key=lambda kv: iqm(kv[1])) if methods else None)
+        if None in sides:
+            continue
+        (geo, g), (ref, r) = sides
+        lines.append(f"| {condition_text(cond)} | {size} | {geo} | {iqm(g):.2f} | {ref} | {iqm(r):.2f} | "
+                     f"{_fmt_compare(compare(g, r))} |")
+    return lines if len(lines) > 6 else []
 
 
 def _epsilon_table(trials: Sequence[TrialRun]) -> list[str]:
@@ -584,6 +774,8 @@ def write_report(client: Any, experiment: str, out: Path, log_to_parent: bool = 
         fig_switching_training(complete, out / "fig3_switching_training.png"),
         fig_switch_rate(complete, out / "fig4_switch_rate.png"),
     ]
+    generalisation = fig_generalisation(complete, out / "fig5_generalisation.png")
+    files += [generalisation] if generalisation is not None else []
     table = out / "results.md"
     with atomic_open(table) as f:
         f.write(results_table(runs))

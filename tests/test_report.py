@@ -89,7 +89,7 @@ def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
     assert summary["incomplete"] == 1
     names = sorted(p.name for p in out.iterdir())
     assert names == ["fig1_sample_efficiency.png", "fig2_cargoal.png", "fig3_switching_training.png",
-                     "fig4_switch_rate.png", "results.md"]
+                     "fig4_switch_rate.png", "results.md"]  # one task condition: no Fig. 5
     from PIL import Image
 
     for name in names[:-1]:
@@ -232,3 +232,48 @@ def test_which_method_to_trust_probability_of_improvement_and_iqm_difference():
     table = results_table(SweepRuns("trust", "1", [], trials))
     assert "| 500 | obs_align + sgd | scratch + sgd | 1.00 [1.00, 1.00] | +0.400 [+0.300, +0.500] |" in table
     assert "Not compared (n = 1, no interval): residual + sgd at 500." in table
+
+
+@pytest.mark.exact
+def test_an_experiment_over_task_conditions_compares_methods_on_the_same_task_only(tmp_path):
+    """Runs over several goals and env settings: the needed table keeps goals apart, the table by task condition
+    has each method on each task, geometry is set against learning from scratch per task and demo size, the trust
+    table pairs methods on one task only, PPO from scratch is no pooled line, and Fig. 5 has a panel per task."""
+    from geoadapt.report import SweepRuns, TrialRun, fig_generalisation, results_table
+
+    def run(i, cls, opt, goal, rate, seed, env=None, episodes=2):
+        params = {"target_class": cls, "optimiser": opt, "goal": goal, "seed": str(seed), "demo_timesteps": "None",
+                  "demo_episodes": str(episodes) if opt != "ppo" else "None",
+                  **{f"env.{k}": str(v) for k, v in (env or {}).items()}}
+        return TrialRun(f"r{i}", f"t{i}", "FINISHED", params, {
+            "eval/success_rate": rate, "data/demo_timesteps": 90.0 if opt != "ppo" else 0.0,
+            "data/env_steps": 0.0 if opt != "ppo" else 1000.0})
+
+    trials, i = [], 0
+    for goal, env, geo, bc, ppo in (("15.0,26.0", None, (0.9, 1.0), (0.1, 0.3), (0.8, 0.6)),
+                                    ("15.0,26.0", {"steer_gain": -1}, (0.2, 0.4), (0.5, 0.7), (0.1, 0.3)),
+                                    ("14.0,-14.0", None, (1.0, 0.8), (0.2, 0.2), (1.0, 1.0))):
+        for seed in range(2):
+            trials += [run(i, "obs_align", "cem", goal, geo[seed], seed, env), run(i + 1, "scratch", "bc", goal,
+                                                                                   bc[seed], seed, env),
+                       run(i + 2, "scratch", "ppo", goal, ppo[seed], seed, env)]
+            i += 3
+    table = results_table(SweepRuns("conditions", "1", [], trials))
+    # the needed table: one row per goal and env, never pooled over them
+    assert "| obs_align + cem (episodes) (env.steer_gain=-1, goal=15.0,26.0) | 2 | 0.30 | 2 | not reached |" in table
+    assert "| obs_align + cem (episodes) (goal=14.0,-14.0) | 2 | 0.90 | 2 | 2 |" in table
+    # by task condition: each method on each task, PPO under "no demos"
+    assert "| goal (15, 26); steer_gain=-1 | obs_align + cem (episodes) | 0.30 [0.20, 0.40] |  |" in table
+    assert "| goal (14, -14) | scratch + ppo |  | 1.00 [1.00, 1.00] (1,000 env steps) |" in table
+    assert "PPO from scratch (no demos): success" not in table  # three tasks: no line pooling them
+    # geometry against scratch, per task and size: + where it wins, - where it loses
+    assert ("| goal (15, 26) | 2 | obs_align + cem (episodes) | 0.95 | scratch + bc (episodes) | 0.20 | "
+            "1.00 [1.00, 1.00] | +0.750 [+0.600, +0.900] |") in table
+    assert ("| goal (15, 26); steer_gain=-1 | 2 | obs_align + cem (episodes) | 0.30 | scratch + bc (episodes) | 0.60 "
+            "| 0.00 [0.00, 0.00] | -0.300 [-0.500, -0.100] |") in table
+    trust = table.split("## Which method to trust")[1]
+    rows = [r for r in trust.splitlines() if r.startswith("| goal")]
+    assert len(rows) == 3 and all(r.count("obs_align + cem") == 1 and "scratch + bc" in r for r in rows)
+    path = fig_generalisation(trials, tmp_path / "fig5.png")
+    assert path is not None and path.stat().st_size > 10_000
+    assert fig_generalisation([t for t in trials if t.params["goal"] == "14.0,-14.0"], tmp_path / "one.png") is None

@@ -16,6 +16,7 @@ class ActionAlign(SingleBaseAdapter):
     """
 
     name = "action_align"
+    geometric = True
 
     def __init__(self, base: GaussianMLPPolicy) -> None:
         super().__init__(base)

@@ -22,6 +22,7 @@ class ActionRealign(SingleBaseAdapter):
     """
 
     name = "action_realign"
+    geometric = True
     bc_loss = "nll_raw"
     report_trajectory_first = True
 

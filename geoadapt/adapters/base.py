@@ -144,6 +144,9 @@ class Adapter(nn.Module):
     multi_base: ClassVar[bool] = False
     #: False for a class with no base policy at all (``scratch``): one adapter, built without bases.
     uses_bases: ClassVar[bool] = True
+    #: True for the paper's geometric classes, which reuse the bases through a map of the observations or the
+    #: actions or a choice among the bases; the report sets them against the residual and learning from scratch.
+    geometric: ClassVar[bool] = False
     #: the class's own trial fields (:class:`ClassFields`: their defaults and ranges)
     fields_model: ClassVar[type[ClassFields]] = ClassFields
     #: the report draws this class's trajectory first (the paper's Fig. 2 shows a base re-used by alignment)

@@ -38,6 +38,7 @@ class ObsAlign(SingleBaseAdapter):
     """
 
     name = "obs_align"
+    geometric = True
     bc_loss = "mse_executed"
     fields_model = ObsAlignFields
     report_trajectory_first = True

@@ -51,6 +51,7 @@ class SoftSwitch(Adapter):
     """Trainable: the weight network W only. Deterministic mode: the mean of ``argmax_tau W(s, tau)``."""
 
     name = "soft_switch"
+    geometric = True
     multi_base = True
     fields_model = SwitchFields
 
