@@ -29,9 +29,10 @@ test: setup
 	$(BIN)/ruff check geoadapt tests
 	$(BIN)/pytest -m "not learning"
 
-# The fast tiers alone (no Ray, no servers, no browser): hand-computed values and tiny-budget runs.
+# The fast tiers alone (no Ray, no servers, no browser): hand-computed values and tiny-budget runs, on two
+# worker processes (pytest-xdist; these tiers share no server or port, so their tests run in any order).
 test-fast: setup
-	$(BIN)/pytest -m "exact or smoke"
+	$(BIN)/pytest -m "exact or smoke" -n 2
 
 lint: setup
 	$(BIN)/ruff check geoadapt tests
