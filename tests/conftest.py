@@ -31,6 +31,47 @@ def ray_local():
     ray.shutdown()
 
 
+@pytest.fixture
+def cli_in_process(capsys, monkeypatch):
+    """``cli_in_process(args, cwd=None) -> CompletedProcess``: ``geoadapt ARGS`` run in this process (its imports
+    already loaded), with the exit code and the streams the console script (``sys.exit(main())``) gives: an error
+    that escaped ``main`` would fail the test as it would fail the command."""
+    import subprocess
+
+    from geoadapt.cli import main
+
+    def run(args: list[str], cwd: Path | None = None) -> subprocess.CompletedProcess:
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse's own exit
+            code = exc.code if isinstance(exc.code, int) else 1
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(list(args), code, out.out, out.err)
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def new_mlflow_store(tmp_path_factory):
+    """``new_mlflow_store(path) -> uri``: an empty MLflow sqlite store at ``path``, copied from one migrated once
+    per session (a fresh store's schema migration takes seconds; the copy, none)."""
+    import shutil
+
+    from mlflow.tracking import MlflowClient
+
+    template = tmp_path_factory.mktemp("mlflow_template") / "mlflow.db"
+    MlflowClient(tracking_uri=f"sqlite:///{template}").search_experiments()  # creates and migrates it
+
+    def new(path: Path) -> str:
+        shutil.copyfile(template, path)
+        return f"sqlite:///{path}"
+
+    return new
+
+
 @pytest.fixture(scope="session")
 def mlflow_server(tmp_path_factory):
     """``mlflow server`` on 127.0.0.1 with a sqlite backend and proxied artifacts; yields its URI."""

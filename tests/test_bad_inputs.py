@@ -172,17 +172,21 @@ def test_adapt_optim_typo_is_one_line(tmp_path):
 
 # -- report ----------------------------------------------------------------------------------------------------------
 @pytest.mark.smoke
-def test_report_of_a_missing_store_or_experiment_creates_nothing_and_lists_what_exists(tmp_path):
-    proc = _cli(["report", "--experiment", "nosuch"], tmp_path)  # the default store ./mlflow.db is not there
+def test_report_of_a_missing_store_or_experiment_creates_nothing_and_lists_what_exists(tmp_path, new_mlflow_store,
+                                                                                      cli_in_process):
+    def cli(args):
+        return cli_in_process(args, cwd=tmp_path)
+
+    proc = cli(["report", "--experiment", "nosuch"])  # the default store ./mlflow.db is not there
     _one_line(proc, f"tracking uri sqlite:///{tmp_path.resolve()}/mlflow.db: no MLflow store at")
-    proc = _cli(["report", "--experiment", "nosuch", "--tracking-uri", f"sqlite:///{tmp_path}/other.db"], tmp_path)
+    proc = cli(["report", "--experiment", "nosuch", "--tracking-uri", f"sqlite:///{tmp_path}/other.db"])
     _one_line(proc, "--tracking-uri")
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no store, no report directory
     from mlflow.tracking import MlflowClient
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = new_mlflow_store(tmp_path / "mlflow.db")
     MlflowClient(uri).create_experiment("there")
-    proc = _cli(["report", "--experiment", "nosuch", "--tracking-uri", uri], tmp_path)
+    proc = cli(["report", "--experiment", "nosuch", "--tracking-uri", uri])
     _one_line(proc, "no MLflow experiment named 'nosuch' at")
     assert "(experiments: there)" in proc.stderr and "INFO" not in proc.stderr
     assert not (tmp_path / "report").exists()

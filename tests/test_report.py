@@ -39,8 +39,8 @@ def _log_trial(client, exp, parent, name, params, metrics, status="FINISHED", hi
 
 
 @pytest.fixture
-def store(tmp_path):
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+def store(tmp_path, new_mlflow_store):
+    uri = new_mlflow_store(tmp_path / "mlflow.db")
     client = MlflowClient(tracking_uri=uri)
     exp = client.create_experiment("rep", artifact_location=(tmp_path / "art").as_uri())
     parent = client.create_run(exp, run_name="rep", tags={"geoadapt.role": "sweep"}).info.run_id
@@ -100,15 +100,16 @@ def test_report_command_writes_every_figure_and_logs_to_parent(store, tmp_path):
 
 
 @pytest.mark.smoke
-def test_report_refuses_unknown_or_empty_experiment(store, tmp_path):
+def test_report_refuses_unknown_or_empty_experiment(store, tmp_path, capsys):
+    from geoadapt.cli import main
+
     uri, client, _ = store
     client.create_experiment("empty", artifact_location=(tmp_path / "e").as_uri())
     for name, message in (("nope", "no MLflow experiment named"), ("empty", "has no trial runs")):
-        proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "report", "--experiment", name, "--out",
-                               str(tmp_path / name), "--tracking-uri", uri], capture_output=True, text=True,
-                              timeout=300)
-        assert proc.returncode == 2 and message in proc.stderr
-        assert len(proc.stderr.strip().splitlines()) == 1
+        code = main(["report", "--experiment", name, "--out", str(tmp_path / name), "--tracking-uri", uri])
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1
         assert not (tmp_path / name).exists()
 
 
@@ -133,7 +134,7 @@ def test_best_configuration_shows_the_demo_timesteps_a_trial_used():
 
 
 @pytest.mark.smoke
-def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_path):
+def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_path, new_mlflow_store):
     """Runs logged when the params said None for a class default, and runs logged with the values used (and the
     tag naming the defaulted ones), give the same table: a configuration is shown as it was given."""
     from geoadapt.sweep.tracking.mlflow_runs import flatten_params
@@ -144,7 +145,7 @@ def test_table_is_the_same_whether_params_record_none_or_the_values_used(tmp_pat
               ("obs_align", "cem", {"prior": "identity"}, 0.5, 0.0), ("scratch", "ppo", {}, 0.6, 0.0)]
     tables = []
     for style in ("none", "used"):
-        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / style}.db")
+        client = MlflowClient(tracking_uri=new_mlflow_store(tmp_path / f"{style}.db"))
         exp = client.create_experiment("same", artifact_location=(tmp_path / style).as_uri())
         parent = client.create_run(exp, run_name="same", tags={"geoadapt.role": "sweep"}).info.run_id
         for i, (cls, opt, given, rate, switch) in enumerate(trials):

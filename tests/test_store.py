@@ -243,8 +243,8 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     ],
 )
 @pytest.mark.smoke
-def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: str) -> None:
-    proc = _cli(*args)
+def test_cli_bad_arguments_exit_2_with_one_line(args: tuple[str, ...], needle: str, cli_in_process) -> None:
+    proc = cli_in_process(list(args))
     assert proc.returncode == 2 and proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0]

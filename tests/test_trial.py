@@ -224,9 +224,8 @@ def test_eval_every_reports_success_during_training(entries, optimiser):
      "/nonexistent/store"),
 ])
 @pytest.mark.smoke
-def test_cli_bad_input_is_one_line_exit_2(args, needle):
-    proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "adapt", *args, "--json"], capture_output=True,
-                          text=True, timeout=120)
+def test_cli_bad_input_is_one_line_exit_2(args, needle, cli_in_process):
+    proc = cli_in_process(["adapt", *args, "--json"])
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
