@@ -250,7 +250,7 @@ def condition_text(condition: Sequence[tuple[str, str]]) -> str:
     goal = [v for k, v in condition if k == "goal"]
     env = [f"{k.removeprefix('env.')}={v}" for k, v in condition if k.startswith("env.")]
     evaluation = [f"eval {k.removeprefix('eval_env.')}={v}" for k, v in condition if k.startswith("eval_env.")]
-    parts = [f"goal ({', '.join(f'{float(c):g}' for c in goal[0].split(','))})"] if goal else []
+    parts = [f"goal ({', '.join(f'{float(c):.3g}' for c in goal[0].split(','))})"] if goal else []
     parts += [", ".join(env)] if env else []
     parts += [", ".join(evaluation)] if evaluation else []
     return "; ".join(parts) or "default"
@@ -339,7 +339,8 @@ def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
         opt, _, extra = rest.partition(" (")  # a curve's own settings stay on its line, not on its panel
         by_opt.setdefault(opt, {})[f"{cls} ({extra}" if extra else cls] = points
     classes = sorted({cls for panel in by_opt.values() for cls in panel})
-    colours = dict(zip(classes, plt.get_cmap("tab10").colors * 3, strict=False))
+    palette = plt.get_cmap("tab10").colors
+    colours = {c: palette[i % len(palette)] for i, c in enumerate(classes)}
     # lines that coincide (several classes at 1.0) stay visible: own marker and dash, and a small offset in x
     styles = {c: ("osD^vPX*"[i % 8], ["-", "--", "-.", ":"][i % 4], 1.0 + 0.035 * (i - (len(classes) - 1) / 2))
               for i, c in enumerate(classes)}
@@ -394,8 +395,9 @@ def fig_generalisation(trials: Sequence[TrialRun], path: Path) -> Path | None:
     short = {_curve_label(t, method_only=True): t.method for t in trials}  # the legend's names, where unambiguous
     if len(set(short.values())) < len(methods):
         short = {m: m for m in methods}
-    colours = dict(zip(methods, plt.get_cmap("tab10").colors * 3, strict=False))
-    markers = dict(zip(methods, "osD^vPX*" * 4, strict=False))
+    palette = plt.get_cmap("tab10").colors
+    colours = {m: palette[i % len(palette)] for i, m in enumerate(methods)}
+    markers = {m: "osD^vPX*"[i % 8] for i, m in enumerate(methods)}
     sizes = sorted({_demo_size(t) for t in trials if t.learns_from_demos and _demo_size(t) > 0})
     fig, axes = plt.subplots(len(goals), len(rests), figsize=(2.4 * len(rests) + 2.6, 2.3 * len(goals) + 0.8),
                              sharex=True, sharey=True, squeeze=False)
@@ -420,12 +422,12 @@ def fig_generalisation(trials: Sequence[TrialRun], path: Path) -> Path | None:
         ax.minorticks_off()
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.set_title(condition_text(((("goal", goal),) if goal else ()) + rest), fontsize=7)
+        ax.set_title(condition_text(rest) if rest else "nominal", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("expert episodes" if any(t.number("demo_episodes") for t in trials) else "demo timesteps",
                       fontsize=8)
-    for row in axes:
-        row[0].set_ylabel("success rate", fontsize=8)
+    for row, goal in zip(axes, goals, strict=True):
+        row[0].set_ylabel(f"{condition_text((('goal', goal),)) if goal else ''}\nsuccess rate", fontsize=8)
     handles = [plt.Line2D([], [], color=colours[m], marker=markers[m], markersize=3, label=short[m])
                for m in methods]
     fig.legend(handles=handles, loc="center right", fontsize=6, frameon=False)
