@@ -54,6 +54,15 @@ def test_what_counts_as_an_outage():
     assert is_outage(_refused())
     assert is_outage(requests.exceptions.ReadTimeout("read timed out"))
     assert is_outage(ConnectionResetError(104, "reset"))
+    # the server killed in the middle of its answer: MLflow raises its "API request ... failed" over the broken read
+    try:
+        try:
+            raise requests.exceptions.ChunkedEncodingError("Connection broken: IncompleteRead(0 bytes read)")
+        except requests.exceptions.ChunkedEncodingError as e:
+            raise MlflowException(f"API request to http://127.0.0.1:1/api/2.0/mlflow/runs/log-batch failed with "
+                                  f"exception {e}") from e
+    except MlflowException as wrapped:
+        assert is_outage(wrapped)
     assert is_outage(RestException({"error_code": "TEMPORARILY_UNAVAILABLE", "message": "503"}))
     assert is_outage(RestException({"error_code": "INTERNAL_ERROR", "message": "boom"}))
     assert not is_outage(RestException({"error_code": "INVALID_PARAMETER_VALUE", "message": "bad param"}))

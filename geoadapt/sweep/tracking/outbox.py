@@ -42,8 +42,16 @@ def is_outage(exc: BaseException) -> bool:
     """True for a failure that says the tracking server is unreachable or unwell (retry later), False for one that
     says the request itself is wrong (a 4xx answer, a bad argument, a local bug): follows the exception's chain,
     since MLflow wraps the transport's errors in its own."""
+    import http.client
+
     import requests
+    import urllib3
     from mlflow.exceptions import MlflowException, RestException
+
+    # the server went away: refused, timed out, or the connection broken in the middle of its answer
+    broken = (requests.exceptions.ConnectionError, requests.exceptions.Timeout,
+              requests.exceptions.ChunkedEncodingError, urllib3.exceptions.ProtocolError, http.client.IncompleteRead,
+              ConnectionError, TimeoutError)
 
     seen: set[int] = set()
     e: BaseException | None = exc
@@ -52,8 +60,7 @@ def is_outage(exc: BaseException) -> bool:
         if isinstance(e, requests.exceptions.HTTPError):
             status = getattr(e.response, "status_code", None)
             return status is not None and status >= 500
-        if isinstance(e, (requests.exceptions.ConnectionError, requests.exceptions.Timeout, ConnectionError,
-                          TimeoutError)):
+        if isinstance(e, broken):
             return True
         if isinstance(e, RestException):  # the server answered with an MLflow error
             return e.get_http_status_code() >= 500
