@@ -401,10 +401,11 @@ def fig_generalisation(trials: Sequence[TrialRun], path: Path) -> Path | None:
     sizes = sorted({_demo_size(t) for t in trials if t.learns_from_demos and _demo_size(t) > 0})
     fig, axes = plt.subplots(len(goals), len(rests), figsize=(2.4 * len(rests) + 2.6, 2.3 * len(goals) + 0.8),
                              sharex=True, sharey=True, squeeze=False)
+    panels = _group(trials, lambda t: (dict(c := _condition_of(t, conditions)).get("goal"),
+                                       tuple(kv for kv in c if kv[0] != "goal")))
     for (i, goal), (j, rest) in product(enumerate(goals), enumerate(rests)):
         ax = axes[i][j]
-        runs = [t for t in trials if dict(_condition_of(t, conditions)).get("goal") == goal
-                and tuple(kv for kv in _condition_of(t, conditions) if kv[0] != "goal") == rest]
+        runs = panels.get((goal, rest), [])
         for k, (method, group) in enumerate(sorted(_group(runs, lambda t: _curve_label(t, method_only=True)).items())):
             demo = [t for t in group if t.learns_from_demos]
             if not demo:

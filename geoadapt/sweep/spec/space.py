@@ -206,11 +206,11 @@ class DefineByRun:
             if not _holds(param, cfg):
                 continue
             kind = param.kind
-            if name == "goal":  # the targets: categorical over exact labels, mapped back to the goals
-                labels = {goal_label(g): g for g in param.values}
-                value = labels[trial.suggest_categorical(name, list(labels))]
-            elif kind in ("grid", "choice") and any(isinstance(v, dict) for v in param.values):
-                labels = {json.dumps(v, sort_keys=True): v for v in param.values}  # Optuna takes scalars only
+            if name == "goal" or (kind in ("grid", "choice") and any(isinstance(v, dict) for v in param.values)):
+                # the targets' goals, a whole env mapping: Optuna takes scalars only, so a categorical over exact
+                # labels, mapped back to the values
+                label = goal_label if name == "goal" else (lambda v: json.dumps(v, sort_keys=True))
+                labels = {label(v): v for v in param.values}
                 value = labels[trial.suggest_categorical(name, list(labels))]
             elif kind in ("grid", "choice"):
                 value = trial.suggest_categorical(name, param.values)
