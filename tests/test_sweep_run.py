@@ -395,3 +395,31 @@ failure: {max_retries: 1}
         scores = [noop_score(TrialConfig.model_validate({**cfg["config"], "seed": s}).model_dump(mode="json"))
                   for s in (0, 1)]
         assert child.data.metrics["eval/success_rate"] == pytest.approx(sum(scores) / 2)
+
+
+def test_a_rewritten_store_reaches_the_trials_of_a_reused_worker(tmp_path, ray_local):
+    """A worker process keeps the bases it fetched, keyed by the store's identity (directory and files' times): a
+    store rewritten under the same path is fetched again, as the base-policy actor reloads it."""
+    import torch
+
+    from geoadapt.policies.mlp import GaussianMLPPolicy
+    from geoadapt.policies.store import StoreEntry, save_store
+    from geoadapt.sweep.run.actors import base_policy_actor, frozen_bases
+
+    def store(goal: tuple[float, float], std: float) -> str:
+        policy = GaussianMLPPolicy()
+        with torch.no_grad():
+            policy.log_std.fill_(std)
+        entry = StoreEntry(name="only", goal=goal, seed=0, policy=policy.freeze(), env={}, ppo={}, env_steps=0,
+                           success_rate=0.0, eval_episodes=0, mean_return=0.0)
+        return str(save_store(tmp_path / "bases", [entry]))
+
+    path = store((30.0, 0.0), -1.0)
+    base_policy_actor()
+    (first,) = frozen_bases(path)
+    assert first.goal == (30.0, 0.0)
+    time.sleep(0.01)  # a later modification time for the rewrite
+    store((0.0, 30.0), -2.0)
+    (second,) = frozen_bases(path)
+    assert second.goal == (0.0, 30.0) and float(second.policy.log_std[0]) == -2.0
+    assert frozen_bases(path)[0] is second  # fetched once per store version

@@ -73,16 +73,18 @@ def base_policy_actor() -> ray.actor.ActorHandle:
                                    get_if_exists=True).remote()
 
 
-_BASES_CACHE: dict[str | None, list[Any]] = {}
+_BASES_CACHE: dict[str, list[Any]] = {}  # store key (store_key) -> its frozen bases
 
 
 def frozen_bases(path: str | None) -> list[Any]:
-    """The store's base policies from the actor (cached per worker process: reused actors fetch them once)."""
-    if path not in _BASES_CACHE:
+    """The store's base policies from the actor (cached per worker process: reused actors fetch them once; a store
+    rewritten since is fetched again, as the actor reloads it)."""
+    key = store_key(path)
+    if key not in _BASES_CACHE:
         actor = ray.get_actor(BASE_ACTOR, namespace=NAMESPACE)
         (ref,) = ray.get(actor.get.remote(path))
-        _BASES_CACHE[path] = ray.get(ref)
-    return _BASES_CACHE[path]
+        _BASES_CACHE[key] = ray.get(ref)
+    return _BASES_CACHE[key]
 
 
 @ray.remote(num_cpus=0)
