@@ -13,6 +13,7 @@ import re
 import sys
 
 from geoadapt.errors import UsageError
+from geoadapt.exiting import freeze_at_exit
 
 #: subcommand -> (module, one-line help). A new subcommand is one module plus one line here.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -60,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    freeze_at_exit()
     try:
         return int(args._run(args) or 0)
     except UsageError as exc:

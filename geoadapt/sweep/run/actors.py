@@ -24,6 +24,8 @@ from typing import Any
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
+from geoadapt.exiting import freeze_at_exit
+
 # The actors' processes import this module to host them and must come up fast (the sweep waits for them): torch,
 # the env stack and the store are imported by the methods that need them, in the process that runs them.
 
@@ -46,6 +48,7 @@ class BasePolicyActor:
     """Loads each base-policy store once per cluster and hands out an object-store reference to it."""
 
     def __init__(self) -> None:
+        freeze_at_exit()
         self._refs: dict[str, ray.ObjectRef] = {}
         self._loads: dict[str, int] = {}  # store key -> times loaded from disk
         self._policy_loads = 0
@@ -92,19 +95,26 @@ class RolloutWorker:
     """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in the vectorised CarGoal env."""
 
     def __init__(self) -> None:
-        import torch  # noqa: PLC0415 (module comment)
+        freeze_at_exit()
+        self._streams: Any = None  # the env stack, loaded by the first rollout (a sweep of no-op trials needs none)
 
-        torch.set_num_threads(1)
-        from geoadapt.rollout import StreamServer  # the env stack: see the imports' comment
+    def _env_stack(self) -> Any:
+        if self._streams is None:
+            import torch  # noqa: PLC0415 (module comment)
 
-        self._streams = StreamServer()
+            torch.set_num_threads(1)
+            from geoadapt.rollout import StreamServer  # noqa: PLC0415 (module comment)
+
+            self._streams = StreamServer()
+        return self._streams
 
     def stream(self, op: str, *args: Any) -> Any:
         """Serve a training rollout stream (:class:`geoadapt.rollout.StreamServer`: open, collect, close)."""
-        return getattr(self._streams, op)(*args)
+        return getattr(self._env_stack(), op)(*args)
 
     def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
                  kwargs: dict[str, Any]) -> dict[str, Any]:
+        self._env_stack()
         from geoadapt.evaluation import evaluate  # noqa: PLC0415 (module comment)
 
         return evaluate(actor, goal, episodes=episodes, seed=seed, **kwargs)

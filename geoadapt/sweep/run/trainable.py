@@ -29,6 +29,7 @@ import torch
 from ray import tune
 from ray.tune import Checkpoint
 
+from geoadapt.exiting import freeze_at_exit
 from geoadapt.files import atomic_write
 from geoadapt.sweep.run.actors import PoolEvaluator, frozen_bases
 from geoadapt.sweep.run.group import FaultPlan, SeedGroup
@@ -40,6 +41,8 @@ from geoadapt.sweep.tracking.report import TrialReport
 from geoadapt.trial import TrialConfig, TrialResult, run_trial
 
 STATE = "state.json"
+freeze_at_exit()  # imported by every trial actor: Tune waits for each to exit at the end of a sweep
+
 #: Without a scheduler, iteration rows are sent to Tune at most this often (the rest ride in the next report).
 COALESCE_S = 0.5
 
@@ -178,3 +181,4 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     report(TrialReport(step=max(state["emitted"], 0), metrics=state["final"], done=True,
                        info=state["infos"].get("0", {}), seeds=state["units"] if obj.seed_runs else None), True)
     shutil.rmtree(workdir, ignore_errors=True)  # report() has persisted the checkpoint to the sweep's storage
+
