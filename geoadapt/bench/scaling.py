@@ -16,7 +16,8 @@ trial, the books closed) and ``trials_per_minute`` from it; ``trial_phase_s`` (f
 from the MLflow runs) and its rate; the CPU time of the driver and of the nodes' processes, the cores the sweep got
 on average (``cores_busy``) and the CPU it spends per trial; which node ran each trial (each trial's process, from
 Tune's results, matched to the Tune actors the cluster's GCS lists). ``ratio`` = two-node / one-node trials per
-minute (the bar: >= 1.7).
+minute (the bar: >= 1.7); ``ratio_ceiling``: the ratio the machine's cores allow, given the CPU the two-node sweep
+spent (:func:`ratio_ceiling`).
 
 On a machine with 2 cores, two 1-CPU nodes take both cores: the driver, Ray's own processes (GCS, raylets) and the
 MLflow writes then share them with the trials, as does any other load (``loadavg`` is recorded before and after
@@ -409,6 +410,16 @@ def run(args: argparse.Namespace) -> dict:
         raise
     shutil.rmtree(root, ignore_errors=True)
     ratio = two["trials_per_minute"] / one["trials_per_minute"]
-    return {"cpu_count": os.cpu_count(), "root": str(root), "one_node": one, "two_nodes": two, "ratio": ratio,
+    cores = os.cpu_count() or 1
+    return {"cpu_count": cores, "root": str(root), "one_node": one, "two_nodes": two, "ratio": ratio,
             "ratio_trial_phase": two["trials_per_minute_trial_phase"] / one["trials_per_minute_trial_phase"],
-            "bar": BAR, "meets_bar": ratio >= BAR, "note": NOTE}
+            "ratio_ceiling": ratio_ceiling(one, two, cores), "bar": BAR, "meets_bar": ratio >= BAR, "note": NOTE}
+
+
+def ratio_ceiling(one: dict, two: dict, cores: int) -> float:
+    """The largest ratio this machine allows the two-node sweep, given the CPU it spent: its driver's and its
+    nodes' CPU seconds, done by ``cores`` cores with none idle, take at least ``cpu / cores`` seconds of wall time,
+    so its trials per minute are at most ``trials / (cpu / cores)``. On a machine with as many cores as the
+    clusters have nodes, a ratio above this ceiling is out of reach however well the trials are packed."""
+    floor_s = (two["driver_cpu_s"] + two["nodes_cpu_s"]) / cores
+    return (two["trials"] / floor_s * 60.0) / one["trials_per_minute"]
