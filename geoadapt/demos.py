@@ -132,6 +132,20 @@ def split_demos(demos: Demos, held_fraction: float = 0.25) -> tuple[Demos, Demos
     return demos.take(np.flatnonzero(~held)), demos.take(np.flatnonzero(held))
 
 
+def fold_demos(demos: Demos, folds: int = 4) -> list[tuple[Demos, Demos]]:
+    """``[(fit, held), ...]``: ``folds`` contiguous groups of the episodes (as many as there are episodes, when
+    fewer), each held out once while the others fit; a set of one episode is cut into ``folds`` contiguous blocks
+    of its timesteps instead. Every row is held out exactly once."""
+    n = demos.num_episodes
+    if n >= 2:
+        k = min(folds, n)
+        group = demos.episode * k // n
+    else:
+        k = max(1, min(folds, len(demos) - 1))
+        group = np.arange(len(demos)) * k // len(demos)
+    return [(demos.take(np.flatnonzero(group != j)), demos.take(np.flatnonzero(group == j))) for j in range(k)]
+
+
 class _Demonstrator:
     """The scripted expert as a rollout actor: it executes its action plus DART noise (drawn from ``rng``,
     clipped to the action box) and records its own noise-free action, the label, at every step."""

@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -37,7 +37,7 @@ from PIL import Image
 
 from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
-from geoadapt.demos import Demos, split_demos
+from geoadapt.demos import Demos, fold_demos, split_demos
 from geoadapt.evaluation import evaluate
 from geoadapt.files import atomic_open
 from geoadapt.losses import Objective, default_objective, demo_batch
@@ -106,11 +106,13 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     demo_episodes: int | None = None
     """expert demo episodes, whole ones (>= 1): the demos' size in episodes instead of ``demo_timesteps``, which it
     replaces (learning from one or two demonstrations)"""
-    selection: Literal["train", "held_out"] = "train"
+    selection: Literal["train", "held_out", "cross_val"] = "train"
     """model selection: ``train`` keeps the ensemble member of lowest training loss; ``held_out`` fits on all but
     a quarter of the demo episodes (of the last quarter of the one episode there is) and on the rest chooses the
     member, and whether the optimiser's fit beats the class's prior alone (obs_align's rigid T), by held-out loss;
-    the chosen member is then fitted again, the same way, on every demo"""
+    ``cross_val`` makes the same two choices by the held-out loss summed over 4 folds of the episodes (each held
+    out once; one fold per episode below 4; a single episode's timesteps in 4 blocks). Either way the chosen member
+    is then fitted again, the same way, on every demo"""
     seed: int = 0
     """seed of the demos, the adapter's init and the optimiser"""
     demo_noise: float | None = None
@@ -393,8 +395,10 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     env_budget = config.env_steps
     if env_budget is not None and opt_cls.uses_env and len(members) > 1:
         env_budget = env_budget // len(members)
-    fit_demos, held = split_demos(demos) if config.selection == "held_out" and demos is not None else (demos, None)
     fitter = _MemberFitter(config, policies, opt_cls(config.optim), report, current, rollouts, env_budget)
+    if config.selection == "cross_val" and demos is not None:
+        return _cross_validated(config, entries, members, demos, fitter)
+    fit_demos, held = split_demos(demos) if config.selection == "held_out" and demos is not None else (demos, None)
     best: Member | None = None
     losses: dict[str, float] = {}
     priors: dict[str, dict[str, float]] = {}
@@ -419,6 +423,37 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations, any_diverged, kept)
 
 
+def _cross_validated(config: TrialConfig, entries: list[Any], members: Sequence[int | None], demos: Demos,
+                     fitter: _MemberFitter) -> Ensemble:
+    """Cross-validated selection (``TrialConfig.selection``): each member is fitted on every fold's fit part; its
+    fit and its prior are scored on the fold's held-out part, the losses weighted by held-out rows and summed over
+    the folds; the member of the lowest sum (fit or prior, whichever is lower; the prior on a tie) is fitted again
+    on every demo."""
+    folds = fold_demos(demos)
+    losses: dict[str, float] = {}
+    kept: dict[str, str] = {}
+    any_diverged = False
+    for index in members:
+        label = entries[index].name if index is not None else config.target_class
+        fitted_sum = prior_sum = 0.0
+        has_prior = True
+        for fit_part, held in folds:
+            fitted, prior, diverged = fitter.held_out_losses(index, label, fit_part, held)
+            any_diverged |= diverged
+            fitted_sum += fitted * len(held)
+            has_prior = has_prior and prior is not None
+            prior_sum += (prior if prior is not None else math.inf) * len(held)
+        fitted_sum = fitted_sum if math.isfinite(fitted_sum) else math.inf
+        kept[label] = "prior" if has_prior and prior_sum <= fitted_sum else "fit"
+        losses[label] = min(fitted_sum, prior_sum) / len(demos)
+    chosen = min(members, key=lambda i: losses[entries[i].name if i is not None else config.target_class])
+    label = entries[chosen].name if chosen is not None else config.target_class
+    best, prior, _ = fitter.fit(chosen, label, demos, None, prior_only=kept[label] == "prior")
+    priors = {label: prior} if prior is not None else {}
+    return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations,
+                    any_diverged or best.fit.diverged, kept)
+
+
 class _MemberFitter:
     """Fits one ensemble member at a time (:func:`fit_ensemble`), counting env steps and iterations across them."""
 
@@ -434,6 +469,28 @@ class _MemberFitter:
             prior_only: bool = False) -> tuple[Member, dict[str, float] | None, str | None]:
         """The member over base ``index`` fitted on ``demos`` (its prior, then the optimiser; the prior alone when
         ``prior_only``), with its held-out choice when ``held`` is given: (member, its prior, "fit"/"prior"/None)."""
+        member, prior, at_prior = self._fit(index, label, demos, prior_only, keep_prior=held is not None)
+        if prior_only and prior is not None:
+            return member, prior, "prior"
+        kept = None
+        if held is not None and not member.fit.diverged:
+            fit, kept = held_out_choice(member.adapter, self.objective, held, member.fit, at_prior)
+            member = replace(member, fit=fit)
+        return member, prior, kept
+
+    def held_out_losses(self, index: int | None, label: str, demos: Demos, held: Demos
+                        ) -> tuple[float, float | None, bool]:
+        """The member over base ``index`` fitted on ``demos`` as :meth:`fit` fits it, scored on ``held``: (its
+        loss as fitted, its prior's loss or None, whether the fit diverged)."""
+        member, _, at_prior = self._fit(index, label, demos, False, keep_prior=True)
+        if member.fit.diverged:
+            return math.inf, None, True
+        fitted, prior = held_out_scores(member.adapter, self.objective, held, at_prior)
+        return fitted, prior, False
+
+    def _fit(self, index: int | None, label: str, demos: Demos | None, prior_only: bool, keep_prior: bool
+             ) -> tuple[Member, dict[str, float] | None, torch.Tensor | None]:
+        """(member, its prior, the parameters at the prior when ``keep_prior`` and the class has one)."""
         config = self.config
         adapter = build_adapter(config.target_class, self.policies, index, seed=config.seed, fields=self.fields)
         adapter.set_action_box(*config.task_spec.action_bounds)
@@ -444,8 +501,8 @@ class _MemberFitter:
         if prior_only and prior is not None:
             with torch.no_grad():
                 loss = float(objective(adapter, batch))
-            return Member(index, label, adapter, FitResult(loss=loss, iterations=0, env_steps=0)), prior, "prior"
-        at_prior = adapter.get_flat().clone() if prior is not None and held is not None else None
+            return Member(index, label, adapter, FitResult(loss=loss, iterations=0, env_steps=0)), prior, None
+        at_prior = adapter.get_flat().clone() if prior is not None and keep_prior else None
         budget = Budget(demo_timesteps=len(demos) if demos is not None else 0, env_steps=self.env_budget,
                         iterations=config.iterations)
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
@@ -453,12 +510,9 @@ class _MemberFitter:
                              prior_fitted=prior is not None, rollouts=self.rollouts, task=config.task,
                              env=config.env_kwargs)
         fit = self.optimiser.fit(adapter, context, budget)
-        kept = None
-        if held is not None and not fit.diverged:
-            fit, kept = held_out_choice(adapter, objective, held, fit, at_prior)
         self.env_steps += fit.env_steps
         self.iterations += fit.iterations
-        return Member(index, label, adapter, fit), prior, kept
+        return Member(index, label, adapter, fit), prior, at_prior
 
 
 def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: FitResult,
@@ -466,18 +520,27 @@ def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: Fi
     """The member's held-out loss as its selection criterion, and whether the optimiser's fit (``"fit"``) or the
     class's prior alone (``"prior"``, the parameters ``at_prior``) is kept: the lower held-out loss, the prior on a
     tie (the simpler model)."""
+    fitted_loss, prior_loss = held_out_scores(adapter, objective, held, at_prior)
+    if prior_loss is not None and (prior_loss <= fitted_loss or not math.isfinite(fitted_loss)):
+        adapter.set_flat(at_prior)
+        return replace(fit, selection=prior_loss), "prior"
+    return replace(fit, selection=fitted_loss), "fit"
+
+
+def held_out_scores(adapter: Adapter, objective: Objective, held: Demos, at_prior: torch.Tensor | None
+                    ) -> tuple[float, float | None]:
+    """``(loss of the adapter as fitted, loss at the parameters at_prior or None)`` on the held-out demos; the
+    adapter is left as fitted."""
     batch = demo_batch(held, adapter)
     with torch.no_grad():
         fitted_loss = float(objective(adapter, batch))
         if at_prior is None:
-            return replace(fit, selection=fitted_loss), "fit"
+            return fitted_loss, None
         fitted = adapter.get_flat().clone()
         adapter.set_flat(at_prior)
         prior_loss = float(objective(adapter, batch))
-    if prior_loss <= fitted_loss or not math.isfinite(fitted_loss):
-        return replace(fit, selection=prior_loss), "prior"
-    adapter.set_flat(fitted)
-    return replace(fit, selection=fitted_loss), "fit"
+        adapter.set_flat(fitted)
+    return fitted_loss, prior_loss
 
 
 def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig) -> tuple[Any, Any]:

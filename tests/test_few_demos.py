@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from adapt_fixtures import one_thread  # noqa: F401 (autouse fixture)
 
-from geoadapt.demos import generate_demos, split_demos
+from geoadapt.demos import fold_demos, generate_demos, split_demos
 from geoadapt.tasks import TARGET_GOAL
 from geoadapt.trial import TrialConfig, run_trial
 
@@ -88,3 +88,56 @@ def test_held_out_episodes_choose_the_member_and_every_demo_fits_it(tmp_path, mo
     assert sizes == [len(fit)] * 3 + [len(demos)]  # three members on the fit split, then the chosen one on all
     assert result.metrics["train/iterations"] == (3 + (result.info["member_kept"][result.info["chosen_base"]]
                                                        == "fit")) * 5
+
+
+@pytest.mark.exact
+def test_folds_hold_every_row_out_once_by_episodes_or_by_time_for_one_episode():
+    demos = generate_demos(TARGET_GOAL, None, 3, episodes=7)
+    folds = fold_demos(demos)
+    assert [held.num_episodes for _, held in folds] == [2, 2, 2, 1]  # episodes 0-1, 2-3, 4-5, 6
+    assert [fit.num_episodes for fit, _ in folds] == [5, 5, 5, 6]
+    assert np.array_equal(np.concatenate([held.obs for _, held in folds]), demos.obs)
+    assert all(len(fit) + len(held) == len(demos) for fit, held in folds)
+    assert [f.num_episodes for _, f in fold_demos(generate_demos(TARGET_GOAL, None, 3, episodes=2))] == [1, 1]
+    one = generate_demos(TARGET_GOAL, None, 3, episodes=1)
+    blocks = fold_demos(one)
+    assert len(blocks) == 4 and np.array_equal(np.concatenate([held.obs for _, held in blocks]), one.obs)
+    assert [len(held) for _, held in blocks] == [sum(1 for i in range(len(one)) if i * 4 // len(one) == j)
+                                                  for j in range(4)]  # contiguous quarters of its timesteps
+
+
+@pytest.mark.smoke
+def test_cross_validation_fits_every_member_on_every_fold_then_the_chosen_one_on_all(tmp_path, monkeypatch):
+    import geoadapt.trial as trial
+
+    sizes, scores = [], []
+    prepare, score = trial._prepare, trial.held_out_scores
+
+    def spy(adapter, objective, demos, config):
+        sizes.append(len(demos))
+        return prepare(adapter, objective, demos, config)
+
+    def scored(adapter, objective, held, at_prior):
+        scores.append((len(held), *score(adapter, objective, held, at_prior)))
+        return scores[-1][1:]
+
+    monkeypatch.setattr(trial, "_prepare", spy)
+    monkeypatch.setattr(trial, "held_out_scores", scored)
+    config = TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=3, selection="cross_val",
+                         iterations=5, eval_episodes=5)
+    result = run_trial(config, cache_dir=tmp_path)
+    demos = generate_demos(TARGET_GOAL, None, 0, episodes=3)
+    folds = fold_demos(demos)
+    assert len(folds) == 3
+    assert sizes == [len(fit) for fit, _ in folds] * 3 + [len(demos)]  # 3 members x 3 folds, then the chosen one
+    kept, chosen = result.info["member_kept"], result.info["chosen_base"]
+    names = list(result.info["member_losses"])  # the members in the order they were fitted
+    sums = []  # per member: (summed fit loss, summed prior loss) over its folds, weighted by held-out rows
+    for m in range(3):
+        rows = scores[3 * m:3 * m + 3]
+        sums.append((sum(n * f for n, f, _ in rows), sum(n * p for n, _, p in rows)))
+    best = min(range(3), key=lambda m: min(sums[m]))
+    assert chosen == names[best]
+    assert result.info["member_losses"][chosen] == pytest.approx(min(sums[best]) / len(demos))
+    assert kept[chosen] == ("prior" if sums[best][1] <= sums[best][0] else "fit")
+    assert result.metrics["train/iterations"] == (9 + (kept[chosen] == "fit")) * 5

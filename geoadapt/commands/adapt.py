@@ -40,8 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
     p.add_argument("--demo-episodes", type=positive_int, default=None, metavar="N",
                    help="expert demo episodes instead of --demo-timesteps (whole episodes: one or two demonstrations)")
-    p.add_argument("--selection", choices=("train", "held_out"), default="train",
-                   help="model selection: lowest training loss, or held-out demo episodes (base, and fit vs prior)")
+    p.add_argument("--selection", choices=("train", "held_out", "cross_val"), default="train",
+                   help="model selection: lowest training loss, held-out demo episodes, or 4-fold cross-validation "
+                        "over them (each choosing the base, and fit vs prior)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--demo-noise", type=noise_std, default=None, metavar="STD",
                    help="std of the demonstrator's DART action noise (default: 0.5 for switching classes, else 0)")
