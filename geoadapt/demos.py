@@ -134,15 +134,14 @@ def split_demos(demos: Demos, held_fraction: float = 0.25) -> tuple[Demos, Demos
 
 def fold_demos(demos: Demos, folds: int = 4) -> list[tuple[Demos, Demos]]:
     """``[(fit, held), ...]``: ``folds`` contiguous groups of the episodes (as many as there are episodes, when
-    fewer), each held out once while the others fit; a set of one episode is cut into ``folds`` contiguous blocks
-    of its timesteps instead. Every row is held out exactly once."""
+    fewer), each held out once while the others fit, so every row is held out exactly once. A set of one episode
+    has the one split of :func:`split_demos` (its last quarter held out): cut into blocks of time, its folds would
+    fit on an episode with a hole in it, and chose worse on the generalisation targets (README)."""
     n = demos.num_episodes
-    if n >= 2:
-        k = min(folds, n)
-        group = demos.episode * k // n
-    else:
-        k = max(1, min(folds, len(demos) - 1))
-        group = np.arange(len(demos)) * k // len(demos)
+    if n < 2:
+        return [split_demos(demos)]
+    k = min(folds, n)
+    group = demos.episode * k // n
     return [(demos.take(np.flatnonzero(group != j)), demos.take(np.flatnonzero(group == j))) for j in range(k)]
 
 

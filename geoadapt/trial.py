@@ -111,8 +111,8 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     a quarter of the demo episodes (of the last quarter of the one episode there is) and on the rest chooses the
     member, and whether the optimiser's fit beats the class's prior alone (obs_align's rigid T), by held-out loss;
     ``cross_val`` makes the same two choices by the held-out loss summed over 4 folds of the episodes (each held
-    out once; one fold per episode below 4; a single episode's timesteps in 4 blocks). Either way the chosen member
-    is then fitted again, the same way, on every demo"""
+    out once; one fold per episode below 4; a single episode: ``held_out``'s one split). Either way the chosen
+    member is then fitted again, the same way, on every demo"""
     seed: int = 0
     """seed of the demos, the adapter's init and the optimiser"""
     demo_noise: float | None = None

@@ -91,7 +91,7 @@ def test_held_out_episodes_choose_the_member_and_every_demo_fits_it(tmp_path, mo
 
 
 @pytest.mark.exact
-def test_folds_hold_every_row_out_once_by_episodes_or_by_time_for_one_episode():
+def test_folds_hold_every_episode_out_once_and_one_episode_its_last_quarter():
     demos = generate_demos(TARGET_GOAL, None, 3, episodes=7)
     folds = fold_demos(demos)
     assert [held.num_episodes for _, held in folds] == [2, 2, 2, 1]  # episodes 0-1, 2-3, 4-5, 6
@@ -100,10 +100,9 @@ def test_folds_hold_every_row_out_once_by_episodes_or_by_time_for_one_episode():
     assert all(len(fit) + len(held) == len(demos) for fit, held in folds)
     assert [f.num_episodes for _, f in fold_demos(generate_demos(TARGET_GOAL, None, 3, episodes=2))] == [1, 1]
     one = generate_demos(TARGET_GOAL, None, 3, episodes=1)
-    blocks = fold_demos(one)
-    assert len(blocks) == 4 and np.array_equal(np.concatenate([held.obs for _, held in blocks]), one.obs)
-    assert [len(held) for _, held in blocks] == [sum(1 for i in range(len(one)) if i * 4 // len(one) == j)
-                                                  for j in range(4)]  # contiguous quarters of its timesteps
+    ((fit, held),) = fold_demos(one)  # one episode: held_out's split, its last quarter
+    split = split_demos(one)
+    assert np.array_equal(fit.obs, split[0].obs) and np.array_equal(held.obs, split[1].obs)
 
 
 @pytest.mark.smoke
