@@ -1,6 +1,12 @@
 """geoadapt: fast off-distribution adaptation of frozen base policies, with tracked sweeps."""
 
+import os
+
 __version__ = "0.1.0"
+
+# Ray binds every address unless this is in the environment when Ray is imported (its constants read it then) and
+# when its processes start: geoadapt's Ray stays on 127.0.0.1 (a user's own value wins).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 from geoadapt import envs as _envs  # noqa: E402,F401  (registers geoadapt/CarGoal-v0)
 

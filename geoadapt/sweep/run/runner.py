@@ -30,6 +30,7 @@ from typing import Any
 
 import ray
 from ray import tune
+from ray._private import ray_constants
 from ray.tune.logger import JsonLoggerCallback
 from ray.tune.schedulers import ASHAScheduler
 
@@ -89,7 +90,6 @@ def init_ray(address: str | None = None, tracking_uri: str | None = None) -> boo
     """Join ``address`` / ``RAY_ADDRESS``, or start an in-process Ray on 127.0.0.1; True if this call started it.
     ``tracking_uri`` becomes ``MLFLOW_TRACKING_URI`` of every process the sweep runs, on every node (workers on
     other nodes do not share the driver's environment)."""
-    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # bind loopback only (read by ray.init)
     if ray.is_initialized():
         return False
     address = address or os.environ.get("RAY_ADDRESS")
@@ -97,11 +97,15 @@ def init_ray(address: str | None = None, tracking_uri: str | None = None) -> boo
     env_vars = {"MLFLOW_TRACKING_URI": tracking_uri} if tracking_uri else {}
     if not address:  # workers of an in-process Ray inherit the driver's environment: not its HTTP settings
         env_vars.update(_worker_http_env())
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # its processes read it when they start
     if env_vars:
         common["runtime_env"] = {"env_vars": env_vars}
     if address:
         ray.init(address=address, **common)
     else:
+        # an in-process Ray binds 127.0.0.1 only: Ray reads the variable above when it is imported (geoadapt sets it
+        # first, see geoadapt/__init__.py), and this flag of it when it starts, so a Ray imported earlier obeys too
+        ray_constants.ENABLE_RAY_CLUSTER = False
         ray.init(num_cpus=LOCAL_CPUS, include_dashboard=False, _node_ip_address="127.0.0.1", **common)
     return True
 
