@@ -380,3 +380,13 @@ def test_explicit_configs_and_seed_groups_plan():
     tpe = parse_spec(GOOD.replace("algorithm: grid", "algorithm: tpe, num_samples: 2") + "repeats: 2\n").spec
     assert tpe.seeds_per_trial == 2 and tpe.aggregate == "mean"
     assert parse_spec(GOOD + "repeats: 2\n").spec.seeds_per_trial == 1  # plain repeats: a trial per seed
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "geoadapt" / "sweeps").glob("*.yaml")))
+def test_every_shipped_spec_loads_and_plans(name):
+    """Each spec under sweeps/ is a valid spec whose trials validate (what `geoadapt sweep run NAME` runs)."""
+    from geoadapt.sweep.spec.load import shipped_specs, spec_path
+
+    assert name in shipped_specs()
+    loaded = load_spec(spec_path(name))
+    assert loaded.spec.name and loaded.plan.total > 0
