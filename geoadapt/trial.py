@@ -405,7 +405,7 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     kept: dict[str, str] = {}
     any_diverged = False
     for index in members:
-        label = entries[index].name if index is not None else config.target_class
+        label = _member_label(entries, index, config)
         member, prior, kept_as = fitter.fit(index, label, fit_demos, held)
         if prior is not None:
             priors[label] = prior
@@ -423,6 +423,11 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
     return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations, any_diverged, kept)
 
 
+def _member_label(entries: list[Any], index: int | None, config: TrialConfig) -> str:
+    """A member's name: its base's, or the class's for a member over all bases or none."""
+    return entries[index].name if index is not None else config.target_class
+
+
 def _cross_validated(config: TrialConfig, entries: list[Any], members: Sequence[int | None], demos: Demos,
                      fitter: _MemberFitter) -> Ensemble:
     """Cross-validated selection (``TrialConfig.selection``): each member is fitted on every fold's fit part; its
@@ -434,7 +439,7 @@ def _cross_validated(config: TrialConfig, entries: list[Any], members: Sequence[
     kept: dict[str, str] = {}
     any_diverged = False
     for index in members:
-        label = entries[index].name if index is not None else config.target_class
+        label = _member_label(entries, index, config)
         fitted_sum = prior_sum = 0.0
         has_prior = True
         for fit_part, held in folds:
@@ -446,8 +451,8 @@ def _cross_validated(config: TrialConfig, entries: list[Any], members: Sequence[
         fitted_sum = fitted_sum if math.isfinite(fitted_sum) else math.inf
         kept[label] = "prior" if has_prior and prior_sum <= fitted_sum else "fit"
         losses[label] = min(fitted_sum, prior_sum) / len(demos)
-    chosen = min(members, key=lambda i: losses[entries[i].name if i is not None else config.target_class])
-    label = entries[chosen].name if chosen is not None else config.target_class
+    chosen = min(members, key=lambda i: losses[_member_label(entries, i, config)])
+    label = _member_label(entries, chosen, config)
     best, prior, _ = fitter.fit(chosen, label, demos, None, prior_only=kept[label] == "prior")
     priors = {label: prior} if prior is not None else {}
     return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations,
