@@ -84,7 +84,13 @@ class _Watch:
         self.curve: list[tuple[int, float]] = []
         self.reached: tuple[int, float] | None = None
 
-    def __call__(self, actor: Any, env_steps: int) -> None:
+    def begin(self) -> None:
+        """Training starts now (the clock of the time to the threshold; set-up before it is not training)."""
+        self.start = time.perf_counter()
+
+    def __call__(self, actor: Any, env_steps: int, elapsed: float | None = None) -> None:
+        """An update's callback; ``elapsed``: the trainer's own clock at this update (its training wall time so
+        far), else the time since :meth:`begin`."""
         if self.every is None or env_steps < self.next:
             return
         from geoadapt.evaluation import evaluate  # heavy (torch): see the note at the imports
@@ -92,12 +98,13 @@ class _Watch:
 
         self.next = (env_steps // self.every + 1) * self.every
         t0, c0 = time.perf_counter(), time.process_time()
+        trained = (t0 - self.start if elapsed is None else elapsed) - self.eval_s  # the evaluations so far left out
         rate = evaluate(actor, self.goal, episodes=self.episodes, seed=EVAL_SEED, task=self.task)["eval/success_rate"]
         self.eval_s += time.perf_counter() - t0
         self.eval_cpu_s += time.process_time() - c0
         self.curve.append((int(env_steps), float(rate)))
         if self.reached is None and rate >= self.threshold:
-            self.reached = (int(env_steps), time.perf_counter() - self.start - self.eval_s)
+            self.reached = (int(env_steps), trained)
 
     def row(self) -> dict[str, Any]:
         if self.every is None:
@@ -168,6 +175,8 @@ def _learn_and_score(task: Any, model: Any, venv: Any | None, goal: tuple[float,
 
     callback = _sb3_callback(watch, venv) if watch is not None and watch.every is not None else None
     model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes an empty /tmp/SB3-<date> per run
+    if watch is not None:
+        watch.begin()
     start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=budget, callback=callback)
     wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
@@ -190,7 +199,8 @@ def _run_ours(task: Any, goal: tuple[float, ...], steps: int, seed: int, episode
     policy = seeded_policy(PolicyConfig(obs_dim=task.obs_dim, act_dim=task.act_dim), seed)
     actor = PolicyActor(policy)
     entry = train_base_policy(goal, seed, steps, task=task, policy=policy, eval_episodes=episodes,
-                              on_update=lambda metrics, env_steps: watch(actor, env_steps))
+                              on_update=lambda metrics, env_steps: watch(
+                                  actor, env_steps, elapsed=env_steps / metrics["train/env_steps_per_s"]))
     wall = entry.extra["train_wall_s"] - watch.eval_s
     cpu = entry.extra["train_cpu_s"] - watch.eval_cpu_s
     return {**_row(entry.env_steps, wall, cpu, entry.success_rate, entry.mean_return), **watch.row()}
