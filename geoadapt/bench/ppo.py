@@ -199,6 +199,7 @@ def _run_ours(task: Any, goal: tuple[float, ...], steps: int, seed: int, episode
     policy = seeded_policy(PolicyConfig(obs_dim=task.obs_dim, act_dim=task.act_dim), seed)
     actor = PolicyActor(policy)
     entry = train_base_policy(goal, seed, steps, task=task, policy=policy, eval_episodes=episodes,
+                              # PPO's clock at the update: its metrics carry env steps per second since its start
                               on_update=lambda metrics, env_steps: watch(
                                   actor, env_steps, elapsed=env_steps / metrics["train/env_steps_per_s"]))
     wall = entry.extra["train_wall_s"] - watch.eval_s

@@ -181,4 +181,3 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     report(TrialReport(step=max(state["emitted"], 0), metrics=state["final"], done=True,
                        info=state["infos"].get("0", {}), seeds=state["units"] if obj.seed_runs else None), True)
     shutil.rmtree(workdir, ignore_errors=True)  # report() has persisted the checkpoint to the sweep's storage
-
