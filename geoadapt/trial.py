@@ -45,6 +45,7 @@ from geoadapt.mlflow_model import DATASET_FILE, demo_dataset, save_adapter_model
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
 from geoadapt.policies.store import load_store
+from geoadapt.results import TrialResult
 from geoadapt.rollout import RolloutSource
 from geoadapt.tasks import DEFAULT_TASK, Task, TaskError, get_task
 
@@ -337,13 +338,6 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         """The fields :meth:`resolved` filled in from the class's defaults (None in this config)."""
         filled = self.resolved()
         return [n for n in CLASS_FIELDS if getattr(self, n) is None and filled[n] is not None]
-
-
-@dataclass
-class TrialResult:
-    metrics: dict[str, float]
-    info: dict[str, Any] = field(default_factory=dict)
-    adapter_state: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass

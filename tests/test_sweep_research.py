@@ -117,7 +117,7 @@ def _children(client, parent_id: str) -> list:
 
 
 def _expected(cfg: dict, seeds: list[int]) -> list[float]:
-    return [noop_score(TrialConfig.model_validate({**cfg, "seed": s}).model_dump(mode="json")) for s in seeds]
+    return [noop_score(TrialConfig.model_validate({**cfg, "seed": s}).resolved()) for s in seeds]
 
 
 @pytest.fixture(scope="module")

@@ -392,8 +392,7 @@ failure: {max_retries: 1}
         steps = [m.step for m in client.get_metric_history(child.info.run_id, "train/loss")]
         assert sorted(set(steps)) == [0, 1, 2, 3] and len(steps) == 5  # each iteration once, plus the final
         cfg = json.loads((outcome.sweep_dir / DONE_DIR / f"{child.data.tags['geoadapt.trial_key']}.json").read_text())
-        scores = [noop_score(TrialConfig.model_validate({**cfg["config"], "seed": s}).model_dump(mode="json"))
-                  for s in (0, 1)]
+        scores = [noop_score(TrialConfig.model_validate({**cfg["config"], "seed": s}).resolved()) for s in (0, 1)]
         assert child.data.metrics["eval/success_rate"] == pytest.approx(sum(scores) / 2)
 
 

@@ -39,7 +39,7 @@ from geoadapt.errors import UsageError
 from geoadapt.sweep.run.actors import NAMESPACE, base_policy_actor, rollout_names, rollout_pool
 from geoadapt.sweep.run.group import FaultPlan
 from geoadapt.sweep.run.search import optuna_search
-from geoadapt.sweep.run.trainable import COALESCE_S, SweepContext, sweep_trainable
+from geoadapt.sweep.run.trainable import COALESCE_S, TRIAL_FUNCTIONS, SweepContext, sweep_trainable
 from geoadapt.sweep.spec.entry import TUNE_KEY
 from geoadapt.sweep.spec.load import LoadedSpec, parse_spec
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
@@ -169,7 +169,7 @@ def _trainable(spec: SweepSpec, ctx: SweepContext):
 def _start_actors(spec: SweepSpec, ctx: SweepContext) -> list:
     """The base-policy actor (loading the store now, so a bad store stops the sweep before any trial) and the
     rollout pool, started side by side; the caller keeps the pool's handles for the sweep's duration."""
-    loading = base_policy_actor().get.remote(ctx.store) if spec.trial_fn == "run_trial" else None
+    loading = base_policy_actor().get.remote(ctx.store) if TRIAL_FUNCTIONS[spec.trial_fn].uses_bases else None
     pool = rollout_pool(ctx.rollout_workers, spec.rollouts.cpus)
     pings = [w.ping.remote() for w in pool]
     if loading is not None:

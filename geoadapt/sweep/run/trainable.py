@@ -22,15 +22,16 @@ import math
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
 from ray import tune
 from ray.tune import Checkpoint
 
 from geoadapt.exiting import freeze_at_exit
 from geoadapt.files import atomic_write
+from geoadapt.results import TrialResult
 from geoadapt.sweep.run.actors import PoolEvaluator, frozen_bases
 from geoadapt.sweep.run.group import FaultPlan, SeedGroup
 from geoadapt.sweep.run.seeds import group_metrics
@@ -38,8 +39,10 @@ from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import Objective
 from geoadapt.sweep.tracking.directory import read_done
 from geoadapt.sweep.tracking.report import TrialReport
-from geoadapt.trial import TrialConfig, TrialResult, run_trial
 
+# Every trial actor imports this module and must come up fast (Tune starts one per concurrent trial): torch and the
+# training stack are imported by the first real trial (:func:`sweep_run_trial`), so a sweep of no-op trials never
+# loads them (~1.3 s of each actor's start here).
 STATE = "state.json"
 freeze_at_exit()  # imported by every trial actor: Tune waits for each to exit at the end of a sweep
 
@@ -62,34 +65,56 @@ class SweepContext:
     coalesce_s: float = 0.0  # iteration rows sent at most this often (0: each on its own, for a scheduler)
 
 
+def sweep_run_trial(config: dict[str, Any], **kwargs: Any) -> TrialResult:
+    """:func:`geoadapt.trial.run_trial` as a trial actor runs it: on one torch thread (the actor holds one CPU)."""
+    import torch  # noqa: PLC0415 (module comment)
+
+    from geoadapt.trial import run_trial  # noqa: PLC0415 (module comment)
+
+    torch.set_num_threads(1)
+    return run_trial(config, **kwargs)
+
+
 def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=None, artifacts_dir=None, cache_dir=None):
     """A trial that does no adaptation (``trial_fn: noop``): it reports its iterations and returns at once.
     Used to measure the sweep service's own per-trial overhead and to test the service on a budget of nothing;
-    Its loss at iteration ``s`` is ``(1 + seed mod 3) / (s + 1)``; ``info["cache_dir"]`` is the artifact cache the
-    trial was given."""
-    cfg = TrialConfig.model_validate(config)
+    it runs on the config as validated when the sweep was planned (the entry's params, every default spelled
+    out), so a spec that spells them (``sweep best``) scores the same. Its loss at iteration ``s`` is
+    ``(1 + seed mod 3) / (s + 1)``; ``info["cache_dir"]`` is the artifact cache the trial was given."""
     start = time.perf_counter()
-    iterations = cfg.iterations or 1
+    seed = int(config.get("seed", 0))
+    iterations = config.get("iterations") or 1
     for step in range(iterations):
         if report is not None:
-            report({"train/loss": (1.0 + cfg.seed % 3) / (step + 1)}, step)
+            report({"train/loss": (1.0 + seed % 3) / (step + 1)}, step)
     if artifacts_dir is not None:
         Path(artifacts_dir).mkdir(parents=True, exist_ok=True)
-        (Path(artifacts_dir) / "config.json").write_text(json.dumps({"config": cfg.model_dump(mode="json")}))
-    return TrialResult(metrics={"eval/success_rate": noop_score(cfg.model_dump(mode="json")),
-                                "train/loss": (1.0 + cfg.seed % 3) / iterations,
+        (Path(artifacts_dir) / "config.json").write_text(json.dumps({"config": config}))
+    return TrialResult(metrics={"eval/success_rate": noop_score(config), "train/loss": (1.0 + seed % 3) / iterations,
                                 "time/wall_s": time.perf_counter() - start},
                        info={"noop": True, "cache_dir": cache_dir})
 
 
 def noop_score(config: dict[str, Any]) -> float:
-    """The no-op trial's ``eval/success_rate``: a pseudo-score in [0, 1) from a hash of its config (seed included),
-    so that searchers, seed aggregates and ``sweep best`` have distinct, reproducible values to rank."""
+    """The no-op trial's ``eval/success_rate``: a pseudo-score in [0, 1) from a hash of its config as planned (seed
+    included), so that searchers, seed aggregates and ``sweep best`` have distinct, reproducible values to rank."""
     digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).digest()
     return int.from_bytes(digest[:4], "big") / 2**32
 
 
-_TRIAL_FNS = {"run_trial": run_trial, "noop": noop_trial}  # by the spec's trial_fn
+@dataclasses.dataclass(frozen=True)
+class TrialFunction:
+    """A spec's ``trial_fn``: what each seed of a trial runs, whether it needs the frozen bases, and whether it is
+    given the validated config (the entry's params) rather than the config as planned."""
+
+    run: Callable[..., TrialResult]
+    uses_bases: bool
+    validated: bool
+
+
+#: By the spec's ``trial_fn``.
+TRIAL_FUNCTIONS = {"run_trial": TrialFunction(sweep_run_trial, uses_bases=True, validated=False),
+                   "noop": TrialFunction(noop_trial, uses_bases=False, validated=True)}
 
 
 def _restore(workdir: Path) -> dict[str, Any]:
@@ -153,7 +178,6 @@ class Coalesced:
 
 def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     """Run one trial (module docstring)."""
-    torch.set_num_threads(1)
     entry = TrialEntry.from_tune(config, ctx.planned)
     key = entry.key_for(tune.get_context().get_trial_id())
     record = read_done(ctx.sweep_dir, key)
@@ -168,13 +192,14 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     obj = ctx.objective
     if state.get("final") is None:  # else finished before the worker died: report it again
         setup_start = time.perf_counter()
-        bases = frozen_bases(ctx.store) if ctx.trial_fn == "run_trial" else None
+        function = TRIAL_FUNCTIONS[ctx.trial_fn]
+        bases = frozen_bases(ctx.store) if function.uses_bases else None
         setup_s = time.perf_counter() - setup_start
         evaluator = PoolEvaluator(ctx.rollout_workers) if ctx.rollout_workers else None
         start = time.perf_counter()
         trial_kwargs = {"bases": bases, "evaluator": evaluator, "cache_dir": ctx.cache_dir}
-        group = SeedGroup(entry.config, key, obj, _TRIAL_FNS[ctx.trial_fn], trial_kwargs, ctx.faults, state, workdir,
-                          report)
+        group = SeedGroup(entry.params if function.validated else entry.config, key, obj, function.run, trial_kwargs,
+                          ctx.faults, state, workdir, report)
         units = group.run()
         state["final"] = {**group_metrics(units, obj.metric, obj.aggregate, obj.mode),
                           "time/trial_fn_s": time.perf_counter() - start, "time/bases_s": setup_s}

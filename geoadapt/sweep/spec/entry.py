@@ -6,8 +6,10 @@ trial it makes, so a grid over the entries themselves would cost the driver quad
 a sampled one as itself (:meth:`TrialEntry.to_tune`). The trainable and the tracking callback, which hold the
 plan, read it back with :meth:`TrialEntry.from_tune`: the one place that knows both.
 
-The config is validated once, when the entry is made: ``params`` holds every
-:class:`~geoadapt.trial.TrialConfig` field (defaults filled in), which the callback logs as the run's params.
+The config is validated once, when the entry is made (:func:`geoadapt.sweep.spec.space.make_entry`): ``params``
+holds every :class:`~geoadapt.trial.TrialConfig` field (defaults filled in), which the callback logs as the run's
+params. This module holds the record alone, so that a trial actor reads its entry without loading the training
+stack (torch, the adapters) that validation needs.
 """
 
 from __future__ import annotations
@@ -15,8 +17,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
-
-from geoadapt.trial import TrialConfig
 
 #: The key of the entry in a Tune trial config (Optuna's sampled params sit beside it).
 TUNE_KEY = "t"
@@ -35,12 +35,6 @@ class TrialEntry:
     params: dict[str, Any]
     key: str | None = None
     defaulted: tuple[str, ...] = ()
-
-    @classmethod
-    def planned(cls, config: dict[str, Any], name: str, key: str | None = None) -> TrialEntry:
-        """An entry for ``config``, validated here (raises pydantic's ``ValidationError``)."""
-        trial = TrialConfig.model_validate(config)
-        return cls(name, config, trial.resolved(), key, tuple(trial.defaulted()))
 
     def key_for(self, trial_id: str) -> str:
         return self.key or trial_id

@@ -28,6 +28,7 @@ from geoadapt.sweep.spec.space import (
     _set,
     base_config,
     config_key,
+    make_entry,
     run_name,
     searched,
 )
@@ -118,7 +119,7 @@ def plan_trials(spec: SweepSpec, where: Where = _dotted) -> Plan:
 def validated(spec: SweepSpec, cfg: dict[str, Any], where: Where = _dotted, key: str | None = None) -> TrialEntry:
     """The entry of ``cfg``: the one validation of a planned trial config, its errors named by spec field."""
     try:
-        return TrialEntry.planned(cfg, run_name(cfg, spec), key)
+        return make_entry(cfg, run_name(cfg, spec), key)
     except ValidationError as exc:
         raise _trial_error(spec, exc, cfg, where) from None
     except (TypeError, ValueError) as exc:

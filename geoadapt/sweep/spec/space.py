@@ -27,7 +27,7 @@ import numpy as np
 
 from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import NESTED_FIELDS, Param, SpecError, SweepSpec, nested
-from geoadapt.trial import pair_reason
+from geoadapt.trial import TrialConfig, pair_reason
 
 PAIR = "target_class+optimiser"
 
@@ -219,7 +219,14 @@ class DefineByRun:
             else:
                 value = trial.suggest_float(name, *getattr(param, kind), log=kind == "loguniform")
             _set(cfg, name, value)
-        return TrialEntry.planned(cfg, run_name(cfg, self.spec)).to_tune()
+        return make_entry(cfg, run_name(cfg, self.spec)).to_tune()
+
+
+def make_entry(config: dict[str, Any], name: str, key: str | None = None) -> TrialEntry:
+    """The entry of ``config``, validated here (raises pydantic's ``ValidationError``): the one validation of a
+    trial config in a sweep, for the plan and for Optuna's samples alike."""
+    trial = TrialConfig.model_validate(config)
+    return TrialEntry(name, config, trial.resolved(), key, tuple(trial.defaulted()))
 
 
 def applicable_pairs(spec: SweepSpec) -> list[tuple[str, str]] | None:
