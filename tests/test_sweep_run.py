@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import ray
 from mlflow.tracking import MlflowClient
 
 from geoadapt.sweep.run import FaultPlan
@@ -422,3 +423,16 @@ def test_a_rewritten_store_reaches_the_trials_of_a_reused_worker(tmp_path, ray_l
     (second,) = frozen_bases(path)
     assert second.goal == (0.0, 30.0) and float(second.policy.log_std[0]) == -2.0
     assert frozen_bases(path)[0] is second  # fetched once per store version
+
+
+def test_a_worker_process_fetches_the_plan_once(ray_local):
+    """The context's plan travels as an object ref (a 2,048-entry plan costs ~20 ms to unpickle, per trial if it
+    rode in the context); each process resolves it once, to the driver's entries."""
+    from geoadapt.sweep.run.trainable import plan_entries
+    from geoadapt.sweep.spec.space import make_entry
+
+    plan = tuple(make_entry({"target_class": "obs_align", "optimiser": "cem", "seed": s}, f"t{s}") for s in range(3))
+    ref = ray.put(plan)
+    first = plan_entries(ref)
+    assert first == plan and plan_entries(ref) is first  # fetched once, then kept
+    assert plan_entries(plan) is plan and plan_entries(None) is None  # a plan given as itself is itself

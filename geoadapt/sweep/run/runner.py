@@ -38,6 +38,7 @@ from geoadapt.cache import CACHE_ENV
 from geoadapt.errors import UsageError
 from geoadapt.sweep.run.actors import NAMESPACE, base_policy_actor, rollout_names, rollout_pool
 from geoadapt.sweep.run.group import FaultPlan
+from geoadapt.sweep.run.scheduler import FifoScheduler
 from geoadapt.sweep.run.search import optuna_search
 from geoadapt.sweep.run.trainable import COALESCE_S, TRIAL_FUNCTIONS, SweepContext, sweep_trainable
 from geoadapt.sweep.spec.entry import TUNE_KEY
@@ -147,7 +148,8 @@ def cache_dir_for(sweep_dir: Path) -> str:
 def _context(loaded: LoadedSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
              ) -> SweepContext:
     spec = loaded.spec
-    return SweepContext(sweep_dir=str(sweep_dir), store=_store(spec), planned=loaded.plan.trials,
+    planned = None if loaded.plan.trials is None else ray.put(loaded.plan.trials)  # fetched once per worker process
+    return SweepContext(sweep_dir=str(sweep_dir), store=_store(spec), planned=planned,
                         rollout_workers=rollout_names(spec.name, spec.rollout_workers), objective=spec.objective,
                         trial_fn=spec.trial_fn, faults=tuple(faults), cache_dir=cache_dir or cache_dir_for(sweep_dir),
                         coalesce_s=0.0 if spec.early_stopping is not None else COALESCE_S)
@@ -196,7 +198,7 @@ def _new_tuner(loaded: LoadedSpec, sweep_dir: Path, ctx: SweepContext, callback:
         # a grid over the entries' indices (TrialEntry.from_tune): Tune copies the whole space for every trial
         grid = {TUNE_KEY: tune.grid_search(list(range(len(loaded.plan.trials or ()))))}
         search_alg, param_space, num_samples = None, grid, 1
-    scheduler = None
+    scheduler = FifoScheduler()
     if spec.early_stopping is not None:
         es = spec.early_stopping
         scheduler = ASHAScheduler(time_attr="training_iteration", metric=es.metric or spec.metric,

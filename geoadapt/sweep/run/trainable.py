@@ -26,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import ray
 from ray import tune
 from ray.tune import Checkpoint
 
@@ -57,7 +58,7 @@ class SweepContext:
     sweep_dir: str
     store: str | None
     rollout_workers: tuple[str, ...]
-    planned: tuple[TrialEntry, ...] | None = None  # the plan's entries (grid and random search)
+    planned: tuple[TrialEntry, ...] | ray.ObjectRef | None = None  # the plan's entries (grid, random), or their ref
     objective: Objective = Objective()
     trial_fn: str = "run_trial"
     faults: tuple[FaultPlan, ...] = ()
@@ -115,6 +116,21 @@ class TrialFunction:
 #: By the spec's ``trial_fn``.
 TRIAL_FUNCTIONS = {"run_trial": TrialFunction(sweep_run_trial, uses_bases=True, validated=False),
                    "noop": TrialFunction(noop_trial, uses_bases=False, validated=True)}
+
+
+_PLANS: dict[str, tuple[TrialEntry, ...]] = {}  # by object ref: a worker process fetches a sweep's plan once
+
+
+def plan_entries(planned: tuple[TrialEntry, ...] | ray.ObjectRef | None) -> tuple[TrialEntry, ...] | None:
+    """The plan's entries. A sweep puts its plan in Ray's object store and hands its trials the reference
+    (:attr:`SweepContext.planned`): Tune gives every trial the context again, and a plan of 2,048 entries takes
+    ~20 ms to unpickle, so each worker process fetches it once."""
+    if not isinstance(planned, ray.ObjectRef):
+        return planned
+    key = planned.hex()
+    if key not in _PLANS:
+        _PLANS[key] = ray.get(planned)
+    return _PLANS[key]
 
 
 def _restore(workdir: Path) -> dict[str, Any]:
@@ -178,7 +194,7 @@ class Coalesced:
 
 def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
     """Run one trial (module docstring)."""
-    entry = TrialEntry.from_tune(config, ctx.planned)
+    entry = TrialEntry.from_tune(config, plan_entries(ctx.planned))
     key = entry.key_for(tune.get_context().get_trial_id())
     record = read_done(ctx.sweep_dir, key)
     if record is not None:  # finished before a resume: report it again, run nothing
