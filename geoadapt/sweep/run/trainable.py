@@ -97,8 +97,9 @@ def noop_trial(config: dict[str, Any], *, bases=None, report=None, evaluator=Non
 
 
 def noop_score(config: dict[str, Any]) -> float:
-    """The no-op trial's ``eval/success_rate``: a pseudo-score in [0, 1) from a hash of its config as planned (seed
-    included), so that searchers, seed aggregates and ``sweep best`` have distinct, reproducible values to rank."""
+    """The no-op trial's ``eval/success_rate``: a pseudo-score in [0, 1) from a hash of the config it runs on (the
+    validated one, seed included), so that searchers, seed aggregates and ``sweep best`` have distinct,
+    reproducible values to rank."""
     digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).digest()
     return int.from_bytes(digest[:4], "big") / 2**32
 
