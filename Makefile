@@ -24,10 +24,11 @@ quickstart: setup
 	$(BIN)/geoadapt report --experiment quickstart
 
 # Test tiers (pyproject.toml; every test carries exactly one): exact, smoke, integration, learning.
-# CI: ruff, then every tier but learning (which trains to success thresholds: $(BIN)/pytest -m learning).
+# CI: ruff, then every tier but learning (which trains to success thresholds: $(BIN)/pytest -m learning) and golden
+# (hashes recorded on one machine's CPU: $(BIN)/pytest -m golden, meaningful only there).
 test: setup
 	$(BIN)/ruff check geoadapt tests
-	$(BIN)/pytest -m "not learning"
+	$(BIN)/pytest -m "not learning and not golden"
 
 # The fast tiers alone (no Ray, no servers, no browser): hand-computed values and tiny-budget runs, on two
 # worker processes (pytest-xdist; these tiers share no server or port, so their tests run in any order).

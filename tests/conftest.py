@@ -108,7 +108,7 @@ def sweep_store(tmp_path_factory) -> Path:
 
 # -- test tiers ------------------------------------------------------------------------------------------------
 #: Every test carries exactly one of these markers (registered in pyproject.toml), so each tier can be run alone.
-TIERS = ("exact", "smoke", "integration", "learning")
+TIERS = ("exact", "smoke", "integration", "learning", "golden")
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects anything: every collected test is checked

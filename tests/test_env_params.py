@@ -29,9 +29,10 @@ EXPLICIT_DEFAULTS = {"steer_gain": 1.0, "steer_offset": 0.0, "throttle_gain": 1.
 VARIANT = {"steer_gain": -1.0, "steer_offset": 0.1, "throttle_gain": 0.5, "start_heading_range": 0.5,
            "start_speed": 3.0}
 
-# sha256 of seeded trajectories recorded from the code before the actuator and start parameters existed (commit
-# 43abbd1), with the helpers below: every default trajectory must stay bit-identical. (Recorded with this machine's
-# NumPy, pymunk and libm; the explicit-defaults comparisons below do not depend on them.)
+# sha256 of seeded trajectories recorded on one machine from the code before the actuator and start parameters
+# existed (commit 43abbd1). Float trajectories differ in their last bits with the CPU (NumPy's SIMD kernels, libm),
+# so only the ``golden`` tier compares against these (``pytest -m golden``, on the machine that recorded them);
+# ``make test`` never selects it. The default tests compare runs made in this process instead.
 RECORDED = {
     "single": "d93e6f78bb30e926dd736298db0cb28486638ad643676ed79cacafdc6eb30510",
     "single_target": "a965d5b94e93962d29f3dcefbecf3e53ce4fc0a617bcd0bc826587262d2ce00f",
@@ -108,22 +109,39 @@ _rollout = rollout  # one episode's observations and rewards (tests/test_envs.py
 ACTIONS = np.random.default_rng(321).uniform([-1, 0, 0], [1, 1, 1], size=(300, 3)).astype(np.float32)
 
 
-# -- defaults: bit-identical ------------------------------------------------------------------------------------
-@pytest.mark.exact
+# -- defaults: bit-identical, compared in-process ------------------------------------------------------------------
+@pytest.mark.golden
 def test_default_trajectories_are_bit_identical_to_the_recorded_ones():
+    """On the machine that recorded them only: the default trajectories of today's env equal those of the env before
+    its actuator and start parameters existed."""
     assert _single_hash(7, BASE_GOALS[0]) == RECORDED["single"]
     assert _single_hash(3, TARGET_GOAL) == RECORDED["single_target"]
     assert _vector_hash(11) == RECORDED["vector"]
     vec, vec_successes, single, single_successes = _expert_hashes()
     assert (vec, single) == (RECORDED["expert_vector"], RECORDED["expert_single"])
-    assert vec_successes == 16 and single_successes == 4  # the expert episodes reach their goals
+    assert vec_successes == 16 and single_successes == 4
+
+
+@pytest.mark.exact
+def test_same_seed_runs_are_bit_identical():
+    """Two runs with one seed, in one process, give the same bytes (SB3's test_deterministic, on the env)."""
+    assert _single_hash(7, BASE_GOALS[0]) == _single_hash(7, BASE_GOALS[0])
+    assert _vector_hash(11) == _vector_hash(11)
+    assert _expert_hashes() == _expert_hashes()
+    assert _single_hash(7, BASE_GOALS[0]) != _single_hash(8, BASE_GOALS[0])  # the seed does reach the env
 
 
 @pytest.mark.exact
 def test_explicit_defaults_give_the_default_trajectories():
-    assert _single_hash(7, BASE_GOALS[0], **EXPLICIT_DEFAULTS) == RECORDED["single"]
-    assert _vector_hash(11, **EXPLICIT_DEFAULTS) == RECORDED["vector"]
-    assert _expert_hashes(**EXPLICIT_DEFAULTS)[::2] == (RECORDED["expert_vector"], RECORDED["expert_single"])
+    """Every parameter given at its default changes no bit of a trajectory (Gymnasium's data_equivalence, in-process:
+    no hash recorded on another machine is involved)."""
+    assert _single_hash(7, BASE_GOALS[0], **EXPLICIT_DEFAULTS) == _single_hash(7, BASE_GOALS[0])
+    assert _single_hash(3, TARGET_GOAL, **EXPLICIT_DEFAULTS) == _single_hash(3, TARGET_GOAL)
+    assert _vector_hash(11, **EXPLICIT_DEFAULTS) == _vector_hash(11)
+    explicit, default = _expert_hashes(**EXPLICIT_DEFAULTS), _expert_hashes()
+    assert explicit == default
+    vec_successes, single_successes = default[1], default[3]
+    assert vec_successes >= 8 and single_successes >= 2  # the expert episodes do reach their goals (16 and 4 here)
     env = gym.make(ENV_ID, **EXPLICIT_DEFAULTS)
     assert env.unwrapped.params == CarParams()
     np.testing.assert_array_equal(_rollout(env, 4, ACTIONS), _rollout(gym.make(ENV_ID), 4, ACTIONS))
@@ -153,7 +171,7 @@ def test_single_and_vector_env_agree_under_actuator_and_start_parameters():
                 np.testing.assert_allclose(vinfo["final_obs"][i], obs, atol=1e-4)
                 obs, _ = env.reset()
             np.testing.assert_allclose(vobs[i], obs, atol=1e-4)
-    assert _vector_hash(11, **VARIANT) != RECORDED["vector"]  # the parameters do change the trajectories
+    assert _vector_hash(11, **VARIANT) != _vector_hash(11)  # the parameters do change the trajectories
 
 
 # -- the actuator ------------------------------------------------------------------------------------------------
