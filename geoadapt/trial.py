@@ -39,6 +39,7 @@ from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
 from geoadapt.demos import Demos, fold_demos, split_demos
 from geoadapt.evaluation import evaluate
+from geoadapt.evidence import Reference, StateEvidence, demo_ends, goal_reaching_reason, reference_episodes
 from geoadapt.files import atomic_open
 from geoadapt.losses import Objective, default_objective, demo_batch
 from geoadapt.mlflow_model import DATASET_FILE, demo_dataset, save_adapter_model
@@ -107,8 +108,12 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     demo_episodes: int | None = None
     """expert demo episodes, whole ones (>= 1): the demos' size in episodes instead of ``demo_timesteps``, which it
     replaces (learning from one or two demonstrations)"""
-    selection: Literal["train", "held_out", "cross_val"] = "train"
-    """model selection: ``train`` keeps the ensemble member of lowest training loss; ``held_out`` fits on all but
+    selection: Literal["states", "train", "held_out", "cross_val"] = "states"
+    """model selection: ``states`` keeps the ensemble member whose base's own episodes the demo's states look most
+    like under its observation map (:mod:`geoadapt.evidence`; near-equal evidence: the lower training loss), and
+    each member's prior alone unless the optimiser's fit shows better state evidence (a goal-reaching task; an
+    optimiser that learns from no demos: ``train``); ``train`` keeps the ensemble member of lowest training loss;
+    ``held_out`` fits on all but
     a quarter of the demo episodes (of the last quarter of the one episode there is) and on the rest chooses the
     member, and whether the optimiser's fit beats the class's prior alone (obs_align's rigid T), by held-out loss;
     ``cross_val`` makes the same two choices by the held-out loss summed over 4 folds of the episodes (each held
@@ -123,9 +128,10 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """hysteresis of hard_switch, in [0, 1] (None: its default, 0)"""
     alpha: float | None = None
     """weight of the posterior term of the switching loss, in [0, 1] (switching classes; None: their default, 0.9)"""
-    prior: Literal["identity", "rigid"] | None = None
-    """obs_align's initialisation: ``rigid`` (default) fits the rigid motion of the plane that best explains the
-    demos first (:mod:`geoadapt.adapters.rigid`), ``identity`` starts the optimiser from T = identity"""
+    prior: Literal["identity", "rigid", "states"] | None = None
+    """obs_align's initialisation: ``states`` (default) the rigid motion under which the demo's states look like the
+    base's own episodes (:mod:`geoadapt.evidence`), ``rigid`` the rigid motion of lowest imitation loss
+    (:mod:`geoadapt.adapters.rigid`), ``identity`` starts the optimiser from T = identity"""
     env_steps: int | None = None
     """env-step budget of an optimiser that steps the env (awr, ppo; None: the optimiser's default)"""
     iterations: int | None = None
@@ -252,6 +258,7 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         if reason is not None:
             raise ValueError(f"target_class {self.target_class} with optimiser {self.optimiser} does not apply: "
                              f"{reason}")
+        self._state_evidence_applies()
         if self.demo_episodes is not None and "demo_timesteps" in self.model_fields_set:
             raise ValueError("give demo_episodes or demo_timesteps, not both")
         demos = self.demo_timesteps if self.demo_episodes is None else self.demo_episodes
@@ -269,7 +276,23 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"optim.{where}: {msg}") from None
         return self
 
+    def _state_evidence_applies(self) -> None:
+        """A states prior or state selection needs a goal-reaching task (:func:`goal_reaching_reason`)."""
+        task = self.task_spec
+        reason = goal_reaching_reason(task, f"prior: states ({self.target_class}'s default)") if getattr(
+            self.class_fields(), "prior", None) == "states" else None
+        if reason is None and self.uses_state_selection:
+            reason = goal_reaching_reason(task, "selection: states (the default)")
+        if reason is not None:
+            raise ValueError(reason)
+
     # -- what the trial uses, from the class's and the optimiser's own declarations ---------------------------
+    @property
+    def uses_state_selection(self) -> bool:
+        """Members chosen by state evidence: ``selection: states`` for a class fitted once per base, with demos."""
+        cls = self.adapter_class
+        return self.selection == "states" and cls.uses_bases and not cls.multi_base and self.uses_demos
+
     @property
     def adapter_class(self) -> type[Adapter]:
         return ADAPTERS[self.target_class]
@@ -362,6 +385,7 @@ class Ensemble:
     iterations: int
     any_diverged: bool
     member_kept: dict[str, str] = field(default_factory=dict)  # held-out selection: "fit" or "prior" per member
+    member_evidence: dict[str, dict[str, float]] = field(default_factory=dict)  # state selection, per member
 
 
 def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demos | None:
@@ -375,21 +399,24 @@ def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demo
 
 
 def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, report: Report | None,
-                 current: list[Adapter], rollouts: RolloutSource | None = None) -> Ensemble:
+                 current: list[Adapter], rollouts: RolloutSource | None = None,
+                 cache: ArtifactCache | None = None) -> Ensemble:
     """Fit every member (``Adapter.members``) with the same seed and budget, and keep the lowest-loss one.
     ``current`` holds the adapter being fitted, for evaluations during training; ``rollouts``: where online
-    optimisers take their training rollouts (None: a local vector env).
+    optimisers take their training rollouts (None: a local vector env); ``cache``: where the bases' reference
+    episodes of the state evidence are kept (None: the default cache).
 
     With held-out selection the members are fitted on all but the held-out demos, chosen (and each one's fit or
     prior kept) by held-out loss; the chosen member is then fitted again, the same way, on every demo: the held-out
     episodes choose the model, and all the data fits it."""
-    policies = [e.policy for e in entries]
-    members = config.adapter_class.members(len(policies))
+    members = config.adapter_class.members(len(entries))
     opt_cls = config.optimiser_class
     env_budget = config.env_steps
     if env_budget is not None and opt_cls.uses_env and len(members) > 1:
         env_budget = env_budget // len(members)
-    fitter = _MemberFitter(config, policies, opt_cls(config.optim), report, current, rollouts, env_budget)
+    fitter = _MemberFitter(config, entries, opt_cls(config.optim), report, current, rollouts, env_budget, cache)
+    if config.uses_state_selection and demos is not None:
+        return _state_selected(config, entries, members, demos, fitter)
     if config.selection == "cross_val" and demos is not None:
         return _cross_validated(config, entries, members, demos, fitter)
     fit_demos, held = split_demos(demos) if config.selection == "held_out" and demos is not None else (demos, None)
@@ -420,6 +447,58 @@ def fit_ensemble(config: TrialConfig, entries: list[Any], demos: Demos | None, r
 def _member_label(entries: list[Any], index: int | None, config: TrialConfig) -> str:
     """A member's name: its base's, or the class's for a member over all bases or none."""
     return entries[index].name if index is not None else config.target_class
+
+
+def _state_selected(config: TrialConfig, entries: list[Any], members: Sequence[int | None], demos: Demos,
+                    fitter: _MemberFitter) -> Ensemble:
+    """State selection (``TrialConfig.selection``): every member is fitted on every demo; where its class has a
+    prior, the prior alone is kept unless the fit's state evidence is better; the member kept is the one of lowest
+    evidence score, near-equal scores (within :data:`EVIDENCE_TIE`) going to the lower training loss."""
+    scored: list[tuple[float, Member]] = []
+    priors: dict[str, dict[str, float]] = {}
+    kept: dict[str, str] = {}
+    evidence: dict[str, dict[str, float]] = {}
+    any_diverged = False
+    for index in members:
+        label = _member_label(entries, index, config)
+        member, prior, at_prior = fitter._fit(index, label, demos, False, keep_prior=True)
+        if prior is not None:
+            priors[label] = prior
+        any_diverged |= member.fit.diverged
+        member, evidence[label], kept_as = _evidence_choice(member, fitter.evidence(index, demos), at_prior)
+        if kept_as is not None:
+            kept[label] = kept_as
+        scored.append((evidence[label]["score"], member))
+    least = min(score for score, _ in scored)
+    near = [m for score, m in scored if score <= least + EVIDENCE_TIE * max(abs(least), 1.0)]
+    best = min(near, key=lambda m: m.fit.selection_loss)
+    losses = {m.label: m.fit.selection_loss for _, m in scored}
+    return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations, any_diverged, kept,
+                    evidence)
+
+
+#: State selection's tie: members whose evidence scores lie within this fraction of the lowest are equally good.
+EVIDENCE_TIE = 0.05
+
+
+def _evidence_choice(member: Member, evidence: StateEvidence, at_prior: torch.Tensor | None
+                     ) -> tuple[Member, dict[str, float], str | None]:
+    """The member with its prior alone or its fit, whichever the state evidence favours (the prior on a tie, and
+    for a fit that diverged), its evidence, and "prior"/"fit" (None: the class has no prior)."""
+    adapter = member.adapter
+    fitted = evidence.score_of(*(adapter.observation_map() or (None, None)))
+    if member.fit.diverged or not math.isfinite(fitted["score"]):
+        fitted = {**fitted, "score": math.inf}
+    if at_prior is None:
+        return member, fitted, None
+    fit_flat = adapter.get_flat().clone()
+    adapter.set_flat(at_prior)
+    prior = evidence.score_of(*(adapter.observation_map() or (None, None)))
+    if prior["score"] <= fitted["score"]:
+        return replace(member, fit=replace(member.fit, diverged=False)), {**prior, "fit_score": fitted["score"]}, \
+            "prior"
+    adapter.set_flat(fit_flat)
+    return member, {**fitted, "prior_score": prior["score"]}, "fit"
 
 
 def _cross_validated(config: TrialConfig, entries: list[Any], members: Sequence[int | None], demos: Demos,
@@ -456,13 +535,34 @@ def _cross_validated(config: TrialConfig, entries: list[Any], members: Sequence[
 class _MemberFitter:
     """Fits one ensemble member at a time (:func:`fit_ensemble`), counting env steps and iterations across them."""
 
-    def __init__(self, config: TrialConfig, policies: list[Any], optimiser: Optimiser, report: Report | None,
-                 current: list[Adapter], rollouts: RolloutSource | None, env_budget: int | None) -> None:
-        self.config, self.policies, self.optimiser, self.report = config, policies, optimiser, report
-        self.current, self.rollouts, self.env_budget = current, rollouts, env_budget
+    def __init__(self, config: TrialConfig, entries: list[Any], optimiser: Optimiser, report: Report | None,
+                 current: list[Adapter], rollouts: RolloutSource | None, env_budget: int | None,
+                 cache: ArtifactCache | None = None) -> None:
+        self.config, self.entries, self.optimiser, self.report = config, entries, optimiser, report
+        self.policies = [e.policy for e in entries]
+        self.current, self.rollouts, self.env_budget, self.cache = current, rollouts, env_budget, cache
         self.fields = config.class_fields()
         self.env_steps = self.iterations = 0
         self.objective: Objective | None = None
+        self._references: dict[int, Reference] = {}
+        self._evidence: dict[tuple[int, int], StateEvidence] = {}
+
+    @property
+    def needs_evidence(self) -> bool:
+        return self.config.uses_state_selection or getattr(self.fields, "prior", None) == "states"
+
+    def evidence(self, index: int | None, demos: Demos) -> StateEvidence:
+        """What ``demos``' states show against base ``index``'s own episodes (:mod:`geoadapt.evidence`); the
+        reference episodes are simulated once per base (and cached), the evidence once per demo set."""
+        base = 0 if index is None else index
+        key = (base, id(demos))
+        if key not in self._evidence:
+            if base not in self._references:
+                self._references[base] = reference_episodes(self.config.task_spec, self.entries[base], self.cache)
+            task = self.config.task_spec
+            self._evidence[key] = StateEvidence(demos.obs, demo_ends(demos), self._references[base],
+                                                task.geometry.positions[0], task.geometry.length_scale)
+        return self._evidence[key]
 
     def fit(self, index: int | None, label: str, demos: Demos | None, held: Demos | None,
             prior_only: bool = False) -> tuple[Member, dict[str, float] | None, str | None]:
@@ -496,7 +596,8 @@ class _MemberFitter:
         self.current[:] = [adapter]
         # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
         objective = self.objective = default_objective(adapter, getattr(self.fields, "alpha", None))
-        batch, prior = _prepare(adapter, objective, demos, config)
+        evidence = self.evidence(index, demos) if demos is not None and self.needs_evidence else None
+        batch, prior = _prepare(adapter, objective, demos, config, evidence)
         if prior_only and prior is not None:
             with torch.no_grad():
                 loss = float(objective(adapter, batch))
@@ -542,15 +643,16 @@ def held_out_scores(adapter: Adapter, objective: Objective, held: Demos, at_prio
     return fitted_loss, prior_loss
 
 
-def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig) -> tuple[Any, Any]:
+def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig,
+             evidence: StateEvidence | None = None) -> tuple[Any, Any]:
     """The member's demo batch, and its class's prior fitted from the demos before the optimiser (None: no prior,
-    or no demos), from the task's declared geometry."""
+    or no demos), from the task's declared geometry and, for a prior from states, the state ``evidence``."""
     if demos is None:
         return None, None
     adapter.observe_demos(torch.as_tensor(demos.obs))
     batch = demo_batch(demos, adapter)
     generator = torch.Generator().manual_seed(int(config.seed))
-    return batch, adapter.fit_prior(objective, batch, generator, config.task_spec.geometry)
+    return batch, adapter.fit_prior(objective, batch, generator, config.task_spec.geometry, evidence=evidence)
 
 
 def evaluate_best(best: Member, config: TrialConfig, evaluator: Callable[..., dict]) -> dict[str, float]:
@@ -572,6 +674,7 @@ def trial_info(config: TrialConfig, ensemble: Ensemble) -> dict[str, Any]:
         "member_losses": ensemble.member_losses,
         **({"member_priors": ensemble.member_priors} if ensemble.member_priors else {}),
         **({"member_kept": ensemble.member_kept} if ensemble.member_kept else {}),
+        **({"member_evidence": ensemble.member_evidence} if ensemble.member_evidence else {}),
         "n_trainable_params": best.adapter.num_params,
         "diverged": bool(best.fit.diverged),
         "any_member_diverged": bool(ensemble.any_diverged),
@@ -608,7 +711,8 @@ def run_trial(
     if config.eval_every is not None:
         report = _evaluating_report(report, current, config, evaluator)
     fit_start = time.perf_counter()
-    ensemble = fit_ensemble(config, entries, demos, report, current, rollouts=getattr(evaluator, "rollouts", None))
+    ensemble = fit_ensemble(config, entries, demos, report, current, rollouts=getattr(evaluator, "rollouts", None),
+                            cache=ArtifactCache(cache_dir) if cache_dir is not None else None)
     fit_s = time.perf_counter() - fit_start
     metrics = evaluate_best(ensemble.best, config, evaluator)
     metrics.update({

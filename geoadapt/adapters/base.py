@@ -252,9 +252,16 @@ class Adapter(nn.Module):
         them; a class with its own normaliser sets it from the offline data."""
 
     def fit_prior(self, objective: Any, batch: Any, generator: torch.Generator,
-                  geometry: Any = None) -> dict[str, float] | None:
+                  geometry: Any = None, evidence: Any = None) -> dict[str, float] | None:
         """Initialise from the demos before the optimiser runs (the class's prior, e.g. obs_align's rigid T) and
-        describe what was found; None: the class has no prior and stays at its identity."""
+        describe what was found; None: the class has no prior and stays at its identity. ``evidence``: what the
+        demo's states show against this member's base (:class:`geoadapt.evidence.StateEvidence`), for a prior
+        identified from states; None where the trial has none."""
+        return None
+
+    def observation_map(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The affine map (A, b) the base sees the observation through, x -> A x + b (None: the observation as it
+        is). State evidence (:mod:`geoadapt.evidence`) scores a member through it."""
         return None
 
     # --- one flat-vector view of the trainable parameters ------------------------------------------------

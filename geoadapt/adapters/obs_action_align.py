@@ -28,7 +28,7 @@ class ObsActionAlign(ObsAlign):
     name = "obs_action_align"
     rotates_actions = True
 
-    def __init__(self, base: GaussianMLPPolicy, prior: str = "rigid") -> None:
+    def __init__(self, base: GaussianMLPPolicy, prior: str = "states") -> None:
         super().__init__(base, prior=prior)  # type: ignore[arg-type]
         self.A_a, self.b_a = identity_affine(base.config.act_dim)
 

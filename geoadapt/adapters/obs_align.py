@@ -8,7 +8,7 @@ from typing import Literal
 import torch
 
 from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter, affine, identity_affine
-from geoadapt.adapters.rigid import fit_rigid_prior, rigid_affine
+from geoadapt.adapters.rigid import fit_rigid_prior, fit_states_prior, rigid_affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
 from geoadapt.tasks.base import Geometry
 from geoadapt.tasks.cargoal import CarGoal
@@ -17,9 +17,11 @@ from geoadapt.tasks.cargoal import CarGoal
 class ObsAlignFields(ClassFields):
     """Observation alignment's own field."""
 
-    prior: Literal["identity", "rigid"] = "rigid"
-    """initialisation: ``rigid`` fits the rigid motion of the plane that best explains the demos first
-    (:mod:`geoadapt.adapters.rigid`), ``identity`` starts the optimiser from T = identity"""
+    prior: Literal["identity", "rigid", "states"] = "states"
+    """initialisation: ``states`` fits the rigid motion under which the demo's states look like the base's own
+    episodes, its end at success carried onto the base's (:mod:`geoadapt.evidence`); ``rigid`` the rigid motion of
+    lowest imitation loss on the demo's actions (:mod:`geoadapt.adapters.rigid`); ``identity`` starts the optimiser
+    from T = identity"""
 
 
 class ObsAlign(SingleBaseAdapter):
@@ -29,6 +31,10 @@ class ObsAlign(SingleBaseAdapter):
     base policy. The action std is the base's. With demos, a trial first sets T to the rigid motion that fits
     them best (the geometric prior, :mod:`geoadapt.adapters.rigid`; ``prior: identity`` skips it) and the
     optimiser refines the full affine T from there.
+
+    The default prior (``states``) is identified from where the demo goes, not from how the base would have acted
+there: the rigid motion that carries the demo's end at success onto where the base's own episodes end, at the angle
+under which the demo's path looks most like the base's (:mod:`geoadapt.evidence`).
 
     BC loss: the squared error of the executed (box-clipped) mean action, ``mse_executed``. The exact rigid
     re-alignment drives to the target with 100% success from every shipped base, yet the base's own style
@@ -49,7 +55,7 @@ class ObsAlign(SingleBaseAdapter):
         assert isinstance(fields, ObsAlignFields)
         return cls(bases[0 if base_index is None else base_index], prior=fields.prior)
 
-    def __init__(self, base: GaussianMLPPolicy, prior: Literal["identity", "rigid"] = "rigid") -> None:
+    def __init__(self, base: GaussianMLPPolicy, prior: Literal["identity", "rigid", "states"] = "states") -> None:
         super().__init__(base)
         self.A, self.b = identity_affine(base.config.obs_dim)
         self.prior = prior
@@ -67,13 +73,19 @@ class ObsAlign(SingleBaseAdapter):
         """Flat parameter vectors of the rigid motions ``params`` [P, 1 + k] (:func:`rigid_affine`)."""
         return self.pack(*rigid_affine(params, self.obs_dim, geometry))
 
-    def fit_prior(self, objective, batch, generator: torch.Generator,
-                  geometry: Geometry = CarGoal.geometry) -> dict[str, float] | None:
-        """The rigid motion of the plane that best explains the demos (:mod:`geoadapt.adapters.rigid`); None
-        with ``prior: identity`` (T stays the identity)."""
+    def fit_prior(self, objective, batch, generator: torch.Generator, geometry: Geometry = CarGoal.geometry,
+                  evidence=None) -> dict[str, float] | None:
+        """The rigid motion the prior names (:class:`ObsAlignFields`); None with ``prior: identity`` (T stays the
+        identity). ``prior: states`` needs ``evidence`` of the demo's ends (the trial falls back to ``rigid``
+        otherwise, and says so)."""
         if self.prior == "identity":
             return None
+        if self.prior == "states" and evidence is not None and evidence.has_ends:
+            return {**fit_states_prior(self, evidence, geometry).as_info(), "from": "states"}
         return fit_rigid_prior(self, objective, batch, generator, geometry=geometry).as_info()
+
+    def observation_map(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.A.detach(), self.b.detach()
 
     def transform(self, obs: torch.Tensor) -> torch.Tensor:
         return affine(obs, self.A, self.b)

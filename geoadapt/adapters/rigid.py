@@ -33,7 +33,8 @@ import torch
 from geoadapt.tasks.base import Geometry
 from geoadapt.tasks.cargoal import CarGoal
 
-if TYPE_CHECKING:  # annotations only: geoadapt.losses builds on the adapters package
+if TYPE_CHECKING:  # annotations only: geoadapt.losses builds on the adapters package, geoadapt.evidence on rollouts
+    from geoadapt.evidence import StateEvidence
     from geoadapt.losses import DemoBatch, Objective
 
 
@@ -126,3 +127,50 @@ def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: 
         loss = float(objective(adapter, batch))
     theta_wrapped = math.remainder(float(mu[0]), 2 * math.pi)
     return RigidPrior(theta_wrapped, tuple(float(v) for v in mu[1:]), loss)
+
+
+@dataclass(frozen=True)
+class StatesSearch:
+    """``grid`` angles over the circle, then ``fine`` angles within one grid step either side of the best."""
+
+    grid: int = 180
+    fine: int = 41
+
+
+def rigid_to_end(theta: torch.Tensor, evidence: StateEvidence, shift_dim: int) -> torch.Tensor:
+    """Rigid motions ``[P, 1 + k]`` with angles ``theta`` [P], each shifted so that it carries the demo's mean end
+    position onto the base's mean end (the rotation acts on the first two coordinates, about the vertical axis)."""
+    end = evidence.demo_end_position()
+    c, s = torch.cos(theta), torch.sin(theta)
+    rotated = end[:shift_dim].expand(len(theta), -1).clone()
+    rotated[:, 0], rotated[:, 1] = c * end[0] - s * end[1], s * end[0] + c * end[1]
+    return torch.cat([theta[:, None], evidence.end_centre[None, :shift_dim] - rotated], 1)
+
+
+def fit_states_prior(adapter, evidence: StateEvidence, geometry: Geometry,
+                     search: StatesSearch = StatesSearch()) -> RigidPrior:
+    """Set ``adapter`` to the rigid motion under which the demo's states look most like its base's own episodes
+    (:mod:`geoadapt.evidence`): every candidate carries the demo's end at success onto the base's end exactly
+    (:func:`rigid_to_end`), and the angle is the one of lowest evidence score, path and end together, over a grid
+    then a finer grid about its best. A task whose actions rotate with the frame, under a class that cannot turn
+    them back, has only the translation (angle 0). ``RigidPrior.loss`` is the evidence score."""
+    k, dim = geometry.shift_dim, evidence.demo.shape[1]
+
+    def scores(theta: torch.Tensor) -> torch.Tensor:
+        params = rigid_to_end(theta, evidence, k)
+        a, b = rigid_affine(params, dim, geometry)
+        path, end = evidence.scores(a, b)
+        return torch.nan_to_num(path + end, nan=math.inf)
+
+    if geometry.obs_rotation or getattr(adapter, "rotates_actions", False):
+        step = 2 * math.pi / search.grid
+        theta = torch.arange(search.grid, dtype=torch.float32) * step - math.pi
+        best = theta[scores(theta).argmin()]
+        theta = best + torch.linspace(-step, step, search.fine)
+    else:
+        theta = torch.zeros(1)
+    losses = scores(theta)
+    params = rigid_to_end(theta[losses.argmin()][None], evidence, k)
+    adapter.set_flat(adapter.rigid_flat(params, geometry)[0])
+    theta_wrapped = math.remainder(float(params[0, 0]), 2 * math.pi)
+    return RigidPrior(theta_wrapped, tuple(float(v) for v in params[0, 1:]), float(losses.min()))

@@ -40,8 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
     p.add_argument("--demo-episodes", type=positive_int, default=None, metavar="N",
                    help="expert demo episodes instead of --demo-timesteps (whole episodes: one or two demonstrations)")
-    p.add_argument("--selection", choices=("train", "held_out", "cross_val"), default="train",
-                   help="model selection: lowest training loss, held-out demo episodes, or 4-fold cross-validation "
+    p.add_argument("--selection", choices=("states", "train", "held_out", "cross_val"), default="states",
+                   help="model selection: by what the demo's states show against each base's own episodes "
+                        "(default), lowest training loss, held-out demo episodes, or 4-fold cross-validation "
                         "over them (each choosing the base, and fit vs prior)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--demo-noise", type=noise_std, default=None, metavar="STD",
@@ -49,8 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epsilon", type=unit_float, default=None, metavar="E", help="hard_switch hysteresis in [0, 1]")
     p.add_argument("--alpha", type=unit_float, default=None, metavar="A",
                    help="switching-loss weight of the posterior term in [0, 1] (default 0.9)")
-    p.add_argument("--prior", choices=("rigid", "identity"), default=None,
-                   help="obs_align's initialisation: the rigid motion fitted to the demos (default) or the identity")
+    p.add_argument("--prior", choices=("states", "rigid", "identity"), default=None,
+                   help="obs_align's initialisation: the rigid motion the demo's states show (default), the one of "
+                        "lowest imitation loss, or the identity")
     p.add_argument("--env-steps", type=non_negative_int, default=None, metavar="N", help="env-step budget (awr, ppo)")
     p.add_argument("--iterations", type=positive_int, default=None, metavar="N", help="optimiser iterations")
     p.add_argument("--eval-episodes", type=positive_int, default=100, metavar="N")

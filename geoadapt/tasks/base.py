@@ -7,7 +7,8 @@ A task is a subclass of :class:`Task` that declares, as class attributes and met
   ``info["final_obs"]``, ``info["is_success"]`` per sub-env, sub-env ``i`` reset with ``seed + i``);
 * its goals: how many coordinates (``goal_dim``), the base goals the shipped base policies were trained on, the
   default target, and :meth:`Task.check_goal` (refusing a goal outside the robot's workspace);
-* its expert (:meth:`Task.expert`), its success signal (``info["is_success"]``) and episode limits;
+* its expert (:meth:`Task.expert`), its success signal (``info["is_success"]``) and episode limits, and whether
+  success is a place the robot reaches (:attr:`Task.goal_reaching`, what the state evidence needs);
 * its geometry (:class:`Geometry`): which observation dimensions are positions that move with the goal, which are
   planar vectors that rotate, so that geometric priors (:mod:`geoadapt.adapters.rigid`) come from the task's own
   symmetry, not from one robot's constants;
@@ -153,6 +154,11 @@ class Task:
     """bump when the expert or the env changes behaviour, so that cached demo sets are not reused"""
     base_ppo: ClassVar[dict[str, Any]] = {}
     """PPO settings of its base policies, over the PPOConfig defaults (geoadapt.rl.base_policies)"""
+    goal_reaching: ClassVar[bool] = False
+    """success is a place: an episode succeeds, and terminates, when the robot's position (the geometry's first
+    position group) reaches the goal, from one start distribution for every goal. What the state evidence
+    (:mod:`geoadapt.evidence`: obs_align's default ``states`` prior, ``selection: states``) needs; a task that does
+    not declare it is refused there in one line"""
     params_model: ClassVar[type[pydantic.BaseModel]] = EnvParams
     """the env parameters a trial may set (its ``env:``): a pydantic model with ``extra="forbid"``, every field
     Optional with None meaning the env's default; validated and turned into env kwargs by :meth:`env_kwargs`"""

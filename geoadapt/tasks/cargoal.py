@@ -103,6 +103,7 @@ class CarGoal(Task):
     expert_version = "pursuit-speed-v1"
     base_ppo = {"gamma": 0.99, "num_envs": 64, "num_steps": 16}
     params_model = CarGoalParams
+    goal_reaching = True  # success: within goal_radius of the goal, which ends the episode
 
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         return gym.make_vec(ENV_ID, num_envs=int(num_envs), goal=goal, **kwargs)

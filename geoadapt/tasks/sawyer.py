@@ -40,6 +40,7 @@ class SawyerReach(Task):
     max_episode_steps = sawyer.MAX_EPISODE_STEPS
     geometry = Geometry(positions=sawyer.OBS_POSITIONS, action_vectors=((0, 1),), length_scale=0.1)
     store = "sawyer_reach"
+    goal_reaching = True  # success: the tool centre point within 5 cm of the goal, which ends the episode
     extra, requires = "metaworld", ("metaworld", "mujoco")
     expert_version = "metaworld-SawyerReachV3Policy-v1"
     #: CarGoal's base settings on the env's own 150-step episodes, 200k env steps. Measured (success over 200

@@ -1,0 +1,175 @@
+"""What the demonstrations show about states: where the robot goes, held against where each base goes.
+
+A base policy trained for goal g drives, from the task's start distribution, along its own paths and ends, at
+success, in g's goal region. Under the right alignment T the demo's states, mapped into the base's frame, look like
+those episodes: its path runs where the base's paths run, and its end at success lies where the base's episodes
+end. This module measures that, with no target data:
+
+* :func:`reference_episodes` simulates a base on its own goal (the base task, the task's nominal env, a fixed
+  seed), deterministic, and keeps the states of its successful episodes and their end states. It is built once per
+  base and cached, content-addressed, like a demo set (base-task steps, not target interaction: they are not part
+  of a trial's ``data/env_steps``, as the bases' own training steps are not).
+* :class:`StateEvidence` scores an affine observation map (A, b) against one base's reference: ``end``, the
+  squared distance of the mapped demo ends from the base's mean end, in units of the base ends' own spread; and
+  ``path``, the mean over demo states of the squared distance (per dimension, in units of the reference states'
+  std) to the nearest reference state. ``score = path + end``; lower is more like the base.
+
+What it assumes of a task (:attr:`geoadapt.tasks.Task.goal_reaching`): success is a place the robot reaches, the
+episode terminates there, and the start distribution is the same for every goal. A task that does not declare it
+is refused (:func:`goal_reaching_reason`).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from geoadapt.cache import ArtifactCache
+from geoadapt.demos import Demos
+from geoadapt.rollout import Rollout
+from geoadapt.tasks import Task
+
+#: Episodes of a base's reference simulation, and their seed (the base task's own starts, not the evaluation's).
+REFERENCE_EPISODES, REFERENCE_SEED = 32, 20_000
+#: At most this many reference states and demo states enter the nearest-neighbour distance (a fixed subsample).
+MAX_REFERENCE_STATES, MAX_DEMO_STATES = 2048, 512
+
+
+def goal_reaching_reason(task: Task, what: str) -> str | None:
+    """Why ``what`` cannot use the state evidence on ``task``, in one line (None: it can)."""
+    if getattr(task, "goal_reaching", False):
+        return None
+    return (f"{what} needs a goal-reaching task: task {task.name} does not declare goal_reaching = True (success "
+            "is a place the robot reaches and ends its episode at, from one start distribution for every goal); "
+            "declare it, or set prior: rigid and selection: train")
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A base's own successful episodes on its own goal: their states ``[M, D]`` and end states ``[E, D]``."""
+
+    states: np.ndarray
+    ends: np.ndarray
+    episodes: int
+    env_steps: int
+
+    @property
+    def success_rate(self) -> float:
+        return len(self.ends) / max(self.episodes, 1)
+
+
+def simulate_reference(task: Task, policy: Any, goal: tuple[float, ...], episodes: int = REFERENCE_EPISODES,
+                       seed: int = REFERENCE_SEED) -> Reference:
+    """Drive ``policy`` (its deterministic mean) on its own ``goal``: one episode per sub-env, the successful ones
+    kept (see the module docstring)."""
+    rollout = Rollout(task.make_vec(episodes, goal=goal), seed)
+
+    def actor(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return policy(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    segment = rollout.first_episodes(actor)
+    rollout.close()
+    scored = segment.episodes
+    states, ends = [], []
+    for car, length, success in zip(scored.car, scored.lengths, scored.success, strict=True):
+        if success:
+            states.append(segment.obs[:length, car])
+            ends.append(segment.next_obs[length - 1, car])
+    dim = segment.obs.shape[-1]
+    return Reference(np.concatenate(states).astype(np.float32) if states else np.zeros((0, dim), np.float32),
+                     np.asarray(ends, np.float32).reshape(-1, dim), episodes, int(scored.lengths.sum()))
+
+
+def reference_episodes(task: Task, entry: Any, cache: ArtifactCache | None = None,
+                       episodes: int = REFERENCE_EPISODES, seed: int = REFERENCE_SEED) -> Reference:
+    """:func:`simulate_reference` of a store entry (``BasePolicy``) on its own goal, through the artifact cache
+    (keyed by the weights' sha256, the goal, the task and the simulation's size and seed)."""
+    recipe = {"kind": "reference", "task": task.name, "goal": [float(v) for v in entry.goal],
+              "weights": entry.manifest.get("sha256") or entry.name, "episodes": int(episodes), "seed": int(seed),
+              "expert": task.expert_version, "format": 1}
+    made: list[Reference] = []
+
+    def build(tmp) -> None:
+        ref = simulate_reference(task, entry.policy, tuple(entry.goal), episodes, seed)
+        made.append(ref)
+        buf = io.BytesIO()
+        np.savez(buf, states=ref.states, ends=ref.ends, meta=np.array([ref.episodes, ref.env_steps], np.int64))
+        tmp.write_bytes(buf.getvalue())
+
+    path = (cache or ArtifactCache()).get_or_build(recipe, build, suffix=".npz")
+    if made:
+        return made[0]
+    with np.load(path, allow_pickle=False) as f:
+        return Reference(f["states"], f["ends"], int(f["meta"][0]), int(f["meta"][1]))
+
+
+def demo_ends(demos: Demos) -> np.ndarray:
+    """The demo's end states at success ``[E, D]``: the last observation of every episode that terminated."""
+    return demos.next_obs[demos.terminated]
+
+
+def _subsample(x: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` rows of ``x``, evenly spaced (deterministic)."""
+    if len(x) <= n:
+        return x
+    return x[np.linspace(0, len(x) - 1, n).round().astype(np.int64)]
+
+
+class StateEvidence:
+    """How much the demo's states, under an observation map, look like one base's own episodes (module
+    docstring). ``position``: the observation indices of the robot's position (the geometry's first group)."""
+
+    def __init__(self, demo_states: np.ndarray, ends: np.ndarray, reference: Reference,
+                 position: tuple[int, ...], length_scale: float) -> None:
+        if len(reference.ends) == 0:
+            raise ValueError("the base reached its own goal in none of its reference episodes")
+        ref = torch.as_tensor(_subsample(reference.states, MAX_REFERENCE_STATES))
+        self.scale = ref.std(0).clamp(min=1e-3)
+        self.reference = ref / self.scale
+        self.demo = torch.as_tensor(_subsample(demo_states, MAX_DEMO_STATES))
+        self.position = list(position)
+        self.ends = torch.as_tensor(ends)
+        base_ends = torch.as_tensor(reference.ends)[:, self.position]
+        self.end_centre = base_ends.mean(0)
+        spread = (base_ends - self.end_centre).pow(2).sum(1).mean()
+        self.end_spread2 = float(max(spread, (0.05 * length_scale) ** 2))
+
+    @property
+    def has_ends(self) -> bool:
+        return len(self.ends) > 0
+
+    def demo_end_position(self) -> torch.Tensor:
+        """The mean position of the demo's ends (what a rigid motion must carry onto :attr:`end_centre`)."""
+        return self.ends[:, self.position].mean(0)
+
+    def scores(self, a: torch.Tensor, b: torch.Tensor, chunk: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(path [P], end [P])`` of ``P`` observation maps x -> A x + b (A [P, D, D], b [P, D])."""
+        paths, ends = [], []
+        with torch.no_grad():
+            for i in range(0, len(a), chunk):
+                ai, bi = a[i:i + chunk], b[i:i + chunk]
+                mapped = (self.demo @ ai.mT + bi[:, None]) / self.scale  # [p, N, D]
+                d2 = torch.cdist(mapped, self.reference[None].expand(len(ai), -1, -1)).pow(2)
+                paths.append(d2.min(-1).values.mean(-1) / self.demo.shape[1])
+                if self.has_ends:
+                    end_pos = (self.ends @ ai.mT + bi[:, None])[..., self.position]  # [p, E, k]
+                    ends.append((end_pos - self.end_centre).pow(2).sum(-1).mean(-1) / self.end_spread2)
+                else:
+                    ends.append(torch.zeros(len(ai)))
+        return torch.cat(paths), torch.cat(ends)
+
+    def score_of(self, a: torch.Tensor | None, b: torch.Tensor | None) -> dict[str, float]:
+        """The evidence of one map (None: the identity, the base seeing the demo's states as they are)."""
+        dim = self.demo.shape[1]
+        a = torch.eye(dim) if a is None else a.detach().to(torch.float32)
+        b = torch.zeros(dim) if b is None else b.detach().to(torch.float32)
+        path, end = self.scores(a[None], b[None])
+        total = float(path[0] + end[0])
+        return {"path": round(float(path[0]), 4), "end": round(float(end[0]), 4),
+                "score": total if math.isfinite(total) else math.inf}
