@@ -136,7 +136,8 @@ def fold_demos(demos: Demos, folds: int = 4) -> list[tuple[Demos, Demos]]:
     """``[(fit, held), ...]``: ``folds`` contiguous groups of the episodes (as many as there are episodes, when
     fewer), each held out once while the others fit, so every row is held out exactly once. A set of one episode
     has the one split of :func:`split_demos` (its last quarter held out): cut into blocks of time, its folds would
-    fit on an episode with a hole in it, and chose worse on the generalisation targets (README)."""
+    fit on an episode with a hole in it, and chose worse on the generalisation targets (docs/results/
+    task_variation.md)."""
     n = demos.num_episodes
     if n < 2:
         return [split_demos(demos)]

@@ -36,7 +36,7 @@ def test_bench_env_reports_the_env_it_timed_and_the_experts_own_success():
                          str(episodes))
     assert set(result) == {"task", "frame_skip", "physics_hz", *TIMINGS, "expert_success_rate"}
     assert result["task"] == "cargoal"
-    # the documented rates (README, CarGoal): 50 Hz physics, 4 physics steps per env step, 12.5 Hz decisions
+    # the documented rates (docs/method.md, CarGoal): 50 Hz physics, 4 physics steps per env step, 12.5 Hz decisions
     assert result["frame_skip"] == 4 and result["physics_hz"] == 50 == PHYSICS_HZ
     assert CarGoalEnv.metadata["render_fps"] * result["frame_skip"] == result["physics_hz"]
     timed = 0.0

@@ -67,7 +67,7 @@ class DotVectorEnv(VectorEnv):
 
 
 class Dot(Task):
-    """A user's own robot, from the README's task section alone."""
+    """A user's own robot, from the task section of docs/extending.md alone."""
 
     name = "dot"
     obs_dim, act_dim, goal_dim = 2, 2, 2
