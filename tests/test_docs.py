@@ -74,6 +74,17 @@ def test_the_readme_is_at_most_300_lines_and_names_its_two_commands():
     assert "docs/reproducibility.md" in text and "pytest -m golden" in text
 
 
+def test_the_readmes_quickstart_spec_and_trial_count_are_the_shipped_ones():
+    from geoadapt.sweep.spec import parse_spec, plan_trials
+
+    text = README.read_text(encoding="utf-8")
+    shipped = (ROOT / "geoadapt" / "sweeps" / "quickstart.yaml").read_text(encoding="utf-8")
+    block = re.search(r"^```yaml\n(.*?)^```", text, re.S | re.M).group(1)
+    assert block.splitlines() == [line for line in shipped.splitlines() if not line.startswith("#")]
+    trials = len(plan_trials(parse_spec(shipped).spec).trials)
+    assert f"({trials} trials)" in text and trials == 26
+
+
 def test_paths_the_readme_names_exist():
     text = FENCE.sub("", README.read_text(encoding="utf-8"))
     named = {m.group(2) for m in CODE_SPAN.finditer(text)
