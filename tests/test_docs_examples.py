@@ -48,6 +48,7 @@ def examples():
     yield SimpleNamespace(task=task, cls=cls, opt=opt)
     tasks.TASKS.pop("point_reach")
     _INSTANCES.pop("point_reach", None)
+    _INSTANCES.pop("my_task:PointReach", None)
     ADAPTERS.pop("obs_shift")
     OPTIMISERS.pop("one_plus_one")
     for name in ("my_task", "my_class", "my_optimiser"):
