@@ -65,9 +65,11 @@ class Reference:
 
 def simulate_reference(task: Task, policy: Any, goal: tuple[float, ...], episodes: int = REFERENCE_EPISODES,
                        seed: int = REFERENCE_SEED) -> Reference:
-    """Drive ``policy`` (its deterministic mean) on its own ``goal``: one episode per sub-env, the successful ones
-    kept (see the module docstring)."""
-    rollout = Rollout(task.make_vec(episodes, goal=goal), seed)
+    """Drive ``policy`` (its deterministic mean) on its own ``goal``: one episode per sub-env, within the task's
+    training time limit where it has one (a base reaches its goal within the limit it was trained under), the
+    successful ones kept (see the module docstring)."""
+    limit = {"max_episode_steps": task.train_steps} if "max_episode_steps" in task.params_model.model_fields else {}
+    rollout = Rollout(task.make_vec(episodes, goal=goal, **limit), seed)
 
     def actor(obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -127,10 +129,14 @@ class StateEvidence:
 
     def __init__(self, demo_states: np.ndarray, ends: np.ndarray, reference: Reference,
                  position: tuple[int, ...], length_scale: float) -> None:
-        if len(reference.ends) == 0:
-            raise ValueError("the base reached its own goal in none of its reference episodes")
+        #: False when the base reached its own goal in none of its reference episodes: nothing to compare with, so
+        #: every score is infinite (such a member is kept only if every member is alike) and no prior comes from it
+        self.usable = len(reference.ends) > 0
+        self.reference_success = reference.success_rate
+        if not self.usable:  # a stand-in reference, never scored
+            reference = Reference(np.zeros((1, demo_states.shape[1]), np.float32), demo_states[:1], 1, 0)
         ref = torch.as_tensor(_subsample(reference.states, MAX_REFERENCE_STATES))
-        self.scale = ref.std(0).clamp(min=1e-3)
+        self.scale = ref.std(0, correction=0).clamp(min=1e-3)
         self.reference = ref / self.scale
         self.demo = torch.as_tensor(_subsample(demo_states, MAX_DEMO_STATES))
         self.position = list(position)
@@ -142,7 +148,8 @@ class StateEvidence:
 
     @property
     def has_ends(self) -> bool:
-        return len(self.ends) > 0
+        """A prior can be identified: the demo has an end at success and the base one to carry it onto."""
+        return len(self.ends) > 0 and self.usable
 
     def demo_end_position(self) -> torch.Tensor:
         """The mean position of the demo's ends (what a rigid motion must carry onto :attr:`end_centre`)."""
@@ -169,7 +176,10 @@ class StateEvidence:
         dim = self.demo.shape[1]
         a = torch.eye(dim) if a is None else a.detach().to(torch.float32)
         b = torch.zeros(dim) if b is None else b.detach().to(torch.float32)
+        if not self.usable:
+            return {"path": math.inf, "end": math.inf, "score": math.inf, "reference_success": 0.0}
         path, end = self.scores(a[None], b[None])
         total = float(path[0] + end[0])
         return {"path": round(float(path[0]), 4), "end": round(float(end[0]), 4),
-                "score": total if math.isfinite(total) else math.inf}
+                "score": total if math.isfinite(total) else math.inf,
+                "reference_success": round(self.reference_success, 3)}

@@ -70,14 +70,14 @@ def test_demo_episodes_with_demo_timesteps_and_zero_episodes_are_one_line_and_ex
 
 @pytest.mark.smoke
 def test_held_out_episodes_choose_the_member_and_every_demo_fits_it(tmp_path, monkeypatch):
-    import geoadapt.trial as trial
+    import geoadapt.trial.members as trial
 
     sizes = []
     prepare = trial._prepare
 
-    def spy(adapter, objective, demos, config):
+    def spy(adapter, objective, demos, config, evidence=None):
         sizes.append(len(demos))
-        return prepare(adapter, objective, demos, config)
+        return prepare(adapter, objective, demos, config, evidence)
 
     monkeypatch.setattr(trial, "_prepare", spy)
     config = TrialConfig(target_class="obs_align", optimiser="sgd", demo_episodes=4, selection="held_out",
@@ -107,14 +107,14 @@ def test_folds_hold_every_episode_out_once_and_one_episode_its_last_quarter():
 
 @pytest.mark.smoke
 def test_cross_validation_fits_every_member_on_every_fold_then_the_chosen_one_on_all(tmp_path, monkeypatch):
-    import geoadapt.trial as trial
+    import geoadapt.trial.members as trial
 
     sizes, scores = [], []
     prepare, score = trial._prepare, trial.held_out_scores
 
-    def spy(adapter, objective, demos, config):
+    def spy(adapter, objective, demos, config, evidence=None):
         sizes.append(len(demos))
-        return prepare(adapter, objective, demos, config)
+        return prepare(adapter, objective, demos, config, evidence)
 
     def scored(adapter, objective, held, at_prior):
         scores.append((len(held), *score(adapter, objective, held, at_prior)))

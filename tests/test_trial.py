@@ -140,7 +140,7 @@ def test_resolved_config_records_the_values_a_trial_uses():
     assert hard.defaulted() == ["demo_noise", "epsilon", "alpha"]
     assert hard.model_dump()["alpha"] is None  # the config itself keeps what was given
     obs = TrialConfig(target_class="obs_align", optimiser="cem").resolved()
-    assert (obs["epsilon"], obs["alpha"], obs["demo_noise"], obs["prior"]) == (None, None, 0.0, "rigid")
+    assert (obs["epsilon"], obs["alpha"], obs["demo_noise"], obs["prior"]) == (None, None, 0.0, "states")
     soft = TrialConfig(target_class="soft_switch", optimiser="sgd", alpha=0.3, demo_noise=0.1)
     assert (soft.resolved()["alpha"], soft.resolved()["demo_noise"], soft.resolved()["epsilon"]) == (0.3, 0.1, None)
     assert soft.defaulted() == []

@@ -82,7 +82,10 @@ under which the demo's path looks most like the base's (:mod:`geoadapt.evidence`
             return None
         if self.prior == "states" and evidence is not None and evidence.has_ends:
             return {**fit_states_prior(self, evidence, geometry).as_info(), "from": "states"}
-        return fit_rigid_prior(self, objective, batch, generator, geometry=geometry).as_info()
+        found = fit_rigid_prior(self, objective, batch, generator, geometry=geometry).as_info()
+        if self.prior == "states":  # no demo episode ended at success, or the base never reached its own goal
+            return {**found, "from": "rigid: no state evidence"}
+        return found
 
     def observation_map(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.A.detach(), self.b.detach()

@@ -10,6 +10,8 @@
 # from 1, 2, 7 and 28 expert episodes (PPO: 200,000 env steps of the target task's reward, no demos).
 # Demo-based trials select on held-out demo episodes (selection: held_out). 5 seeds, 50 evaluation episodes.
 #   geoadapt sweep run sweeps/generalisation.yaml && geoadapt report --experiment generalisation
+# Published before the states prior (docs/results/): the imitation-loss prior (prior: rigid) and selection named
+# explicitly, so these numbers still reproduce; the defaults now are prior: states and selection: states.
 name: generalisation
 description: geometric classes, residual, BC and PPO from scratch x 2 targets x 5 task conditions x 1-28 demo episodes
 targets: [[15.0, 25.980762], [14.142136, -14.142136]]
@@ -25,6 +27,7 @@ configs:
 space:
   demo_episodes: {grid: [1, 2, 7, 28], when: {optimiser: [cem, sgd, bc]}}
   selection: {grid: [held_out], when: {optimiser: [cem, sgd, bc]}}
+  prior: {grid: [rigid], when: {target_class: [obs_align, obs_action_align]}}
   env: {grid: [{}, {friction: 0.4, mass: 1800}, {steer_gain: -1}, {steer_offset: 0.1}]}
   eval_env: {grid: [{}, {start_radius: 15}], when: {env: {}}}
 fixed:

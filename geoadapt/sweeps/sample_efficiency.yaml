@@ -5,6 +5,8 @@
 # Pairs that do not apply (scratch + cem) are skipped. 710 trials; 1 h 35 min on 2 cores (measured end to end,
 # with a CI run alongside for 12 minutes). Resumable: geoadapt sweep resume sweep_runs/sample_efficiency
 #   geoadapt sweep run sweeps/sample_efficiency.yaml && geoadapt report --experiment sample_efficiency
+# Published before the states prior (docs/results/): the imitation-loss prior (prior: rigid) and selection named
+# explicitly, so these numbers still reproduce; the defaults now are prior: states and selection: states.
 name: sample_efficiency
 description: target class x optimiser x demo timesteps x 5 seeds, with the residual and from-scratch baselines
 space:
@@ -12,8 +14,10 @@ space:
   optimiser: {grid: [cem, sgd, bc, awr, ppo]}
   demo_timesteps: {grid: [250, 500, 1000, 2000, 4000], when: {optimiser: [cem, sgd, bc, awr]}}
   epsilon: {grid: [0.1], when: {target_class: hard_switch}}
+  prior: {grid: [rigid], when: {target_class: obs_align}}
   env_steps: {grid: [200000], when: {optimiser: ppo}}
 fixed:
+  selection: train
   eval_episodes: 100
 search: {algorithm: grid}
 repeats: 5

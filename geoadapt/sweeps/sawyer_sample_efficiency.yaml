@@ -6,6 +6,8 @@
 # apply (scratch + cem) are skipped. 710 trials; 1 h 40 min on 2 cores (measured end to end, with other runs
 # sharing the cores for part of it). Resumable: geoadapt sweep resume sweep_runs/sawyer_sample_efficiency
 #   geoadapt sweep run sweeps/sawyer_sample_efficiency.yaml && geoadapt report --experiment sawyer_sample_efficiency
+# Published before the states prior (docs/results/): the imitation-loss prior (prior: rigid) and selection named
+# explicitly, so these numbers still reproduce; the defaults now are prior: states and selection: states.
 name: sawyer_sample_efficiency
 description: sawyer_reach, target class x optimiser x demo timesteps x 5 seeds, with the from-scratch baselines
 task: sawyer_reach
@@ -14,8 +16,10 @@ space:
   optimiser: {grid: [cem, sgd, bc, awr, ppo]}
   demo_timesteps: {grid: [250, 500, 1000, 2000, 4000], when: {optimiser: [cem, sgd, bc, awr]}}
   epsilon: {grid: [0.1], when: {target_class: hard_switch}}
+  prior: {grid: [rigid], when: {target_class: obs_align}}
   env_steps: {grid: [50000], when: {optimiser: ppo}}
 fixed:
+  selection: train
   eval_episodes: 100
 search: {algorithm: grid}
 repeats: 5

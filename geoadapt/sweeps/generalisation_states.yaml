@@ -1,0 +1,23 @@
+# Geometry from what the demonstrations show: obs_align and obs_action_align with the states prior and state
+# selection (the defaults), against BC from scratch on the same demos, on the two generalisation targets (60 deg at
+# 30 m, -45 deg at 20 m), 1, 2, 7 and 28 expert episodes, 15 seeds, 50 evaluation episodes. The same trials with
+# the imitation-loss prior are generalisation_cross_val.yaml's (prior: rigid, selection: cross_val).
+#   geoadapt sweep run sweeps/generalisation_states.yaml && geoadapt report --experiment generalisation_states
+name: generalisation_states
+description: obs_align and obs_action_align (CEM, states prior and selection) and BC from scratch x 2 targets x 1-28 demo episodes
+targets: [[15.0, 25.980762], [14.142136, -14.142136]]
+configs:
+  - {target_class: obs_align, optimiser: cem}
+  - {target_class: obs_action_align, optimiser: cem}
+  - {target_class: scratch, optimiser: bc, selection: held_out}
+space:
+  demo_episodes: {grid: [1, 2, 7, 28]}
+fixed:
+  eval_episodes: 50
+search: {algorithm: grid}
+repeats: 15
+metric: eval/success_rate
+mode: max
+max_concurrent_trials: 2
+failure: {max_retries: 1}
+tracking: {experiment: generalisation_states}

@@ -1,0 +1,81 @@
+"""A trial's files: the adapter's own state, its config and results, the demos as a dataset, and one episode."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image
+
+from geoadapt.demos import Demos
+from geoadapt.evaluation import evaluate
+from geoadapt.files import atomic_open
+from geoadapt.mlflow_model import DATASET_FILE, demo_dataset, save_adapter_model
+from geoadapt.results import TrialResult
+from geoadapt.tasks import DEFAULT_TASK, Task, get_task
+from geoadapt.trial.config import TrialConfig
+
+#: A trial's artifacts (:func:`write_artifacts`), which :mod:`geoadapt.loading` reads back.
+ADAPTER_FILE, CONFIG_FILE = "adapter.npz", "config.json"
+
+
+
+def render_episode(actor: Any, goal: tuple[float, ...], seed: int = 10_000, max_frames: int = 400,
+                   task: str | Task = DEFAULT_TASK, **env_kwargs: Any) -> list:
+    """One deterministic evaluation episode (the first evaluation car's start) as RGB frames (none: the task does
+    not render)."""
+    env = get_task(task).make_render_env(goal, **env_kwargs)
+    if env is None:
+        return []
+    obs, _ = env.reset(seed=seed)
+    if hasattr(actor, "reset"):
+        actor.reset(np.ones(1, dtype=bool))
+    frames = [env.render()]
+    with torch.no_grad():
+        for _ in range(max_frames):
+            action = actor.act(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+            obs, _, terminated, truncated, _ = env.step(action)
+            frames.append(env.render())
+            if terminated or truncated:
+                break
+    env.close()
+    return frames
+
+
+def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any,
+                    demos: Demos | None = None) -> None:
+    """adapter.npz (the adapter's own state), config.json (config, metrics, info), model/ (both as an MLflow
+    pyfunc model over the base policies: :mod:`geoadapt.mlflow_model`), dataset.json (the demos as an MLflow
+    dataset), episode.gif and trajectory.json (the (x, y) path of that same first evaluation episode), each
+    written atomically."""
+    directory.mkdir(parents=True, exist_ok=True)
+    with atomic_open(directory / ADAPTER_FILE, "wb") as f:
+        np.savez(f, **result.adapter_state)
+    doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
+    with atomic_open(directory / CONFIG_FILE) as f:
+        json.dump(doc, f, indent=2, default=str)
+    task = config.task_spec
+    save_adapter_model(directory, directory / ADAPTER_FILE, directory / CONFIG_FILE, Path(config.store),
+                       task.obs_dim, task.act_dim,
+                       {"task": config.task, "target_class": config.target_class, "optimiser": config.optimiser,
+                        "seed": config.seed, "goal": list(config.goal)})
+    if demos is not None:
+        source = {"generator": "geoadapt.demos.generate_demos", "task": config.task, "goal": list(config.goal),
+                  "seed": demos.seed, "noise": demos.noise, "episodes": demos.num_episodes, "timesteps": len(demos),
+                  "expert": task.expert_id(config.env_kwargs), **{f"env.{k}": v for k, v in config.env_kwargs.items()}}
+        with atomic_open(directory / DATASET_FILE) as f:
+            json.dump(demo_dataset(demos.obs, demos.actions, source, name="demos"), f)
+    path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True, task=config.task,
+                    **config.eval_kwargs)["trajectory"]
+    with atomic_open(directory / "trajectory.json") as f:
+        json.dump(path, f)
+    frames = render_episode(adapter, config.goal, task=config.task, **config.eval_kwargs)
+    if not frames:
+        return
+    images = [Image.fromarray(np.asarray(fr)) for fr in frames[::2]]
+    with atomic_open(directory / "episode.gif", "wb") as f:
+        images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=80, loop=0)
+
