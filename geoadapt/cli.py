@@ -14,6 +14,7 @@ import sys
 
 from geoadapt.errors import UsageError
 from geoadapt.exiting import freeze_at_exit
+from geoadapt.suggest import closest, did_you_mean
 
 #: subcommand -> (module, one-line help). A new subcommand is one module plus one line here.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -35,20 +36,70 @@ NEGATIVE_NUMBERS = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,[-+]?(\d+\.?
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports errors on one line (no usage dump) with exit code 2, and takes negative goals
-    (:data:`NEGATIVE_NUMBERS`) as values."""
+    """argparse that reports errors on one line (no usage dump) with exit code 2, offers the closest flag or choice
+    to a mistyped one ("did you mean"), and takes negative goals (:data:`NEGATIVE_NUMBERS`) as values."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = NEGATIVE_NUMBERS
+        self._argv: list[str] = []
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        self._argv = list(sys.argv[1:] if args is None else args)
+        namespace, extras = super().parse_known_args(args, namespace)
+        if extras and self._subparsers is None:  # a subcommand's own parser: its flags are the ones to offer
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {self._hinted(message)}\n")
+
+    def _unknown_flags(self) -> list[str]:
+        """The ``--flags`` of this parser's arguments that name none of its options (nor abbreviate one)."""
+        known = [o for o in self._option_string_actions if o.startswith("--")]
+        out = []
+        for token in self._argv:
+            if token == "--":
+                break
+            flag = token.split("=", 1)[0]
+            if flag.startswith("--") and not any(o.startswith(flag) for o in known):
+                out.append(flag)
+        return out
+
+    def _hinted(self, message: str) -> str:
+        """``message`` with "did you mean" for a mistyped flag (also behind a required flag it left missing) or an
+        invalid choice (a subcommand, a ``choices`` value)."""
+        known = [o for o in self._option_string_actions if o.startswith("--")]
+        if message.startswith(("unrecognized arguments", "the following arguments are required")):
+            for flag in self._unknown_flags():
+                match = closest(flag, known)
+                if match is not None:
+                    return f"unrecognized argument {flag}{did_you_mean(flag, known, quote=False)}"
+            return message
+        choice = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+        if choice is not None:
+            return message + did_you_mean(choice.group(1), re.findall(r"'([^']*)'", choice.group(2)))
+        return message
+
+
+class _Version(argparse.Action):
+    """``--version``: geoadapt's version and, in a source tree, its commit (read only when asked)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from geoadapt.version import code_version
+
+        version = code_version()
+        print(f"geoadapt {version.package}" + (f" ({version.label})" if version.commit else ""))
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="geoadapt", description="Adapt frozen base policies to a new goal from a few "
                      "demonstrations, and run tracked sweeps that say which method to trust.")
+    parser.add_argument("--version", action=_Version, help="print geoadapt's version (and its git commit) and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
