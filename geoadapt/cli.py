@@ -14,7 +14,7 @@ import sys
 
 from geoadapt.errors import UsageError
 from geoadapt.exiting import freeze_at_exit
-from geoadapt.suggest import closest, did_you_mean
+from geoadapt.suggest import closest, did_you_mean, with_hint
 
 #: subcommand -> (module, one-line help). A new subcommand is one module plus one line here.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except UsageError as exc:
-        print(f"geoadapt {args.command}: error: {exc}", file=sys.stderr)
+        print(f"geoadapt {args.command}: error: {with_hint(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"geoadapt {args.command}: interrupted", file=sys.stderr)

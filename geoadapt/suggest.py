@@ -4,6 +4,7 @@ flags, a spec's keys and the registries' names (target classes, optimisers, task
 from __future__ import annotations
 
 import difflib
+import re
 from collections.abc import Iterable
 
 #: How alike a word and a known name must be to be offered (difflib's ratio): ``--optimizer`` / ``--optimiser``
@@ -52,3 +53,20 @@ def name_hint(field: str, value: object) -> str:
     if not isinstance(value, str) or value in names or (field == "task" and ":" in value):
         return ""
     return did_you_mean(value, names)
+
+
+#: "unknown optimiser 'cme' (known: cem, sgd, ...)", "unknown parameter 'fricton' (known: ...)": the one-line
+#: errors of the registries and the tasks' parameter models, which :func:`with_hint` completes.
+_UNKNOWN = re.compile(r"unknown [\w ]+? '([^']+)' \(known: ([^)]*)\)")
+
+
+def with_hint(message: str) -> str:
+    """``message`` with "did you mean" appended when it names an unknown value beside its known ones and has none
+    yet (errors raised where the known names are listed but not matched)."""
+    if "did you mean" in message:
+        return message
+    found = _UNKNOWN.search(message)
+    if found is None:
+        return message
+    known = [k.strip() for k in found.group(2).replace(";", ",").split(",")]
+    return message + did_you_mean(found.group(1), [k for k in known if k and " " not in k])

@@ -5,7 +5,11 @@ words; ``--storage`` where the help says so; text by default and ``--json`` for 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+
+from geoadapt.sweep.spec import SpecError, parse_spec
 
 SPEC = ("name: edges\nsearch: {algorithm: grid}\nspace:\n  demo_timesteps: {grid: [500]}\n"
         "fixed:\n  target_class: obs_align\n  optimiser: cem\n")
@@ -59,3 +63,124 @@ def test_version_prints_the_package_version(cli_in_process):
     assert len(proc.stdout.strip().splitlines()) == 1
     if version.commit is not None:
         assert version.commit in proc.stdout
+
+
+# -- did you mean: spec keys and names -------------------------------------------------------------------------------
+def _spec_error(text: str) -> str:
+    with pytest.raises(SpecError) as info:
+        parse_spec(text, Path("s.yaml"))
+    message = str(info.value)
+    assert len(message.splitlines()) == 1, message
+    return message
+
+
+@pytest.mark.exact
+def test_a_mistyped_spec_key_is_offered_the_close_one():
+    assert _spec_error(SPEC.replace("search:", "serach:")) == "s.yaml: serach (line 2): unknown key; did you mean " \
+                                                              "'search'?"
+    assert _spec_error(SPEC.replace("{algorithm: grid}", "{algorithm: grid, num_sample: 2}")).endswith(
+        "search.num_sample (line 2): unknown key; did you mean 'num_samples'?")
+    assert _spec_error(SPEC.replace("{grid: [500]}", "{grdi: [500]}")).endswith(
+        "space.demo_timesteps.grdi (line 4): unknown key; did you mean 'grid'?")
+    assert _spec_error(SPEC.replace("{algorithm: grid}", "{algorithm: gird}")).endswith("; did you mean 'grid'?")
+    # trial fields, in fixed and in the space
+    assert _spec_error(SPEC.replace("optimiser: cem", "optimizer: cem")).endswith(
+        "; did you mean 'optimiser'?")
+    assert "fixed.optimizer (line 7): unknown trial field" in _spec_error(SPEC.replace("optimiser:", "optimizer:"))
+    assert _spec_error(SPEC.replace("demo_timesteps:", "demo_timestep:")).endswith("; did you mean 'demo_timesteps'?")
+    # nothing close: no guess
+    assert "did you mean" not in _spec_error(SPEC + "zzzzzz: 1\n")
+
+
+@pytest.mark.exact
+def test_a_mistyped_name_in_a_spec_is_offered_the_registered_one():
+    message = _spec_error(SPEC.replace("optimiser: cem", "optimiser: cme"))
+    assert message == "s.yaml: fixed.optimiser (line 7): unknown optimiser 'cme' (known: cem, sgd, bc, awr, ppo); " \
+                      "did you mean 'cem'?"
+    assert _spec_error(SPEC.replace("obs_align", "obs_algn")).endswith("; did you mean 'obs_align'?")
+    assert _spec_error(SPEC + "task: cargol\n").endswith("; did you mean 'cargoal'?")
+    grid = SPEC.replace("  optimiser: cem\n", "").replace("{grid: [500]}",
+                                                        "{grid: [500]}\n  optimiser: {grid: [cem, sdg]}")
+    assert "space.optimiser.grid[1] (line 5): unknown optimiser 'sdg'" in _spec_error(grid)
+    assert _spec_error(grid).endswith("; did you mean 'sgd'?")
+
+
+@pytest.mark.exact
+def test_a_mistyped_name_on_the_command_line_is_offered_the_registered_one(cli_in_process, tmp_path):
+    adapt = ["adapt", "--target-class", "obs_align", "--optimiser", "cem"]
+    _one_line(cli_in_process(["adapt", "--target-class", "obs_align", "--optimiser", "cme"], cwd=tmp_path),
+              "error: --optimiser: unknown optimiser 'cme' (known: cem, sgd, bc, awr, ppo); did you mean 'cem'?")
+    _one_line(cli_in_process(["adapt", "--target-class", "obs_algn", "--optimiser", "cem"]),
+              "error: --target-class: unknown target class 'obs_algn' (known: ")
+    _one_line(cli_in_process(["adapt", "--target-class", "obs_algn", "--optimiser", "cem"]),
+              "did you mean 'obs_align'?")
+    _one_line(cli_in_process([*adapt, "--task", "cargol"]), "--task: unknown task 'cargol'")
+    _one_line(cli_in_process([*adapt, "--task", "cargol"]), "; did you mean 'cargoal'?")
+    _one_line(cli_in_process(["evaluate", "--task", "sawyer_rech"]), "error: --task: unknown task 'sawyer_rech'")
+    _one_line(cli_in_process([*adapt, "--env", "fricton=0.3"]), "unknown parameter 'fricton'")
+    _one_line(cli_in_process([*adapt, "--env", "fricton=0.3"]), "; did you mean 'friction'?")
+    assert not list(tmp_path.iterdir())
+
+
+# -- goals in the task's workspace ----------------------------------------------------------------------------------
+@pytest.mark.exact
+def test_a_goal_outside_the_arena_is_refused_before_any_work(cli_in_process, tmp_path):
+    import time
+
+    from geoadapt.envs.cargoal import ARENA_HALF_SIZE
+    from geoadapt.tasks import get_task
+
+    arena = "outside CarGoal's arena (|x|, |y| <= 50 m)"
+    assert ARENA_HALF_SIZE == 50.0 == get_task("cargoal").make_env().unwrapped.arena_half_size
+    start = time.monotonic()
+    out = tmp_path / "a"
+    proc = cli_in_process(["adapt", "--target-class", "obs_align", "--optimiser", "cem", "--goal", "500,500",
+                           "--artifacts", str(out)], cwd=tmp_path)
+    _one_line(proc, f"geoadapt adapt: error: --goal: goal (500, 500) is {arena}")
+    assert time.monotonic() - start < 5.0 and not out.exists()  # before any work
+    _one_line(cli_in_process(["evaluate", "--goal", "0,-50.5"]), "--goal: goal (0, -50.5) is outside")
+    _one_line(cli_in_process(["demos", "--goal", "-60,0", "--timesteps", "10", "--out", str(tmp_path / "d.npz")]),
+              "--goal: goal (-60, 0) is outside")
+    _one_line(cli_in_process(["pretrain", "--goals", "30,0", "0,51", "--out", str(tmp_path / "s")]),
+              "--goals: goal (0, 51) is outside")
+    assert _spec_error(SPEC + "targets: [[21.2, 21.2], [500, 500]]\n").endswith(
+        f"targets[1] (line 8): goal (500, 500) is {arena}: the car could never reach it")
+    # the edge and every shipped goal are inside
+    task = get_task("cargoal")
+    for goal in [(50.0, -50.0), task.target_goal, *task.base_goals]:
+        assert task.check_goal(goal) == tuple(goal)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+# -- value errors in the project's words ----------------------------------------------------------------------------
+@pytest.mark.exact
+def test_a_task_parameter_that_is_not_a_number_is_one_line_in_the_projects_words(cli_in_process):
+    adapt = ["adapt", "--target-class", "obs_align", "--optimiser", "cem"]
+    line = _one_line(cli_in_process([*adapt, "--env", "friction=abc"]), "--env friction: must be a number, got 'abc'")
+    assert "pydantic" not in line and "Input should" not in line and "float" not in line
+    _one_line(cli_in_process([*adapt, "--eval-env", "mass=heavy"]), "--eval-env mass: must be a number, got 'heavy'")
+    _one_line(cli_in_process([*adapt, "--env", "friction=true"]), "--env friction: must be a number, got 'true'")
+    _one_line(cli_in_process(["evaluate", "--env", "friction=abc"]), "--env friction: must be a number, got 'abc'")
+    _one_line(cli_in_process(["rollout", "--artifacts", "x", "--env", "mass=1e"]), "--env mass: must be a number")
+    # a number out of range: the task's own words, labelled once
+    line = _one_line(cli_in_process([*adapt, "--eval-env", "friction=-1"]),
+                     "error: --eval-env: parameter 'friction' should be greater than 0, got -1")
+    assert "eval_env:" not in line
+
+
+@pytest.mark.exact
+def test_a_spec_task_parameter_that_is_not_a_number_is_named_where_it_is_set():
+    fixed = SPEC + "  env: {friction: abc}\n"
+    assert _spec_error(fixed) == "s.yaml: fixed.env.friction (line 8): must be a number (a task parameter), got 'abc'"
+    assert _spec_error(SPEC + "  eval_env: {mass: true}\n").endswith("fixed.eval_env.mass (line 8): must be a number "
+                                                                       "(a task parameter), got True")
+    searched = SPEC.replace("  demo_timesteps: {grid: [500]}", "  env.friction: {grid: [0.3, abc]}")
+    assert _spec_error(searched).endswith("space.env.friction.grid[1] (line 4): must be a number (a task parameter), "
+                                          "got 'abc'")
+    whole = SPEC.replace("  demo_timesteps: {grid: [500]}", "  env: {grid: [{}, {friction: abc}]}")
+    assert "space.env.grid[1].friction (line 4): must be a number" in _spec_error(whole)
+    configs = SPEC.replace("space:\n  demo_timesteps: {grid: [500]}\n", "configs:\n  - {env.friction: 0.3}\n"
+                           "  - {eval_env: {mass: heavy}}\n")
+    assert "configs[1].eval_env.mass (line 5): must be a number (a task parameter), got 'heavy'" in \
+        _spec_error(configs)
+    assert "Input should" not in _spec_error(fixed)

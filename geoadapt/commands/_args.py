@@ -39,14 +39,26 @@ def setting(text: str) -> tuple[str, object]:
     return key.strip(), value
 
 
+class TaskParam(argparse.Action):
+    """``--env KEY=VALUE`` (repeatable, :func:`setting`): a task parameter, which is a number; anything else is one
+    line naming the flag and the key (the task's model then checks the name and the range)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        key, value = values
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            shown = str(value).lower() if isinstance(value, bool) else value
+            parser.error(f"{option_string} {key}: must be a number, got {shown!r}")
+        setattr(namespace, self.dest, [*(getattr(namespace, self.dest, None) or []), (key, value)])
+
+
 def add_task_argument(p: argparse.ArgumentParser, eval_env: bool = False) -> None:
     """``--task`` and ``--env KEY=VALUE`` (repeatable: the task's parameters), and ``--eval-env`` when asked."""
     p.add_argument("--task", default=DEFAULT_TASK, metavar="NAME",
                    help="task: a registered name (cargoal, sawyer_reach) or module:Class (default cargoal)")
-    p.add_argument("--env", type=setting, action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--env", type=setting, action=TaskParam, default=[], metavar="KEY=VALUE",
                    help="a task parameter (repeatable), e.g. --env friction=0.3 --env steer_gain=-1")
     if eval_env:
-        p.add_argument("--eval-env", type=setting, action="append", default=[], metavar="KEY=VALUE",
+        p.add_argument("--eval-env", type=setting, action=TaskParam, default=[], metavar="KEY=VALUE",
                        help="a task parameter of the evaluation alone, over --env (repeatable)")
 
 
@@ -64,9 +76,12 @@ def env_of(task, args: argparse.Namespace, flag: str = "env") -> dict:
 
 def task_of(args: argparse.Namespace):
     """The ``--task`` object; an unknown task, a bad dotted path or a missing extra is one line and exit 2."""
-    from geoadapt.tasks import get_task  # the tasks import their envs: only once a command runs
+    from geoadapt.tasks import TaskError, get_task  # the tasks import their envs: only once a command runs
 
-    return get_task(args.task)
+    try:
+        return get_task(args.task)
+    except TaskError as exc:
+        raise UsageError(f"--task: {exc}") from None
 
 
 def task_goal(task, goal: Goal, flag: str = "--goal") -> Goal:

@@ -100,6 +100,8 @@ def build_config(args: argparse.Namespace):
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"]) or "config"
         msg = str(err["msg"]).removeprefix("Value error, ")
+        if loc in ("env", "eval_env"):  # the task's message is labelled with the field: the flag replaces it
+            msg = msg.removeprefix(f"{loc}: ")
         if loc in ("target_class", "optimiser", "task", "goal", "env", "eval_env"):
             loc = f"--{loc.replace('_', '-')}"
         raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None

@@ -7,7 +7,15 @@ import argparse
 import json
 from pathlib import Path
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, quiet_mlflow, setting, writable_file
+from geoadapt.commands._args import (
+    TaskParam,
+    goal_arg,
+    non_negative_int,
+    positive_int,
+    quiet_mlflow,
+    setting,
+    writable_file,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     source.add_argument("--run-id", metavar="RUN", help="an MLflow run of a trial (its artifacts)")
     p.add_argument("--tracking-uri", default=None, metavar="URI", help="MLflow tracking URI of --run-id")
     p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y", help="another goal than the trial's")
-    p.add_argument("--env", type=setting, action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--env", type=setting, action=TaskParam, default=[], metavar="KEY=VALUE",
                    help="a task parameter of this evaluation, over the trial's (repeatable)")
     p.add_argument("--episodes", type=positive_int, default=100, metavar="N")
     p.add_argument("--seed", type=non_negative_int, default=10_000, metavar="S", help="seed of the first episode")

@@ -20,6 +20,7 @@ PHYSICS_DT = 1.0 / PHYSICS_HZ
 DEFAULT_FRAME_SKIP = 4  # 12.5 Hz control: one policy decision holds its action for 4 physics steps
 MAX_EPISODE_STEPS = 1000
 DEFAULT_GOAL = (30.0, 0.0)  # the first of the task's base goals (geoadapt.tasks.cargoal)
+ARENA_HALF_SIZE = 50.0  # m: the car leaves the square arena |x|, |y| <= this (an episode's failure)
 TWO_PI = 2.0 * math.pi
 
 # Observation layout (float32, world frame). Under a rigid motion of the plane x -> R x + t the position
@@ -171,7 +172,7 @@ class CarGoalEnv(gym.Env):
         goal: tuple[float, float] = DEFAULT_GOAL,
         frame_skip: int = DEFAULT_FRAME_SKIP,
         goal_radius: float = 2.5,
-        arena_half_size: float = 50.0,
+        arena_half_size: float = ARENA_HALF_SIZE,
         start_radius: float = 3.0,
         start_heading: float = 0.0,
         start_heading_range: float = TWO_PI,

@@ -16,6 +16,7 @@ from gymnasium.vector.utils import batch_space
 
 from geoadapt.envs.cargoal import (
     ACT_DIM,
+    ARENA_HALF_SIZE,
     DEFAULT_FRAME_SKIP,
     DEFAULT_GOAL,
     MAX_EPISODE_STEPS,
@@ -78,7 +79,7 @@ class CarGoalVectorEnv(VectorEnv):
         goals: Sequence[Sequence[float]] | None = None,
         frame_skip: int = DEFAULT_FRAME_SKIP,
         goal_radius: float = 2.5,
-        arena_half_size: float = 50.0,
+        arena_half_size: float = ARENA_HALF_SIZE,
         start_radius: float = 3.0,
         start_heading: float = 0.0,
         start_heading_range: float = TWO_PI,

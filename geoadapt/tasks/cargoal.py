@@ -20,7 +20,7 @@ import pydantic
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from geoadapt.envs import ENV_ID, MAX_EPISODE_STEPS
-from geoadapt.envs.cargoal import ACT_DIM, OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION, TWO_PI
+from geoadapt.envs.cargoal import ACT_DIM, ARENA_HALF_SIZE, OBS_DIM, OBS_PLANAR_VECTORS, OBS_POSITION, TWO_PI
 from geoadapt.envs.dynamics import CarParams
 from geoadapt.expert import actuated_expert_action, expert_action
 from geoadapt.goals import Goal
@@ -103,6 +103,15 @@ class CarGoal(Task):
     expert_version = "pursuit-speed-v1"
     base_ppo = {"gamma": 0.99, "num_envs": 64, "num_steps": 16}
     params_model = CarGoalParams
+
+    def check_goal(self, goal: Any) -> Goal:
+        """Two finite numbers inside the arena the car drives in (``|x|, |y| <= ARENA_HALF_SIZE``, 50 m: leaving it
+        ends the episode as a failure, so a goal beyond it can never be reached)."""
+        x, y = super().check_goal(goal)
+        if max(abs(x), abs(y)) > ARENA_HALF_SIZE:
+            raise ValueError(f"goal ({x:g}, {y:g}) is outside CarGoal's arena (|x|, |y| <= {ARENA_HALF_SIZE:g} m): "
+                             "the car could never reach it")
+        return (x, y)
 
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         return gym.make_vec(ENV_ID, num_envs=int(num_envs), goal=goal, **kwargs)

@@ -8,6 +8,7 @@ from typing import Any
 from geoadapt import trial
 from geoadapt.errors import UsageError
 from geoadapt.policies.store import read_manifest
+from geoadapt.suggest import did_you_mean, name_hint
 from geoadapt.sweep.spec.model import (
     NESTED_FIELDS,
     OPTUNA_ALGORITHMS,
@@ -83,11 +84,12 @@ def check_space(spec: SweepSpec, where: Where) -> Plan:
     fields = set(trial.TrialConfig.model_fields)
     _check_metrics(spec, where)
     _check_fixed(spec, fields, where)
+    _check_env_values(spec, where)
     if spec.trial_fn == "run_trial":
         try:
             task = get_task(spec.task)
         except UsageError as exc:
-            raise SpecError(f"{where(('task',))}: {exc}") from None
+            raise SpecError(f"{where(('task',))}: {exc}{name_hint('task', spec.task)}") from None
         for i, goal in enumerate(spec.targets or ()):
             try:
                 task.check_goal(goal)
@@ -126,7 +128,37 @@ def _check_fixed(spec: SweepSpec, fields: set[str], where: Where) -> None:
             raise SpecError(f"{where(('fixed', key))}: set with the top-level key {RESERVED_FIELDS[key]!r}")
         if key not in fields:
             known = sorted(fields - set(RESERVED_FIELDS))
-            raise SpecError(f"{where(('fixed', key))}: unknown trial field (known: {', '.join(known)})")
+            raise SpecError(f"{where(('fixed', key))}: unknown trial field (known: {', '.join(known)})"
+                            f"{did_you_mean(key, known)}")
+
+
+def _env_values(spec: SweepSpec):
+    """``(location, value)`` of every task parameter the spec sets (``env`` / ``eval_env``, in fixed, the space or
+    the configs)."""
+    for field in ("env", "eval_env"):
+        fixed = spec.fixed.get(field)
+        for key, v in (fixed.items() if isinstance(fixed, dict) else ()):
+            yield ("fixed", field, key), v
+        for name, param in (spec.space or {}).items():
+            for i, value in enumerate(param.values or ()):
+                if name == field and isinstance(value, dict):
+                    yield from ((("space", name, param.kind, i, k), v) for k, v in value.items())
+                elif nested(name) is not None and nested(name)[0] == field:
+                    yield ("space", name, param.kind, i), value
+        for i, config in enumerate(spec.configs or ()):
+            for name, value in config.items():
+                if name == field and isinstance(value, dict):
+                    yield from ((("configs", i, name, k), v) for k, v in value.items())
+                elif nested(name) is not None and nested(name)[0] == field:
+                    yield ("configs", i, name), value
+
+
+def _check_env_values(spec: SweepSpec, where: Where) -> None:
+    """Task parameters are numbers (the task's model checks their ranges): anything else is named where it is set,
+    in the project's words rather than the trial model's type union."""
+    for loc, value in _env_values(spec):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SpecError(f"{where(loc)}: must be a number (a task parameter), got {value!r}")
 
 
 def _check_space_field(spec: SweepSpec, name: str, fields: set[str], where: Where) -> None:
@@ -154,7 +186,8 @@ def _check_space_field(spec: SweepSpec, name: str, fields: set[str], where: Wher
         hint = f" (search its settings as {name}.NAME)" if name in NESTED_FIELDS else ""
         known = sorted(fields - set(NESTED_FIELDS) - set(RESERVED_FIELDS))
         dotted = ", ".join(f"{n}.NAME" for n in NESTED_FIELDS)
-        raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(known)}, {dotted})")
+        raise SpecError(f"{where(loc)}: unknown trial field{hint} (known: {', '.join(known)}, {dotted})"
+                        f"{did_you_mean(name, known) if not hint else ''}")
     if name in spec.fixed:
         raise SpecError(f"{where(loc)}: also set in fixed; give it in one place")
     if name == "seed" and spec.repeats > 1:
@@ -199,7 +232,8 @@ def _check_configs(spec: SweepSpec, fields: set[str], where: Where) -> None:
             if nested(key) is not None:
                 continue
             if key not in fields:
-                raise SpecError(f"{where(loc)}: unknown trial field (known: {', '.join(sorted(fields))})")
+                raise SpecError(f"{where(loc)}: unknown trial field (known: {', '.join(sorted(fields))})"
+                                f"{did_you_mean(key, fields)}")
             if key == "seed" and (spec.repeats > 1 or spec.seeds is not None):
                 raise SpecError(f"{where(loc)}: seed in a config and repeats/seeds; use one of them")
             if key == "goal" and (not isinstance(value, list) or len(value) not in (2, 3)):
@@ -218,18 +252,18 @@ def _check_names(spec: SweepSpec, where: Where) -> None:
             for i, v in enumerate(param.values):
                 if v not in known:
                     raise SpecError(f"{where(('space', name, param.kind, i))}: unknown {name} {v!r} "
-                                    f"(known: {', '.join(known)})")
+                                    f"(known: {', '.join(known)}){name_hint(name, v)}")
             if param.when is not None:
                 raise SpecError(f"{where(('space', name, 'when'))}: {name} cannot be conditional")
         elif name in spec.fixed:
             if spec.fixed[name] not in known:
                 raise SpecError(f"{where(('fixed', name))}: unknown {name} {spec.fixed[name]!r} "
-                                f"(known: {', '.join(known)})")
+                                f"(known: {', '.join(known)}){name_hint(name, spec.fixed[name])}")
         elif spec.configs is not None and all(name in c for c in spec.configs):
             for i, c in enumerate(spec.configs):
                 if c[name] not in known:
                     raise SpecError(f"{where(('configs', i, name))}: unknown {name} {c[name]!r} "
-                                    f"(known: {', '.join(known)})")
+                                    f"(known: {', '.join(known)}){name_hint(name, c[name])}")
         else:
             raise SpecError(f"{where(('fixed',))}: {name} is required (in fixed or space)")
 

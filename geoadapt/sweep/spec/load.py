@@ -5,12 +5,15 @@ also make the sweep's plan. Nothing here imports Ray or MLflow."""
 from __future__ import annotations
 
 import hashlib
+import re
+import typing
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
+from geoadapt.suggest import did_you_mean
 from geoadapt.sweep.spec.model import SpecError, SweepSpec
 
 if TYPE_CHECKING:
@@ -103,13 +106,49 @@ def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple
     loc = tuple(p for p in loc if not (isinstance(p, str) and ("[" in p or p in {"list", "tuple"} or p.startswith(
         ("function-", "constrained-")))))
     msg = err["msg"]
+    hint = ""
     if err["type"] == "extra_forbidden":
         msg = "unknown key"
+        hint = did_you_mean(loc[-1] if loc else None, _known_keys(loc[:-1]))
     elif msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
+    elif err["type"] == "literal_error":  # "Input should be 'grid', 'random', ..."
+        hint = did_you_mean(err.get("input"), re.findall(r"'([^']*)'", str((err.get("ctx") or {}).get("expected"))))
     if "input" in err and err["type"] not in ("extra_forbidden", "missing") and not isinstance(err["input"], dict):
         msg += f" (got {err['input']!r})"
-    return f"{_where(path, loc, lines)}: {msg}"
+    return f"{_where(path, loc, lines)}: {msg}{hint}"
+
+
+def _known_keys(loc: tuple) -> tuple[str, ...]:
+    """The keys the spec model takes at ``loc`` (a mapping's location), for "did you mean"; () where it is not a
+    model (a list item, free settings such as ``fixed``)."""
+    model: Any = SweepSpec
+    parts = list(loc)
+    while parts:
+        part = parts.pop(0)
+        field = model.model_fields.get(part) if isinstance(part, str) else None
+        if field is None:
+            return ()
+        found = _models(field.annotation)
+        if not found:
+            return ()
+        model, keyed = found[0]
+        if keyed:  # a mapping of names to models (space: {NAME: Param}): the name is the next part
+            if not parts:
+                return ()
+            parts.pop(0)
+    return tuple(model.model_fields)
+
+
+def _models(annotation: Any) -> list[tuple[type[BaseModel], bool]]:
+    """The models an annotation holds (``Search | None``), and those it holds as mapping values (``dict[str,
+    Param]``, marked True)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [(annotation, False)]
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) is dict and len(args) == 2:
+        return [(m, True) for m, _ in _models(args[1])]
+    return [found for a in args for found in _models(a)]
 
 
 def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
