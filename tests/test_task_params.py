@@ -71,7 +71,7 @@ def test_the_command_line_takes_env_and_refuses_an_unknown_parameter(tmp_path, c
     err = capsys.readouterr().err.strip()
     assert "--env: unknown parameter 'frction'" in err and len(err.splitlines()) == 1 and not out.exists()
     assert main(["adapt", "--target-class", "obs_align", "--optimiser", "sgd", "--eval-env", "mass=-3"]) == 2
-    assert "eval_env: parameter 'mass' should be greater than 0" in capsys.readouterr().err
+    assert "--eval-env: parameter 'mass' should be greater than 0" in capsys.readouterr().err
 
 
 def test_env_parameters_are_sweep_axes(tmp_path, capsys):

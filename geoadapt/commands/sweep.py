@@ -62,16 +62,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     c.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
     c.add_argument("--wait", type=positive_int, default=None, metavar="S",
                    help="wait up to S seconds for the driver to exit")
+    c.add_argument("--json", action="store_true", help="print JSON")
     d = sub.add_parser("diff", help="what differs between two sweeps' specs and versions",
                        description="print what differs between two sweeps: spec fields (defaults filled in, "
                        "flattened) and recorded code and package versions")
     d.add_argument("a", metavar="A", help=SWEEP_HELP)
     d.add_argument("b", metavar="B", help=SWEEP_HELP)
+    d.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
     d.add_argument("--json", action="store_true", help="print JSON")
     b = sub.add_parser("best", help="the best configs of a sweep as a runnable spec",
                        description="write a complete, runnable spec for a sweep's best configs; --reevaluate runs "
                        "them again on fresh seeds at full budget and prints the result beside the sweep's estimate")
     b.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
+    b.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
     b.add_argument("--top", type=positive_int, default=1, metavar="K", help="how many configs (default 1)")
     b.add_argument("--out", type=writable_file, metavar="FILE", help="write the spec here (default: print it)")
     b.add_argument("--name", metavar="NAME", help="name of the written spec (default: <sweep>-best)")
@@ -89,7 +92,7 @@ def _best(args: argparse.Namespace) -> int:
     from geoadapt.sweep.records import best_document, best_text, load_sweep, rank_configs, reevaluate, write_atomic
     from geoadapt.sweep.spec import parse_spec
 
-    sweep = load_sweep(args.sweep)
+    sweep = load_sweep(args.sweep, args.storage)
     ranked = rank_configs(sweep)
     if not ranked:
         raise UsageError(f"{args.sweep}: no finished trial with a value of {sweep.spec.metric}")
@@ -155,7 +158,14 @@ def _resume_hint(outcome) -> None:
 
 def _manage(args: argparse.Namespace) -> int:
     """``list`` / ``status`` / ``cancel``: the sweep directories alone, never Ray or MLflow."""
-    from geoadapt.sweep.manage import cancel_sweep, format_list, format_status, list_sweeps, sweep_status
+    from geoadapt.sweep.manage import (
+        cancel_sweep,
+        format_cancel,
+        format_list,
+        format_status,
+        list_sweeps,
+        sweep_status,
+    )
     from geoadapt.sweep.tracking.directory import find_sweep
 
     if args.sweep_command == "list":
@@ -166,11 +176,42 @@ def _manage(args: argparse.Namespace) -> int:
         print(json.dumps(status, default=str) if args.json else format_status(status))
     else:
         result = cancel_sweep(args.sweep, args.storage, wait_s=float(args.wait or 0))
-        print(json.dumps(result))
-        if not result["stopped"]:
+        print(json.dumps(result) if args.json else format_cancel(result))
+        if args.json and not result["stopped"]:
             print(f"geoadapt sweep: asked the driver (pid {result['pid']}) to stop; resume later with: "
                   f"{result['resume']}", file=sys.stderr)
     return 0
+
+
+#: The changed fields an existing sweep's refusal lists (``sweep diff`` shows them all).
+_SHOWN_CHANGES = 4
+
+
+def _refuse_existing(loaded, storage: str | None) -> None:
+    """Before Ray starts: a spec whose name is taken under the storage root is refused, saying what it changes
+    from the spec that sweep was started with (``sweep diff``'s fields) and how to go on."""
+    from geoadapt.errors import UsageError
+    from geoadapt.sweep.records import load_sweep, spec_changes
+    from geoadapt.sweep.tracking.directory import SWEEP_FILE, sweep_dir_for
+
+    sweep_dir = sweep_dir_for(loaded.spec, storage)
+    if not (sweep_dir / SWEEP_FILE).exists():
+        return
+    name = loaded.spec.name
+    resume = f"resume it with `geoadapt sweep resume {sweep_dir}`"
+    try:
+        changes = spec_changes(load_sweep(sweep_dir), loaded.spec)
+    except UsageError:  # an unreadable record: what differs is unknown
+        changes = None
+    if not changes:
+        same = "" if changes is None else " with this same spec"
+        raise UsageError(f"sweep {name!r} already exists at {sweep_dir}{same}: {resume}, or give the spec another "
+                         "name")
+    shown = "; ".join(f"{k}: {a} -> {b}" for k, (a, b) in list(changes.items())[:_SHOWN_CHANGES])
+    more = f"; and {len(changes) - _SHOWN_CHANGES} more" if len(changes) > _SHOWN_CHANGES else ""
+    raise UsageError(f"sweep {name!r} already exists at {sweep_dir} with another spec ({len(changes)} field"
+                     f"{'s' if len(changes) > 1 else ''} differ: {shown}{more}): {resume} (its recorded spec), or "
+                     "give this spec another name (its name:) to run it as a new sweep")
 
 
 def _resumable(args: argparse.Namespace) -> bool:
@@ -197,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep_command == "diff":
         from geoadapt.sweep.records import format_diff, sweep_diff
 
-        diff = sweep_diff(args.a, args.b)
+        diff = sweep_diff(args.a, args.b, args.storage)
         print(json.dumps(diff, default=str) if args.json else format_diff(diff))
         return 0
     if args.sweep_command == "best":
@@ -209,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
         if args.dry_run:
             print(json.dumps(_dry_run(loaded, args.show), indent=1, default=str))
             return 0
+        _refuse_existing(loaded, args.storage)
         from geoadapt.sweep.run.runner import run_sweep
 
         outcome = run_sweep(loaded, address=args.address, tracking_uri=args.tracking_uri, storage=args.storage,

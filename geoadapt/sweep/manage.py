@@ -148,6 +148,15 @@ def format_status(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_cancel(r: dict[str, Any]) -> str:
+    """``sweep cancel``'s result as text (``--json`` prints the mapping)."""
+    if r["stopped"]:
+        return f"sweep {r['sweep']}: stopped (its driver, pid {r['pid']}, exited on {r['signal']}); resume with: " \
+               f"{r['resume']}"
+    return f"sweep {r['sweep']}: asked its driver (pid {r['pid']}) to stop with {r['signal']}; resume later with: " \
+           f"{r['resume']}"
+
+
 def cancel_sweep(name_or_path: str | Path, storage: str | Path | None = None, wait_s: float = 0.0
                  ) -> dict[str, Any]:
     """Stop a running sweep as Ctrl-C would: SIGINT to its driver, which ends its trials, marks their runs

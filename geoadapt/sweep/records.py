@@ -36,8 +36,9 @@ class Sweep:
     spec: SweepSpec
 
 
-def load_sweep(name_or_path: str | Path) -> Sweep:
-    path = find_sweep(name_or_path)
+def load_sweep(name_or_path: str | Path, storage: str | Path | None = None) -> Sweep:
+    """A sweep from its directory, or its name under ``storage`` (default ``./sweep_runs``)."""
+    path = find_sweep(name_or_path, storage)
     try:
         meta = json.loads((path / SWEEP_FILE).read_text())
         spec = SweepSpec.model_validate(yaml.safe_load(meta["spec_text"]))
@@ -76,14 +77,20 @@ def _changes(a: dict[str, Any], b: dict[str, Any]) -> dict[str, list[Any]]:
     return out
 
 
-def sweep_diff(a: str | Path, b: str | Path) -> dict[str, Any]:
-    """What differs between two sweeps: their specs with every default filled in (field by field, flattened),
-    and their recorded code and package versions."""
-    sa, sb = load_sweep(a), load_sweep(b)
+def sweep_diff(a: str | Path, b: str | Path, storage: str | Path | None = None) -> dict[str, Any]:
+    """What differs between two sweeps (each a directory or a name under ``storage``): their specs with every
+    default filled in (field by field, flattened), and their recorded code and package versions."""
+    sa, sb = load_sweep(a, storage), load_sweep(b, storage)
     spec_a, spec_b = (flatten(s.spec.model_dump(mode="json")) for s in (sa, sb))
     vers_a, vers_b = (flatten(s.meta.get("provenance") or {}) for s in (sa, sb))
     return {"a": str(sa.path), "b": str(sb.path), "spec": _changes(spec_a, spec_b),
             "versions": _changes(vers_a, vers_b)}
+
+
+def spec_changes(sweep: Sweep, spec: SweepSpec) -> dict[str, list[Any]]:
+    """What ``spec`` changes from the spec ``sweep`` was started with, as :func:`sweep_diff`'s spec section
+    (``{field: [recorded, given]}``)."""
+    return _changes(*(flatten(s.model_dump(mode="json")) for s in (sweep.spec, spec)))
 
 
 def format_diff(diff: dict[str, Any]) -> str:
