@@ -5,11 +5,13 @@ words; ``--storage`` where the help says so; text by default and ``--json`` for 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
 from geoadapt.sweep.spec import SpecError, parse_spec
+from geoadapt.sweep.tracking.directory import DONE_DIR, SWEEP_FILE
 
 SPEC = ("name: edges\nsearch: {algorithm: grid}\nspace:\n  demo_timesteps: {grid: [500]}\n"
         "fixed:\n  target_class: obs_align\n  optimiser: cem\n")
@@ -184,3 +186,124 @@ def test_a_spec_task_parameter_that_is_not_a_number_is_named_where_it_is_set():
     assert "configs[1].eval_env.mass (line 5): must be a number (a task parameter), got 'heavy'" in \
         _spec_error(configs)
     assert "Input should" not in _spec_error(fixed)
+
+
+# -- --storage where the help says so -------------------------------------------------------------------------------
+def _recorded_sweep(root: Path, name: str, spec_text: str, value: float | None = None) -> Path:
+    """A sweep directory as a driver leaves it (``sweep.json``; with ``value``, one finished trial)."""
+    sweep_dir = root / name
+    (sweep_dir / DONE_DIR).mkdir(parents=True)
+    meta = {"name": name, "spec_text": spec_text, "spec_path": "", "tracking_uri": "sqlite:///nowhere.db",
+            "metric": "eval/success_rate", "mode": "max", "trials": 1, "provenance": {"git_commit": "abc"}}
+    (sweep_dir / SWEEP_FILE).write_text(json.dumps(meta))
+    if value is not None:
+        record = {"config": {"target_class": "obs_align", "optimiser": "cem", "demo_timesteps": 500},
+                  "metrics": {"eval/success_rate": value}, "name": "obs_align-cem-s0", "step": 1}
+        (sweep_dir / DONE_DIR / "t0000-a.json").write_text(json.dumps(record))
+    return sweep_dir
+
+
+@pytest.mark.exact
+def test_every_sweep_action_whose_help_names_storage_takes_it():
+    from geoadapt.cli import build_parser
+
+    sweep = build_parser()._subparsers._group_actions[0].choices["sweep"]
+    actions = sweep._subparsers._group_actions[0].choices
+    for name, parser in actions.items():
+        mentions = "--storage" in parser.format_help().replace("[--storage DIR]", "")
+        assert mentions == ("--storage" in parser._option_string_actions), name
+    assert {"best", "diff"} <= {n for n, p in actions.items() if "--storage" in p._option_string_actions}
+
+
+@pytest.mark.exact
+def test_best_and_diff_find_sweeps_by_name_under_storage(cli_in_process, tmp_path):
+    root = tmp_path / "runs"
+    _recorded_sweep(root, "a", SPEC.replace("name: edges", "name: a"), value=0.8)
+    _recorded_sweep(root, "b", SPEC.replace("name: edges", "name: b").replace("[500]", "[500, 1000]"))
+    proc = cli_in_process(["sweep", "diff", "a", "b", "--storage", str(root)], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "  name: a -> b" in proc.stdout and "  space.demo_timesteps.grid: [500] -> [500,1000]" in proc.stdout
+    doc = json.loads(cli_in_process(["sweep", "diff", "a", "b", "--storage", str(root), "--json"]).stdout)
+    assert doc["spec"]["name"] == ["a", "b"]
+    proc = cli_in_process(["sweep", "best", "a", "--storage", str(root), "--out", str(tmp_path / "best.yaml")])
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["configs"][0]["value"] == 0.8 and (tmp_path / "best.yaml").is_file()
+    # without --storage, a name is looked up under ./sweep_runs and the message says so
+    _one_line(cli_in_process(["sweep", "best", "a"]), "a: not a sweep directory or the name of one under ./sweep_runs")
+    _one_line(cli_in_process(["sweep", "diff", "a", "b"]), "under ./sweep_runs")
+
+
+# -- text by default, --json for machines -----------------------------------------------------------------------------
+@pytest.mark.exact
+def test_list_status_and_cancel_print_text_and_json_on_request(cli_in_process, tmp_path):
+    from test_sweep_manage import _fake_sweep, _hold
+
+    sweep_dir = _fake_sweep(tmp_path, "c", 4, {"a": "FINISHED", "b": "RUNNING"})
+    storage = ["--storage", str(tmp_path)]
+    for action, args in (("list", []), ("status", ["c"]), ("cancel", ["c", "--wait", "10"])):
+        holder = _hold(sweep_dir)
+        try:
+            text = cli_in_process(["sweep", action, *args, *storage])
+            assert text.returncode == 0 and text.stderr == "", (action, text.stderr)
+            assert not text.stdout.lstrip().startswith(("{", "[")), (action, text.stdout)
+            if action == "cancel":
+                holder.wait(timeout=10)
+                assert text.stdout.strip() == f"sweep c: stopped (its driver, pid {holder.pid}, exited on SIGINT); " \
+                                              f"resume with: geoadapt sweep resume {sweep_dir}"
+                holder = _hold(sweep_dir)
+            machine = cli_in_process(["sweep", action, *args, *storage, "--json"])
+            assert machine.returncode == 0, machine.stderr
+            doc = json.loads(machine.stdout)
+            assert isinstance(doc, list if action == "list" else dict)
+            if action == "cancel":
+                assert doc["pid"] == holder.pid and doc["stopped"] and doc["signal"] == "SIGINT"
+        finally:
+            holder.wait(timeout=10) if action == "cancel" else holder.kill()
+            holder.wait(timeout=10)
+
+
+# -- rollout of a sweep's parent run -----------------------------------------------------------------------------------
+@pytest.mark.exact
+def test_rollout_of_a_sweeps_parent_run_names_it_and_its_trial_runs(cli_in_process, new_mlflow_store, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = new_mlflow_store(tmp_path / "mlflow.db")
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("edges")
+    # tagged as the sweep's tracker tags them (geoadapt.sweep.tracking.mlflow_runs.SweepTracker)
+    parent = client.create_run(exp, run_name="edges", tags={"geoadapt.role": "sweep", "geoadapt.sweep": "edges"})
+    pid = parent.info.run_id
+    trials = [client.create_run(exp, run_name=f"obs_align-cem-s{i}", tags={"geoadapt.role": "trial",
+                                                                          "mlflow.parentRunId": pid}).info.run_id
+              for i in range(2)]
+    line = _one_line(cli_in_process(["rollout", "--run-id", pid, "--tracking-uri", uri], cwd=tmp_path),
+                     f"geoadapt rollout: error: --run-id {pid}: this is the sweep's parent run of 'edges', which "
+                     "holds no adapter (its trials are its child runs: ")
+    assert f"{trials[0]} (obs_align-cem-s0), {trials[1]} (obs_align-cem-s1)); pass one of those" in line
+    assert "download" not in line.lower()
+    # a run that is not there says so
+    _one_line(cli_in_process(["rollout", "--run-id", "0" * 32, "--tracking-uri", uri]),
+              f"--run-id {'0' * 32}: no such run at {uri}")
+
+
+# -- sweep run of an existing name -----------------------------------------------------------------------------------
+@pytest.mark.exact
+def test_sweep_run_of_an_existing_name_with_a_changed_spec_says_what_differs(cli_in_process, tmp_path):
+    sweep_dir = _recorded_sweep(tmp_path / "sweep_runs", "edges", SPEC)
+    before = (sweep_dir / SWEEP_FILE).read_text()
+    changed = tmp_path / "changed.yaml"
+    changed.write_text(SPEC.replace("[500]", "[500, 1000]") + "  eval_episodes: 7\n")
+    line = _one_line(cli_in_process(["sweep", "run", str(changed)], cwd=tmp_path),
+                     f"geoadapt sweep: error: sweep 'edges' already exists at {sweep_dir} with another spec (2 fields "
+                     "differ: fixed.eval_episodes: <absent> -> 7; space.demo_timesteps.grid: [500] -> [500,1000]): ")
+    assert line.endswith(f"resume it with `geoadapt sweep resume {sweep_dir}` (its recorded spec), or give this "
+                         "spec another name (its name:) to run it as a new sweep")
+    same = tmp_path / "same.yaml"
+    same.write_text("# the same spec, commented\n" + SPEC)
+    _one_line(cli_in_process(["sweep", "run", str(same)]), f"sweep 'edges' already exists at {sweep_dir} with this "
+              f"same spec: resume it with `geoadapt sweep resume {sweep_dir}`, or give the spec another name")
+    # under another storage root the name is free: the dry run plans it
+    assert cli_in_process(["sweep", "run", str(changed), "--storage", str(tmp_path / "other"), "--dry-run"]
+                          ).returncode == 0
+    assert (sweep_dir / SWEEP_FILE).read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["changed.yaml", "same.yaml", "sweep_runs"]
