@@ -97,33 +97,31 @@ def _artifacts_of_run(run_id: str, tracking_uri: str | None) -> Path:
     return out
 
 
-#: Runs that hold no adapter, by their ``geoadapt.role`` tag (:mod:`geoadapt.sweep.tracking.mlflow_runs`), and what
-#: their child runs are.
-_NOT_TRIALS = {"sweep": ("the sweep's parent run", "its trials"), "group": ("a seed group's run", "its seeds")}
+#: The ``geoadapt.role`` tag of a sweep's parent run (:meth:`geoadapt.sweep.tracking.mlflow_runs.SweepTracker.
+#: start_sweep`), which holds the spec and no adapter; a seed group's run holds its first seed's adapter.
+_PARENT_ROLE = "sweep"
 _CHILDREN_SHOWN = 3
 
 
 def _check_trial_run(client: Any, run_id: str, uri: str) -> None:
-    """A run that is there and holds an adapter: a sweep's parent run (or a seed group's) is named as such, with
-    the child runs to pass instead."""
+    """A run that is there and may hold an adapter: a sweep's parent run is named as such, with the trial runs to
+    pass instead."""
     from mlflow.exceptions import MlflowException
 
     try:
         run = client.get_run(run_id)
     except MlflowException as exc:
         raise UsageError(f"--run-id {run_id}: no such run at {uri} ({str(exc).splitlines()[0]})") from None
-    role = run.data.tags.get("geoadapt.role")
-    if role not in _NOT_TRIALS:
+    if run.data.tags.get("geoadapt.role") != _PARENT_ROLE:
         return
-    what, children_are = _NOT_TRIALS[role]
     children = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'",
                                   max_results=1000, order_by=["attributes.start_time ASC"])
     shown = ", ".join(f"{c.info.run_id} ({c.info.run_name})" for c in children[:_CHILDREN_SHOWN])
     more = f" and {len(children) - _CHILDREN_SHOWN} more" if len(children) > _CHILDREN_SHOWN else ""
     listed = f"{shown}{more}" if children else "none yet"
     name = run.data.tags.get("geoadapt.sweep") or run.info.run_name
-    raise UsageError(f"--run-id {run_id}: this is {what} of {name!r}, which holds no adapter ({children_are} are "
-                     f"its child runs: {listed}); pass one of those")
+    raise UsageError(f"--run-id {run_id}: this is the sweep's parent run of {name!r}, which holds no adapter (its "
+                     f"trials are its child runs: {listed}); pass one of those")
 
 
 def load_adapter(source: str | Path, tracking_uri: str | None = None) -> LoadedAdapter:
