@@ -58,6 +58,8 @@ def name_hint(field: str, value: object) -> str:
 #: "unknown optimiser 'cme' (known: cem, sgd, ...)", "unknown parameter 'fricton' (known: ...)": the one-line
 #: errors of the registries and the tasks' parameter models, which :func:`with_hint` completes.
 _UNKNOWN = re.compile(r"unknown [\w ]+? '([^']+)' \(known: ([^)]*)\)")
+#: "optim.popultion: unknown setting of cem (known: population, ...)": an optimiser's settings.
+_UNKNOWN_SETTING = re.compile(r"(\w+): unknown setting of \w+ \(known: ([^)]*)\)")
 
 
 def with_hint(message: str) -> str:
@@ -65,7 +67,7 @@ def with_hint(message: str) -> str:
     yet (errors raised where the known names are listed but not matched)."""
     if "did you mean" in message:
         return message
-    found = _UNKNOWN.search(message)
+    found = _UNKNOWN.search(message) or _UNKNOWN_SETTING.search(message)
     if found is None:
         return message
     known = [k.strip() for k in found.group(2).replace(";", ",").split(",")]

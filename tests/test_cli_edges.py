@@ -121,7 +121,25 @@ def test_a_mistyped_name_on_the_command_line_is_offered_the_registered_one(cli_i
     _one_line(cli_in_process(["evaluate", "--task", "sawyer_rech"]), "error: --task: unknown task 'sawyer_rech'")
     _one_line(cli_in_process([*adapt, "--env", "fricton=0.3"]), "unknown parameter 'fricton'")
     _one_line(cli_in_process([*adapt, "--env", "fricton=0.3"]), "; did you mean 'friction'?")
+    _one_line(cli_in_process([*adapt, "--optim", "popultion=3"]), "optim.popultion: unknown setting of cem (known: ")
+    _one_line(cli_in_process([*adapt, "--optim", "popultion=3"]), "; did you mean 'population'?")
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.exact
+def test_did_you_mean_offers_only_a_close_name():
+    from geoadapt.suggest import closest, name_hint, with_hint
+
+    assert closest("--optimizer", ["--optimiser", "--optim", "--seed"]) == "--optimiser"
+    assert closest("zzz", ["cem", "sgd"]) is None and closest(3, ["cem"]) is None
+    assert name_hint("optimiser", "cme") == "; did you mean 'cem'?"
+    assert name_hint("optimiser", "cem") == "" and name_hint("task", "pkg.mod:Task") == ""
+    assert name_hint("target_class", "obs_algn") == "; did you mean 'obs_align'?"
+    assert name_hint("task", "sawyer") == "; did you mean 'sawyer_reach'?"
+    message = "unknown task 'cargol' (known: cargoal, sawyer_reach; or module:Class)"
+    assert with_hint(message) == message + "; did you mean 'cargoal'?"
+    assert with_hint(with_hint(message)) == with_hint(message)  # once
+    assert with_hint("unknown task 'qqqq' (known: cargoal, sawyer_reach; or module:Class)").endswith("module:Class)")
 
 
 # -- goals in the task's workspace ----------------------------------------------------------------------------------
