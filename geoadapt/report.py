@@ -44,9 +44,9 @@ SWITCH_RATE = "eval/switch_rate"
 THRESHOLD = 0.9
 #: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
 NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "trial_key", "name"}
-#: Trial fields added after runs were first logged, shown only when set to other than their default (a run logged
-#: before them has no such param; one logged since has it at its default: the same configuration).
-QUIET_DEFAULTS = {"selection": "train"}
+#: Trial fields shown only when set to other than their default (``selection``'s is ``states``; runs logged before
+#: the field existed, which have no such param, selected by ``train`` and say so nowhere).
+QUIET_DEFAULTS = {"selection": "states"}
 #: Tag of a trial run listing the params its class's defaults filled in (``TrialConfig.defaulted``): the table
 #: shows a configuration as it was given, so those are left out as the ``None`` of older runs are.
 DEFAULTED_TAG = "geoadapt.defaulted"
