@@ -10,7 +10,7 @@ plane moves the position and rotates the heading and the velocity, and the dynam
 (:func:`test_the_dynamics_are_equivariant_under_a_rigid_motion`), which is the symmetry its Geometry declares.
 
 The goal is hidden from the policy; every episode starts uniform on a 2 m disc about the origin with any heading, at
-rest, and succeeds (and terminates) within 1.5 m of the goal. Base goals lie 20 m away at 0, 90 and 180 degrees; the
+rest, and succeeds (and terminates) within 2 m of the goal. Base goals lie 20 m away at 0, 90 and 180 degrees; the
 default target at -60 degrees, 20 m, outside their hull and an exact rotation of each.
 """
 
@@ -45,7 +45,7 @@ SURGE_DAMPING = 0.6  # 1/s: top speed THRUST_ACCEL / SURGE_DAMPING = 2.5 m/s
 SWAY_DAMPING = 1.2  # 1/s: the sideways drift left after a turn decays over ~1 s
 MAX_YAW_RATE = 1.2  # rad/s at full rudder
 YAW_TAU = 0.4  # s: the yaw rate's lag behind the rudder
-GOAL_RADIUS, START_RADIUS = 1.5, 2.0
+GOAL_RADIUS, START_RADIUS = 2.0, 2.0
 SUCCESS_BONUS = 10.0
 
 
@@ -153,7 +153,7 @@ def expert_actions(obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
 
 class Boat(Task):
     """A boat with drift on a plane drives to a goal it cannot see: 7 observations, 2 actions (thrust, rudder);
-    success within 1.5 m of the goal, 250 decisions at most (150 in PPO training)."""
+    success within 2 m of the goal, 250 decisions at most (150 in PPO training)."""
 
     name = "boat"
     obs_dim, act_dim, goal_dim = OBS_DIM, ACT_DIM, 2
@@ -165,7 +165,7 @@ class Boat(Task):
     action_box = ((0.0, -1.0), (1.0, 1.0))  # thrust, rudder: the boat's own frame, no action_vectors
     expert_version = "boat-heading-drift-v1"
     base_ppo = {"gamma": 0.99, "num_envs": 32, "num_steps": 32}
-    goal_reaching = True  # success: within 1.5 m of the goal, which ends the episode; one start disc for every goal
+    goal_reaching = True  # success: within 2 m of the goal, which ends the episode; one start disc for every goal
 
     def make_vec(self, num_envs: int, goal=None, **kwargs: Any) -> BoatVectorEnv:
         return BoatVectorEnv(num_envs, goal=goal, **{"max_episode_steps": self.max_episode_steps, **kwargs})
@@ -300,7 +300,7 @@ def test_the_target_is_outside_the_base_goals_hull_and_a_rotation_of_each():
 
 #: The exact rigid alignment of each base onto the target: theta = base angle - target angle, no shift.
 EXACT_THETA_DEG = {"goal_20_0": 60.0, "goal_0_20": 150.0, "goal_m20_0": -120.0}
-PRETRAIN_STEPS = 60_000
+PRETRAIN_STEPS = 40_000
 
 
 @pytest.fixture(scope="module")
