@@ -3,7 +3,8 @@ interface (README "Your own task", geoadapt/tasks/base.py), named by dotted path
 tests directory is on sys.path under pytest, as for tests/test_tasks.py's ``test_tasks:Dot``).
 
 The boat: a hull at position (x, y) with heading psi, a world-frame velocity (vx, vy) and a yaw rate r. Thrust in
-[0, 1] pushes along the heading (surge, lightly damped); the lateral (sway) velocity decays more slowly than a car's
+[0, 1] pushes along the heading (surge, lightly damped; the engine idles ahead at thrust 0, so that a boat
+never stalls short of its goal: PPO bases without the idle learned to stop 2.1-2.8 m short); the lateral (sway) velocity decays more slowly than a car's
 tyres would let it, so after a turn the boat keeps drifting sideways for a while; the rudder in [-1, 1] sets the
 yaw rate it relaxes to. Both actions are the boat's own, so they do not rotate with the plane: a rigid motion of the
 plane moves the position and rotates the heading and the velocity, and the dynamics are equivariant under it
@@ -41,6 +42,7 @@ OBS_DIM, ACT_DIM = 7, 2  # x, y, cos psi, sin psi, vx, vy, r | thrust, rudder
 
 DT, SUBSTEPS = 0.25, 2  # s per decision, integration steps per decision
 THRUST_ACCEL = 1.5  # m/s^2 at full thrust
+IDLE = 0.2  # the engine idles ahead: thrust 0 still gives 0.2 of full thrust (0.5 m/s), so a boat never stalls
 SURGE_DAMPING = 0.6  # 1/s: top speed THRUST_ACCEL / SURGE_DAMPING = 2.5 m/s
 SWAY_DAMPING = 1.2  # 1/s: the sideways drift left after a turn decays over ~1 s
 MAX_YAW_RATE = 1.2  # rad/s at full rudder
@@ -58,7 +60,7 @@ def boat_step(state: np.ndarray, thrust: np.ndarray, rudder: np.ndarray, dt: flo
     x, y, psi, vx, vy, r = state.T
     c, s = np.cos(psi), np.sin(psi)
     surge, sway = c * vx + s * vy, -s * vx + c * vy  # the velocity in the hull's frame
-    surge = surge + (THRUST_ACCEL * thrust - SURGE_DAMPING * surge) * dt
+    surge = surge + (THRUST_ACCEL * (IDLE + (1 - IDLE) * thrust) - SURGE_DAMPING * surge) * dt
     sway = sway - SWAY_DAMPING * sway * dt
     vx, vy = c * surge - s * sway, s * surge + c * sway  # back to the world: the hull then turns under it (drift)
     r = r + (MAX_YAW_RATE * rudder - r) * (dt / YAW_TAU)
@@ -163,7 +165,7 @@ class Boat(Task):
     train_episode_steps = 150
     geometry = Geometry(positions=((0, 1),), planar_vectors=((2, 3), (4, 5)), length_scale=2.0)
     action_box = ((0.0, -1.0), (1.0, 1.0))  # thrust, rudder: the boat's own frame, no action_vectors
-    expert_version = "boat-heading-drift-v1"
+    expert_version = "boat-heading-drift-v2"
     base_ppo = {"gamma": 0.99, "num_envs": 32, "num_steps": 32}
     goal_reaching = True  # success: within 2 m of the goal, which ends the episode; one start disc for every goal
 
@@ -225,28 +227,33 @@ def test_the_boat_keeps_the_task_conventions():
     assert np.all(np.hypot(obs[:, 0], obs[:, 1]) <= START_RADIUS) and np.allclose(obs[:, 4:], 0.0)
     assert np.allclose(obs[:, 2] ** 2 + obs[:, 3] ** 2, 1.0, atol=1e-6) and not info["is_success"].any()
 
-    # SAME_STEP autoreset: boat 0 follows the expert to success, the others idle until the time limit
+    # SAME_STEP autoreset: boat 0 follows the expert to success, the others idle until the time limit; a twin env
+    # without a time limit shows where the idling boats are
     env = task.make_vec(3, goal=BASE_GOALS[1], max_episode_steps=60)
+    twin = task.make_vec(3, goal=BASE_GOALS[1], max_episode_steps=None)
     obs, _ = env.reset(seed=0)
+    twin_obs, _ = twin.reset(seed=0)
     for t in range(1, 61):
         actions = np.zeros((3, 2), np.float32)
         actions[0] = expert_actions(obs[:1], BASE_GOALS[1])[0]
-        previous = obs
         obs, reward, term, trunc, info = env.step(actions)
+        twin_obs = twin.step(actions)[0]
         assert info["is_success"].dtype == bool and info["is_success"].shape == (3,)
         if term[0]:
             break
-        assert "final_obs" not in info and np.array_equal(obs[1:], previous[1:])  # at rest without thrust
+        assert "final_obs" not in info and np.array_equal(obs, twin_obs)
     else:
         raise AssertionError("the expert did not reach (0, 20) in 60 steps")
     assert info["is_success"][0] and reward[0] > SUCCESS_BONUS - 1 and not trunc[0]
-    assert info["_final_obs"].tolist() == [True, False, False] or t == 60
+    assert info["_final_obs"].tolist() == [True, False, False]
     assert math.hypot(*(info["final_obs"][0, :2] - BASE_GOALS[1])) <= GOAL_RADIUS + 0.7  # within the last substep
     assert math.hypot(*obs[0, :2]) <= START_RADIUS and np.allclose(obs[0, 4:], 0.0)  # the next episode's start
     for _ in range(t, 60):
         obs, reward, term, trunc, info = env.step(np.zeros((3, 2), np.float32))
-    assert trunc[1:].all() and not term[1:].any() and info["_final_obs"][1:].all()
-    assert not info["is_success"][1:].any() and np.array_equal(info["final_obs"][1:], previous[1:])
+        twin_obs = twin.step(np.zeros((3, 2), np.float32))[0]
+    assert t < 60 and trunc[1:].all() and not term[1:].any() and info["_final_obs"][1:].all()
+    assert not info["is_success"][1:].any() and np.array_equal(info["final_obs"][1:], twin_obs[1:])
+    assert np.all(np.hypot(obs[1:, 0], obs[1:, 1]) <= START_RADIUS) and np.allclose(obs[1:, 4:], 0.0)
 
     # the task's single env sees the same episode
     single = task.make_env(goal=BASE_GOALS[1])
