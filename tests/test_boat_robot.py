@@ -3,11 +3,12 @@ interface (README "Your own task", geoadapt/tasks/base.py), named by dotted path
 tests directory is on sys.path under pytest, as for tests/test_tasks.py's ``test_tasks:Dot``).
 
 The boat: a hull at position (x, y) with heading psi, a world-frame velocity (vx, vy) and a yaw rate r. Thrust in
-[0, 1] pushes along the heading (surge, lightly damped; the engine idles ahead at thrust 0, so that a boat
-never stalls short of its goal: PPO bases without the idle learned to stop 2.1-2.8 m short); the lateral (sway) velocity decays more slowly than a car's
-tyres would let it, so after a turn the boat keeps drifting sideways for a while; the rudder in [-1, 1] sets the
-yaw rate it relaxes to. Both actions are the boat's own, so they do not rotate with the plane: a rigid motion of the
-plane moves the position and rotates the heading and the velocity, and the dynamics are equivariant under it
+[0, 1] pushes along the heading (surge, lightly damped). The engine idles ahead at thrust 0 (a fifth of full thrust),
+so that a boat never stalls short of its goal: without the idle, a 40k-step PPO base learned to stop 2.1-2.8 m short
+in 8% of its episodes. The lateral (sway) velocity decays more slowly than a car's tyres would let it, so after a
+turn the boat keeps drifting sideways for a while; the rudder in [-1, 1] sets the yaw rate it relaxes to. Both
+actions are the boat's own, so they do not rotate with the plane: a rigid motion of the plane moves the position
+and rotates the heading and the velocity, and the dynamics are equivariant under it
 (:func:`test_the_dynamics_are_equivariant_under_a_rigid_motion`), which is the symmetry its Geometry declares.
 
 The goal is hidden from the policy; every episode starts uniform on a 2 m disc about the origin with any heading, at
@@ -238,7 +239,7 @@ def test_the_boat_keeps_the_task_conventions():
         actions[0] = expert_actions(obs[:1], BASE_GOALS[1])[0]
         obs, reward, term, trunc, info = env.step(actions)
         twin_obs = twin.step(actions)[0]
-        assert info["is_success"].dtype == bool and info["is_success"].shape == (3,)
+        assert np.all(env.elapsed[1:] == t) and info["is_success"].dtype == bool and info["is_success"].shape == (3,)
         if term[0]:
             break
         assert "final_obs" not in info and np.array_equal(obs, twin_obs)
@@ -346,8 +347,11 @@ def test_obs_align_adapts_the_boat_from_one_expert_episode(boat_store, tmp_path)
         rates.append(rate)
         priors = {name: {k: p.get(k) for k in ("theta_deg", "shift_x", "shift_y", "loss")}
                   for name, p in result.info["member_priors"].items()}
+        errors = {name: round(math.remainder(p["theta_deg"] - EXACT_THETA_DEG[name], 360.0), 1)
+                  for name, p in priors.items()}
         print(f"seed {seed}: success {rate:.2f}, demo {result.metrics['data/demo_timesteps']:.0f} timesteps, "
-              f"kept {result.info.get('member')}, {time.perf_counter() - start:.1f}s, priors {priors} "
-              f"(exact theta {EXACT_THETA_DEG})")
+              f"chosen {result.info['chosen_base']}, {time.perf_counter() - start:.1f}s\n"
+              f"  member_priors {priors}\n  theta - exact (deg) {errors}\n"
+              f"  member_kept {result.info.get('member_kept')}\n  member_evidence {result.info.get('member_evidence')}")
     print(f"mean success over seeds 0-4: {np.mean(rates):.3f} ({rates})")
     assert np.mean(rates) >= 0.9, rates
