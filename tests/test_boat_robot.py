@@ -332,6 +332,14 @@ def boat_store(tmp_path_factory):
 
 @pytest.mark.learning
 def test_obs_align_adapts_the_boat_from_one_expert_episode(boat_store, tmp_path):
+    """obs_align + CEM from one expert episode (39-58 timesteps), the default ``prior: states`` and ``selection:
+    states``, mean success >= 0.9 over seeds 0-4.
+
+    Measured when written (bases of pretrain seed 0, 40k steps, 1.00 each): 1.00 on every seed, every member kept its
+    prior, prior angles within 6.1 degrees of the exact ones. The exact rigid alignment alone drives 1.00 from every
+    base; turned by 10 degrees, 0.00-0.06 (the base then drives to a point 3.5 m off the target). On this boat the
+    imitation-loss prior (``prior: rigid``) also reaches 0.996 (selection train) and 1.00 (selection states), so
+    this test checks that the default identifies the motion, not that it beats the older prior."""
     from geoadapt.trial import run_trial
 
     store, summary = boat_store
