@@ -10,9 +10,16 @@ end. This module measures that, with no target data:
   base and cached, content-addressed, like a demo set (base-task steps, not target interaction: they are not part
   of a trial's ``data/env_steps``, as the bases' own training steps are not).
 * :class:`StateEvidence` scores an affine observation map (A, b) against one base's reference: ``end``, the
-  squared distance of the mapped demo ends from the base's mean end, in units of the base ends' own spread; and
-  ``path``, the mean over demo states of the squared distance (per dimension, in units of the reference states'
-  std) to the nearest reference state. ``score = path + end``; lower is more like the base.
+  squared distance of the mapped demo's goal estimate from the base's goal, in units of the spread of the base's
+  own estimates about it; and ``path``, the mean over demo states of the squared distance (per dimension, in units
+  of the reference states' std) to the nearest reference state. ``score = path + end``; lower is more like the base.
+
+Where an episode ends is the edge of the success region, reached from wherever it came: a car stops counting
+2.5 m short of the goal, the arm's hand 5 cm short. So the goal an episode shows is its end moved on, along its
+last step's direction, by how far short of their own goal the base's episodes end (:attr:`StateEvidence.reach`,
+measured on the reference, whose goal the store records). Anchoring both sides on goals, not on raw ends, keeps a
+bang-bang base and a proportional expert, which stop at different depths inside the region, from biasing the
+shift by up to the region's radius (on the arm: 3-6 cm of a 5 cm region).
 
 What it assumes of a task (:attr:`geoadapt.tasks.Task.goal_reaching`): success is a place the robot reaches, the
 episode terminates there, and the start distribution is the same for every goal. A task that does not declare it
@@ -57,6 +64,10 @@ class Reference:
     ends: np.ndarray
     episodes: int
     env_steps: int
+    before_ends: np.ndarray | None = None
+    """``[E, D]``: the observation each successful episode's last action was chosen on (its last step's start)"""
+    goal: tuple[float, ...] = ()
+    """the base's own goal, which its episodes drove to"""
 
     @property
     def success_rate(self) -> float:
@@ -78,14 +89,16 @@ def simulate_reference(task: Task, policy: Any, goal: tuple[float, ...], episode
     segment = rollout.first_episodes(actor)
     rollout.close()
     scored = segment.episodes
-    states, ends = [], []
+    states, ends, before = [], [], []
     for car, length, success in zip(scored.car, scored.lengths, scored.success, strict=True):
         if success:
             states.append(segment.obs[:length, car])
             ends.append(segment.next_obs[length - 1, car])
+            before.append(segment.obs[length - 1, car])
     dim = segment.obs.shape[-1]
     return Reference(np.concatenate(states).astype(np.float32) if states else np.zeros((0, dim), np.float32),
-                     np.asarray(ends, np.float32).reshape(-1, dim), episodes, int(scored.lengths.sum()))
+                     np.asarray(ends, np.float32).reshape(-1, dim), episodes, int(scored.lengths.sum()),
+                     np.asarray(before, np.float32).reshape(-1, dim), tuple(float(v) for v in goal))
 
 
 def reference_episodes(task: Task, entry: Any, cache: ArtifactCache | None = None,
@@ -94,26 +107,37 @@ def reference_episodes(task: Task, entry: Any, cache: ArtifactCache | None = Non
     (keyed by the weights' sha256, the goal, the task and the simulation's size and seed)."""
     recipe = {"kind": "reference", "task": task.name, "goal": [float(v) for v in entry.goal],
               "weights": entry.manifest.get("sha256") or entry.name, "episodes": int(episodes), "seed": int(seed),
-              "expert": task.expert_version, "format": 1}
+              "expert": task.expert_version, "format": 2}
     made: list[Reference] = []
 
     def build(tmp) -> None:
         ref = simulate_reference(task, entry.policy, tuple(entry.goal), episodes, seed)
         made.append(ref)
         buf = io.BytesIO()
-        np.savez(buf, states=ref.states, ends=ref.ends, meta=np.array([ref.episodes, ref.env_steps], np.int64))
+        np.savez(buf, states=ref.states, ends=ref.ends, before_ends=ref.before_ends, goal=np.asarray(ref.goal),
+                 meta=np.array([ref.episodes, ref.env_steps], np.int64))
         tmp.write_bytes(buf.getvalue())
 
     path = (cache or ArtifactCache()).get_or_build(recipe, build, suffix=".npz")
     if made:
         return made[0]
     with np.load(path, allow_pickle=False) as f:
-        return Reference(f["states"], f["ends"], int(f["meta"][0]), int(f["meta"][1]))
+        return Reference(f["states"], f["ends"], int(f["meta"][0]), int(f["meta"][1]), f["before_ends"],
+                         tuple(float(v) for v in f["goal"]))
 
 
-def demo_ends(demos: Demos) -> np.ndarray:
-    """The demo's end states at success ``[E, D]``: the last observation of every episode that terminated."""
-    return demos.next_obs[demos.terminated]
+def demo_ends(demos: Demos) -> tuple[np.ndarray, np.ndarray]:
+    """The demo's end states at success ``[E, D]`` (the last observation of every episode that terminated) and the
+    observations their last actions were chosen on."""
+    return demos.next_obs[demos.terminated], demos.obs[demos.terminated]
+
+
+def goal_estimates(ends: torch.Tensor, before: torch.Tensor, reach: float) -> torch.Tensor:
+    """Each episode's end position moved on by ``reach`` along its last step's direction ``[E, k]`` (module
+    docstring); an end reached by no move stays where it is."""
+    step = ends - before
+    norm = step.norm(dim=-1, keepdim=True)
+    return ends + torch.where(norm > 1e-9, reach * step / norm.clamp(min=1e-9), torch.zeros_like(step))
 
 
 def _subsample(x: np.ndarray, n: int) -> np.ndarray:
@@ -127,24 +151,34 @@ class StateEvidence:
     """How much the demo's states, under an observation map, look like one base's own episodes (module
     docstring). ``position``: the observation indices of the robot's position (the geometry's first group)."""
 
-    def __init__(self, demo_states: np.ndarray, ends: np.ndarray, reference: Reference,
+    def __init__(self, demo_states: np.ndarray, ends: tuple[np.ndarray, np.ndarray], reference: Reference,
                  position: tuple[int, ...], length_scale: float) -> None:
         #: False when the base reached its own goal in none of its reference episodes: nothing to compare with, so
         #: every score is infinite (such a member is kept only if every member is alike) and no prior comes from it
         self.usable = len(reference.ends) > 0
         self.reference_success = reference.success_rate
         if not self.usable:  # a stand-in reference, never scored
-            reference = Reference(np.zeros((1, demo_states.shape[1]), np.float32), demo_states[:1], 1, 0)
+            one = demo_states[:1]
+            reference = Reference(one, one, 1, 0, one, tuple(float(v) for v in one[0, list(position)]))
         ref = torch.as_tensor(_subsample(reference.states, MAX_REFERENCE_STATES))
         self.scale = ref.std(0, correction=0).clamp(min=1e-3)
         self.reference = ref / self.scale
         self.demo = torch.as_tensor(_subsample(demo_states, MAX_DEMO_STATES))
         self.position = list(position)
-        self.ends = torch.as_tensor(ends)
+        self.end_centre = torch.as_tensor(reference.goal, dtype=torch.float32)[:len(position)]
         base_ends = torch.as_tensor(reference.ends)[:, self.position]
-        self.end_centre = base_ends.mean(0)
-        spread = (base_ends - self.end_centre).pow(2).sum(1).mean()
+        base_before = torch.as_tensor(reference.before_ends)[:, self.position]
+        #: how far short of its own goal the base's episodes end (about the success region's radius)
+        self.reach = float((base_ends - self.end_centre).norm(dim=-1).mean())
+        base_goals = goal_estimates(base_ends, base_before, self.reach)
+        spread = (base_goals - self.end_centre).pow(2).sum(1).mean()
         self.end_spread2 = float(max(spread, (0.05 * length_scale) ** 2))
+        end_rows, before_rows = (torch.as_tensor(x) for x in ends)
+        # the demo's ends with their positions moved to its goal estimates: what a map must carry onto the goal
+        self.ends = end_rows.clone()
+        if len(end_rows):
+            self.ends[:, self.position] = goal_estimates(end_rows[:, self.position], before_rows[:, self.position],
+                                                         self.reach)
 
     @property
     def has_ends(self) -> bool:
@@ -152,7 +186,8 @@ class StateEvidence:
         return len(self.ends) > 0 and self.usable
 
     def demo_end_position(self) -> torch.Tensor:
-        """The mean position of the demo's ends (what a rigid motion must carry onto :attr:`end_centre`)."""
+        """The mean of the demo's goal estimates (what a rigid motion must carry onto :attr:`end_centre`, the
+        base's goal)."""
         return self.ends[:, self.position].mean(0)
 
     def scores(self, a: torch.Tensor, b: torch.Tensor, chunk: int = 32) -> tuple[torch.Tensor, torch.Tensor]:

@@ -38,11 +38,13 @@ def _reference(goal: tuple[float, float]) -> Reference:
     """A base's episodes: straight paths to ``goal`` from starts spread about the origin."""
     rng = np.random.default_rng(0)
     paths = [_straight_path(goal, start=tuple(rng.uniform(-3, 3, 2))) for _ in range(16)]
-    return Reference(np.concatenate(paths), np.stack([p[-1] for p in paths]), 16, 16 * 60)
+    return Reference(np.concatenate(paths), np.stack([p[-1] for p in paths]), 16, 16 * 60,
+                     np.stack([p[-2] for p in paths]), tuple(goal))
 
 
 def _evidence(demo: np.ndarray, base_goal=(30.0, 0.0)) -> StateEvidence:
-    return StateEvidence(demo, demo[-1:], _reference(base_goal), GEOMETRY.positions[0], GEOMETRY.length_scale)
+    return StateEvidence(demo, (demo[-1:], demo[-2:-1]), _reference(base_goal), GEOMETRY.positions[0],
+                         GEOMETRY.length_scale)
 
 
 def test_the_exact_rigid_motion_scores_best_and_carries_the_end():
@@ -77,8 +79,7 @@ def test_without_a_rotation_the_prior_is_the_shift_between_the_ends():
     demo = _straight_path((10.0, 5.0), start=(-20.0, 5.0))
     prior = fit_states_prior(ObsAlign(GaussianMLPPolicy()), _evidence(demo), shift_only)
     assert prior.theta == 0.0
-    reference_end = _reference((30.0, 0.0)).ends[:, :2].mean(0)
-    np.testing.assert_allclose(prior.shift, reference_end - np.array([10.0, 5.0]), atol=1e-4)
+    np.testing.assert_allclose(prior.shift, np.array([30.0, 0.0]) - np.array([10.0, 5.0]), atol=1e-4)
 
 
 def test_identity_evidence_ranks_the_base_of_the_demo_goal_first():
@@ -89,10 +90,17 @@ def test_identity_evidence_ranks_the_base_of_the_demo_goal_first():
     assert own["end"] < 0.1 and own["score"] < other["score"] / 10
 
 
+def test_a_goal_is_estimated_from_where_an_episode_ended_and_how_it_moved():
+    from geoadapt.evidence import goal_estimates
+
+    ends, before = torch.tensor([[10.0, 0.0], [0.0, 5.0]]), torch.tensor([[9.0, 0.0], [0.0, 5.0]])
+    np.testing.assert_allclose(goal_estimates(ends, before, 2.5).numpy(), [[12.5, 0.0], [0.0, 5.0]])
+
+
 def test_demo_ends_are_the_terminated_rows():
     demos = pytest.importorskip("geoadapt.demos").generate_demos((30.0, 0.0), None, 3, episodes=2)
-    ends = demo_ends(demos)
-    assert len(ends) == 2
+    ends, before = demo_ends(demos)
+    assert len(ends) == 2 and len(before) == 2
     assert np.all(np.hypot(ends[:, 0] - 30.0, ends[:, 1]) <= 2.5 + 1e-4)  # both inside the goal region
 
 
@@ -104,7 +112,7 @@ def test_a_reference_simulation_keeps_the_successful_episodes_only():
         still.mean_head.bias.copy_(torch.tensor([0.0, -5.0, 5.0]))  # no gas, full brake: it stands still
     ref = simulate_reference(task, still, (30.0, 0.0), episodes=2, seed=0)
     assert len(ref.ends) == 0 and ref.success_rate == 0.0 and ref.episodes == 2
-    evidence = StateEvidence(np.zeros((3, 8), np.float32), np.zeros((1, 8), np.float32), ref, (0, 1), 3.0)
+    evidence = StateEvidence(np.zeros((3, 8), np.float32), (np.zeros((1, 8), np.float32),) * 2, ref, (0, 1), 3.0)
     assert not evidence.usable and not evidence.has_ends  # no prior from it, and it scores worst
     assert evidence.score_of(None, None)["score"] == math.inf
 

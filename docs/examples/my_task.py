@@ -91,6 +91,7 @@ class PointReach(Task):
     # would have to rotate them too: observation alignment's rigid prior then searches translations only.
     geometry = Geometry(positions=((0, 1),), action_vectors=((0, 1),), length_scale=1.0)
     params_model = PointReachParams
+    goal_reaching = True  # success is reaching the goal, which ends the episode: what the state evidence needs
     expert_version = "straight-line-v1"  # bump when the expert or the env changes: cached demos are rebuilt
 
     def make_vec(self, num_envs: int, goal=None, **kwargs: Any) -> PointReachEnv:
