@@ -2,7 +2,8 @@
 
 Policies train in parallel worker processes (one torch thread each) where cores allow; progress goes to
 stderr, a JSON summary to stdout. The store is written atomically once every policy is trained and
-measured (success rate over ``--episodes`` deterministic episodes on its own goal).
+measured (success rate over ``--episodes`` deterministic episodes on its own goal). The task is checked first
+(:func:`geoadapt.tasks.check_task`): one that breaks a convention is refused in one line before any training.
 """
 
 from __future__ import annotations
@@ -145,8 +146,9 @@ def run(args: argparse.Namespace) -> int:
 
     from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
     from geoadapt.policies.store import StoreEntry, save_store
+    from geoadapt.tasks import check_task
 
-    task = task_of(args)
+    task = check_task(task_of(args))  # a task that breaks a convention is refused before any training
     env = env_of(task, args)
     goals = [task_goal(task, g, "--goals") for g in args.goals] if args.goals else list(task.base_goals)
     names = [task.goal_name(g) for g in goals]
