@@ -26,6 +26,19 @@ def _words(dim: int) -> str:
     return {2: "two", 3: "three"}.get(dim, str(dim))
 
 
+def parse_coords(text: str) -> Goal:
+    """Parse ``"X,Y[,...]"``, any number of finite numbers, into a goal whose size its task checks
+    (:meth:`geoadapt.tasks.Task.check_goal`); raises ``ValueError`` with a readable message."""
+    try:
+        values = tuple(float(p) for p in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"expected numbers separated by commas (X,Y or X,Y,Z: the task's goal_dim), got "
+                         f"{text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"goal coordinates must be finite, got {text!r}")
+    return values
+
+
 def parse_goal(text: str, dim: int = 2) -> Goal:
     """Parse ``"X,Y"`` (``dim`` numbers) into a goal; raises ``ValueError`` with a readable message."""
     parts = [p.strip() for p in str(text).split(",")]

@@ -25,7 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from geoadapt.commands._args import add_task_argument, goal_arg, non_negative_int, positive_int, task_goal, task_of
+from geoadapt.commands._args import (
+    GOAL_METAVAR,
+    add_task_argument,
+    goal_arg,
+    non_negative_int,
+    positive_int,
+    task_goal,
+    task_of,
+)
 from geoadapt.errors import UsageError
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
@@ -36,8 +44,8 @@ from geoadapt.errors import UsageError
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=200_000, metavar="N", help="env-step budget for each")
     add_task_argument(p)
-    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
-                   help="goal to train on (default: the task's first base goal)")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
+                   help="goal to train on, the task's goal_dim numbers (default: the task's first base goal)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
     p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="evaluation episodes")
     p.add_argument("--sb3-defaults", action="store_true",

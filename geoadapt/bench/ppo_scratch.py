@@ -14,15 +14,16 @@ import time
 
 import numpy as np
 
-from geoadapt.commands._args import goal_arg, positive_int, unit_float
-from geoadapt.tasks import TARGET_GOAL
+from geoadapt.commands._args import GOAL_METAVAR, goal_arg, positive_int, task_goal, unit_float
+from geoadapt.tasks import DEFAULT_TASK, get_task
 
 # The CLI imports every subcommand and bench module to build its parser, so torch (a ~2 s import) and the
 # project modules that import it are imported inside the functions that use them, never at module level here.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y", help="default: the target goal")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
+                   help="a CarGoal goal x,y (default: the target goal)")
     p.add_argument("--seeds", type=positive_int, default=5, help="seeds 0..N-1")
     p.add_argument("--max-env-steps", type=positive_int, default=400_000)
     p.add_argument("--threshold", type=unit_float, default=0.9)
@@ -43,7 +44,8 @@ def run(args: argparse.Namespace) -> dict:
     from geoadapt.rl.ppo import train_ppo
 
     torch.set_num_threads(1)
-    goal = args.goal or TARGET_GOAL
+    task = get_task(DEFAULT_TASK)  # the bench is CarGoal's (the paper's PPO-from-scratch figure)
+    goal = task_goal(task, args.goal) if args.goal is not None else task.target_goal
     settings = PPOSettings()
     config = ppo_config(settings, args.max_env_steps)
     per_seed = []

@@ -8,15 +8,20 @@ import os
 from pathlib import Path
 
 from geoadapt.errors import UsageError
-from geoadapt.goals import Goal, parse_goal
+from geoadapt.goals import Goal, parse_coords
 
 DEFAULT_TASK = "cargoal"  # geoadapt.tasks.DEFAULT_TASK, without importing the tasks (and their envs) to parse
 
 
+#: The metavar of a goal flag: as many numbers as the task's goals have coordinates (its ``goal_dim``).
+GOAL_METAVAR = "X,Y,..."
+
+
 def goal_arg(text: str) -> Goal:
-    """Two or three numbers ``X,Y[,Z]``; the task checks their count and its workspace (:func:`task_goal`)."""
+    """Numbers ``X,Y[,...]``, as many as the task's ``goal_dim``: the task checks their count and its workspace
+    (:func:`task_goal`), once the command knows its task."""
     try:
-        return parse_goal(text, 3 if str(text).count(",") == 2 else 2)
+        return parse_coords(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 

@@ -14,6 +14,7 @@ from typing import Any
 import pydantic
 
 from geoadapt.commands._args import (
+    GOAL_METAVAR,
     add_task_argument,
     goal_arg,
     noise_std,
@@ -34,8 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--optimiser", required=True, metavar="NAME",
                    help="optimiser (geoadapt.optim.OPTIMISERS): cem, sgd, bc, awr, ppo, ...")
     add_task_argument(p, eval_env=True)
-    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
-                   help="target goal (default: the task's target; CarGoal's is 45 deg at 30 m)")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
+                   help="target goal, the task's goal_dim numbers (default: the task's target; CarGoal's is 45 deg at "
+                   "30 m)")
     p.add_argument("--demo-timesteps", type=non_negative_int, default=None, metavar="N",  # None: 2,000
                    help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
     p.add_argument("--demo-episodes", type=positive_int, default=None, metavar="N",

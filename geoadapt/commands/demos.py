@@ -6,6 +6,7 @@ import argparse
 import json
 
 from geoadapt.commands._args import (
+    GOAL_METAVAR,
     add_task_argument,
     env_of,
     goal_arg,
@@ -21,7 +22,8 @@ from geoadapt.demos import generate_demos, save_demos
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_task_argument(p)
-    p.add_argument("--goal", type=goal_arg, required=True, metavar="X,Y", help="goal point (CarGoal: metres)")
+    p.add_argument("--goal", type=goal_arg, required=True, metavar=GOAL_METAVAR,
+                   help="goal: the task's goal_dim numbers (CarGoal: x,y in metres)")
     p.add_argument("--timesteps", type=positive_int, required=True, metavar="N", help="timesteps to record")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="seed of the first episode")
     p.add_argument("--noise", type=noise_std, default=0.0, metavar="STD",

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from geoadapt.commands._args import (
+    GOAL_METAVAR,
     add_task_argument,
     env_of,
     goal_arg,
@@ -31,8 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="base-policy store directory (default: the shipped store)")
     p.add_argument("--episodes", type=positive_int, default=200, metavar="N", help="episodes per policy")
     add_task_argument(p)
-    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y",
-                   help="drive every policy to this goal instead of its own")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
+                   help="drive every policy to this goal (the task's goal_dim numbers) instead of its own")
     p.add_argument("--seed", type=non_negative_int, default=10_000, metavar="S", help="seed of the first episode")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from geoadapt.commands._args import (
+    GOAL_METAVAR,
     add_task_argument,
     env_of,
     goal_arg,
@@ -38,8 +39,9 @@ _PROGRESS: Any = None  # a worker's progress queue (set by the pool initialiser)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_task_argument(p)
-    p.add_argument("--goals", type=goal_arg, nargs="+", default=None, metavar="X,Y",
-                   help="base goals, e.g. --goals 30,0 0,30 (default: the task's base goals)")
+    p.add_argument("--goals", type=goal_arg, nargs="+", default=None, metavar=GOAL_METAVAR,
+                   help="base goals, each the task's goal_dim numbers, e.g. --goals 30,0 0,30 (default: the task's "
+                   "base goals)")
     p.add_argument("--steps", type=positive_int, default=None, metavar="N",
                    help="PPO env-step budget per policy (default: the task's, CarGoal 200000)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="seed of every policy")

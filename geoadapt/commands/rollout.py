@@ -7,7 +7,15 @@ import argparse
 import json
 from pathlib import Path
 
-from geoadapt.commands._args import goal_arg, non_negative_int, positive_int, quiet_mlflow, setting, writable_file
+from geoadapt.commands._args import (
+    GOAL_METAVAR,
+    goal_arg,
+    non_negative_int,
+    positive_int,
+    quiet_mlflow,
+    setting,
+    writable_file,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -15,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     source.add_argument("--artifacts", type=Path, metavar="DIR", help="a trial's artifacts directory")
     source.add_argument("--run-id", metavar="RUN", help="an MLflow run of a trial (its artifacts)")
     p.add_argument("--tracking-uri", default=None, metavar="URI", help="MLflow tracking URI of --run-id")
-    p.add_argument("--goal", type=goal_arg, default=None, metavar="X,Y", help="another goal than the trial's")
+    p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
+                   help="another goal than the trial's (its task's goal_dim numbers)")
     p.add_argument("--env", type=setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a task parameter of this evaluation, over the trial's (repeatable)")
     p.add_argument("--episodes", type=positive_int, default=100, metavar="N")
