@@ -1,13 +1,13 @@
 """Seeded, vectorised evaluation of any policy in a task, the same for every target class.
 
-Evaluation mode: ``episodes`` cars start together in one task vector env (CarGoal's :class:`CarGoalVectorEnv`)
-reset with ``seed``
-(car ``i`` gets the start state a single env reset with ``seed + i`` gets), each drives exactly one episode
-with the actor's *deterministic* action, and the first episode of every car is scored.
+Evaluation mode: ``episodes`` robots start together in one task vector env (CarGoal's :class:`CarGoalVectorEnv`)
+reset with ``seed`` (robot ``i`` gets the start state a single env reset with ``seed + i`` gets), each runs exactly
+one episode with the actor's *deterministic* action, and the first episode of every robot is scored.
 
 An *actor* is anything with
 
-* ``act(obs: Tensor[n, 8]) -> Tensor[n, 3]``: deterministic actions;
+* ``act(obs: Tensor[n, obs_dim]) -> Tensor[n, act_dim]``: deterministic actions (the task's sizes; CarGoal's are 8
+  and 3);
 * optionally ``reset(mask: ndarray[bool, n])``: called before the first step (all true) and whenever
   episodes start, for stateful actors (hard switching keeps its current base per car);
 * optionally ``last_choice: ndarray[int, n]`` set by ``act``: which base policy acted per car, from which
@@ -21,6 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from geoadapt.goals import Goal
 from geoadapt.rollout import Rollout, Segment
 from geoadapt.tasks import DEFAULT_TASK, Task, get_task
 
@@ -60,7 +61,7 @@ def _switches(choices: list[np.ndarray | None], lengths: np.ndarray) -> int | No
 
 def evaluate(
     actor: Any,
-    goal: tuple[float, float],
+    goal: Goal,
     episodes: int = 100,
     seed: int = 10_000,
     record_trajectory: bool = False,

@@ -120,8 +120,7 @@ def load_adapter_files(config_path: Path, adapter_path: Path, store: str | Path 
     bases = load_store(store if store is not None else config.store)
     index = doc["info"].get("chosen_base_index")
     adapter = build_adapter(config.target_class, [b.policy for b in bases], index, seed=config.seed,
-                            fields=config.class_fields())
-    adapter.set_action_box(*config.task_spec.action_bounds)
+                            fields=config.class_fields(), task=config.task_spec)
     try:
         adapter.load_adapter_state(state)
     except (RuntimeError, KeyError, ValueError) as exc:

@@ -35,6 +35,7 @@ from geoadapt.adapters import ADAPTERS, Adapter
 from geoadapt.adapters.soft_switch import DEFAULT_ALPHA
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
+from geoadapt.goals import Goal
 from geoadapt.optim import OPTIMISERS, Optimiser
 from geoadapt.stats import compare, iqm
 from geoadapt.tasks import DEFAULT_TASK, TaskError, get_task
@@ -439,7 +440,7 @@ def fig_generalisation(trials: Sequence[TrialRun], path: Path) -> Path | None:
     return path
 
 
-def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequence[float], path: Path,
+def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequence[float] | None, path: Path,
              label: str = "") -> Path:
     """A task's adapted trajectory: on the task's own scene where it draws one (``Task.trajectory_frame``:
     CarGoal's arena), else seen from above; the base goals and the target with it."""
@@ -447,7 +448,7 @@ def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequ
         spec = get_task(task, require=False)
     except TaskError:
         spec = None
-    drawn = spec.trajectory_frame(trajectory, goal) if spec is not None else None
+    drawn = spec.trajectory_frame(trajectory, goal) if spec is not None and goal is not None else None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 5.4))
     if drawn is not None:
@@ -459,7 +460,8 @@ def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequ
             ax.plot(*path_xy[0], "ko", ms=4)
         for g in spec.base_goals if spec is not None else ():
             ax.plot(g[0], g[1], "o", color="tab:blue", ms=9)
-        ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
+        if goal is not None:
+            ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
         ax.set_aspect("equal")
     ax.set_title(f"{task}: base goals (blue), target (green)\n{label}", fontsize=9)
     ax.set_xlabel("x (m)")
@@ -760,6 +762,17 @@ def _trajectory_of(client: Any, trials: Sequence[TrialRun]) -> tuple[list | None
     return None, None
 
 
+def _drawn_goal(task: str, traj_run: TrialRun | None) -> Goal | None:
+    """The goal of the drawn trajectory's run, else the task's default target (None: a task that does not load
+    here, and no goal logged)."""
+    if traj_run is not None and traj_run.params.get("goal"):
+        return tuple(float(v) for v in traj_run.params["goal"].split(","))
+    try:
+        return get_task(task, require=False).target_goal
+    except TaskError:
+        return None
+
+
 def write_report(client: Any, experiment: str, out: Path, log_to_parent: bool = True) -> dict[str, Any]:
     """Read the experiment, write the figures and ``results.md`` into ``out``, log them to the parent run(s)."""
     runs = load_sweep_runs(client, experiment)
@@ -767,9 +780,7 @@ def write_report(client: Any, experiment: str, out: Path, log_to_parent: bool = 
     trajectory, traj_run = _trajectory_of(client, runs.complete)
     task = traj_run.task if traj_run is not None else runs.tasks[0]
     complete = runs.of_task(task).complete  # the figures show one task (the tables every task, apart)
-    goal: tuple[float, ...] = (21.213203435596427, 21.213203435596423)
-    if traj_run is not None and traj_run.params.get("goal"):
-        goal = tuple(float(v) for v in traj_run.params["goal"].split(","))
+    goal = _drawn_goal(task, traj_run)
     label = f"{traj_run.method} ({traj_run.name})" if traj_run is not None else "no trajectory logged"
     files = [
         fig_sample_efficiency(complete, out / "fig1_sample_efficiency.png"),

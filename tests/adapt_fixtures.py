@@ -7,13 +7,13 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from geoadapt.policies.mlp import GaussianMLPPolicy
-from geoadapt.tasks import BASE_GOALS
+from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
+from geoadapt.tasks import BASE_GOALS, CarGoal
 
 
 def random_base(seed: int, log_std: float = -1.0) -> GaussianMLPPolicy:
     gen = torch.Generator().manual_seed(seed)
-    policy = GaussianMLPPolicy()
+    policy = GaussianMLPPolicy(PolicyConfig.of_task(CarGoal))
     with torch.no_grad():
         for p in policy.parameters():
             p.copy_(torch.randn(p.shape, generator=gen) * 0.5)

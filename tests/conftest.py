@@ -88,14 +88,14 @@ def sweep_store(tmp_path_factory) -> Path:
     """A base-policy store of three seeded random policies (one per base goal), written with ``save_store``."""
     import torch
 
-    from geoadapt.policies.mlp import GaussianMLPPolicy
+    from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
     from geoadapt.policies.store import StoreEntry, save_store
-    from geoadapt.tasks import BASE_GOALS
+    from geoadapt.tasks import BASE_GOALS, CarGoal
 
     entries = []
     for i, goal in enumerate(BASE_GOALS):
         gen = torch.Generator().manual_seed(100 + i)
-        policy = GaussianMLPPolicy()
+        policy = GaussianMLPPolicy(PolicyConfig.of_task(CarGoal))
         with torch.no_grad():
             for p in policy.parameters():
                 p.copy_(torch.randn(p.shape, generator=gen) * 0.5)

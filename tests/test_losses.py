@@ -12,14 +12,15 @@ from adapt_fixtures import one_thread, random_base  # noqa: F401 (one_thread: au
 from geoadapt.adapters import build_adapter
 from geoadapt.adapters.soft_switch import base_posterior
 from geoadapt.losses import DemoBatch, Objective, adjacent_pairs, mse_loss, nll_loss, switching_loss
-from geoadapt.policies.mlp import GaussianMLPPolicy
+from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
+from geoadapt.tasks import CarGoal
 
 pytestmark = pytest.mark.exact
 
 
 def constant_base(mean: list[float], log_std: float) -> GaussianMLPPolicy:
     """A base whose action distribution is N(mean, exp(log_std)^2) in every state."""
-    p = GaussianMLPPolicy()
+    p = GaussianMLPPolicy(PolicyConfig.of_task(CarGoal))
     with torch.no_grad():
         p.mean_head.weight.zero_()
         p.mean_head.bias.copy_(torch.tensor(mean))
@@ -99,5 +100,5 @@ def test_switch_posterior_ties_bases_saturated_beyond_the_same_bound():
     # two bases whose steer means (2.0 and 3.5) both execute +1, a third executing -1; the demo steers +1
     mean = torch.tensor([[[2.0, 0.5, 0.0], [3.5, 0.5, 0.0], [-2.0, 0.5, 0.0]]])
     log_std = torch.zeros_like(mean)
-    lp = executed_log_prob(mean, log_std, torch.tensor([[[1.0, 0.5, 0.0]]]))
+    lp = executed_log_prob(mean, log_std, torch.tensor([[[1.0, 0.5, 0.0]]]), CarGoal.action_box)
     assert lp[0, 0] == pytest.approx(float(lp[0, 1])) and lp[0, 2] < lp[0, 0] - 1.0

@@ -26,7 +26,7 @@ from geoadapt.policies.store import (
     save_store,
 )
 from geoadapt.rl.base_policies import seeded_policy
-from geoadapt.tasks import BASE_GOALS
+from geoadapt.tasks import BASE_GOALS, CarGoal
 
 
 def _entry(name: str, goal: tuple[float, float], seed: int, config: PolicyConfig | None = None) -> StoreEntry:
@@ -168,7 +168,7 @@ def _replace_weights(path: Path, name: str, state: object) -> None:
 @pytest.mark.exact
 def test_loader_rejects_weights_of_the_wrong_shape(store) -> None:
     path, _ = store
-    wrong = GaussianMLPPolicy(PolicyConfig(hidden=(32, 32))).state_dict()
+    wrong = GaussianMLPPolicy(PolicyConfig.of_task(CarGoal, hidden=(32, 32))).state_dict()
     _replace_weights(path, "goal_a", wrong)
     with pytest.raises(StoreError, match="goal_a.pt: weights do not match the manifest's policy config"):
         load_store(path)
@@ -180,7 +180,7 @@ def test_loader_rejects_pickled_code_and_non_finite_weights(store) -> None:
     _replace_weights(path, "goal_a", {"x": object()})
     with pytest.raises(StoreError, match="goal_a.pt: cannot read weights"):
         load_store(path)
-    bad = {k: v.clone() for k, v in GaussianMLPPolicy().state_dict().items()}
+    bad = {k: v.clone() for k, v in GaussianMLPPolicy(PolicyConfig.of_task(CarGoal)).state_dict().items()}
     bad["log_std"][0] = float("nan")
     _replace_weights(path, "goal_a", bad)
     with pytest.raises(StoreError, match="NaN"):

@@ -402,12 +402,13 @@ def test_a_rewritten_store_reaches_the_trials_of_a_reused_worker(tmp_path, ray_l
     store rewritten under the same path is fetched again, as the base-policy actor reloads it."""
     import torch
 
-    from geoadapt.policies.mlp import GaussianMLPPolicy
+    from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
     from geoadapt.policies.store import StoreEntry, save_store
     from geoadapt.sweep.run.actors import base_policy_actor, frozen_bases
+    from geoadapt.tasks import CarGoal
 
     def store(goal: tuple[float, float], std: float) -> str:
-        policy = GaussianMLPPolicy()
+        policy = GaussianMLPPolicy(PolicyConfig.of_task(CarGoal))
         with torch.no_grad():
             policy.log_std.fill_(std)
         entry = StoreEntry(name="only", goal=goal, seed=0, policy=policy.freeze(), env={}, ppo={}, env_steps=0,

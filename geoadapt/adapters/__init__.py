@@ -22,6 +22,7 @@ from geoadapt.adapters.residual import Residual
 from geoadapt.adapters.scratch import Scratch
 from geoadapt.adapters.soft_switch import SoftSwitch
 from geoadapt.policies.mlp import GaussianMLPPolicy
+from geoadapt.tasks import DEFAULT_TASK, Task, get_task
 
 ADAPTERS: dict[str, type[Adapter]] = {
     "obs_align": ObsAlign,
@@ -47,9 +48,12 @@ def register(cls: type[Adapter]) -> type[Adapter]:
 
 
 def build_adapter(name: str, bases: Sequence[GaussianMLPPolicy], base_index: int | None = None,
-                  epsilon: float | None = None, seed: int = 0, fields: ClassFields | None = None) -> Adapter:
-    """A fresh (identity-initialised where the class has an identity) adapter of class ``name``. ``fields``: the
-    class's own fields (None: its defaults, with ``epsilon`` where the class has one)."""
+                  epsilon: float | None = None, seed: int = 0, fields: ClassFields | None = None,
+                  task: str | Task = DEFAULT_TASK) -> Adapter:
+    """A fresh (identity-initialised where the class has an identity) adapter of class ``name`` for ``task`` (a
+    registered name, ``module:Class`` or a :class:`~geoadapt.tasks.Task`): its action box is the task's, and a
+    class without bases, given none, is sized by the task. ``fields``: the class's own fields (None: its
+    defaults, with ``epsilon`` where the class has one)."""
     if name not in ADAPTERS:
         raise ValueError(f"unknown target class {name!r}; known: {', '.join(ADAPTERS)}")
     cls = ADAPTERS[name]
@@ -58,7 +62,10 @@ def build_adapter(name: str, bases: Sequence[GaussianMLPPolicy], base_index: int
     if fields is None:
         given = {"epsilon": epsilon} if epsilon is not None else {}
         fields = cls.fields_model(**{k: v for k, v in given.items() if k in cls.fields_model.model_fields})
-    return cls.build(bases, base_index, fields, torch.Generator().manual_seed(int(seed)))
+    spec = get_task(task, require=False)
+    generator = torch.Generator().manual_seed(int(seed))
+    adapter = cls.build(bases, base_index, fields, generator) if bases else cls.build_for_task(spec, fields, generator)
+    return adapter.set_action_box(*spec.action_bounds)
 
 
 __all__ = ["ADAPTERS", "Adapter", "ClassFields", "SingleBaseAdapter", "build_adapter", "hysteresis", "register"]

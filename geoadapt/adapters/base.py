@@ -26,10 +26,8 @@ from torch.distributions import Distribution, Independent, Normal
 from geoadapt.policies.mlp import GaussianMLPPolicy
 
 LOG_2PI = math.log(2.0 * math.pi)
-#: CarGoal's action box (steer, gas, brake), the default; an adapter takes its task's (``Task.action_box``,
-#: :meth:`Adapter.set_action_box`). The env clips every action into it.
-ACTION_LOW = (-1.0, 0.0, 0.0)
-ACTION_HIGH = (1.0, 1.0, 1.0)
+#: An action box (low, high), which the env clips every action into: the task's (``Task.action_bounds``), which
+#: :func:`geoadapt.adapters.build_adapter` gives an adapter (:meth:`Adapter.set_action_box`).
 Box = tuple[tuple[float, ...], tuple[float, ...]]
 _AT_BOUND = 1e-6
 
@@ -51,8 +49,7 @@ def log_ndtr(x: torch.Tensor) -> torch.Tensor:
     return torch.where(x > -10.0, direct, asymptotic)
 
 
-def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor,
-                      box: Box = (ACTION_LOW, ACTION_HIGH)) -> torch.Tensor:
+def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor, box: Box) -> torch.Tensor:
     """Log-likelihood of an *executed* action under a Gaussian censored to the action box (a Tobit model).
 
     The env clips the sampled action, so an executed action on a bound has probability mass
@@ -72,13 +69,12 @@ def censored_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.
     return out.sum(-1)
 
 
-def clip_to_box(action: torch.Tensor, box: Box = (ACTION_LOW, ACTION_HIGH)) -> torch.Tensor:
+def clip_to_box(action: torch.Tensor, box: Box) -> torch.Tensor:
     """The action the env executes: clipped to the action box (elementwise, usable under ``vmap``)."""
     return torch.minimum(torch.maximum(action, action.new_tensor(box[0])), action.new_tensor(box[1]))
 
 
-def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor,
-                      box: Box = (ACTION_LOW, ACTION_HIGH)) -> torch.Tensor:
+def executed_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor, box: Box) -> torch.Tensor:
     """Gaussian log density of ``actions`` around the *executed* mean: the mean clipped to the action box.
 
     A deterministic policy executes its box-clipped mean, so two bases whose means are saturated beyond the same
@@ -172,6 +168,12 @@ class Adapter(nn.Module):
         raise NotImplementedError(f"{cls.__name__} does not say how it is built")
 
     @classmethod
+    def build_for_task(cls, task: Any, fields: ClassFields, generator: torch.Generator) -> Adapter:
+        """A fresh adapter of a class that uses no base, given no bases: sized by ``task`` (a
+        :class:`geoadapt.tasks.Task`: its ``obs_dim`` and ``act_dim``). Default: :meth:`build` with no bases."""
+        return cls.build([], None, fields, generator)
+
+    @classmethod
     def default_loss(cls) -> str:
         """The kind of :class:`geoadapt.losses.Objective` a trial minimises: the class's BC loss."""
         return cls.bc_loss
@@ -226,12 +228,22 @@ class Adapter(nn.Module):
         class that does not switch."""
         return None
 
-    #: the task's action box (low, high), which the env clips every action into (default: CarGoal's)
-    action_box: Box = (ACTION_LOW, ACTION_HIGH)
+    _action_box: Box | None = None
+
+    @property
+    def action_box(self) -> Box:
+        """The task's action box (low, high), which the env clips every action into: given by
+        :func:`~geoadapt.adapters.build_adapter` from its task, or :meth:`set_action_box`; no robot's box by
+        default (an adapter built by hand without one is refused here, rather than given another task's)."""
+        if self._action_box is None:
+            raise ValueError(f"{type(self).__name__} has no action box: build it with build_adapter(..., task=...) "
+                             "or call set_action_box(*task.action_bounds)")
+        return self._action_box
 
     def set_action_box(self, low, high) -> Adapter:
-        """Take the task's action box (``Task.action_box``) for the likelihoods and losses of executed actions."""
-        self.action_box = (tuple(float(v) for v in low), tuple(float(v) for v in high))
+        """Take the task's action box (``Task.action_bounds``) for the likelihoods and losses of executed
+        actions."""
+        self._action_box = (tuple(float(v) for v in low), tuple(float(v) for v in high))
         return self
 
     def clip(self, action: torch.Tensor) -> torch.Tensor:

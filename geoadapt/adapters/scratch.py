@@ -4,6 +4,7 @@ with ``ppo``."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 
@@ -23,9 +24,16 @@ class Scratch(Adapter):
     def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
               generator: torch.Generator) -> Adapter:
         """The bases (if any are given) only lend their architecture."""
-        return cls(bases[0].config if bases else None, generator=generator)
+        if not bases:
+            raise ValueError("scratch without bases is sized by its task: build_adapter('scratch', [], task=...)")
+        return cls(bases[0].config, generator=generator)
 
-    def __init__(self, config: PolicyConfig | None = None, generator: torch.Generator | None = None) -> None:
+    @classmethod
+    def build_for_task(cls, task: Any, fields: ClassFields, generator: torch.Generator) -> Adapter:
+        """No bases: the bases' architecture (:class:`PolicyConfig`'s hidden sizes) at the task's sizes."""
+        return cls(PolicyConfig.of_task(task), generator=generator)
+
+    def __init__(self, config: PolicyConfig, generator: torch.Generator | None = None) -> None:
         super().__init__([])
         self.policy = GaussianMLPPolicy(config, generator=generator)
 

@@ -59,14 +59,14 @@ def run(args: argparse.Namespace) -> dict:
     import torch
 
     from geoadapt.demos import generate_demos
-    from geoadapt.policies.mlp import GaussianMLPPolicy
-    from geoadapt.tasks import TARGET_GOAL
+    from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
+    from geoadapt.tasks import TARGET_GOAL, CarGoal
 
     torch.set_num_threads(args.threads)
     gen = torch.Generator().manual_seed(args.seed)
     bases = []
     for _ in range(3):
-        base = GaussianMLPPolicy()
+        base = GaussianMLPPolicy(PolicyConfig.of_task(CarGoal))  # the bench is CarGoal's
         for p in base.parameters():
             with torch.no_grad():
                 p.copy_(torch.randn(p.shape, generator=gen) * 0.3)

@@ -204,7 +204,7 @@ def _run_ours(task: Any, goal: tuple[float, ...], steps: int, seed: int, episode
     from geoadapt.policies.mlp import PolicyConfig
     from geoadapt.rl.base_policies import seeded_policy, train_base_policy
 
-    policy = seeded_policy(PolicyConfig(obs_dim=task.obs_dim, act_dim=task.act_dim), seed)
+    policy = seeded_policy(PolicyConfig.of_task(task), seed)
     actor = PolicyActor(policy)
     entry = train_base_policy(goal, seed, steps, task=task, policy=policy, eval_episodes=episodes,
                               # PPO's clock at the update: its metrics carry env steps per second since its start

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> dict:
     config = ppo_config(settings, args.max_env_steps)
     per_seed = []
     for seed in range(args.seeds):
-        adapter = build_adapter("scratch", [], seed=seed)
+        adapter = build_adapter("scratch", [], seed=seed, task=task)
         env = make_train_env(goal, settings, config.num_envs)
         curve: list[tuple[int, float]] = []
         updates = 0

@@ -10,22 +10,28 @@ observations.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 from torch import nn
 from torch.distributions import Independent, Normal
 
-from geoadapt.envs.cargoal import ACT_DIM, OBS_DIM
-
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Architecture of a :class:`GaussianMLPPolicy` (recorded in a base-policy manifest)."""
+    """Architecture of a :class:`GaussianMLPPolicy` (recorded in a base-policy manifest). The sizes are a task's
+    (:meth:`of_task`); no robot's are a default."""
 
-    obs_dim: int = OBS_DIM
-    act_dim: int = ACT_DIM
+    obs_dim: int
+    act_dim: int
     hidden: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
+
+    @classmethod
+    def of_task(cls, task: Any, **architecture: Any) -> PolicyConfig:
+        """The config at ``task``'s sizes (a :class:`geoadapt.tasks.Task`: ``obs_dim``, ``act_dim``), with the
+        default architecture or ``architecture`` (``hidden``, ``log_std_init``)."""
+        return cls(obs_dim=int(task.obs_dim), act_dim=int(task.act_dim), **architecture)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -89,9 +95,9 @@ def mlp(sizes: tuple[int, ...], activation: type[nn.Module] = nn.Tanh) -> nn.Seq
 class GaussianMLPPolicy(nn.Module):
     """Diagonal-Gaussian policy: ``obs -> norm -> tanh MLP (features) -> linear head (mean)``."""
 
-    def __init__(self, config: PolicyConfig | None = None, generator: torch.Generator | None = None) -> None:
+    def __init__(self, config: PolicyConfig, generator: torch.Generator | None = None) -> None:
         super().__init__()
-        self.config = config or PolicyConfig()
+        self.config = config
         c = self.config
         self.obs_norm = RunningNorm(c.obs_dim)
         self.body = mlp((c.obs_dim, *c.hidden))

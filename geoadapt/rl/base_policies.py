@@ -41,8 +41,10 @@ def init_policy_(policy: GaussianMLPPolicy, generator: torch.Generator) -> Gauss
     return policy.reinit_(generator)
 
 
-def seeded_policy(config: PolicyConfig | None, seed: int) -> GaussianMLPPolicy:
-    """A fresh policy whose initial weights depend only on ``seed``."""
+def seeded_policy(config: PolicyConfig | None, seed: int, task: str | Task = DEFAULT_TASK) -> GaussianMLPPolicy:
+    """A fresh policy whose initial weights depend only on ``seed``; ``config`` None: the default architecture at
+    ``task``'s sizes."""
+    config = config if config is not None else PolicyConfig.of_task(get_task(task, require=False))
     return init_policy_(GaussianMLPPolicy(config), torch.Generator().manual_seed(int(seed)))
 
 
@@ -77,7 +79,7 @@ def train_base_policy(
     limit = min(spec.train_steps, int(env_kwargs.get("max_episode_steps") or spec.train_steps))
     env = spec.make_vec(config.num_envs, goal=goal, **{**env_kwargs, "max_episode_steps": limit})
     if policy is None:
-        policy = seeded_policy(policy_config or PolicyConfig(obs_dim=spec.obs_dim, act_dim=spec.act_dim), seed)
+        policy = seeded_policy(policy_config or PolicyConfig.of_task(spec), seed)
     result = train_ppo(policy, env, config, seed, on_update=on_update)
     recorded_env = spec.env_config(env, config.num_envs)
     env.close()

@@ -25,6 +25,7 @@ import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from geoadapt.exiting import freeze_at_exit
+from geoadapt.goals import Goal
 
 # The actors' processes import this module to host them and must come up fast (the sweep waits for them): torch,
 # the env stack and the store are imported by the methods that need them, in the process that runs them.
@@ -112,7 +113,7 @@ class RolloutWorker:
         """Serve a training rollout stream (:class:`geoadapt.rollout.StreamServer`: open, collect, close)."""
         return getattr(self._env_stack(), op)(*args)
 
-    def evaluate(self, actor: Any, goal: tuple[float, float], episodes: int, seed: int,
+    def evaluate(self, actor: Any, goal: Goal, episodes: int, seed: int,
                  kwargs: dict[str, Any]) -> dict[str, Any]:
         self._env_stack()
         from geoadapt.evaluation import evaluate  # noqa: PLC0415 (module comment)
@@ -202,7 +203,7 @@ class PoolEvaluator:
     def _stream_call(self, worker: int, op: str, *args: Any) -> Any:
         return ray.get(self.workers()[worker].stream.remote(op, *args))
 
-    def __call__(self, actor: Any, goal: tuple[float, float], episodes: int = 100, seed: int = 10_000,
+    def __call__(self, actor: Any, goal: Goal, episodes: int = 100, seed: int = 10_000,
                  record_trajectory: bool = False, **env_kwargs: Any) -> dict[str, Any]:
         from geoadapt.evaluation import evaluate  # noqa: PLC0415 (module comment)
 

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from geoadapt.goals import Goal
 from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import NESTED_FIELDS, Param, SpecError, SweepSpec, nested
 from geoadapt.trial import TrialConfig, pair_reason
@@ -102,7 +103,7 @@ def searched(spec: SweepSpec) -> dict[str, Param]:
     return space
 
 
-def goal_label(goal: tuple[float, float]) -> str:
+def goal_label(goal: Goal) -> str:
     """A goal as an Optuna categorical choice (Optuna takes scalars only): ``repr`` of each coordinate, so that
     :func:`_set` gets back the exact floats."""
     return ",".join(repr(v) for v in goal)
