@@ -57,8 +57,8 @@ def parse_goal(text: str, dim: int = 2) -> Goal:
 def as_goal(value: Sequence[float], dim: int = 2) -> Goal:
     """``value`` as a goal of ``dim`` finite coordinates; raises ``ValueError`` naming the problem."""
     if isinstance(value, str) or len(value) != dim:
-        names = {2: "(x, y)", 3: "(x, y, z)"}.get(dim, f"of {dim} coordinates")
-        raise ValueError(f"a goal is {_words(dim)} numbers {names}, got {value!r}")
+        names = {2: " (x, y)", 3: " (x, y, z)"}.get(dim, "")
+        raise ValueError(f"a goal is {_words(dim)} numbers{names}, got {value!r}")
     values = tuple(float(v) for v in value)
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"goal coordinates must be finite, got {value!r}")
