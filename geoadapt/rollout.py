@@ -219,7 +219,7 @@ class RolloutStream(Protocol):
 
 
 class RolloutSource(Protocol):
-    """Opens rollout streams of CarGoal on ``goal`` with ``num_envs`` cars, reset with ``seed``; ``env_kwargs``
+    """Opens rollout streams of a task on ``goal`` with ``num_envs`` sub-envs, reset with ``seed``; ``env_kwargs``
     go to the env (``max_episode_steps``, ...)."""
 
     def open(self, goal: Goal, num_envs: int, seed: int, **env_kwargs: Any) -> RolloutStream: ...

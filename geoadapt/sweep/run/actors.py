@@ -3,12 +3,13 @@
 * :class:`BasePolicyActor`: one per cluster (a named, detached actor). It loads each base-policy store once
   and keeps it in the object store; trials receive an ``ObjectRef`` and ``ray.get`` the frozen weights, so no
   trial ever reads the store from disk. ``stats()`` counts the loads (the tests prove "once").
-* :class:`RolloutWorker`: a CarGoal evaluator in its own process. :class:`PoolEvaluator` is the
+* :class:`RolloutWorker`: an evaluator in the trial's task, in its own process. :class:`PoolEvaluator` is the
   ``evaluator`` hook of :func:`geoadapt.trial.run_trial`: it splits an evaluation's episodes into contiguous
-  chunks over the pool (chunk ``j`` starting at car ``k`` uses seed ``seed + k``, exactly the start states the
-  single vector env gives those cars) and combines the chunks' metrics, weighted by episodes. The workers also serve
-  AWR's and PPO's training rollouts: ``PoolEvaluator.rollouts`` is a :class:`geoadapt.rollout.RemoteRollouts` whose
-  streams live in the workers' :class:`geoadapt.rollout.StreamServer` (``RolloutWorker.stream``).
+  chunks over the pool (chunk ``j`` starting at sub-env ``k`` uses seed ``seed + k``, exactly the start states
+  the single vector env gives those sub-envs) and combines the chunks' metrics, weighted by episodes. The workers
+  also serve AWR's and PPO's training rollouts: ``PoolEvaluator.rollouts`` is a
+  :class:`geoadapt.rollout.RemoteRollouts` whose streams live in the workers' :class:`geoadapt.rollout.StreamServer`
+  (``RolloutWorker.stream``).
 
 Sizing on this machine (2 cores): trials take 1 CPU each, ``max_concurrent_trials`` 2, and the pool has one
 worker per concurrent trial with 0 logical CPUs: a trial blocks while its evaluation runs, so at most two
@@ -93,7 +94,7 @@ def frozen_bases(path: str | None) -> list[Any]:
 
 @ray.remote(num_cpus=0)
 class RolloutWorker:
-    """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in the vectorised CarGoal env."""
+    """Evaluates an adapter (any actor of :mod:`geoadapt.evaluation`) in its task's vector env."""
 
     def __init__(self) -> None:
         freeze_at_exit()

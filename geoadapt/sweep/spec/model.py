@@ -191,9 +191,10 @@ class Tracking(_Model):
 
 
 class Rollouts(_Model):
-    """The pool of CarGoal rollout workers that evaluate adapters. ``workers``: default max_concurrent_trials
-    (0: each trial evaluates in its own process); ``cpus``: logical CPUs per worker, default 0 because the trial
-    that submitted an evaluation waits for it (give them CPUs on a cluster where evaluation dominates)."""
+    """The pool of rollout workers that evaluate adapters (in each trial's task). ``workers``: default
+    max_concurrent_trials (0: each trial evaluates in its own process); ``cpus``: logical CPUs per worker, default 0
+    because the trial that submitted an evaluation waits for it (give them CPUs on a cluster where evaluation
+    dominates)."""
 
     workers: Annotated[StrictInt, Field(ge=0)] | None = None
     cpus: Annotated[float, Field(ge=0)] = 0.0
