@@ -16,7 +16,7 @@ A task is a subclass of :class:`Task` that declares, as class attributes and met
   set (a dynamics variant, a start distribution, the time limit), passed as keyword arguments to the task's envs.
 
 Tasks are found by name in :data:`TASKS` (:func:`register` adds one) or by dotted path, ``mypkg.tasks:MyTask``
-(:func:`get_task`).
+(:func:`get_task`). :func:`geoadapt.tasks.check_task` verifies these conventions (:mod:`geoadapt.tasks.check`).
 """
 
 from __future__ import annotations
