@@ -74,6 +74,13 @@ class TargetOutsideWorkspace(_Broken):
         return goal
 
 
+class AcceptsAnyGoal(_Broken):
+    name = "accepts_any_goal"
+
+    def check_goal(self, goal):
+        return tuple(float(v) for v in goal)
+
+
 class GeometryOutsideObs(_Broken):
     name = "geometry_outside"
     geometry = Geometry(positions=((0, 1),), planar_vectors=((2, 8),))
@@ -215,6 +222,7 @@ BROKEN = [
     (Unpicklable, "pickle", "does not pickle"),
     (WrongGoalDim, "goals", "coordinates"),
     (TargetOutsideWorkspace, "goals", "check_goal refuses target"),
+    (AcceptsAnyGoal, "goals", "check_goal accepts (21.213203435596427, 21.213203435596423, 0.0), a goal of 3"),
     (GeometryOutsideObs, "geometry", "outside obs_dim 8"),
     (WrongObsDim, "spaces", "obs_dim gives (9,)"),
     (Float64Obs, "spaces", "float64, not float32"),

@@ -95,8 +95,8 @@ def check_goals(task: Task) -> None:
     _require(isinstance(task.goal_dim, int) and task.goal_dim >= 1, f"goal_dim {task.goal_dim!r} is not a positive "
              "integer")
     _require(len(task.base_goals) >= 1, "no base goals")
-    for label, goal in [*((f"base goal {g!r}", g) for g in task.base_goals), (f"target {task.target_goal!r}",
-                                                                               task.target_goal)]:
+    goals = [(f"base goal {g!r}", g) for g in task.base_goals] + [(f"target {task.target_goal!r}", task.target_goal)]
+    for label, goal in goals:
         _require(len(goal) == task.goal_dim, f"{label} has {len(goal)} coordinates, goal_dim is {task.goal_dim}")
         try:
             checked = task.check_goal(goal)
@@ -139,6 +139,8 @@ def check_spaces(task: Task) -> None:
         obs, _ = env.reset(seed=SEED)
         _require(np.shape(obs) == (2, task.obs_dim), f"a 2-sub-env reset gives observations of shape "
                  f"{np.shape(obs)}, not (2, {task.obs_dim})")
+        _require(np.asarray(obs).dtype == np.float32, f"a reset gives {np.asarray(obs).dtype} observations, not "
+                 "float32")
 
 
 def check_action_box(task: Task) -> None:
