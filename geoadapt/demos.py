@@ -37,7 +37,6 @@ from pathlib import Path
 
 import numpy as np
 
-from geoadapt.envs.cargoal import DEFAULT_FRAME_SKIP
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_open
 from geoadapt.rollout import Rollout, concat_segments
@@ -75,7 +74,8 @@ class Demos:
     episode: np.ndarray
     goal: Goal
     seed: int
-    frame_skip: int = DEFAULT_FRAME_SKIP
+    frame_skip: int
+    """simulation steps per decision in the env the demos came from (``Task.frame_skip``; CarGoal's is 4)"""
     noise: float = 0.0
     task: str = DEFAULT_TASK
 
