@@ -2,7 +2,8 @@
 
 Policies train in parallel worker processes (one torch thread each) where cores allow; progress goes to
 stderr, a JSON summary to stdout. The store is written atomically once every policy is trained and
-measured (success rate over ``--episodes`` deterministic episodes on its own goal).
+measured (success rate over ``--episodes`` deterministic episodes on its own goal). The task is checked first
+(:func:`geoadapt.tasks.check_task`): one that breaks a convention is refused in one line before any training.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from geoadapt.commands._args import (
+    GOAL_METAVAR,
     add_task_argument,
     env_of,
     goal_arg,
@@ -37,8 +39,9 @@ _PROGRESS: Any = None  # a worker's progress queue (set by the pool initialiser)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_task_argument(p)
-    p.add_argument("--goals", type=goal_arg, nargs="+", default=None, metavar="X,Y",
-                   help="base goals, e.g. --goals 30,0 0,30 (default: the task's base goals)")
+    p.add_argument("--goals", type=goal_arg, nargs="+", default=None, metavar=GOAL_METAVAR,
+                   help="base goals, each the task's goal_dim numbers, e.g. --goals 30,0 0,30 (default: the task's "
+                   "base goals)")
     p.add_argument("--steps", type=positive_int, default=None, metavar="N",
                    help="PPO env-step budget per policy (default: the task's, CarGoal 200000)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="seed of every policy")
@@ -145,8 +148,9 @@ def run(args: argparse.Namespace) -> int:
 
     from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
     from geoadapt.policies.store import StoreEntry, save_store
+    from geoadapt.tasks import check_task
 
-    task = task_of(args)
+    task = check_task(task_of(args))  # a task that breaks a convention is refused before any training
     env = env_of(task, args)
     goals = [task_goal(task, g, "--goals") for g in args.goals] if args.goals else list(task.base_goals)
     names = [task.goal_name(g) for g in goals]
