@@ -15,6 +15,7 @@ from geoadapt.adapters.rigid import rigid_affine
 from geoadapt.envs import ENV_ID, CarGoalEnv, CarGoalVectorEnv, CarParams, RewardWeights
 from geoadapt.envs.cargoal import OBS_DIM, step_reward
 from geoadapt.tasks import BASE_GOALS, TARGET_GOAL
+from geoadapt.tasks.cargoal import CarGoal
 
 RNG_ACTIONS = np.random.default_rng(123).uniform([-1, 0, 0], [1, 1, 1], size=(300, 3)).astype(np.float32)
 
@@ -118,7 +119,8 @@ def _rigid(state, rot: float, shift=(0.0, 0.0)):
 
 
 def _obs_transform(rot: float, shift=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    a, b = rigid_affine(torch.tensor([[rot, *shift]], dtype=torch.float64))  # the obs_align prior's own map
+    # the obs_align prior's own map
+    a, b = rigid_affine(torch.tensor([[rot, *shift]], dtype=torch.float64), CarGoal.obs_dim, CarGoal.geometry)
     return a[0].numpy(), b[0].numpy()
 
 

@@ -14,7 +14,7 @@ import torch
 from geoadapt.adapters.obs_align import ObsAlign
 from geoadapt.adapters.rigid import fit_states_prior, rigid_affine
 from geoadapt.evidence import Reference, StateEvidence, demo_ends, simulate_reference
-from geoadapt.policies.mlp import GaussianMLPPolicy
+from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
 from geoadapt.tasks import get_task
 from geoadapt.tasks.cargoal import CarGoal
 
@@ -62,7 +62,7 @@ def test_the_states_prior_finds_the_rotation_and_the_shift():
     -45 degree rotation. The base's starts spread over a 3 m disc, so one demo start fixes the angle about the
     demo's end to within atan(3 / 30), about 6 degrees; the end itself is carried exactly."""
     target = (30 * math.cos(math.pi / 4), 30 * math.sin(math.pi / 4))
-    adapter = ObsAlign(GaussianMLPPolicy())
+    adapter = ObsAlign(GaussianMLPPolicy(PolicyConfig.of_task(CarGoal)))
     prior = fit_states_prior(adapter, _evidence(_straight_path(target)), GEOMETRY)
     assert math.degrees(prior.theta) == pytest.approx(-45.0, abs=6.5)
     assert np.hypot(*prior.shift) < 30 * math.radians(6.5)
@@ -77,7 +77,7 @@ def test_without_a_rotation_the_prior_is_the_shift_between_the_ends():
 
     shift_only = Geometry(positions=((0, 1),), planar_vectors=((2, 3), (4, 5)), action_vectors=((0, 1),))
     demo = _straight_path((10.0, 5.0), start=(-20.0, 5.0))
-    prior = fit_states_prior(ObsAlign(GaussianMLPPolicy()), _evidence(demo), shift_only)
+    prior = fit_states_prior(ObsAlign(GaussianMLPPolicy(PolicyConfig.of_task(CarGoal))), _evidence(demo), shift_only)
     assert prior.theta == 0.0
     np.testing.assert_allclose(prior.shift, np.array([30.0, 0.0]) - np.array([10.0, 5.0]), atol=1e-4)
 
@@ -106,7 +106,7 @@ def test_demo_ends_are_the_terminated_rows():
 
 def test_a_reference_simulation_keeps_the_successful_episodes_only():
     task = get_task("cargoal")
-    still = GaussianMLPPolicy()  # an untrained policy: it reaches no goal
+    still = GaussianMLPPolicy(PolicyConfig.of_task(task))  # an untrained policy: it reaches no goal
     with torch.no_grad():
         still.mean_head.weight.zero_()
         still.mean_head.bias.copy_(torch.tensor([0.0, -5.0, 5.0]))  # no gas, full brake: it stands still

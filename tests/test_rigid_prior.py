@@ -11,6 +11,7 @@ from adapt_fixtures import one_thread, random_base, random_entries, random_obs  
 from geoadapt.adapters import build_adapter
 from geoadapt.adapters.rigid import fit_rigid_prior, rigid_affine
 from geoadapt.losses import DemoBatch, Objective
+from geoadapt.tasks.cargoal import CarGoal
 from geoadapt.trial import TrialConfig, run_trial
 
 
@@ -18,7 +19,7 @@ def _batch_acting_under(adapter, theta: float, shift: tuple[float, float], n: in
     """Demo actions that the base takes on rigidly moved states: what an exact re-alignment would do."""
     obs = random_obs(n, seed=3)
     obs[:, 2:4] = torch.nn.functional.normalize(obs[:, 2:4], dim=1)  # headings are unit vectors
-    a, b = rigid_affine(torch.tensor([[theta, *shift]]))
+    a, b = rigid_affine(torch.tensor([[theta, *shift]]), CarGoal.obs_dim, CarGoal.geometry)
     with torch.no_grad():
         actions = adapter.base(obs @ a[0].T + b[0]).clamp(torch.tensor([-1.0, 0.0, 0.0]), torch.tensor(1.0))
     nxt = torch.zeros(n, dtype=torch.bool)
@@ -34,13 +35,13 @@ def test_rigid_prior_recovers_a_known_rigid_motion(theta, shift):
     objective = Objective("mse_executed")
     with torch.no_grad():
         start = float(objective(adapter, batch))
-    prior = fit_rigid_prior(adapter, objective, batch, torch.Generator().manual_seed(0))
+    prior = fit_rigid_prior(adapter, objective, batch, torch.Generator().manual_seed(0), CarGoal.geometry)
     assert math.remainder(prior.theta - theta, 2 * math.pi) == pytest.approx(0.0, abs=0.03)
     assert prior.shift == pytest.approx(shift, abs=0.3)
     assert prior.loss < 0.01 * start
     with torch.no_grad():  # the adapter holds the rigid T it found
         assert float(objective(adapter, batch)) == pytest.approx(prior.loss)
-        a, b = rigid_affine(torch.tensor([[prior.theta, *prior.shift]]))
+        a, b = rigid_affine(torch.tensor([[prior.theta, *prior.shift]]), CarGoal.obs_dim, CarGoal.geometry)
         torch.testing.assert_close(adapter.A, a[0])
         torch.testing.assert_close(adapter.b, b[0])
 
@@ -51,7 +52,7 @@ def test_rigid_prior_is_deterministic():
     for _ in range(2):
         adapter = build_adapter("obs_align", [random_base(5)], 0)
         found.append(fit_rigid_prior(adapter, Objective("mse_executed"), _batch_acting_under(adapter, 1.0, (1, 1)),
-                                     torch.Generator().manual_seed(7)))
+                                     torch.Generator().manual_seed(7), CarGoal.geometry))
     assert found[0] == found[1]
 
 

@@ -11,7 +11,6 @@ from geoadapt.adapters.base import Adapter, ClassFields, SingleBaseAdapter, affi
 from geoadapt.adapters.rigid import fit_rigid_prior, fit_states_prior, rigid_affine
 from geoadapt.policies.mlp import GaussianMLPPolicy
 from geoadapt.tasks.base import Geometry
-from geoadapt.tasks.cargoal import CarGoal
 
 
 class ObsAlignFields(ClassFields):
@@ -73,7 +72,7 @@ under which the demo's path looks most like the base's (:mod:`geoadapt.evidence`
         """Flat parameter vectors of the rigid motions ``params`` [P, 1 + k] (:func:`rigid_affine`)."""
         return self.pack(*rigid_affine(params, self.obs_dim, geometry))
 
-    def fit_prior(self, objective, batch, generator: torch.Generator, geometry: Geometry = CarGoal.geometry,
+    def fit_prior(self, objective, batch, generator: torch.Generator, geometry: Geometry,
                   evidence=None) -> dict[str, float] | None:
         """The rigid motion the prior names (:class:`ObsAlignFields`); None with ``prior: identity`` (T stays the
         identity). ``prior: states`` needs ``evidence`` of the demo's ends (the trial falls back to ``rigid``

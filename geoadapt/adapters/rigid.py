@@ -31,15 +31,13 @@ from typing import TYPE_CHECKING
 import torch
 
 from geoadapt.tasks.base import Geometry
-from geoadapt.tasks.cargoal import CarGoal
 
 if TYPE_CHECKING:  # annotations only: geoadapt.losses builds on the adapters package, geoadapt.evidence on rollouts
     from geoadapt.evidence import StateEvidence
     from geoadapt.losses import DemoBatch, Objective
 
 
-def rigid_affine(params: torch.Tensor, obs_dim: int = CarGoal.obs_dim,
-                 geometry: Geometry = CarGoal.geometry) -> tuple[torch.Tensor, torch.Tensor]:
+def rigid_affine(params: torch.Tensor, obs_dim: int, geometry: Geometry) -> tuple[torch.Tensor, torch.Tensor]:
     """``params`` [P, 1 + k] = (theta, t_1..t_k), k = the geometry's shift dimension -> the observation's affine map
     (A [P, D, D], b [P, D]) of the rigid motion x -> R(theta) x + t: positions and planar vectors rotated about the
     vertical axis, the positions shifted by t."""
@@ -94,8 +92,8 @@ class RigidSearch:
     rows: int = 1024
 
 
-def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: torch.Generator,
-                    search: RigidSearch = RigidSearch(), geometry: Geometry = CarGoal.geometry) -> RigidPrior:
+def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: torch.Generator, geometry: Geometry,
+                    search: RigidSearch = RigidSearch()) -> RigidPrior:
     """Set ``adapter`` (an :class:`~geoadapt.adapters.obs_align.ObsAlign`) to the rigid T of lowest
     ``objective`` on ``batch`` (module docstring), of the task's ``geometry``, and return it."""
     rows = batch if len(batch) <= search.rows else batch.rows(

@@ -134,8 +134,8 @@ class MemberFitter:
              ) -> tuple[Member, dict[str, float] | None, torch.Tensor | None]:
         """(member, its prior, the parameters at the prior when ``keep_prior`` and the class has one)."""
         config = self.config
-        adapter = build_adapter(config.target_class, self.policies, index, seed=config.seed, fields=self.fields)
-        adapter.set_action_box(*config.task_spec.action_bounds)
+        adapter = build_adapter(config.target_class, self.policies, index, seed=config.seed, fields=self.fields,
+                                task=config.task_spec)
         self.current[:] = [adapter]
         # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
         objective = self.objective = default_objective(adapter, getattr(self.fields, "alpha", None))
