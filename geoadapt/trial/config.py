@@ -99,6 +99,10 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     """optimiser iterations (None: the optimiser's default)"""
     optim: dict[str, float | int | str | bool] = {}
     """optimiser settings, validated by the optimiser's settings model"""
+    adapter: dict[str, float | int | str | bool] = {}
+    """the target class's own fields (``Adapter.fields_model``: obs_align's ``prior``, hard_switch's ``epsilon``, a
+    plugin class's own), validated by that model; ``epsilon``, ``alpha``, ``prior`` and ``demo_noise`` may also be
+    given flat, as aliases of this section"""
     env: dict[str, float | int] = {}
     """the task's parameters (``Task.params_model``; CarGoal: its physics, actuator, start distribution and time
     limit) for the demos, the training rollouts and the evaluation; absent keys keep the env's defaults"""
@@ -204,12 +208,32 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"{info.field_name} must be >= 1, got {v}")
         return v
 
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _flat_aliases(cls, data: Any) -> Any:
+        """The flat class fields and the ``adapter:`` section are one record: a flat field given goes into the
+        section and a section's value of a flat field shows flat too (the same value either way)."""
+        if not isinstance(data, dict) or not isinstance(data.get("adapter", {}), dict):
+            return data
+        section = dict(data.get("adapter") or {})
+        for name in CLASS_FIELDS:
+            flat, inner = data.get(name), section.get(name)
+            if flat is not None and inner is not None and flat != inner:
+                raise ValueError(f"{name} {flat!r} and adapter.{name} {inner!r}: give one")
+            if flat is not None:
+                section[name] = flat
+        flat_values = {n: section[n] for n in CLASS_FIELDS if n in section}
+        return {**data, **flat_values, "adapter": section}
+
     @pydantic.model_validator(mode="after")
     def _consistent(self) -> TrialConfig:
         own = self.adapter_class.fields_model.model_fields
-        for name in CLASS_FIELDS:
-            if getattr(self, name) is not None and name not in own:
+        for name in self.adapter:
+            if name in CLASS_FIELDS and name not in own:
                 raise ValueError(f"{name} applies to {_owners(name)} only, not {self.target_class}")
+            if name not in own:
+                raise ValueError(f"adapter.{name} is not a field of {self.target_class} (its fields: "
+                                 f"{', '.join(own) or 'none'})")
         try:
             self.class_fields()
         except pydantic.ValidationError as exc:
@@ -283,10 +307,9 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         return self.base_policies or self.task_spec.store_path()
 
     def class_fields(self) -> ClassFields:
-        """The target class's own fields: the flat fields it declares, its defaults where they are None."""
-        own = self.adapter_class.fields_model
-        given = {n: getattr(self, n) for n in CLASS_FIELDS if n in own.model_fields and getattr(self, n) is not None}
-        return own(**given)
+        """The target class's own fields: the ``adapter:`` section (and its flat aliases) validated by the class's
+        model, its defaults where absent."""
+        return self.adapter_class.fields_model(**self.adapter)
 
     @property
     def demo_steps(self) -> int:
@@ -314,6 +337,9 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
         for name in CLASS_FIELDS:
             if name in used and not (name == "demo_noise" and not self.uses_demos):
                 out[name] = used[name]
+        # a class's fields beyond the flat ones (a plugin's own), each a param of its own, as optim's are
+        out.pop("adapter")
+        out.update({f"adapter.{k}": v for k, v in used.items() if k not in CLASS_FIELDS})
         if self.demo_episodes is not None:  # the episodes' timesteps are the run's data/demo_timesteps
             out["demo_timesteps"] = None
         return out
@@ -321,5 +347,7 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
     def defaulted(self) -> list[str]:
         """The fields :meth:`resolved` filled in from the class's defaults (None in this config)."""
         filled = self.resolved()
-        return [n for n in CLASS_FIELDS if getattr(self, n) is None and filled[n] is not None]
+        flat = [n for n in CLASS_FIELDS if getattr(self, n) is None and filled[n] is not None]
+        return flat + [f"adapter.{k}" for k in self.adapter_class.fields_model.model_fields
+                       if k not in CLASS_FIELDS and k not in self.adapter]
 

@@ -50,7 +50,7 @@ KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
 #: Trial fields the spec sets elsewhere (``targets``, ``base_policies``, ``repeats``): not in ``fixed``/``space``.
 RESERVED_FIELDS = {"goal": "targets", "base_policies": "base_policies", "task": "task"}
 #: Trial fields that are dicts, searched key by key as ``optim.lr``, ``env.friction``, ``eval_env.mass``.
-NESTED_FIELDS = ("optim", "env", "eval_env")
+NESTED_FIELDS = ("optim", "env", "eval_env", "adapter")
 
 
 def nested(name: str) -> tuple[str, str] | None:
