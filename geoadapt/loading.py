@@ -5,13 +5,13 @@
 config names, else the task's shipped one), takes the member the trial kept (``info["chosen_base_index"]``) and
 the task's action box, loads the adapter's own state (``numpy.load`` with ``allow_pickle=False``: no code is
 unpickled), and returns a :class:`LoadedAdapter` that acts on observations. A missing, corrupt or mismatched file
-is a :class:`~geoadapt.errors.UsageError` naming it.
+is a :class:`~geoadapt.errors.UsageError` naming it. A directory needs no MLflow; a run id is read through the MLflow
+seam (:mod:`geoadapt.mlflow.runs`), with no progress bars.
 """
 
 from __future__ import annotations
 
 import json
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +30,8 @@ from geoadapt.trial import ADAPTER_FILE, CONFIG_FILE, TrialConfig
 @dataclass
 class LoadedAdapter:
     """A trained adapter, ready to act: ``act(obs)`` maps observations ``(n, obs_dim)`` (or one) to the
-    deterministic actions ``(n, act_dim)`` the trial was evaluated with."""
+    deterministic actions ``(n, act_dim)`` the trial was evaluated with, as the env executes them (inside the
+    task's action box, NaN as 0); ``act(obs, raw=True)`` gives the policy's raw means instead."""
 
     adapter: Any
     config: Any
@@ -38,10 +39,11 @@ class LoadedAdapter:
     metrics: dict[str, float]
     source: str
 
-    def act(self, obs: Any) -> np.ndarray:
+    def act(self, obs: Any, raw: bool = False) -> np.ndarray:
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         with torch.no_grad():
-            return self.adapter.act(torch.as_tensor(obs)).numpy()
+            actions = self.adapter.act(torch.as_tensor(obs))
+            return actions.numpy() if raw else self.adapter.clip(torch.nan_to_num(actions, nan=0.0)).numpy()
 
     def evaluate(self, episodes: int = 100, goal: Any = None, seed: int = 10_000, **env: Any) -> dict[str, Any]:
         """The trial's evaluation (:func:`geoadapt.evaluation.evaluate`) on its goal (or ``goal``), with its
@@ -78,31 +80,15 @@ def _read_state(path: Path) -> dict[str, np.ndarray]:
         raise UsageError(f"{path}: not a readable adapter file ({exc})") from None
 
 
-def _artifacts_of_run(run_id: str, tracking_uri: str | None) -> Path:
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
-
-    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
-
-    uri = resolve_tracking_uri(tracking_uri)
-    require_store(uri)
-    client = MlflowClient(tracking_uri=uri)
-    out = Path(tempfile.mkdtemp(prefix="geoadapt-adapter-"))
-    try:
-        for name in (CONFIG_FILE, ADAPTER_FILE):
-            client.download_artifacts(run_id, name, str(out))
-    except MlflowException as exc:
-        raise UsageError(f"--run-id {run_id}: no adapter in that run at {uri} ({str(exc).splitlines()[0]})") from None
-    return out
-
-
 def load_adapter(source: str | Path, tracking_uri: str | None = None) -> LoadedAdapter:
     """The adapter of a trial: ``source`` an artifacts directory, else an MLflow run id (module docstring)."""
     directory = Path(source)
     if not directory.is_dir():
         if any(sep in str(source) for sep in ("/", "\\")):
             raise UsageError(f"{source}: no such artifacts directory")
-        directory = _artifacts_of_run(str(source), tracking_uri)
+        from geoadapt.mlflow.runs import download_run_files  # the seam: only a run id needs MLflow
+
+        directory = download_run_files(str(source), (CONFIG_FILE, ADAPTER_FILE), tracking_uri)
     return load_adapter_files(directory / CONFIG_FILE, directory / ADAPTER_FILE, source=str(source))
 
 

@@ -36,12 +36,12 @@ import torch
 from PIL import Image
 
 from geoadapt.adapters import ADAPTERS, Adapter, ClassFields, build_adapter
+from geoadapt.artifacts import DATASET_FILE, MODEL_FILE, demo_dataset, model_description
 from geoadapt.cache import ArtifactCache, cached_demos
 from geoadapt.demos import Demos, fold_demos, split_demos
 from geoadapt.evaluation import evaluate
 from geoadapt.files import atomic_open
 from geoadapt.losses import Objective, default_objective, demo_batch
-from geoadapt.mlflow_model import DATASET_FILE, demo_dataset, save_adapter_model
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
 from geoadapt.policies.store import load_store
@@ -672,10 +672,10 @@ def render_episode(actor: Any, goal: tuple[float, ...], seed: int = 10_000, max_
 
 def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any,
                     demos: Demos | None = None) -> None:
-    """adapter.npz (the adapter's own state), config.json (config, metrics, info), model/ (both as an MLflow
-    pyfunc model over the base policies: :mod:`geoadapt.mlflow_model`), dataset.json (the demos as an MLflow
-    dataset), episode.gif and trajectory.json (the (x, y) path of that same first evaluation episode), each
-    written atomically."""
+    """adapter.npz (the adapter's own state), config.json (config, metrics, info), model.json (what a model of the
+    adapter needs beyond those two: :mod:`geoadapt.artifacts`), dataset.json (the demos described), episode.gif and
+    trajectory.json (the (x, y) path of that same first evaluation episode), each written atomically. All plain
+    files: the tracking layer assembles the MLflow model from them (:mod:`geoadapt.mlflow`)."""
     directory.mkdir(parents=True, exist_ok=True)
     with atomic_open(directory / ADAPTER_FILE, "wb") as f:
         np.savez(f, **result.adapter_state)
@@ -683,10 +683,11 @@ def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, a
     with atomic_open(directory / CONFIG_FILE) as f:
         json.dump(doc, f, indent=2, default=str)
     task = config.task_spec
-    save_adapter_model(directory, directory / ADAPTER_FILE, directory / CONFIG_FILE, Path(config.store),
-                       task.obs_dim, task.act_dim,
-                       {"task": config.task, "target_class": config.target_class, "optimiser": config.optimiser,
-                        "seed": config.seed, "goal": list(config.goal)})
+    model = model_description(task, str(Path(config.store).resolve()),
+                              {"task": config.task, "target_class": config.target_class,
+                               "optimiser": config.optimiser, "seed": config.seed, "goal": list(config.goal)})
+    with atomic_open(directory / MODEL_FILE) as f:
+        json.dump(model, f, indent=2)
     if demos is not None:
         source = {"generator": "geoadapt.demos.generate_demos", "task": config.task, "goal": list(config.goal),
                   "seed": demos.seed, "noise": demos.noise, "episodes": demos.num_episodes, "timesteps": len(demos),

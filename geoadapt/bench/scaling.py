@@ -349,7 +349,7 @@ def trials_per_node(sweep_dir: Path, actors: list[dict]) -> dict[str, int]:
 
 def _trial_phase(uri: str, parent_id: str) -> tuple[float, float]:
     """Seconds from the sweep's start to its first trial's start, and from that to its last trial's end."""
-    from mlflow.tracking import MlflowClient  # heavy: only when a bench runs
+    from geoadapt.mlflow.runs import MlflowClient  # heavy: only when a bench runs
 
     client = MlflowClient(uri)
     parent = client.get_run(parent_id)
@@ -400,7 +400,7 @@ def run(args: argparse.Namespace) -> dict:
     root = Path(tempfile.mkdtemp(prefix="gsc-", dir="/tmp"))  # short: Ray's socket paths are limited to 107 bytes
     uri = f"sqlite:///{root / 'mlflow.db'}"
     try:
-        from mlflow.tracking import MlflowClient  # heavy: only when a bench runs
+        from geoadapt.mlflow.runs import MlflowClient  # heavy: only when a bench runs
 
         MlflowClient(uri).search_experiments()  # creates the store's tables now, outside both measurements
         one = measure(root, 1, texts[1], uri, args.timeout)

@@ -56,7 +56,7 @@ def _trial_work(sweep_dir: Path) -> list[float]:
 
 def _startup_s(uri: str, parent_id: str) -> float:
     """From the sweep's start (its parent run) to its first trial's start: actors, store load, worker processes."""
-    from mlflow.tracking import MlflowClient
+    from geoadapt.mlflow.runs import MlflowClient
 
     client = MlflowClient(uri)
     parent = client.get_run(parent_id)

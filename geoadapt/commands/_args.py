@@ -92,6 +92,17 @@ def model_name(text: str) -> str:
     return name
 
 
+def alias_name(text: str) -> str:
+    """A registered model's alias: letters, digits, ``_`` and ``-``, at most 255 characters; not ``latest`` nor
+    ``v<digits>``, which MLflow keeps for itself."""
+    name = text.strip()
+    ok = 0 < len(name) <= 255 and all(c.isascii() and (c.isalnum() or c in "_-") for c in name)
+    if not ok or name.lower() == "latest" or (name[:1].lower() == "v" and name[1:].isdigit()):
+        raise argparse.ArgumentTypeError(f"expected an alias (letters, digits, _ and -; not latest or v<N>), got "
+                                         f"{text!r}")
+    return name
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)

@@ -33,8 +33,7 @@ def run(args: argparse.Namespace) -> int:
     # MLflow and the modules that use it are imported here, not at module level: the CLI imports every subcommand
     # module to build its parser, and a command that needs no tracking (a bad sweep spec, too) must not import MLflow.
     quiet_mlflow()
-    from mlflow.tracking import MlflowClient
-
+    from geoadapt.mlflow.runs import MlflowClient
     from geoadapt.report import write_report
     from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 

@@ -20,7 +20,7 @@ import argparse
 import json
 import sys
 
-from geoadapt.commands._args import model_name, positive_int, quiet_mlflow, writable_file
+from geoadapt.commands._args import alias_name, model_name, positive_int, quiet_mlflow, writable_file
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
 STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
@@ -79,7 +79,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument("--address", metavar="ADDR", help="Ray cluster to join for --reevaluate")
     b.add_argument("--register", type=model_name, metavar="MODEL",
                    help="register each config's best trial (its adapter model) as a version of MODEL in the MLflow "
-                   "model registry; prints JSON")
+                   "model registry (a trial registered before keeps its version); prints JSON")
+    b.add_argument("--alias", type=alias_name, default="champion", metavar="ALIAS",
+                   help="with --register: the alias of the best config's version (default champion: it loads as "
+                   "models:/MODEL@champion)")
     b.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI for --register (default: the sweep's)")
     b.add_argument("--quiet", action="store_true", help="no live progress on stderr")
 
@@ -106,7 +109,7 @@ def _best(args: argparse.Namespace) -> int:
         quiet_mlflow()
         from geoadapt.sweep.tracking.registry import register_winners
 
-        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri)
+        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri, args.alias)
     if args.reevaluate:
         if args.address:
             import os

@@ -39,8 +39,9 @@ from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunT
 from mlflow.tracking import MlflowClient
 from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
+from geoadapt.artifacts import DATASET_FILE, MODEL_FILE
 from geoadapt.errors import UsageError
-from geoadapt.mlflow_model import DATASET_FILE
+from geoadapt.mlflow.model import dataset_entity, log_trial_model
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, _apply, read_run_map, replay
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE, Outbox, drop_cut_line
 from geoadapt.version import code_version
@@ -131,13 +132,12 @@ Ref = str | list | None  # a run by its place in the map: None the sweep's, "key
 
 
 def _read_dataset(path: Path) -> dict[str, str] | None:
-    """The demo set's MLflow dataset (:func:`geoadapt.mlflow_model.demo_dataset`), None if absent or unreadable."""
+    """The demo set's MLflow dataset (from :func:`geoadapt.artifacts.demo_dataset`), None if absent or unreadable."""
     try:
         doc = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    fields = ("name", "digest", "source_type", "source", "schema", "profile")
-    return {k: doc.get(k) for k in fields} if isinstance(doc, dict) and doc.get("digest") else None
+    return dataset_entity(doc)
 
 
 def _intent(ref: Ref) -> str:
@@ -331,11 +331,21 @@ class SweepTracker:
             else:  # the trial's checkpoint went away while the server was: say so, go on
                 print(f"geoadapt sweep: artifacts of {_intent(ref)} not found at {op['dir']}; not logged",
                       file=sys.stderr)
+        elif kind == "log_model":
+            self._log_model(ref, run_id, op)
         elif kind == "log_inputs":
             self.client.log_inputs(run_id, [DatasetInput(Dataset(**op["dataset"]),
                                                          [InputTag(MLFLOW_DATASET_CONTEXT, "training")])])
         else:
             raise ValueError(f"unknown tracker operation {kind!r}")
+
+    def _log_model(self, ref: Ref, run_id: str, op: dict[str, Any]) -> None:
+        """The trial's adapter as the run's LoggedModel (:func:`geoadapt.mlflow.model.log_trial_model`); a trial
+        whose files or base-policy store went away is said and skipped, as artifacts are."""
+        try:
+            log_trial_model(self.tracking_uri, run_id, op["dir"], op.get("step", 0))
+        except FileNotFoundError as exc:
+            print(f"geoadapt sweep: no model of {_intent(ref)} logged ({exc})", file=sys.stderr)
 
     def _log_params(self, ref: Ref, params: Mapping[str, str], refs: Mapping[str, Ref] = {}) -> None:
         items = [[k, str(v)[:6000]] for k, v in params.items()]
@@ -511,6 +521,8 @@ class SweepTracker:
             dataset = _read_dataset(Path(artifacts_dir) / DATASET_FILE)
             if dataset is not None:
                 self._put("log_inputs", ref, dataset=dataset)
+            if (Path(artifacts_dir) / MODEL_FILE).is_file():  # after the final metrics, which it links
+                self._put("log_model", ref, dir=str(artifacts_dir), step=step)
         self._put("set_terminated", ref, status=status, end_ms=int(time.time() * 1000))
         self._note(key, seed_index, status=status)
 

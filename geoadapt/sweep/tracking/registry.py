@@ -1,10 +1,14 @@
-"""The winners of a sweep in the MLflow model registry (``geoadapt sweep best NAME --register MODEL``).
+"""The winners of a sweep in the MLflow model registry (``geoadapt sweep best NAME --register MODEL [--alias A]``).
 
 For each winning config (best first, as :func:`geoadapt.sweep.records.rank_configs` ranks them), the trial whose
-own value of the sweep's metric is best among the config's seeds is registered: its run's ``model`` artifact (the
-adapter as a pyfunc model: :mod:`geoadapt.mlflow_model`) becomes a new version of ``MODEL``, tagged with the sweep,
-the trial, the config's rank, the trial's value and the config's mean over seeds. The version then loads with
-``mlflow.pyfunc.load_model("models:/MODEL/<version>")`` and drives.
+own value of the sweep's metric is best among the config's seeds is registered: its run's LoggedModel (the adapter
+as a pyfunc model: :mod:`geoadapt.mlflow.model`) becomes a version of ``MODEL``, with a description saying where
+it came from and tags for the sweep, the trial, the config's rank, the trial's value and the config's mean over
+seeds. Registering is idempotent: a run that already has a version of ``MODEL`` keeps it (its description and
+tags are brought up to date) and no version is added. The best config's version gets the alias (``champion`` by
+default), so that ``mlflow.pyfunc.load_model("models:/MODEL@champion")`` loads and drives it.
+
+A run tracked before trials logged LoggedModels is registered from its ``model`` artifact, as then.
 """
 
 from __future__ import annotations
@@ -12,11 +16,19 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from mlflow.entities import LoggedModelStatus
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
 from geoadapt.errors import UsageError
-from geoadapt.mlflow_model import MODEL_DIR
+from geoadapt.mlflow.model import MODEL_NAME
 from geoadapt.sweep.records import RankedConfig, Sweep, finished_trials
 from geoadapt.sweep.tracking.journal import read_run_map
 from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
+
+#: The alias the best config's version gets unless told otherwise.
+DEFAULT_ALIAS = "champion"
+_LEGACY_DIR = "model"  # where runs tracked before LoggedModels kept the model, as a run artifact
 
 
 def _best_trial(sweep: Sweep, config: RankedConfig, values: dict[str, float]) -> str:
@@ -25,13 +37,50 @@ def _best_trial(sweep: Sweep, config: RankedConfig, values: dict[str, float]) ->
     return min(scored)[1]
 
 
-def register_winners(sweep: Sweep, best: list[RankedConfig], model: str, tracking_uri: str | None = None
-                     ) -> list[dict[str, Any]]:
-    """Register the best trial of each config in ``best`` as a version of ``model`` (module docstring); returns
-    one row per version. A trial whose run holds no model is an error naming it, before anything is registered."""
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
+def _model_source(client: MlflowClient, key: str, run_id: str, uri: str) -> tuple[str, str | None]:
+    """The registry source of trial ``key``'s model and its LoggedModel id (None: a legacy run artifact)."""
+    try:
+        run = client.get_run(run_id)
+        for out in (run.outputs.model_outputs if run.outputs else None) or ():
+            logged = client.get_logged_model(out.model_id)
+            if logged.name == MODEL_NAME and logged.status == LoggedModelStatus.READY:
+                return f"models:/{logged.model_id}", logged.model_id
+        legacy = client.list_artifacts(run_id, _LEGACY_DIR)
+    except MlflowException as exc:
+        raise UsageError(f"trial {key}: run {run_id} is not readable at {uri} ({str(exc).splitlines()[0]})") from None
+    if any(a.path.endswith("MLmodel") for a in legacy):
+        return f"{run.info.artifact_uri.rstrip('/')}/{_LEGACY_DIR}", None
+    raise UsageError(f"trial {key}: run {run_id} holds no adapter model (no LoggedModel {MODEL_NAME!r}; run it again "
+                     f"with this version to log one)")
 
+
+def _describe(sweep: Sweep, config: RankedConfig, rank: int, key: str, value: float, metric: str) -> str:
+    name = sweep.meta.get("name", sweep.path.name)
+    return (f"Rank {rank} of sweep {name} by {metric}: config {config.name}, mean {config.value:.4g} over seeds "
+            f"{', '.join(map(str, config.seeds))}; this version is trial {key}, its best seed "
+            f"({metric} = {value:.4g}).")
+
+
+def _version(client: MlflowClient, model: str, run_id: str, source: str, model_id: str | None,
+             tags: dict[str, str], description: str) -> tuple[Any, bool]:
+    """The version of ``model`` made from run ``run_id``: the existing one (updated), else a new one."""
+    existing = sorted(client.search_model_versions(f"name = '{model}' and run_id = '{run_id}'"),
+                      key=lambda v: int(v.version))
+    if existing:
+        version = existing[0]
+        client.update_model_version(model, version.version, description=description)
+        for k, v in tags.items():
+            client.set_model_version_tag(model, version.version, k, v)
+        return version, False
+    return client.create_model_version(model, source, run_id=run_id, tags=tags, description=description,
+                                       model_id=model_id), True
+
+
+def register_winners(sweep: Sweep, best: list[RankedConfig], model: str, tracking_uri: str | None = None,
+                     alias: str = DEFAULT_ALIAS) -> list[dict[str, Any]]:
+    """Register the best trial of each config in ``best`` as a version of ``model`` and alias the first (module
+    docstring); returns one row per version. A trial whose run holds no model is an error naming it, before
+    anything is registered."""
     run_map = read_run_map(sweep.path)
     uri = resolve_tracking_uri(tracking_uri or run_map.get("tracking_uri") or sweep.meta.get("tracking_uri"))
     require_store(uri)
@@ -44,27 +93,22 @@ def register_winners(sweep: Sweep, best: list[RankedConfig], model: str, trackin
         run_id = (run_map["trials"].get(key) or {}).get("run_id")
         if run_id is None:
             raise UsageError(f"{sweep.path}: trial {key} has no MLflow run at {uri}")
-        try:
-            artifacts = client.list_artifacts(run_id, MODEL_DIR)
-            artifact_uri = client.get_run(run_id).info.artifact_uri
-        except MlflowException as exc:
-            raise UsageError(f"trial {key}: run {run_id} is not readable at {uri} "
-                             f"({str(exc).splitlines()[0]})") from None
-        if not any(a.path.endswith("MLmodel") for a in artifacts):
-            raise UsageError(f"trial {key}: run {run_id} holds no adapter model (its artifacts have no "
-                             f"{MODEL_DIR}/MLmodel; run it again with this version to log one)")
-        chosen.append((rank, config, key, run_id, f"{artifact_uri.rstrip('/')}/{MODEL_DIR}"))
+        chosen.append((rank, config, key, run_id, *_model_source(client, key, run_id, uri)))
     try:
         client.get_registered_model(model)
     except MlflowException:
         client.create_registered_model(model, description=f"geoadapt adapters, winners of sweeps on {metric}")
     rows = []
-    for rank, config, key, run_id, source in chosen:
+    for rank, config, key, run_id, source, model_id in chosen:
         tags = {"geoadapt.sweep": sweep.meta.get("name", sweep.path.name), "geoadapt.trial": key,
                 "geoadapt.rank": str(rank), "geoadapt.metric": metric, "geoadapt.value": repr(values[key]),
                 "geoadapt.config_mean": repr(config.value), "geoadapt.seeds": ",".join(map(str, config.seeds))}
-        version = client.create_model_version(model, source, run_id=run_id, tags=tags)
-        rows.append({"rank": rank, "model": model, "version": int(version.version), "run_id": run_id,
-                     "trial": key, "value": values[key], "config_mean": config.value,
-                     "uri": f"models:/{model}/{version.version}"})
+        version, new = _version(client, model, run_id, source, model_id, tags,
+                                _describe(sweep, config, rank, key, values[key], metric))
+        if rank == 1:
+            client.set_registered_model_alias(model, alias, version.version)
+        rows.append({"rank": rank, "model": model, "version": int(version.version), "new": new, "run_id": run_id,
+                     "trial": key, "value": values[key], "config_mean": config.value, "model_id": model_id,
+                     "uri": f"models:/{model}/{version.version}",
+                     **({"alias": alias, "alias_uri": f"models:/{model}@{alias}"} if rank == 1 else {})})
     return rows
