@@ -44,6 +44,12 @@ def test_load_adapter_acts_on_observations(trial_dir):
     loaded = geoadapt.load_adapter(trial_dir)
     actions = loaded.act(np.zeros((4, 8), dtype=np.float32))
     assert actions.shape == (4, 3) and np.isfinite(actions).all()
+    # far from the goal the raw means leave the action box; act gives what the env executes, inside it
+    obs = np.random.default_rng(0).normal(size=(64, 8)) * 20.0
+    raw, executed = loaded.act(obs, raw=True), loaded.act(obs)
+    low, high = loaded.config.task_spec.action_bounds
+    assert ((raw < low) | (raw > high)).any() and ((executed >= low) & (executed <= high)).all()
+    np.testing.assert_array_equal(executed, np.clip(raw, low, high))
     assert loaded.config.target_class == "obs_align" and loaded.evaluate(episodes=3)["eval/episodes"] == 3
 
 
@@ -71,7 +77,9 @@ def test_rollout_from_an_mlflow_run(trial_dir, tmp_path, capsys):
     client.log_artifacts(run_id, str(trial_dir))
     capsys.readouterr()
     assert main(["rollout", "--run-id", run_id, "--tracking-uri", uri, "--episodes", "20", "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+    out = capsys.readouterr()
+    doc = json.loads(out.out)
+    assert "Downloading" not in out.err and "%|" not in out.err  # no MLflow progress bars
     assert doc["eval/success_rate"] == json.loads((trial_dir / "config.json").read_text())["metrics"][
         "eval/success_rate"]
     assert main(["rollout", "--run-id", "0" * 32, "--tracking-uri", uri]) == 2
@@ -101,38 +109,52 @@ def switch_dir(tmp_path_factory):
     return _adapted(tmp_path_factory, "hard_switch", iterations=20, episodes=10)
 
 
-def test_a_hard_switch_model_keeps_its_hysteresis_per_episode(switch_dir):
+def _saved_model(trial_dir, tmp_path):
+    """The trial's adapter model, assembled by the MLflow seam from the trial's own files."""
+    from geoadapt.mlflow.model import save_trial_model
+
+    return save_trial_model(trial_dir, tmp_path / "model")
+
+
+def test_a_hard_switch_model_keeps_its_hysteresis_per_episode(switch_dir, tmp_path):
     import mlflow.pyfunc
 
     from geoadapt.evaluation import evaluate
 
-    model = mlflow.pyfunc.load_model(str(switch_dir / "model"))
+    model = mlflow.pyfunc.load_model(str(_saved_model(switch_dir, tmp_path)))
     trial = json.loads((switch_dir / "config.json").read_text())
     scores = evaluate(PyfuncActor(model), tuple(trial["config"]["goal"]), episodes=10, seed=10_000)
     for key in ("eval/success_rate", "eval/mean_return", "eval/mean_episode_length"):  # the same actions, step by step
         assert scores[key] == pytest.approx(trial["metrics"][key]), key
 
 
-def test_the_adapter_is_an_mlflow_pyfunc_model_that_drives(trial_dir):
+def test_the_adapter_is_an_mlflow_pyfunc_model_that_drives(trial_dir, tmp_path):
     import mlflow.pyfunc
+    import pandas as pd
     import yaml
 
     from geoadapt.evaluation import evaluate
 
-    spec = yaml.safe_load((trial_dir / "model" / "MLmodel").read_text())
+    assert not (trial_dir / "model").exists()  # the trial wrote plain files only
+    path = _saved_model(trial_dir, tmp_path)
+    spec = yaml.safe_load((path / "MLmodel").read_text())
     flavor = spec["flavors"]["python_function"]
     assert flavor["loader_module"] == "mlflow.pyfunc.loaders.code_model"  # models from code: nothing pickled
-    assert not list((trial_dir / "model").rglob("*.pkl"))
-    model = mlflow.pyfunc.load_model(str(trial_dir / "model"))
+    assert not list(path.rglob("*.pkl"))
+    model = mlflow.pyfunc.load_model(str(path))
     inputs, outputs = model.metadata.get_input_schema(), model.metadata.get_output_schema()
-    assert inputs.inputs[0].shape == (-1, 8) and outputs.inputs[0].shape == (-1, 3)
-    obs = np.random.default_rng(0).normal(size=(5, 8)).astype(np.float32)
-    np.testing.assert_array_equal(model.predict(obs), geoadapt.load_adapter(trial_dir).act(obs))
+    assert len(inputs.inputs) == 8 and outputs.inputs[0].shape == (-1, 3)
+    obs = np.random.default_rng(0).normal(size=(5, 8)) * 20.0
+    loaded = geoadapt.load_adapter(trial_dir)
+    executed = loaded.act(obs)
+    for given in (obs, obs.astype(np.float32), pd.DataFrame(obs)):  # float64, float32 and a DataFrame
+        np.testing.assert_array_equal(model.predict(given), executed)
+    np.testing.assert_array_equal(model.predict(obs, params={"raw": True}), loaded.act(obs, raw=True))
     trial = json.loads((trial_dir / "config.json").read_text())
     goal = tuple(trial["config"]["goal"])
     scores = evaluate(PyfuncActor(model), goal, episodes=20, seed=10_000)
     assert scores["eval/success_rate"] == trial["metrics"]["eval/success_rate"]
     assert scores["eval/mean_return"] == pytest.approx(trial["metrics"]["eval/mean_return"])
-    dataset = json.loads((trial_dir / "dataset.json").read_text())
-    assert dataset["name"] == "demos" and json.loads(dataset["profile"])["features_shape"] == [300, 8]
-    assert json.loads(dataset["source"])["tags"]["timesteps"] == "300"
+    dataset = json.loads((trial_dir / "dataset.json").read_text())  # plain JSON, no MLflow format
+    assert dataset["name"] == "demos" and dataset["features"]["shape"] == [300, 8]
+    assert dataset["source"]["timesteps"] == "300"
