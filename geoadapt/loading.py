@@ -40,7 +40,7 @@ class LoadedAdapter:
     source: str
 
     def act(self, obs: Any, raw: bool = False) -> np.ndarray:
-        obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
+        obs = np.ascontiguousarray(np.atleast_2d(np.asarray(obs, dtype=np.float32)))  # C order: the same sums
         with torch.no_grad():
             actions = self.adapter.act(torch.as_tensor(obs))
             return actions.numpy() if raw else self.adapter.clip(torch.nan_to_num(actions, nan=0.0)).numpy()

@@ -25,7 +25,8 @@ code = main(["adapt", "--target-class", "obs_align", "--optimiser", "sgd", "--de
              "--iterations", "5", "--eval-episodes", "4", "--artifacts", sys.argv[1], "--json"])
 import geoadapt
 actions = geoadapt.load_adapter(sys.argv[1]).act([[0.0] * 8]).tolist()
-print(json.dumps({"code": code, "actions": actions, "mlflow": sorted(m for m in sys.modules if m.startswith("mlflow"))}))
+loaded = sorted(m for m in sys.modules if m.startswith("mlflow"))
+print(json.dumps({"code": code, "actions": actions, "mlflow": loaded}))
 """
 
 

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import ray
 from mlflow.tracking import MlflowClient
@@ -96,8 +97,8 @@ def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow
         history = client.get_metric_history(child.info.run_id, "train/loss")
         assert len({m.step for m in history}) >= 2  # per-iteration values with their steps
         arts = {a.path for a in client.list_artifacts(child.info.run_id)}
-        assert {"adapter.npz", "config.json", "episode.gif", "model"} <= arts
-        assert "model/MLmodel" in {a.path for a in client.list_artifacts(child.info.run_id, "model")}
+        assert {"adapter.npz", "config.json", "episode.gif", "model.json"} <= arts and "model" not in arts
+        assert len(child.outputs.model_outputs) == 1  # the adapter, as the run's LoggedModel
         (demo_input,) = child.inputs.dataset_inputs  # the demo set, as an mlflow.data input
         assert demo_input.dataset.name == "demos" and json.loads(demo_input.dataset.profile)["features_shape"] == [
             100, 8]
@@ -110,38 +111,75 @@ def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow
 
     run_map = read_run_map(outcome.sweep_dir)
     assert {e["run_id"] for e in run_map["trials"].values()} == {c.info.run_id for c in children}
+    models = client.search_logged_models([parent.info.experiment_id])  # one per trial, its metrics linked
+    assert sorted(m.source_run_id for m in models) == sorted(c.info.run_id for c in children)
+    by_run = {c.info.run_id: c for c in children}
+    for m in models:
+        linked = {x.key: x.value for x in m.metrics}
+        assert linked["eval/success_rate"] == by_run[m.source_run_id].data.metrics["eval/success_rate"]
     # four trials in two worker processes, and the store was read from disk once, by the actor
     assert _base_loads(ray_local, sweep_store) == 1
     _register_and_drive(outcome, children, mlflow_server, tmp_path)
 
 
 def _register_and_drive(outcome, children, uri, tmp_path):
-    """``sweep best --register``: the winners become versions of a registered model that loads with
-    ``mlflow.pyfunc.load_model`` and drives as the trial did."""
+    """``sweep best --register``: the winners become versions of a registered model, the best aliased
+    ``champion``; a second registration adds no version; each version loads with ``mlflow.pyfunc.load_model``,
+    acts inside the action box and drives as the trial did."""
     import mlflow.pyfunc
     from test_rollout_cli import PyfuncActor
 
     from geoadapt.cli import main
     from geoadapt.evaluation import evaluate
+    from geoadapt.tasks import get_task
 
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        assert main(["sweep", "best", str(outcome.sweep_dir), "--top", "2", "--register", "e2e-adapter"]) == 0
-    rows = json.loads(out.getvalue())["registered"]
+    def register() -> list[dict]:
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            assert main(["sweep", "best", str(outcome.sweep_dir), "--top", "2", "--register", "e2e-adapter"]) == 0
+        return json.loads(out.getvalue())["registered"]
+
+    rows = register()
     assert [r["version"] for r in rows] == [1, 2] and [r["rank"] for r in rows] == [1, 2]
+    assert all(r["new"] for r in rows) and rows[0]["alias_uri"] == "models:/e2e-adapter@champion"
+    again = register()
+    assert [(r["version"], r["new"]) for r in again] == [(1, False), (2, False)]
+    registry = MlflowClient(uri, registry_uri=uri)
+    assert len(registry.search_model_versions("name = 'e2e-adapter'")) == 2
+    champion = registry.get_model_version_by_alias("e2e-adapter", "champion")
+    assert champion.version == "1" and champion.run_id == rows[0]["run_id"] and "Rank 1" in champion.description
     by_run = {c.info.run_id: c for c in children}
+    low, high = (np.asarray(b) for b in get_task("cargoal").action_bounds)
     mlflow.set_tracking_uri(uri)
     try:
-        for row in rows:
+        for row, model_uri in ((rows[0], "models:/e2e-adapter@champion"), (rows[1], rows[1]["uri"])):
             trial = by_run[row["run_id"]]
             assert row["value"] == trial.data.metrics["eval/success_rate"]
-            model = mlflow.pyfunc.load_model(row["uri"])
+            model = mlflow.pyfunc.load_model(model_uri)
             goal = model.unwrap_python_model().loaded.config.goal
-            scores = evaluate(PyfuncActor(model), goal, episodes=int(trial.data.metrics["eval/episodes"]), seed=10_000)
+            actor = _Recording(PyfuncActor(model))
+            scores = evaluate(actor, goal, episodes=int(trial.data.metrics["eval/episodes"]), seed=10_000)
             assert scores["eval/success_rate"] == trial.data.metrics["eval/success_rate"]
             assert scores["eval/mean_return"] == pytest.approx(trial.data.metrics["eval/mean_return"], rel=1e-5)
+            actions = np.concatenate(actor.actions)
+            assert ((actions >= low) & (actions <= high)).all()  # every action inside the box
     finally:
         mlflow.set_tracking_uri(None)
+
+
+class _Recording:
+    """An actor that records every action it gives."""
+
+    def __init__(self, actor):
+        self.actor, self.actions = actor, []
+
+    def act(self, obs):
+        action = self.actor.act(obs)
+        self.actions.append(np.asarray(action))
+        return action
+
+    def reset(self, mask):
+        self.actor.reset(mask)
 
 
 def test_optuna_tpe_conditional_space_on_embedded_store(tmp_path, ray_local, sweep_store, monkeypatch):

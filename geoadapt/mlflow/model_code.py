@@ -25,7 +25,7 @@ class AdapterModel(PythonModel):
 
     def predict(self, context, model_input, params=None):
         obs = model_input.to_numpy() if hasattr(model_input, "to_numpy") else model_input
-        obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
+        obs = np.ascontiguousarray(np.atleast_2d(np.asarray(obs, dtype=np.float32)))  # C order: the same sums
         params = params or {}
         reset = np.atleast_1d(np.asarray(params.get("reset", False), dtype=bool))
         if reset.any() and hasattr(self.loaded.adapter, "reset"):
