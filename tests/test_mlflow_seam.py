@@ -135,3 +135,11 @@ def test_mlflow_models_predict_runs_the_model_with_the_local_env_manager(trial_d
         assert proc.returncode == 0, proc.stderr[-3000:]
         predicted = np.asarray(json.loads((tmp_path / f"{name}.out").read_text())["predictions"], dtype=np.float32)
         np.testing.assert_allclose(predicted, expected, rtol=0, atol=1e-6)
+
+
+@pytest.mark.exact
+@pytest.mark.parametrize("alias", ["latest", "v3", "two words", ""])
+def test_a_bad_alias_is_one_line_and_exit_2(alias, cli_in_process, tmp_path):
+    done = cli_in_process(["sweep", "best", str(tmp_path), "--register", "m", "--alias", alias])
+    assert done.returncode == 2 and "--alias" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert done.stdout == ""
