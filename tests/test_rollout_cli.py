@@ -87,6 +87,23 @@ def test_rollout_from_an_mlflow_run(trial_dir, tmp_path, capsys):
     assert "--run-id" in err and len(err.splitlines()) == 1
 
 
+def test_load_adapter_of_a_run_prints_no_progress_bars(trial_dir, tmp_path, capfd, monkeypatch):
+    from mlflow.tracking import MlflowClient
+
+    monkeypatch.delenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", raising=False)  # as a user's Python has it
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    run_id = client.create_run(client.create_experiment("bars", artifact_location=(tmp_path / "a").as_uri())
+                               ).info.run_id
+    client.log_artifacts(run_id, str(trial_dir))
+    capfd.readouterr()
+    loaded = geoadapt.load_adapter(run_id, uri)
+    obs = np.zeros((2, 8), dtype=np.float32)
+    np.testing.assert_array_equal(loaded.act(obs), geoadapt.load_adapter(trial_dir).act(obs))
+    out = capfd.readouterr()
+    assert "Downloading" not in out.err and "%|" not in out.err and out.out == ""
+
+
 class PyfuncActor:
     """Drives an env with an MLflow pyfunc model: the evaluation's actor interface over ``model.predict``."""
 

@@ -194,6 +194,8 @@ def test_artifacts(entries, tmp_path):
         assert gif.n_frames > 1
     path = json.loads((tmp_path / "trajectory.json").read_text())
     assert len(path) > 1 and math.hypot(*path[0]) <= 3.0 + 1e-6  # starts in the start disc
+    model = json.loads((tmp_path / "model.json").read_text())  # what the MLflow seam assembles a model from
+    assert (model["obs_dim"], model["act_dim"]) == (8, 3) and not (tmp_path / "model").exists()
     assert not list(tmp_path.glob(".*tmp"))
 
 
