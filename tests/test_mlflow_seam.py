@@ -102,6 +102,11 @@ def test_each_trial_run_has_a_logged_model_with_its_metrics(trial_dir, tmp_path,
     assert json.loads(demo_input.dataset.profile)["features_shape"] == [300, 8]
     assert log_trial_model(uri, run_id, trial) == model.model_id  # sent again (a resumed driver): no second model
     assert len(client.search_logged_models([run.info.experiment_id])) == 1
+    other = client.create_run(run.info.experiment_id).info.run_id  # a model half logged when the server went away
+    half = client.create_logged_model(run.info.experiment_id, MODEL_NAME, source_run_id=other).model_id
+    again = log_trial_model(uri, other, trial)
+    found = client.search_logged_models([run.info.experiment_id], filter_string=f"source_run_id = '{other}'")
+    assert again != half and [(m.model_id, str(m.status)) for m in found] == [(again, "READY")]
 
     mlflow.set_tracking_uri(uri)
     try:

@@ -129,7 +129,8 @@ def log_trial_model(tracking_uri: str, run_id: str, trial_dir: str | Path, step:
     """Log the adapter of the trial in ``trial_dir`` as the LoggedModel :data:`MODEL_NAME` of run ``run_id``, with
     the run's params and its metrics at ``step`` linked to it; returns the model id (None: the trial has no
     adapter). This is ``mlflow.pyfunc.log_model`` with the run named explicitly (``Model.log(run_id=...)``, which
-    it calls), so that no active run or global tracking URI of the caller is touched."""
+    it calls), so that no active run of the caller is used and its global tracking URI is left as it was. A
+    model of the run logged before is kept (none is added); one half logged (the server went away) is replaced."""
     import mlflow.pyfunc
     from mlflow.entities import LoggedModelStatus
     from mlflow.models import Model
@@ -141,10 +142,11 @@ def log_trial_model(tracking_uri: str, run_id: str, trial_dir: str | Path, step:
         return None
     client = MlflowClient(tracking_uri=tracking_uri)
     run = client.get_run(run_id)
-    for out in (run.outputs.model_outputs if run.outputs else None) or ():
-        logged = client.get_logged_model(out.model_id)
-        if logged.name == MODEL_NAME and logged.status == LoggedModelStatus.READY:
-            return out.model_id  # logged already (a resumed driver sends the operation again)
+    for logged in client.search_logged_models([run.info.experiment_id], filter_string=(
+            f"source_run_id = '{run_id}' AND name = '{MODEL_NAME}'")):
+        if logged.status == LoggedModelStatus.READY:
+            return logged.model_id  # logged already (a resumed driver sends the operation again)
+        client.delete_logged_model(logged.model_id)  # half logged when the server went away: made again
     model = client.create_logged_model(run.info.experiment_id, MODEL_NAME, source_run_id=run_id,
                                        params=dict(run.data.params), model_type="geoadapt-adapter",
                                        tags={k: str(v) for k, v in doc.get("metadata", {}).items()})
