@@ -125,12 +125,15 @@ def save_trial_model(trial_dir: str | Path, path: str | Path) -> Path:
     return Path(path)
 
 
-def log_trial_model(tracking_uri: str, run_id: str, trial_dir: str | Path, step: int = 0) -> str | None:
+def log_trial_model(tracking_uri: str, run_id: str, trial_dir: str | Path, step: int = 0,
+                    metrics: list[list] | None = None) -> str | None:
     """Log the adapter of the trial in ``trial_dir`` as the LoggedModel :data:`MODEL_NAME` of run ``run_id``, with
-    the run's params and its metrics at ``step`` linked to it; returns the model id (None: the trial has no
-    adapter). This is ``mlflow.pyfunc.log_model`` with the run named explicitly (``Model.log(run_id=...)``, which
-    it calls), so that no active run of the caller is used and its global tracking URI is left as it was. A
-    model of the run logged before is kept (none is added); one half logged (the server went away) is replaced."""
+    the run's params, and its metrics at ``step`` linked to it; returns the model id (None: the trial has no
+    adapter). This is ``mlflow.pyfunc.log_model`` with the run named explicitly (``Model.log``, which it calls), so
+    that no active run of the caller is used and its global tracking URI is left as it was. ``metrics``: the rows
+    ``[key, value, timestamp, step]`` the run's final metrics were logged with (the tracker knows them), linked
+    as they are instead of read back one history per metric (MLflow's way, about 40% of the cost). A model of
+    the run logged before is kept (none is added); one half logged (the server went away) is replaced."""
     import mlflow.pyfunc
     from mlflow.entities import LoggedModelStatus
     from mlflow.models import Model
@@ -151,9 +154,22 @@ def log_trial_model(tracking_uri: str, run_id: str, trial_dir: str | Path, step:
                                        params=dict(run.data.params), model_type="geoadapt-adapter",
                                        tags={k: str(v) for k, v in doc.get("metadata", {}).items()})
     with quiet(), _use_tracking_uri(tracking_uri), tempfile.TemporaryDirectory(prefix="geoadapt-model-") as tmp:
-        Model.log(None, name=MODEL_NAME, flavor=mlflow.pyfunc, run_id=run_id, model_id=model.model_id, step=step,
-                  **_model_args(Path(trial_dir), doc, Path(tmp)))
+        Model.log(None, name=MODEL_NAME, flavor=mlflow.pyfunc, run_id=None if metrics is not None else run_id,
+                  model_id=model.model_id, step=step, **_model_args(Path(trial_dir), doc, Path(tmp)))
+    if metrics is not None:
+        _link(client, run_id, model.model_id, step, metrics)
     return model.model_id
+
+
+def _link(client: Any, run_id: str, model_id: str, step: int, metrics: list[list]) -> None:
+    """The model as the run's output at ``step``, and the run's final metric rows logged again with its id (as
+    ``Model.log`` links them)."""
+    from mlflow.entities import LoggedModelOutput, Metric
+
+    client.log_outputs(run_id, [LoggedModelOutput(model_id, step)])
+    rows = [Metric(k, float(v), int(ts), int(s), model_id=model_id, run_id=run_id) for k, v, ts, s in metrics]
+    for i in range(0, len(rows), 1000):  # MLflow's limit on metrics per call
+        client.log_batch(run_id, metrics=rows[i:i + 1000])
 
 
 def dataset_entity(doc: Any) -> dict[str, str] | None:

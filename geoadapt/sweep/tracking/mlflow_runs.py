@@ -343,7 +343,7 @@ class SweepTracker:
         """The trial's adapter as the run's LoggedModel (:func:`geoadapt.mlflow.model.log_trial_model`); a trial
         whose files or base-policy store went away is said and skipped, as artifacts are."""
         try:
-            log_trial_model(self.tracking_uri, run_id, op["dir"], op.get("step", 0))
+            log_trial_model(self.tracking_uri, run_id, op["dir"], op.get("step", 0), op.get("metrics"))
         except FileNotFoundError as exc:
             print(f"geoadapt sweep: no model of {_intent(ref)} logged ({exc})", file=sys.stderr)
 
@@ -522,7 +522,7 @@ class SweepTracker:
             if dataset is not None:
                 self._put("log_inputs", ref, dataset=dataset)
             if (Path(artifacts_dir) / MODEL_FILE).is_file():  # after the final metrics, which it links
-                self._put("log_model", ref, dir=str(artifacts_dir), step=step)
+                self._put("log_model", ref, dir=str(artifacts_dir), step=step, metrics=rows)
         self._put("set_terminated", ref, status=status, end_ms=int(time.time() * 1000))
         self._note(key, seed_index, status=status)
 
