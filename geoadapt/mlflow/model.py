@@ -6,7 +6,7 @@ and ``config.json``, and the frozen base-policy store ``model.json`` names, copi
 signature takes observations as ``obs_dim`` unnamed double columns, so float32 and float64 arrays and DataFrames all
 pass, and gives float32 actions ``(-1, act_dim)``::
 
-    model = mlflow.pyfunc.load_model("models:/<name>@champion")   # or "models:/<model id>", "runs:/..."
+    model = mlflow.pyfunc.load_model("models:/<name>@champion")   # or "models:/<name>/<version>", "models:/<model id>"
     actions = model.predict(observations)                         # executed actions, inside the task's action box
     model.predict(observations, params={"raw": True})             # the policy's raw means instead
     model.predict(observations, params={"reset": [True]})         # new episodes: a hard switch forgets its choice
