@@ -388,6 +388,8 @@ def test_every_trial_arrives_in_mlflow_exactly_once(multinode, outcome):
         assert {"adapter.npz", "config.json", "episode.gif"} <= {a.path for a in client.list_artifacts(
             child.info.run_id)}
     assert pairs == {("obs_align", "cem"), ("obs_align", "sgd"), ("hard_switch", "cem"), ("hard_switch", "sgd")}
+    models = client.search_logged_models([exp.experiment_id])  # the driver assembled one from each trial's files
+    assert sorted(m.source_run_id for m in models) == sorted(c.info.run_id for c in children)
 
 
 def test_tracking_uri_reaches_the_worker_node(multinode, outcome):
