@@ -21,6 +21,7 @@ import json
 import sys
 
 from geoadapt.commands._args import model_name, positive_int, quiet_mlflow, writable_file
+from geoadapt.sweep import jobs
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
 STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
@@ -55,6 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     st.add_argument("sweep", metavar="NAME_OR_PATH", help=SWEEP_HELP)
     st.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
     st.add_argument("--json", action="store_true", help="print JSON")
+    st.add_argument("--address", metavar="URL", help="a submitted sweep's cluster (jobs API, http://HEAD:8265): "
+                    "NAME_OR_PATH is then a job id or sweep name")
     c = sub.add_parser("cancel", help="stop a running sweep so that resume finishes it",
                        description="stop a running sweep as Ctrl-C would (SIGINT to its driver): its trials end, "
                        "their runs are marked killed, and `geoadapt sweep resume` finishes it later")
@@ -62,6 +65,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     c.add_argument("--storage", metavar="DIR", help=STORAGE_HELP)
     c.add_argument("--wait", type=positive_int, default=None, metavar="S",
                    help="wait up to S seconds for the driver to exit")
+    c.add_argument("--address", metavar="URL", help="a submitted sweep's cluster (jobs API, http://HEAD:8265): "
+                   "NAME_OR_PATH is then a job id or sweep name")
+    jobs.add_parsers(sub)
     d = sub.add_parser("diff", help="what differs between two sweeps' specs and versions",
                        description="print what differs between two sweeps: spec fields (defaults filled in, "
                        "flattened) and recorded code and package versions")
@@ -192,6 +198,8 @@ def _resumable(args: argparse.Namespace) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
+    if jobs.handles(args):  # submit, logs, and status / cancel of a submitted sweep (geoadapt.sweep.jobs)
+        return jobs.run(args)
     if args.sweep_command in ("list", "status", "cancel"):
         return _manage(args)
     if args.sweep_command == "diff":
