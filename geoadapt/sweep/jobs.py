@@ -67,11 +67,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     s.add_argument("spec", metavar="SPEC", help="sweep spec (YAML), or the name of a shipped one")
     s.add_argument("--address", metavar="URL", help=ADDRESS_HELP)
     s.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI, as the cluster reaches it (default: "
-                   "spec, MLFLOW_TRACKING_URI, else sqlite:///$PWD/mlflow.db)")
+                   "the sweep's earlier job's, the spec's, MLFLOW_TRACKING_URI, else sqlite:///$PWD/mlflow.db)")
     s.add_argument("--storage", metavar="DIR", help="root of sweep directories on the cluster (default: spec, else "
                    "./sweep_runs, made absolute here)")
-    s.add_argument("--runtime-env-json", metavar="JSON", help="a Ray runtime_env for the job (e.g. pip or "
-                   "py_executable, to bring geoadapt where it is not installed)")
+    s.add_argument("--runtime-env-json", metavar="JSON", help="a Ray runtime_env for the job (e.g. pip, env_vars), "
+                   "merged with the one that carries the spec")
     g = sub.add_parser("logs", help="a submitted sweep's job logs", description="print the logs of a submitted "
                        "sweep's job (its progress lines and outcome), by job id or sweep name (its latest job)")
     g.add_argument("sweep", metavar="JOB_OR_NAME", help="a job id, or a sweep name (its latest job)")
@@ -290,7 +290,7 @@ def job_status(client, job_or_name: str, address: str) -> dict[str, Any]:
     job = find_job(client, job_or_name, address)
     meta = job.metadata or {}
     parsed = parse_logs(_call(address, client.get_job_logs, job.submission_id))
-    state = sweep_state(str(job.status.value), job.driver_exit_code, parsed)
+    state = sweep_state(str(job.status.value), getattr(job, "driver_exit_code", None), parsed)
     name = meta.get(META_SWEEP)
     earlier = [j.submission_id for j in sweep_jobs(client, name, address)] if name else []
     out: dict[str, Any] = {
