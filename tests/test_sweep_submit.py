@@ -1,7 +1,7 @@
 """``geoadapt sweep submit`` against a real Ray head with its jobs API, on loopback only: a sweep submitted as a Ray
 Job runs to the end after the submitting process exits, ``sweep status --address`` follows it, and MLflow holds one
-run per trial; a second sweep cancelled mid-way from another process (``sweep cancel --address``) is resumed by
-submitting it again; unknown names are one line.
+run per trial; a second sweep, beside it on the cluster, cancelled mid-way from another process (``sweep cancel
+--address``) is resumed by submitting it again; unknown names are one line.
 
 The head (``ray start --head --include-dashboard=true``, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, every port a free
 127.0.0.1 one, its own temp dir and auth token) is started once for this file, from that temp dir (the jobs'
@@ -82,6 +82,7 @@ class Head:
                         PATH=os.pathsep.join([str(BIN), os.environ.get("PATH", "")]))
         self.sids: set[int] = set()
         self.address = ""
+        self.seen: dict[str, list[dict]] = {}  # every status wait_for read, by sweep
 
     def start(self) -> None:
         gcs, dash, client, agent, agent_grpc, metrics, runtime_env = free_ports(7)
@@ -132,18 +133,21 @@ class Head:
         assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
         return json.loads(proc.stdout)
 
-    def wait_for(self, name: str, until, timeout: float, seen: list | None = None) -> dict:
+    def wait_for(self, name: str, until, timeout: float, follow: tuple[str, ...] = ()) -> dict:
+        """Poll ``sweep status NAME`` until ``until(status)``; the sweeps in ``follow`` are looked at each round
+        too (their statuses kept in :attr:`seen`)."""
         deadline = time.monotonic() + timeout
         while True:
+            for other in follow:
+                self.seen.setdefault(other, []).append(self.status(other))
             status = self.status(name)
-            if seen is not None:
-                seen.append(status)
+            self.seen.setdefault(name, []).append(status)
             if until(status):
                 return status
             if time.monotonic() > deadline or status["status"] in ("failed", "interrupted"):
                 logs = self.cli("logs", name, "--tail", "40").stdout
                 raise AssertionError(f"sweep {name}: {status} after {timeout} s; its logs:\n{logs}")
-            time.sleep(2.0)  # each look is a process of its own: a few CPU seconds taken from the sweep
+            time.sleep(2.0)  # each look is a process of its own: a few CPU seconds taken from the sweeps
 
 
 @pytest.fixture(scope="module")
@@ -180,57 +184,60 @@ def _trial_runs(uri: str, experiment: str) -> list:
     return runs
 
 
-def test_a_submitted_sweep_runs_to_the_end_after_the_submitter_exits(head, new_mlflow_store):
-    uri = new_mlflow_store(head.root / "a.db")
-    start = time.monotonic()
-    out = _submit(head, _spec(head, "joba", 4), uri)  # the submitting process has exited here
-    assert out["sweep"] == "joba" and out["job_id"].startswith("geoadapt-joba-") and out["tracking_uri"] == uri
-    assert not out["resubmitted"] and time.monotonic() - start < 60
-    seen: list[dict] = []
-    final = head.wait_for("joba", lambda s: s["status"] == "finished", timeout=150, seen=seen)
-    assert final["done"] == 4 and final["total"] == 4 and final["failed"] == 0 and final["job_id"] == out["job_id"]
-    assert final["tracking_uri"] == uri and final["sweep_dir"] == str(head.root / "sweeps" / "joba")
-    assert any(s["status"] in ("pending", "running") for s in seen), seen  # it was followed while it ran
-    done = [s["done"] for s in seen if s["done"] is not None]
+def _check_finished(head: Head, name: str, trials: int, uri: str, job_id: str) -> None:
+    """The sweep's job finished with every trial done, its status followed it forward, and MLflow holds one
+    FINISHED run per trial under one FINISHED parent."""
+    final = head.seen[name][-1]
+    assert final["status"] == "finished" and final["job_id"] == job_id, final
+    assert final["done"] == trials and final["total"] == trials and final["failed"] == 0, final
+    assert final["tracking_uri"] == uri and final["sweep_dir"] == str(head.root / "sweeps" / name)
+    done = [s["done"] for s in head.seen[name] if s["done"] is not None]
     assert done == sorted(done), done  # progress only goes forward
-    runs = _trial_runs(uri, "joba")
-    assert len(runs) == 4 and {r.info.status for r in runs} == {"FINISHED"}
-    assert len({r.data.tags["geoadapt.trial_key"] for r in runs}) == 4
-    text = head.cli("status", "joba")
-    assert text.returncode == 0 and "sweep joba: finished" in text.stdout and "4/4 done" in text.stdout
-    follow = head.cli("logs", "joba", "--follow", timeout=60)  # the job has ended: the stream ends with it
-    assert follow.returncode == 0 and '"finished": 4' in follow.stdout, follow.stderr[-2000:]
+    runs = _trial_runs(uri, name)
+    assert len(runs) == trials and {r.info.status for r in runs} == {"FINISHED"}
+    assert len({r.data.tags["geoadapt.trial_key"] for r in runs}) == trials
 
 
-def test_a_sweep_cancelled_mid_way_resumes_when_submitted_again(head, new_mlflow_store):
-    uri = new_mlflow_store(head.root / "b.db")
-    spec = _spec(head, "jobb", TRIALS_B)
-    hook = head.root / "hook"
+def test_submitted_sweeps_finish_and_a_cancelled_one_resumes_when_submitted_again(head, new_mlflow_store):
+    """Sweep A (4 trials) runs to the end after its submitter exits, followed by `sweep status --address`. Beside
+    it on the cluster (its own store), sweep B's trials last (SLOW_HOOK): B is cancelled mid-way from another
+    process, then submitted again without the hook, and it resumes to one run per trial across its two jobs."""
+    uri_a, uri_b = new_mlflow_store(head.root / "a.db"), new_mlflow_store(head.root / "b.db")
+    start = time.monotonic()
+    a = _submit(head, _spec(head, "joba", 4), uri_a)  # the submitting process has exited here
+    assert a["sweep"] == "joba" and a["job_id"].startswith("geoadapt-joba-") and a["tracking_uri"] == uri_a
+    assert not a["resubmitted"] and time.monotonic() - start < 60
+    spec_b, hook = _spec(head, "jobb", TRIALS_B), head.root / "hook"
     hook.mkdir()
     (hook / "sitecustomize.py").write_text(SLOW_HOOK)
     slow = json.dumps({"env_vars": {"GEOADAPT_TEST_TRIAL_S": str(SLOW_S),
                                     "PYTHONPATH": os.pathsep.join([str(hook), head.env["PYTHONPATH"]])}})
-    first = _submit(head, spec, uri, "--runtime-env-json", slow)
-    again = head.cli("submit", str(spec), "--tracking-uri", uri, "--storage", str(head.root / "sweeps"))
+    first = _submit(head, spec_b, uri_b, "--runtime-env-json", slow)
+    again = head.cli("submit", str(spec_b), "--tracking-uri", uri_b, "--storage", str(head.root / "sweeps"))
     assert again.returncode == 2 and "is running as job" in again.stderr, again.stderr  # one driver per sweep
-    head.wait_for("jobb", lambda s: s["status"] == "running" and (s["done"] or 0) >= 1, timeout=120)
+    head.wait_for("jobb", lambda s: s["status"] == "running" and (s["done"] or 0) >= 1, timeout=150,
+                  follow=("joba",))
     cancel = head.cli("cancel", "jobb", "--wait", "90", timeout=120)  # from a process of its own
     assert cancel.returncode == 0, cancel.stderr[-3000:]
     assert json.loads(cancel.stdout)["stopped"] is True and json.loads(cancel.stdout)["job_id"] == first["job_id"]
     stopped = head.status("jobb")
     assert stopped["status"] == "cancelled" and 1 <= stopped["done"] < TRIALS_B, stopped
-    assert stopped["resume"].startswith(f"geoadapt sweep submit {spec}")
+    assert stopped["resume"].startswith(f"geoadapt sweep submit {spec_b}")
     refused = head.cli("cancel", "jobb")
     assert refused.returncode == 2 and "not running" in refused.stderr and len(refused.stderr.splitlines()) == 1
-    second = _submit(head, spec, uri)  # without the hook: the trials left run at once
+    second = _submit(head, spec_b, uri_b)  # without the hook: the trials left run at once
     assert second["resubmitted"] and second["job_id"] != first["job_id"]
-    final = head.wait_for("jobb", lambda s: s["status"] == "finished", timeout=150)
-    assert final["done"] == TRIALS_B and final["job_id"] == second["job_id"]
-    assert final["earlier_jobs"] == [first["job_id"]]
-    assert "geoadapt job: geoadapt sweep resume" in head.cli("logs", "jobb").stdout  # the latest job
-    runs = _trial_runs(uri, "jobb")  # every trial has exactly one run, across the two drivers
-    assert len(runs) == TRIALS_B and {r.info.status for r in runs} == {"FINISHED"}
-    assert len({r.data.tags["geoadapt.trial_key"] for r in runs}) == TRIALS_B
+    head.wait_for("joba", lambda s: s["status"] == "finished", timeout=150)
+    assert any(s["status"] in ("pending", "running") for s in head.seen["joba"]), head.seen["joba"]  # followed
+    _check_finished(head, "joba", 4, uri_a, a["job_id"])
+    head.wait_for("jobb", lambda s: s["status"] == "finished", timeout=150)
+    _check_finished(head, "jobb", TRIALS_B, uri_b, second["job_id"])  # one run per trial across both jobs
+    assert head.seen["jobb"][-1]["earlier_jobs"] == [first["job_id"]]
+    text = head.cli("status", "joba")
+    assert text.returncode == 0 and "sweep joba: finished" in text.stdout and "4/4 done" in text.stdout
+    follow = head.cli("logs", "joba", "--follow", timeout=60)  # the job has ended: the stream ends with it
+    assert follow.returncode == 0 and '"finished": 4' in follow.stdout, follow.stderr[-2000:]
+    assert "geoadapt job: geoadapt sweep resume" in head.cli("logs", "jobb").stdout  # the latest job's
 
 
 def test_unknown_jobs_and_sweeps_are_one_line(head):
