@@ -207,6 +207,7 @@ def test_submitted_sweeps_finish_and_a_cancelled_one_resumes_when_submitted_agai
     a = _submit(head, _spec(head, "joba", 4), uri_a)  # the submitting process has exited here
     assert a["sweep"] == "joba" and a["job_id"].startswith("geoadapt-joba-") and a["tracking_uri"] == uri_a
     assert not a["resubmitted"] and time.monotonic() - start < 60
+    head.seen["joba"] = [head.status("joba")]  # at once: its driver is still starting (or already at work)
     spec_b, hook = _spec(head, "jobb", TRIALS_B), head.root / "hook"
     hook.mkdir()
     (hook / "sitecustomize.py").write_text(SLOW_HOOK)
@@ -239,6 +240,7 @@ def test_submitted_sweeps_finish_and_a_cancelled_one_resumes_when_submitted_agai
     follow = head.cli("logs", "joba", "--follow", timeout=60)  # the job has ended: the stream ends with it
     assert follow.returncode == 0 and '"finished": 4' in follow.stdout, follow.stderr[-2000:]
     assert "geoadapt job: geoadapt sweep resume" in head.cli("logs", "jobb").stdout  # the latest job's
+    assert "interrupted with" in head.cli("logs", first["job_id"]).stdout  # SIGINT: the driver stopped cleanly
 
 
 def test_unknown_jobs_and_sweeps_are_one_line(head):
