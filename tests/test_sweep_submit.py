@@ -233,7 +233,7 @@ def test_submitted_sweeps_finish_and_a_cancelled_one_resumes_when_submitted_agai
     _check_finished(head, "joba", 4, uri_a, a["job_id"])
     head.wait_for("jobb", lambda s: s["status"] == "finished", timeout=150)
     _check_finished(head, "jobb", TRIALS_B, uri_b, second["job_id"])  # one run per trial across both jobs
-    assert head.seen["jobb"][-1]["earlier_jobs"] == [first["job_id"]]
+    assert head.seen["jobb"][-1]["other_jobs"] == [first["job_id"]]
     assert head.status(first["job_id"])["status"] == "cancelled"  # by job id: that job, not the sweep's latest
     text = head.cli("status", "joba")
     assert text.returncode == 0 and "sweep joba: finished" in text.stdout and "4/4 done" in text.stdout

@@ -127,3 +127,19 @@ def test_the_entrypoint_refuses_another_spec_in_one_line(tmp_path, monkeypatch, 
     monkeypatch.delenv(jobs.SPEC_ENV)
     assert jobs.job_entry(["--name", "sub", "--storage", str(tmp_path), "--tracking-uri", "x"]) == 2
     assert jobs.SPEC_ENV in capsys.readouterr().err
+
+
+def test_a_job_status_reads_as_text():
+    status = {"sweep": "sub", "job_id": "geoadapt-sub-2", "status": "cancelled", "job_status": "STOPPED",
+              "done": 3, "total": 10, "running": 0, "failed": 0, "best": {"metric": "eval/success_rate", "value": 0.5},
+              "tracking_uri": "sqlite:////s/m.db", "sweep_dir": "/s/sub", "started": "2026-12-21 17:00:00",
+              "other_jobs": ["geoadapt-sub-1"], "resume": "geoadapt sweep submit /s/sub.yaml --address http://h:8265"}
+    text = jobs.format_job_status(status)
+    assert text.splitlines()[0] == "sweep sub: cancelled (job geoadapt-sub-2, Ray STOPPED, started 2026-12-21 17:00:00)"
+    for line in ("  trials: 3/10 done, 0 running, 0 failed", "  best: eval/success_rate 0.5",
+                 "  resume: geoadapt sweep submit /s/sub.yaml --address http://h:8265",
+                 "  other jobs of this sweep: geoadapt-sub-1"):
+        assert line in text.splitlines(), text
+    pending = {**status, "status": "pending", "done": None, "total": None, "running": None, "failed": None,
+               "best": None, "other_jobs": [], "resume": None}
+    assert "  trials: ?/? done, 0 running, 0 failed" in jobs.format_job_status(pending)

@@ -292,13 +292,13 @@ def job_status(client, job_or_name: str, address: str) -> dict[str, Any]:
     parsed = parse_logs(_call(address, client.get_job_logs, job.submission_id))
     state = sweep_state(str(job.status.value), getattr(job, "driver_exit_code", None), parsed)
     name = meta.get(META_SWEEP)
-    earlier = [j.submission_id for j in sweep_jobs(client, name, address)] if name else []
+    jobs = [j.submission_id for j in sweep_jobs(client, name, address)] if name else []
     out: dict[str, Any] = {
         "sweep": name, "job_id": job.submission_id, "status": state, "job_status": str(job.status.value),
         **_counts(parsed), "tracking_uri": meta.get(META_TRACKING),
         "sweep_dir": str(Path(meta[META_STORAGE]) / name) if name and META_STORAGE in meta else None,
         "started": job.start_time and time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(job.start_time / 1000)),
-        "earlier_jobs": [j for j in earlier if j != job.submission_id]}
+        "other_jobs": [j for j in jobs if j != job.submission_id]}
     if state == "failed":
         out["error"] = parsed["error"] or _first_line(Exception(job.message or "")) or None
     if state in ("cancelled", "interrupted", "failed") and META_SPEC in meta:
@@ -318,8 +318,8 @@ def format_job_status(s: dict[str, Any]) -> str:
         lines.append(f"  error: {s['error']}")
     if s.get("resume"):
         lines.append(f"  resume: {s['resume']}")
-    if s["earlier_jobs"]:
-        lines.append(f"  earlier jobs: {', '.join(s['earlier_jobs'])}")
+    if s["other_jobs"]:
+        lines.append(f"  other jobs of this sweep: {', '.join(s['other_jobs'])}")
     return "\n".join(lines)
 
 
