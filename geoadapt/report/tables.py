@@ -1,0 +1,120 @@
+"""``results.md``: the best configuration per class, the demos each method needs, hard switching per epsilon, and
+the runs that are missing or incomplete (the comparisons across methods and task conditions: :mod:`.comparisons`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from geoadapt.report.comparisons import _condition_table, _geometry_table, _trust_table
+from geoadapt.report.runs import NON_CONFIG_PARAMS, QUIET_DEFAULTS, SUCCESS, SWITCH_RATE, THRESHOLD, SweepRuns, TrialRun
+from geoadapt.report.shape import (
+    _alpha,
+    _by_epsilon,
+    _conditions,
+    _data_size,
+    _demo_size,
+    _fmt_mean_ci,
+    _group,
+    demos_needed,
+    sample_efficiency,
+)
+from geoadapt.stats import iqm
+
+
+def _fmt_config(trial: TrialRun) -> str:
+    """The trial's config as given, as ``k=v`` pairs (no class default filled in); demo timesteps as the trial used
+    them (an optimiser that learns from no demos uses none)."""
+    params = dict(trial.params)
+    used = trial.metrics.get("data/demo_timesteps")
+    if used is not None and "demo_timesteps" in params:
+        params["demo_timesteps"] = str(int(used)) if used else "None"
+    keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal", "task"}
+            and k not in trial.defaulted and v not in ("None", "{}") and QUIET_DEFAULTS.get(k) != v}
+    return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
+
+
+def results_table(runs: SweepRuns) -> str:
+    """The results of one experiment; an experiment over several tasks gets one table per task, never pooled."""
+    if len(runs.tasks) > 1:
+        head = f"# Results: experiment `{runs.experiment}`"
+        return "\n".join(_task_table(runs.of_task(task)).replace(head, f"{head}, task `{task}`", 1)
+                         for task in runs.tasks)
+    return _task_table(runs)
+
+
+def _task_table(runs: SweepRuns) -> str:
+    complete = runs.complete
+    lines = [f"# Results: experiment `{runs.experiment}`", "",
+             f"{len(runs.trials)} trial runs: {len(complete)} complete, {len(runs.incomplete)} missing or incomplete."]
+    from_demos = [t for t in complete if t.learns_from_demos]
+    online = [t for t in complete if not t.learns_from_demos]
+    lines += _best_table("Best configuration per target class", from_demos)
+    if online:  # env steps and no demos: another kind of data, ranked apart
+        lines += _best_table("Learning from the target's reward alone (env steps, no demos)", online)
+    lines += _needed_table(complete)
+    scratch_ppo = [t for t in complete if t.from_scratch_online]
+    if scratch_ppo and len(_conditions(scratch_ppo)) == 1:  # else by condition, in the table by task condition
+        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
+        lines += ["", f"PPO from scratch (no demos): success {_fmt_mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])} "
+                      f"after {steps:,} env steps."]
+    lines += _epsilon_table(complete)
+    lines += _condition_table(complete)
+    lines += _geometry_table(complete)
+    lines += _trust_table(complete)
+    lines += ["", "## Missing or incomplete runs", ""]
+    if runs.incomplete:
+        lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
+        for t in sorted(runs.incomplete, key=lambda t: t.name):
+            lines.append(f"| {t.name} | {t.status} | {t.method}, {_fmt_config(t)} | {t.params.get('seed')} |")
+    else:
+        lines.append("None: every trial run finished with its metrics.")
+    return "\n".join(lines) + "\n"
+
+
+def _best_table(title: str, trials: Sequence[TrialRun]) -> list[str]:
+    lines = ["", f"## {title}", "",
+             "| class | best configuration | seeds | success (mean [95% CI]) | IQM | switch rate |",
+             "| --- | --- | ---: | --- | ---: | ---: |"]
+    for cls, group in sorted(_group(trials, lambda t: t.target_class).items()):
+        configs = _group(group, lambda t: t.config_key())
+        best = max(configs.values(), key=lambda g: (np.mean([t.metrics[SUCCESS] for t in g]), len(g)))
+        values = [t.metrics[SUCCESS] for t in best]
+        switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
+        lines.append(f"| {cls} | {_fmt_config(best[0])} | {len(best)} | {_fmt_mean_ci(values)} | "
+                     f"{iqm(values):.3f} | {switch:.4f} |")
+    return lines
+
+
+def _needed_table(trials: Sequence[TrialRun]) -> list[str]:
+    lines = ["", f"## Demo timesteps needed for >= {THRESHOLD:.0%} mean success", "",
+             "| class + optimiser | demo timesteps tried | success at each (mean over seeds) | seeds | needed |",
+             "| --- | --- | --- | --- | ---: |"]
+    for method, curve in sample_efficiency(trials).items():
+        needed = demos_needed(curve)
+        tried = ", ".join(str(p[0]) for p in curve)
+        rates = ", ".join(f"{p[1]:.2f}" for p in curve)
+        seeds = ", ".join(str(p[4]) for p in curve)
+        lines.append(f"| {method} | {tried} | {rates} | {seeds} | {needed if needed is not None else 'not reached'} |")
+    return lines
+
+
+def _epsilon_table(trials: Sequence[TrialRun]) -> list[str]:
+    """Hard switching per ε, α, optimiser and demo size (one row per experiment, never averaged over them)."""
+    groups = _by_epsilon(trials, alpha=None)
+    if not groups:
+        return []
+    lines = ["", "## Hard switching against ε", "",
+             "| ε | α | optimiser | demo timesteps | runs | success | switch rate |",
+             "| ---: | --- | --- | ---: | ---: | ---: | ---: |"]
+    for eps, group in groups.items():
+        by_setting = _group(group, lambda t: (f"{_alpha(t):g}", t.optimiser, _demo_size(t) if t.learns_from_demos
+                                              else -1, _data_size(t)))
+        for (alpha, opt, _, demos), sub in sorted(by_setting.items()):
+            success = np.mean([t.metrics[SUCCESS] for t in sub])
+            switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
+            lines.append(f"| {eps:g} | {alpha} | {opt} | {demos} | {len(sub)} | {success:.3f} | {switch:.4f} |")
+    return lines
+
+
