@@ -104,6 +104,18 @@ def _condition_table(trials: Sequence[TrialRun]) -> list[str]:
     return lines
 
 
+def _from_scratch(t: TrialRun) -> bool:
+    """A demo learner with no base policy (BC from scratch): what geometry is set against."""
+    return t.adapter_class is not None and not t.adapter_class.uses_bases
+
+
+def geometry_applies(trials: Sequence[TrialRun]) -> bool:
+    """The geometry table needs several task conditions, and geometric and from-scratch runs learning from demos."""
+    demo = [t for t in trials if t.learns_from_demos]
+    return (len(_conditions(demo)) > 1 and any(t.geometric for t in demo)
+            and any(_from_scratch(t) for t in demo))
+
+
 def _geometry_table(trials: Sequence[TrialRun]) -> list[str]:
     """Where geometry wins: on each task condition and demo size, the best geometric class (by IQM) against the
     best method with no base that learns from the same demos (BC from scratch), with 95% stratified-bootstrap CIs."""
@@ -119,7 +131,7 @@ def _geometry_table(trials: Sequence[TrialRun]) -> list[str]:
              "IQM diff [95% CI] |", "| --- | ---: | --- | ---: | --- | ---: | --- | --- |"]
     for (cond, size), group in sorted(_group(demo, lambda t: (_condition_of(t, conditions), _demo_size(t))).items()):
         sides = []
-        for side in (lambda t: t.geometric, lambda t: t.adapter_class is not None and not t.adapter_class.uses_bases):
+        for side in (lambda t: t.geometric, _from_scratch):
             methods = {m: [t.metrics[SUCCESS] for t in g] for m, g in
                        _group([t for t in group if side(t)], lambda t: _curve_label(t, method_only=True)).items()}
             methods = {m: v for m, v in methods.items() if len(v) >= 2}
@@ -129,6 +141,6 @@ def _geometry_table(trials: Sequence[TrialRun]) -> list[str]:
         (geo, g), (ref, r) = sides
         lines.append(f"| {condition_text(cond)} | {size} | {geo} | {iqm(g):.2f} | {ref} | {iqm(r):.2f} | "
                      f"{_fmt_compare(compare(g, r))} |")
-    return lines if len(lines) > 6 else []
+    return lines if len(lines) > 7 else []  # a header with no row is no table
 
 

@@ -1,4 +1,5 @@
-"""Fig. 1: success against demonstration data, a panel per optimiser, a line per target class."""
+"""Fig. 1: success against demonstration data, a panel per optimiser, a line per target class (and per setting that
+varies between its runs), PPO from scratch as a level at its env-step count (the paper's Fig. 1)."""
 
 from __future__ import annotations
 
@@ -7,60 +8,104 @@ from pathlib import Path
 
 import numpy as np
 
-from geoadapt.report.draw import _plt
+from geoadapt.report.draw import (
+    DASHES,
+    MARKERS,
+    _plt,
+    category_axis,
+    colours,
+    dodge,
+    interval_note,
+    legend_below,
+    legend_height,
+    points,
+    save,
+    subplots,
+    wrap,
+)
 from geoadapt.report.runs import SUCCESS, TrialRun
-from geoadapt.report.shape import mean_ci, sample_efficiency
+from geoadapt.report.shape import _demo_size, _group, _varies, labeller, mean_ci, run_settings, seed_stats
 
 
-def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path:
-    """One panel per optimiser, one line per target class (the same colour in every panel), 95% bands."""
+def applies(trials: Sequence[TrialRun]) -> bool:
+    """Fig. 1 needs runs that learn from demos (its x is their amount)."""
+    return any(t.learns_from_demos for t in trials)
+
+
+def size_label(trials: Sequence[TrialRun]) -> str:
+    """The size axis' name: expert episodes, demo timesteps, or both where runs give either."""
+    episodes = {bool(t.number("demo_episodes")) for t in trials if t.learns_from_demos}
+    return {frozenset({True}): "expert episodes", frozenset({False}): "demo timesteps"}.get(
+        frozenset(episodes), "demo size (episodes or timesteps)")
+
+
+def _line_label(demo: Sequence[TrialRun]):
+    """A run's line: its class, with ``(episodes)`` where sizes mix units, and the settings that vary among its
+    class's runs (all of a run's settings tell its line apart, so no two configurations are pooled)."""
+    with_goal = _varies(demo, "goal")
+    mixed = size_label(demo).startswith("demo size")
+
+    def head(t: TrialRun) -> str:
+        return t.target_class + (" (episodes)" if mixed and t.number("demo_episodes") else "")
+
+    return labeller(demo, head, lambda t: run_settings(t, with_goal))
+
+
+def _scratch_levels(trials: Sequence[TrialRun]) -> list[tuple[str, float]]:
+    """PPO from scratch (no demos): one level per configuration, never pooled, labelled with its env steps."""
+    scratch = [t for t in trials if t.from_scratch_online]
+    label = labeller(scratch, lambda t: "PPO from scratch", run_settings)
+    levels = []
+    for name, group in sorted(_group(scratch, label).items()):
+        mean = mean_ci([t.metrics[SUCCESS] for t in group])[0]
+        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in group]))
+        levels.append((f"{name}: {mean:.0%} after {steps:,} env steps", mean))
+    return levels
+
+
+def figure_sample_efficiency(trials: Sequence[TrialRun]):
+    """One panel per optimiser, one line per target class (the same colour and marker in every panel); the points
+    of a size dodged between the panel's lines within that size's slot; 95% CI bars only where n > 1."""
     plt = _plt()
-    curves = sample_efficiency(trials)
-    by_opt: dict[str, dict[str, list]] = {}
-    for method, points in curves.items():
-        cls, _, rest = method.partition(" + ")
-        opt, _, extra = rest.partition(" (")  # a curve's own settings stay on its line, not on its panel
-        by_opt.setdefault(opt, {})[f"{cls} ({extra}" if extra else cls] = points
-    classes = sorted({cls for panel in by_opt.values() for cls in panel})
-    palette = plt.get_cmap("tab10").colors
-    colours = {c: palette[i % len(palette)] for i, c in enumerate(classes)}
-    # lines that coincide (several classes at 1.0) stay visible: own marker and dash, and a small offset in x
-    styles = {c: ("osD^vPX*"[i % 8], ["-", "--", "-.", ":"][i % 4], 1.0 + 0.035 * (i - (len(classes) - 1) / 2))
-              for i, c in enumerate(classes)}
-    n = max(1, len(by_opt))
-    fig, axes = plt.subplots(1, n, figsize=(2.6 * n + 2.2, 3.8), sharey=True, squeeze=False)
-    scratch_ppo = [t for t in trials if t.from_scratch_online]
-    ppo_mean = mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])[0] if scratch_ppo else None
-    ticks = sorted({p[0] for points in curves.values() for p in points if p[0] > 0})
-    for ax, (opt, panel) in zip(axes[0], sorted(by_opt.items()), strict=False):
-        for cls, points in sorted(panel.items()):
-            marker, dash, shift = styles[cls]
-            x = [p[0] * shift for p in points]
-            ax.plot(x, [p[1] for p in points], marker=marker, markersize=3.5, linestyle=dash, label=cls,
-                    color=colours[cls])
-            ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], alpha=0.15, color=colours[cls])
-        if ppo_mean is not None:
-            ax.axhline(ppo_mean, color="k", linestyle="--", linewidth=1)
-        ax.set_xscale("log")
-        if ticks:
-            ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=7)
-            ax.minorticks_off()
-        ax.set_title(opt, fontsize=10)
-        ax.set_xlabel("demo timesteps", fontsize=8)
+    demo = [t for t in trials if t.learns_from_demos]
+    label = _line_label(demo)
+    sizes = sorted({_demo_size(t) for t in demo})
+    names = sorted({label(t) for t in demo})
+    colour = colours(names)
+    style = {n: (MARKERS[i % len(MARKERS)], DASHES[i % len(DASHES)]) for i, n in enumerate(names)}
+    levels = _scratch_levels(trials)
+    panels = sorted(_group(demo, lambda t: t.optimiser).items())
+    width = max(5.6, 2.9 * len(panels) + 1.0)
+    labels = [wrap(n, width * 0.9, 7.5) for n in names] + [wrap(n, width * 0.9, 7.5) for n, _ in levels]
+    fig, axes = subplots(1, len(panels), width, 3.4 + legend_height(labels, width), sharey=True)
+    counts = []
+    for ax, (opt, runs) in zip(axes[0], panels, strict=True):
+        lines = sorted(_group(runs, label).items())
+        for i, (name, group) in enumerate(lines):
+            by_size = sorted(_group(group, _demo_size).items())
+            stats = [seed_stats(g) for _, g in by_size]
+            counts += [s[3] for s in stats]
+            points(ax, [sizes.index(s) + dodge(i, len(lines)) for s, _ in by_size], stats, colour[name],
+                   *style[name])
+        for j, (_, mean) in enumerate(levels):
+            ax.axhline(mean, color="k", linestyle=DASHES[(j + 1) % len(DASHES)], linewidth=1)
+        category_axis(ax, sizes, size_label(demo))
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("success rate")
-    handles = [plt.Line2D([], [], color=colours[c], marker=styles[c][0], linestyle=styles[c][1], markersize=3.5,
-                          label=c) for c in classes]
-    if ppo_mean is not None:
-        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
-        handles.append(plt.Line2D([], [], color="k", linestyle="--", label=f"PPO from scratch:\n{ppo_mean:.0%} after "
-                                  f"{steps:,}\nenv steps"))
-    fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
-    fig.suptitle("Success against demonstration data (mean, 95% bootstrap CI over seeds)", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1 - 2.0 / (2.6 * n + 2.2), 1))
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+        if len(panels) > 1:
+            ax.set_title(opt, fontsize=9)
+    axes[0][0].set_ylabel("success rate", fontsize=8)
+    handles = [plt.Line2D([], [], color=colour[n], marker=style[n][0], linestyle=style[n][1], markersize=4,
+                          label=lbl) for n, lbl in zip(names, labels, strict=False)]
+    handles += [plt.Line2D([], [], color="k", linestyle=DASHES[(j + 1) % len(DASHES)], label=labels[len(names) + j])
+                for j in range(len(levels))]
+    legend_below(fig, handles, width)
+    single = f" ({panels[0][0]})" if len(panels) == 1 else ""
+    fig.suptitle(wrap(f"Success against demonstration data{single}\n{interval_note(counts)}", width, 10),
+                 fontsize=10)
+    return fig
 
 
+def fig_sample_efficiency(trials: Sequence[TrialRun], path: Path) -> Path | None:
+    """Fig. 1 saved to ``path`` (None, nothing written, where no run learns from demos)."""
+    return save(figure_sample_efficiency(trials), path) if applies(trials) else None

@@ -10,13 +10,18 @@ from typing import Any
 
 import numpy as np
 
-from geoadapt.report.draw import _plt, _save
+from geoadapt.report.draw import _save, subplots, wrap
 from geoadapt.report.runs import SUCCESS, TrialRun
 from geoadapt.tasks import TaskError, get_task
 
 
 def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequence[float], path: Path,
              label: str = "") -> Path:
+    """Fig. 2 saved to ``path``."""
+    return _save(figure_task(task, trajectory, goal, label), path)
+
+
+def figure_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequence[float], label: str = ""):
     """A task's adapted trajectory: on the task's own scene where it draws one (``Task.trajectory_frame``:
     CarGoal's arena), else seen from above; the base goals and the target with it."""
     try:
@@ -24,8 +29,8 @@ def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequ
     except TaskError:
         spec = None
     drawn = spec.trajectory_frame(trajectory, goal) if spec is not None else None
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.2, 5.4))
+    fig, axes = subplots(1, 1, 5.2, 5.6)
+    ax = axes[0][0]
     if drawn is not None:
         ax.imshow(drawn[0], extent=drawn[1])
     else:
@@ -37,10 +42,10 @@ def fig_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: Sequ
             ax.plot(g[0], g[1], "o", color="tab:blue", ms=9)
         ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
         ax.set_aspect("equal")
-    ax.set_title(f"{task}: base goals (blue), target (green)\n{label}", fontsize=9)
+    ax.set_title(wrap(f"{task}: base goals (blue), target (green)\n{label}", 5.0, 9), fontsize=9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    return _save(fig, path)
+    return fig
 
 
 

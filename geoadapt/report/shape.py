@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -51,15 +51,19 @@ def sample_efficiency(trials: Sequence[TrialRun]) -> dict[str, list[tuple[int, f
 _CURVE_FREE = NON_CONFIG_PARAMS | {"demo_timesteps", "demo_episodes", "target_class", "optimiser", "goal", "task"}
 
 
+#: the name of the task condition nothing is changed in, in every figure and table
+NOMINAL = "nominal"
+
+
 def condition_text(condition: Sequence[tuple[str, str]]) -> str:
-    """``goal (15, 26); friction=0.4, mass=1800; eval start_radius=15``; ``default`` when nothing is set."""
+    """``goal (15, 26); friction=0.4, mass=1800; eval start_radius=15``; ``nominal`` when nothing is set."""
     goal = [v for k, v in condition if k == "goal"]
     env = [f"{k.removeprefix('env.')}={v}" for k, v in condition if k.startswith("env.")]
     evaluation = [f"eval {k.removeprefix('eval_env.')}={v}" for k, v in condition if k.startswith("eval_env.")]
     parts = [f"goal ({', '.join(f'{float(c):.3g}' for c in goal[0].split(','))})"] if goal else []
     parts += [", ".join(env)] if env else []
     parts += [", ".join(evaluation)] if evaluation else []
-    return "; ".join(parts) or "default"
+    return "; ".join(parts) or NOMINAL
 
 
 def _conditions(trials: Iterable[TrialRun]) -> list[tuple[tuple[str, str], ...]]:
@@ -135,3 +139,38 @@ def _by_epsilon(trials: Iterable[TrialRun], alpha: float | None = DEFAULT_ALPHA)
     return dict(sorted(_group(runs, lambda t: t.number("epsilon") or 0.0).items()))
 
 
+
+
+# -- what varies, for figures' labels --------------------------------------------------------------------------
+def run_settings(t: TrialRun, with_goal: bool = False, conditions: bool = True) -> tuple[tuple[str, str], ...]:
+    """The settings a run was given beyond its class, optimiser, demo size and seed (what :func:`_curve_label`
+    names): runs that differ in any of them are separate lines. ``conditions``: the task's (``env.*``) too."""
+    free = _CURVE_FREE - ({"goal"} if with_goal else set())
+    return tuple(sorted((k, v) for k, v in t.params.items() if k not in free and k not in t.defaulted
+                        and v not in ("None", "{}", "") and QUIET_DEFAULTS.get(k) != v
+                        and (conditions or not _is_condition(k))))
+
+
+def varying(trials: Iterable[TrialRun], setting: Callable[[TrialRun], Sequence[tuple[str, str]]]) -> set[str]:
+    """The names of the settings whose value differs between the runs (a setting some runs lack differs)."""
+    given = [dict(setting(t)) for t in trials]
+    return {k for k in {k for d in given for k in d} if len({d.get(k) for d in given}) > 1}
+
+
+def labeller(trials: Sequence[TrialRun], head: Callable[[TrialRun], str],
+             setting: Callable[[TrialRun], Sequence[tuple[str, str]]]) -> Callable[[TrialRun], str]:
+    """A run's line label: ``head`` (e.g. its class) and only the settings that vary between the runs of that
+    head; a setting every run of it shares is no part of the label. Runs with one label share every setting."""
+    keys = {h: varying(group, setting) for h, group in _group(trials, head).items()}
+
+    def label(t: TrialRun) -> str:
+        h = head(t)
+        shown = [f"{k}={v}" for k, v in setting(t) if k in keys.get(h, ())]
+        return h + (f" ({', '.join(shown)})" if shown else "")
+
+    return label
+
+
+def seed_stats(group: Sequence[TrialRun], metric: str = SUCCESS) -> tuple[float, float, float, int]:
+    """``(mean, ci_low, ci_high, n)`` of ``metric`` over a group of seeds."""
+    return (*mean_ci([t.metrics[metric] for t in group]), len(group))

@@ -3,11 +3,12 @@ the runs that are missing or incomplete (the comparisons across methods and task
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from geoadapt.report.comparisons import _condition_table, _geometry_table, _trust_table
+from geoadapt.report.comparisons import _condition_table, _geometry_table, _trust_table, geometry_applies
 from geoadapt.report.runs import NON_CONFIG_PARAMS, QUIET_DEFAULTS, SUCCESS, SWITCH_RATE, THRESHOLD, SweepRuns, TrialRun
 from geoadapt.report.shape import (
     _alpha,
@@ -44,32 +45,70 @@ def results_table(runs: SweepRuns) -> str:
     return _task_table(runs)
 
 
+@dataclass(frozen=True)
+class TableSection:
+    """One part of ``results.md``: whether it applies to the runs at hand, and its lines when it does."""
+
+    name: str
+    applies: Callable[[SweepRuns], bool]
+    render: Callable[[SweepRuns], list[str]]
+
+
+def _from_demos(runs: SweepRuns) -> list[TrialRun]:
+    return [t for t in runs.complete if t.learns_from_demos]
+
+
+def _online(runs: SweepRuns) -> list[TrialRun]:
+    """Runs that learn from env steps and no demos: another kind of data, ranked apart."""
+    return [t for t in runs.complete if not t.learns_from_demos]
+
+
+def _scratch_ppo(runs: SweepRuns) -> list[TrialRun]:
+    return [t for t in runs.complete if t.from_scratch_online]
+
+
+def _ppo_line(runs: SweepRuns) -> list[str]:
+    scratch = _scratch_ppo(runs)
+    steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch]))
+    return ["", f"PPO from scratch (no demos): success {_fmt_mean_ci([t.metrics[SUCCESS] for t in scratch])} "
+                f"after {steps:,} env steps."]
+
+
+def _missing_table(runs: SweepRuns) -> list[str]:
+    lines = ["", "## Missing or incomplete runs", ""]
+    if not runs.incomplete:
+        return lines + ["None: every trial run finished with its metrics."]
+    lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
+    for t in sorted(runs.incomplete, key=lambda t: t.name):
+        lines.append(f"| {t.name} | {t.status} | {t.method}, {_fmt_config(t)} | {t.params.get('seed')} |")
+    return lines
+
+
+#: ``results.md``, in order; each section says whether it applies (a table with no row is never written)
+TABLES: list[TableSection] = [
+    TableSection("best", lambda r: bool(_from_demos(r)),
+                 lambda r: _best_table("Best configuration per target class", _from_demos(r))),
+    TableSection("online", lambda r: bool(_online(r)),
+                 lambda r: _best_table("Learning from the target's reward alone (env steps, no demos)", _online(r))),
+    TableSection("needed", lambda r: bool(_from_demos(r)), lambda r: _needed_table(r.complete)),
+    # over several task conditions PPO from scratch is a row per condition, in the table by task condition
+    TableSection("ppo", lambda r: bool(_scratch_ppo(r)) and len(_conditions(_scratch_ppo(r))) == 1, _ppo_line),
+    TableSection("epsilon", lambda r: any(t.has_field("epsilon") for t in r.complete),
+                 lambda r: _epsilon_table(r.complete)),
+    TableSection("conditions", lambda r: len(_conditions(r.complete)) > 1, lambda r: _condition_table(r.complete)),
+    TableSection("geometry", lambda r: geometry_applies(r.complete), lambda r: _geometry_table(r.complete)),
+    TableSection("trust", lambda r: bool(_from_demos(r)), lambda r: _trust_table(r.complete)),
+    TableSection("missing", lambda r: True, _missing_table),
+]
+
+
 def _task_table(runs: SweepRuns) -> str:
     complete = runs.complete
     lines = [f"# Results: experiment `{runs.experiment}`", "",
              f"{len(runs.trials)} trial runs: {len(complete)} complete, {len(runs.incomplete)} missing or incomplete."]
-    from_demos = [t for t in complete if t.learns_from_demos]
-    online = [t for t in complete if not t.learns_from_demos]
-    lines += _best_table("Best configuration per target class", from_demos)
-    if online:  # env steps and no demos: another kind of data, ranked apart
-        lines += _best_table("Learning from the target's reward alone (env steps, no demos)", online)
-    lines += _needed_table(complete)
-    scratch_ppo = [t for t in complete if t.from_scratch_online]
-    if scratch_ppo and len(_conditions(scratch_ppo)) == 1:  # else by condition, in the table by task condition
-        steps = int(np.mean([t.metrics.get("data/env_steps", 0) for t in scratch_ppo]))
-        lines += ["", f"PPO from scratch (no demos): success {_fmt_mean_ci([t.metrics[SUCCESS] for t in scratch_ppo])} "
-                      f"after {steps:,} env steps."]
-    lines += _epsilon_table(complete)
-    lines += _condition_table(complete)
-    lines += _geometry_table(complete)
-    lines += _trust_table(complete)
-    lines += ["", "## Missing or incomplete runs", ""]
-    if runs.incomplete:
-        lines += ["| run | status | config | seed |", "| --- | --- | --- | ---: |"]
-        for t in sorted(runs.incomplete, key=lambda t: t.name):
-            lines.append(f"| {t.name} | {t.status} | {t.method}, {_fmt_config(t)} | {t.params.get('seed')} |")
-    else:
-        lines.append("None: every trial run finished with its metrics.")
+    for section in TABLES:
+        if section.applies(runs):
+            lines += section.render(runs)
     return "\n".join(lines) + "\n"
 
 
