@@ -4,7 +4,6 @@ make one, and no empty figure ever saved."""
 
 from __future__ import annotations
 
-import math
 import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -55,7 +54,7 @@ def points(ax, x: Sequence[float], stats: Sequence[tuple[float, float, float, in
            dash: str = "-", label: str | None = None) -> None:
     """A line through ``(mean, low, high, n)`` at ``x``; an error bar (95% CI) only at the points with n > 1."""
     ax.plot(x, [s[0] for s in stats], marker=marker, markersize=4, linestyle=dash, linewidth=1.2, color=colour,
-            label=label)
+            label=label, gid="points")
     bars = [(xi, s) for xi, s in zip(x, stats, strict=True) if s[3] > 1]
     if bars:
         ax.errorbar([b[0] for b in bars], [b[1][0] for b in bars],
@@ -77,13 +76,18 @@ def _text_width(label: str, fontsize: float) -> float:
     return (max(len(line) for line in label.split("\n")) * fontsize * 0.6 + 40) / 72
 
 
+def _columns(labels: Sequence[str], ncol: int) -> list[Sequence[str]]:
+    """``labels`` split into legend columns as matplotlib fills them: the first ``n % ncol`` columns one longer."""
+    rows, large = divmod(len(labels), ncol)
+    sizes = [rows + 1] * large + [rows] * (ncol - large)
+    starts = [sum(sizes[:c]) for c in range(ncol)]
+    return [labels[a:a + n] for a, n in zip(starts, sizes, strict=True) if n]
+
+
 def legend_columns(labels: Sequence[str], width: float, fontsize: float = 7.5) -> int:
-    """The most legend columns of ``labels`` (filled column by column, as matplotlib does) that fit side by side
-    in a figure ``width`` inches wide."""
+    """The most legend columns of ``labels`` that fit side by side in a figure ``width`` inches wide."""
     for ncol in range(len(labels), 1, -1):
-        rows = math.ceil(len(labels) / ncol)
-        columns = [labels[c * rows:(c + 1) * rows] for c in range(ncol)]
-        if sum(max(_text_width(lbl, fontsize) for lbl in col) for col in columns if col) <= width * 0.95:
+        if sum(max(_text_width(lbl, fontsize) for lbl in col) for col in _columns(labels, ncol)) <= width * 0.95:
             return ncol
     return 1
 
@@ -92,10 +96,8 @@ def legend_height(labels: Sequence[str], width: float, fontsize: float = 7.5) ->
     """The inches the legend under the panels takes: the figure grows by it, so the panels keep their size."""
     if not labels:
         return 0.0
-    ncol = legend_columns(labels, width, fontsize)
-    rows = math.ceil(len(labels) / ncol)
-    lines = [max(labels[c * rows + r].count("\n") + 1 for c in range(ncol) if c * rows + r < len(labels))
-             for r in range(rows)]
+    columns = _columns(labels, legend_columns(labels, width, fontsize))
+    lines = [max(col[r].count("\n") + 1 for col in columns if r < len(col)) for r in range(len(columns[0]))]
     return sum(lines) * fontsize * 1.5 / 72 + 0.15
 
 
