@@ -102,8 +102,8 @@ def figure_generalisation(trials: Sequence[TrialRun]):
     handles = [plt.Line2D([], [], color=colour[m], marker=marker[m], markersize=4, label=n)
                for m, n in zip(methods, names, strict=True)]
     legend_below(fig, handles, width)
-    fig.suptitle(wrap(f"Success on each task condition ({interval_note(counts)}; dashed: no demos)", width, 9),
-                 fontsize=9)
+    dashed = "; dashed: no demos" if any(not t.learns_from_demos for t in trials) else ""
+    fig.suptitle(wrap(f"Success on each task condition\n{interval_note(counts)}{dashed}", width, 9), fontsize=9)
     return fig
 
 
