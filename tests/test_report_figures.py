@@ -14,7 +14,7 @@ from test_report import _log_trial
 
 from geoadapt.report import NOMINAL, SweepRuns, TrialRun, condition_text, results_table, write_report
 from geoadapt.report.draw import DODGE_SPAN
-from geoadapt.report.write import FIGURES, FigureInputs
+from geoadapt.report.write import FIGURES, FigureInputs, write_figures
 
 FIG1, FIG3, FIG4, FIG5 = ("fig1_sample_efficiency.png", "fig3_switching_training.png", "fig4_switch_rate.png",
                           "fig5_generalisation.png")
@@ -216,3 +216,42 @@ def test_sections_apply_only_to_the_runs_they_need():
     table = results_table(SweepRuns("e", "1", [], shifted))
     assert f"| {NOMINAL} | obs_align + cem |" in table and "| friction=0.4 | obs_align + cem |" in table
     assert condition_text(()) == NOMINAL == "nominal"
+
+
+def _write(trials, tmp_path) -> dict[str, dict]:
+    seen: dict[str, dict] = {}
+    write_figures(FigureInputs(trials, "cargoal", None, (21.2, 21.2)), tmp_path,
+                  lambda file, fig: seen.setdefault(file, _inspect(fig)))
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == sorted(seen)
+    return seen
+
+
+@pytest.mark.smoke
+def test_the_quickstart_shape_pools_no_optimisers_or_sizes_in_fig4(tmp_path):
+    """Every class with CEM and SGD at two sizes, one seed: Fig. 4 has a line per optimiser and size, and no bar."""
+    trials, i = [], 0
+    for cls in ("obs_align", "action_align", "action_realign", "soft_switch", "hard_switch", "residual", "scratch"):
+        for opt in ("cem", "sgd"):
+            for demos in (500, 2000):
+                extra = {"epsilon": 0.1} if cls == "hard_switch" else {}
+                trials.append(_run(i, cls, opt, demos, (i * 37 % 100) / 100, **extra))
+                i += 1
+    seen = _write(trials, tmp_path)
+    assert FIG3 not in seen  # no evaluation during training
+    fig4 = seen[FIG4]
+    assert sorted(lbl for lbl in fig4["labels"] if lbl.startswith("hard")) == [
+        f"hard switching, optimiser={o}, demo size={d}" for o in ("cem", "sgd") for d in (2000, 500)]
+    assert fig4["bars"] == 0 and "no interval" in fig4["title"] and "95%" not in fig4["title"]
+    assert sorted(seen[FIG1]["labels"]) == sorted({t.target_class for t in trials})  # ε=0.1 is fixed: not named
+
+
+@pytest.mark.smoke
+def test_long_labels_wrap_inside_the_canvas(tmp_path):
+    """Lines told apart by many settings: their labels wrap, and the checks of every written figure still hold."""
+    settings = [{"prior": p, "selection": s, "iterations": n, "population": m}
+                for p in ("identity", "rigid_with_a_long_name") for s in ("train", "cross_val_with_a_long_name")
+                for n, m in ((30, 64),)]
+    trials = [_run(i, "obs_align_with_a_long_class_name", "cem", d, 0.5 + 0.1 * (i % 5), seed=seed, **extra)
+              for i, (extra, d, seed) in enumerate((e, d, s) for e in settings for d in (100, 400) for s in (0, 1))]
+    seen = _write(trials, tmp_path)
+    assert len(seen[FIG1]["labels"]) == 4 and all("iterations" not in lbl for lbl in seen[FIG1]["labels"])
