@@ -255,3 +255,16 @@ def test_long_labels_wrap_inside_the_canvas(tmp_path):
               for i, (extra, d, seed) in enumerate((e, d, s) for e in settings for d in (100, 400) for s in (0, 1))]
     seen = _write(trials, tmp_path)
     assert len(seen[FIG1]["labels"]) == 4 and all("iterations" not in lbl for lbl in seen[FIG1]["labels"])
+
+
+@pytest.mark.exact
+def test_a_line_label_names_only_the_settings_that_vary_within_its_class_and_optimiser():
+    from geoadapt.report.fig_efficiency import _line_label
+
+    trials = [_run(0, "obs_align", "cem", 500, 0.9, **{"optim.population": 64}),
+              _run(1, "obs_align", "sgd", 500, 0.9, **{"optim.lr": 0.01}),  # each optimiser's own, fixed: unnamed
+              _run(2, "hard_switch", "sgd", 500, 0.9, epsilon=0.1, prior="identity"),
+              _run(3, "hard_switch", "sgd", 500, 0.9, epsilon=0.3, prior="identity")]
+    label = _line_label(trials)
+    assert [label(t) for t in trials] == ["obs_align", "obs_align", "hard_switch (epsilon=0.1)",
+                                          "hard_switch (epsilon=0.3)"]

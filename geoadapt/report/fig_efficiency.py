@@ -48,7 +48,7 @@ def _line_label(demo: Sequence[TrialRun]):
     def head(t: TrialRun) -> str:
         return t.target_class + (" (episodes)" if mixed and t.number("demo_episodes") else "")
 
-    return labeller(demo, head, lambda t: run_settings(t, with_goal))
+    return labeller(demo, head, lambda t: run_settings(t, with_goal), scope=lambda t: (head(t), t.optimiser))
 
 
 def _scratch_levels(trials: Sequence[TrialRun]) -> list[tuple[str, float]]:

@@ -158,15 +158,17 @@ def varying(trials: Iterable[TrialRun], setting: Callable[[TrialRun], Sequence[t
 
 
 def labeller(trials: Sequence[TrialRun], head: Callable[[TrialRun], str],
-             setting: Callable[[TrialRun], Sequence[tuple[str, str]]]) -> Callable[[TrialRun], str]:
-    """A run's line label: ``head`` (e.g. its class) and only the settings that vary between the runs of that
-    head; a setting every run of it shares is no part of the label. Runs with one label share every setting."""
-    keys = {h: varying(group, setting) for h, group in _group(trials, head).items()}
+             setting: Callable[[TrialRun], Sequence[tuple[str, str]]],
+             scope: Callable[[TrialRun], Any] | None = None) -> Callable[[TrialRun], str]:
+    """A run's line label: ``head`` (e.g. its class) and only the settings that vary between the runs of its
+    ``scope`` (default: of its head; Fig. 1's is class and optimiser, whose settings, ``optim.*``, differ anyway); a
+    setting every run of it shares is no part of the label. Runs with one label in one scope share every setting."""
+    scope = scope or head
+    keys = {s: varying(group, setting) for s, group in _group(trials, scope).items()}
 
     def label(t: TrialRun) -> str:
-        h = head(t)
-        shown = [f"{k}={v}" for k, v in setting(t) if k in keys.get(h, ())]
-        return h + (f" ({', '.join(shown)})" if shown else "")
+        shown = [f"{k}={v}" for k, v in setting(t) if k in keys.get(scope(t), ())]
+        return head(t) + (f" ({', '.join(shown)})" if shown else "")
 
     return label
 
