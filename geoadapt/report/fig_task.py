@@ -40,7 +40,8 @@ def figure_task(task: str, trajectory: Sequence[Sequence[float]] | None, goal: S
             ax.plot(*path_xy[0], "ko", ms=4)
         for g in spec.base_goals if spec is not None else ():
             ax.plot(g[0], g[1], "o", color="tab:blue", ms=9)
-        ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
+        if len(goal) >= 2:  # an unknown task and no run naming its goal: no target to mark
+            ax.plot(goal[0], goal[1], "o", color="tab:green", ms=11)
         ax.set_aspect("equal")
     ax.set_title(wrap(f"{task}: base goals (blue), target (green)\n{label}", 5.0, 9), fontsize=9)
     ax.set_xlabel("x (m)")
