@@ -36,8 +36,9 @@ def _one_optimiser(client, exp, parent):
             _trial(client, exp, parent, "obs_align", "cem", demos, seed, 0.5 + 0.4 * (demos > 250) + 0.05 * seed)
             _trial(client, exp, parent, "residual", "cem", demos, seed, 0.3 + 0.1 * seed)
             for eps in (0.1, 0.3):
-                _trial(client, exp, parent, "hard_switch", "cem", demos, seed, 0.7, switch=0.2 - eps / 2,
-                       history=[(0, 0.1), (1, 0.4 + seed / 10), (2, 0.7)], epsilon=eps)
+                final = 0.8 - eps - (demos == 250) / 10
+                _trial(client, exp, parent, "hard_switch", "cem", demos, seed, final, switch=0.2 - eps / 2,
+                       history=[(0, 0.1), (1, final / 2 + seed / 10), (2, final)], epsilon=eps)
 
 
 def _one_size(client, exp, parent):

@@ -80,16 +80,22 @@ def figure_switching_training(trials: Sequence[TrialRun]):
     fig, axes = subplots(1, 1, WIDTH, 3.6 + legend_height(names, WIDTH))
     ax, counts = axes[0][0], []
     groups = sorted(_group(runs, _epsilon_setting).items(), key=lambda kv: (float(kv[0][0][1]), kv[0]))
-    for colour, (setting, group) in zip(colours([str(s) for s, _ in groups]).values(), groups, strict=True):
-        steps = sorted({s for t in group for s, _ in t.history[SUCCESS]})
-        at = [[v for t in group for s, v in t.history[SUCCESS] if s == step] for step in steps]
+    palette = colours([str(s) for s, _ in groups]).values()
+    for i, (colour, (setting, group)) in enumerate(zip(palette, groups, strict=True)):
+        per_run = [dict(t.history[SUCCESS]) for t in group]  # a step logged twice (the final metric) counts once
+        steps = sorted({s for h in per_run for s in h})
+        at = [[h[step] for h in per_run if step in h] for step in steps]
         stats = [(*mean_ci(v), len(v)) for v in at]
         counts += [len(v) for v in at]
-        ax.plot(steps, [s[0] for s in stats], marker=".", color=colour, label=wrap(labels[setting], WIDTH * 0.9, 7.5))
+        ax.plot(steps, [s[0] for s in stats], marker=MARKERS[i % len(MARKERS)], markersize=4, color=colour,
+                linestyle=DASHES[i % len(DASHES)], label=wrap(labels[setting], WIDTH * 0.9, 7.5))  # equal lines show
         many = np.array([s[3] > 1 for s in stats])
         if many.any():
             ax.fill_between(steps, [s[1] for s in stats], [s[2] for s in stats], where=many, alpha=0.15,
                             color=colour, linewidth=0)
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("training iteration", fontsize=8)
     ax.set_ylabel("success rate", fontsize=8)
     ax.set_ylim(-0.02, 1.02)
