@@ -49,8 +49,8 @@ def test_a_mistyped_subcommand_or_choice_is_offered_the_close_one(cli_in_process
     _one_line(cli_in_process(["sweep", "stats"]), "; did you mean 'status'?")
     _one_line(cli_in_process(["adaptt"]), "; did you mean 'adapt'?")
     _one_line(cli_in_process(["adapt", "--target-class", "obs_align", "--optimiser", "cem", "--selection", "trian"]),
-              "argument --selection: invalid choice: 'trian' (choose from 'train', 'held_out', 'cross_val'); did you "
-              "mean 'train'?")
+              "argument --selection: invalid choice: 'trian' (choose from 'states', 'train', 'held_out', 'cross_val'); "
+              "did you mean 'train'?")
 
 
 # -- --version -----------------------------------------------------------------------------------------------------

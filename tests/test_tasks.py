@@ -75,6 +75,7 @@ class Dot(Task):
     target_goal = (-4.0, 0.0)
     max_episode_steps = 40
     geometry = Geometry(positions=((0, 1),), length_scale=1.0)
+    goal_reaching = True  # success within 0.5 of the goal ends the episode
 
     def make_vec(self, num_envs: int, goal=None, **kwargs: Any) -> DotVectorEnv:
         return DotVectorEnv(num_envs, goal=goal, **kwargs)

@@ -208,6 +208,11 @@ class TrialConfig(pydantic.BaseModel, extra="forbid", frozen=True):
             raise ValueError(f"{info.field_name} must be >= 1, got {v}")
         return v
 
+    @pydantic.field_serializer("adapter")
+    def _section_beyond_the_flat(self, section: dict[str, Any]) -> dict[str, Any]:
+        """Dumped, the section holds what the flat fields do not (a plugin class's own): each value once."""
+        return {k: v for k, v in section.items() if k not in CLASS_FIELDS}
+
     @pydantic.model_validator(mode="before")
     @classmethod
     def _flat_aliases(cls, data: Any) -> Any:
