@@ -14,7 +14,8 @@ from geoadapt.cli import build_parser
 from geoadapt.commands._args import task_goal
 from geoadapt.errors import UsageError
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
-from geoadapt.report import _drawn_goal, fig_task
+from geoadapt.report.fig_task import fig_task
+from geoadapt.report.write import _target_goal
 from geoadapt.tasks import CarGoal, Geometry, SawyerReach, Task
 
 pytestmark = pytest.mark.exact
@@ -84,8 +85,8 @@ def test_goal_flags_refuse_what_is_not_numbers_in_one_line(cli_in_process) -> No
 
 
 def test_the_report_draws_the_tasks_own_target_when_no_goal_was_logged(tmp_path) -> None:
-    assert _drawn_goal("sawyer_reach", None) == SawyerReach.target_goal
-    assert _drawn_goal("cargoal", None) == CarGoal.target_goal
-    assert _drawn_goal("no_such_module:Task", None) is None
-    path = fig_task("no_such_module:Task", [(0.0, 0.0), (1.0, 1.0)], None, tmp_path / "fig.png")
+    assert _target_goal("sawyer_reach") == SawyerReach.target_goal
+    assert _target_goal("cargoal") == CarGoal.target_goal
+    assert _target_goal("no_such_module:Task") == ()
+    path = fig_task("no_such_module:Task", [(0.0, 0.0), (1.0, 1.0)], (), tmp_path / "fig.png")
     assert path.is_file()
