@@ -176,10 +176,11 @@ def _needed_table(text: str) -> dict[tuple[str, int], float]:
 
 @pytest.mark.exact
 def test_the_docs_screenshot_shows_the_runs_of_the_committed_results():
-    """docs/mlflow_ui.png is taken from the sweep docs/results/quickstart.md was made from: the runs it shows (its
-    manifest, docs/mlflow_ui.json) are the table's runs, with the table's success rates."""
+    """docs/mlflow_ui.png is taken from the quickstart sweep that docs/results/quickstart_rigid.md was made from (the
+    quickstart as published before the states prior): the runs it shows (its manifest, docs/mlflow_ui.json) are the
+    table's runs, with the table's success rates."""
     shown = json.loads((ROOT / "docs" / "mlflow_ui.json").read_text())
-    text = (ROOT / "docs" / "results" / "quickstart.md").read_text()
+    text = (ROOT / "docs" / "results" / "quickstart_rigid.md").read_text()
     assert shown["experiment"] == "quickstart"
     total = int(re.search(r"(\d+) trial runs", text).group(1))
     assert len(shown["runs"]) == total
