@@ -114,11 +114,13 @@ class MemberFitter:
             member = replace(member, fit=fit)
         return member, prior, kept
 
-    def fit_keeping_prior(self, index: int | None, label: str, demos: Demos
-                          ) -> tuple[Member, dict[str, float] | None, torch.Tensor | None]:
+    def fit_keeping_start(self, index: int | None, label: str, demos: Demos
+                          ) -> tuple[Member, dict[str, float] | None, torch.Tensor]:
         """The member over base ``index`` fitted on ``demos`` (its prior, then the optimiser): (member, its prior,
-        the parameters at the prior, None where the class has none)."""
-        return self._fit(index, label, demos, False, keep_prior=True)
+        the parameters the optimiser started from: the prior, or the class's identity where it has none)."""
+        member, prior, start = self._fit(index, label, demos, False, keep_prior=True, keep_start=True)
+        assert start is not None
+        return member, prior, start
 
     def held_out_losses(self, index: int | None, label: str, demos: Demos, held: Demos
                         ) -> tuple[float, float | None, bool]:
@@ -130,9 +132,10 @@ class MemberFitter:
         fitted, prior = held_out_scores(member.adapter, self.objective, held, at_prior)
         return fitted, prior, False
 
-    def _fit(self, index: int | None, label: str, demos: Demos | None, prior_only: bool, keep_prior: bool
-             ) -> tuple[Member, dict[str, float] | None, torch.Tensor | None]:
-        """(member, its prior, the parameters at the prior when ``keep_prior`` and the class has one)."""
+    def _fit(self, index: int | None, label: str, demos: Demos | None, prior_only: bool, keep_prior: bool,
+             keep_start: bool = False) -> tuple[Member, dict[str, float] | None, torch.Tensor | None]:
+        """(member, its prior, the parameters at the prior when ``keep_prior`` and the class has one; with
+        ``keep_start``, the parameters the optimiser started from, prior or not)."""
         config = self.config
         adapter = build_adapter(config.target_class, self.policies, index, seed=config.seed, fields=self.fields,
                                 task=config.task_spec)
@@ -145,7 +148,7 @@ class MemberFitter:
             with torch.no_grad():
                 loss = float(objective(adapter, batch))
             return Member(index, label, adapter, FitResult(loss=loss, iterations=0, env_steps=0)), prior, None
-        at_prior = adapter.get_flat().clone() if prior is not None and keep_prior else None
+        at_prior = adapter.get_flat().clone() if (prior is not None and keep_prior) or keep_start else None
         budget = Budget(demo_timesteps=len(demos) if demos is not None else 0, env_steps=self.env_budget,
                         iterations=config.iterations)
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,

@@ -146,11 +146,12 @@ class StateSelection(Selection):
         any_diverged = False
         for index in members:
             label = member_label(entries, index, config)
-            member, prior, at_prior = fitter.fit_keeping_prior(index, label, demos)
+            member, prior, start = fitter.fit_keeping_start(index, label, demos)
             if prior is not None:
                 priors[label] = prior
             any_diverged |= member.fit.diverged
-            member, evidence[label], kept_as = evidence_choice(member, fitter.evidence(index, demos), at_prior)
+            member, evidence[label], kept_as = evidence_choice(member, fitter.evidence(index, demos), start,
+                                                               has_prior=prior is not None, nominal=not config.env)
             if kept_as is not None:
                 kept[label] = kept_as
             scored.append((evidence[label]["score"], member))
@@ -162,16 +163,31 @@ class StateSelection(Selection):
                         kept, evidence)
 
 
-def evidence_choice(member: Member, evidence: StateEvidence, at_prior: torch.Tensor | None
-                    ) -> tuple[Member, dict[str, float], str | None]:
+#: A base "already goes where the demo goes" when the demo's goal lies within this many of the spreads of the base's
+#: own goal estimates (:class:`geoadapt.evidence.StateEvidence`'s ``end``): about 1 on its own goal, hundreds else.
+OWN_GOAL_END = 4.0
+
+
+def evidence_choice(member: Member, evidence: StateEvidence, start: torch.Tensor, has_prior: bool = True,
+                    nominal: bool = False) -> tuple[Member, dict[str, float], str | None]:
     """The member with its prior alone or its fit, whichever the state evidence favours (the prior on a tie, and
-    for a fit that diverged), its evidence, and "prior"/"fit" (None: the class has no prior)."""
+    for a fit that diverged), its evidence, and "prior"/"fit"/"base".
+
+    A class that maps no observations (action alignment, re-alignment, the residual) has the same state evidence
+    fitted or not; its fit is kept unless the base alone already goes where the demo goes, in the dynamics it was
+    trained in (``nominal``: the trial changes no env parameter): then the base as it is ("base", the class's
+    identity ``start``). Its imitation loss cannot say so: on a base's own goal with nothing shifted, the base's
+    loss is 3-12 times its fit's (the fit copies the expert's style), and the fit drives worse."""
     adapter = member.adapter
     fitted = evidence.score_of(*(adapter.observation_map() or (None, None)))
     if member.fit.diverged or not math.isfinite(fitted["score"]):
         fitted = {**fitted, "score": math.inf}
-    if at_prior is None:
+    if not has_prior:
+        if adapter.observation_map() is None and nominal and evidence.usable and fitted["end"] <= OWN_GOAL_END:
+            adapter.set_flat(start)
+            return replace(member, fit=replace(member.fit, diverged=False)), fitted, "base"
         return member, fitted, None
+    at_prior = start
     fit_flat = adapter.get_flat().clone()
     adapter.set_flat(at_prior)
     prior = evidence.score_of(*(adapter.observation_map() or (None, None)))
