@@ -74,3 +74,22 @@ def test_on_a_base_goal_the_kept_member_drives_there(target_class, optimiser, tm
                         "demo_timesteps": 500, "seed": 0, "eval_episodes": 50}, cache_dir=tmp_path)
     assert result.info["chosen_base"] == _base_name(BASE_GOALS[1])
     assert result.metrics["eval/success_rate"] >= 0.95 and math.isfinite(result.metrics["train/loss"])
+
+
+@pytest.mark.smoke
+def test_a_base_that_already_goes_where_the_demo_goes_is_kept_as_it_is_unless_the_dynamics_changed(tmp_path):
+    """On a base's own goal, nothing shifted, a class that maps no observations keeps that base unadapted
+    ("base"); under changed dynamics (mirrored steering) its fit is kept, as the states cannot show that change."""
+    from geoadapt.adapters import build_adapter
+    from geoadapt.policies.store import load_store
+
+    config = {"target_class": "action_align", "optimiser": "sgd", "goal": BASE_GOALS[1], "demo_timesteps": 300,
+              "iterations": 3, "eval_episodes": 2}
+    nominal = run_trial(config, cache_dir=tmp_path)
+    own = _base_name(BASE_GOALS[1])
+    assert nominal.info["member_kept"] == {own: "base"}
+    entries = load_store(TrialConfig(**config).store)
+    identity = build_adapter("action_align", [e.policy for e in entries], nominal.info["chosen_base_index"])
+    assert all((nominal.adapter_state[k] == v.detach().numpy()).all() for k, v in identity.state_dict().items())
+    mirrored = run_trial({**config, "env": {"steer_gain": -1.0}}, cache_dir=tmp_path)
+    assert own not in mirrored.info.get("member_kept", {})
