@@ -84,7 +84,8 @@ def test_grid_sweep_end_to_end_against_mlflow_server(tmp_path, ray_local, mlflow
     for child in children:
         assert child.info.status == "FINISHED"
         params = child.data.params
-        assert set(TrialConfig.model_fields) - {"optim"} <= set(params)  # every config field is a param
+        # every config field is a param (optim and adapter as their entries: optim.X, the flat class fields)
+        assert set(TrialConfig.model_fields) - {"optim", "adapter"} <= set(params)
         assert params["base_policies"] == str(sweep_store)
         pairs.add((params["target_class"], params["optimiser"]))
         assert (params["epsilon"] == "0.2") == (params["target_class"] == "hard_switch")
