@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "rollout": ("geoadapt.commands.rollout", "evaluate (and render) a trained adapter: artifacts or an MLflow run"),
     "report": ("geoadapt.commands.report", "draw the paper's figures and a results table from a sweep in MLflow"),
     "sweep": ("geoadapt.commands.sweep", "run or resume a hyperparameter sweep (YAML spec, Ray Tune, MLflow)"),
+    "ui": ("geoadapt.commands.ui", "serve the MLflow UI on a sweep's store (127.0.0.1) and print its runs table's URL"),
 }
 
 

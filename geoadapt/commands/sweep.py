@@ -165,6 +165,20 @@ def _resume_hint(outcome) -> None:
           f"geoadapt sweep resume {outcome.sweep_dir}", file=sys.stderr)
 
 
+def _ui_hint(outcome) -> None:
+    """Where to compare the trials: the runs table's URL on a tracking server, else the `geoadapt ui` command."""
+    from geoadapt.commands.ui import open_hint
+    from geoadapt.sweep.tracking.directory import read_meta
+    from geoadapt.sweep.tracking.mlflow_runs import read_run_map
+
+    try:
+        runs, meta = read_run_map(outcome.sweep_dir), read_meta(outcome.sweep_dir)
+    except (OSError, ValueError, KeyError):  # no record to point at: nothing to say
+        return
+    print(open_hint(outcome.tracking_uri, runs["experiment"], runs.get("experiment_id"), outcome.parent_run_id,
+                    meta.get("metric"), meta.get("mode", "max")), file=sys.stderr)
+
+
 def _manage(args: argparse.Namespace) -> int:
     """``list`` / ``status`` / ``cancel``: the sweep directories alone, never Ray or MLflow."""
     from geoadapt.sweep.manage import (
@@ -278,4 +292,5 @@ def run(args: argparse.Namespace) -> int:
     if outcome.interrupted:
         _resume_hint(outcome)
         return 130
+    _ui_hint(outcome)
     return 0

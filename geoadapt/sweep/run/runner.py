@@ -220,6 +220,17 @@ def _trial_name(trial: Any) -> str:
     return f"trial_{trial.trial_id}"
 
 
+def sweep_note(loaded: LoadedSpec) -> str:
+    """The parent run's description in the MLflow UI (markdown): the sweep's name, description, trial count,
+    metric and the command that runs it again."""
+    spec = loaded.spec
+    source = str(loaded.path) if loaded.path is not None else "SPEC.yaml"
+    lines = [f"**Sweep {spec.name}**" + (f": {spec.description.strip()}" if spec.description.strip() else ""), "",
+             f"{loaded.plan.total} trials ({spec.search.algorithm} search), each a child run of this one; metric "
+             f"`{spec.metric}` ({spec.mode}).", "", f"Reproduce: `geoadapt sweep run {source}`"]
+    return "\n".join(lines)
+
+
 def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | None,
                     prov: dict[str, Any] | None = None) -> SweepTracker:
     spec = loaded.spec
@@ -233,7 +244,8 @@ def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str | Non
     try:
         # first what an earlier driver left queued (a resume after an outage), then the parent run
         if tracker.pump(budget_s=600.0, force=True):
-            tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov))
+            tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov),
+                                note=sweep_note(loaded))
     except Exception as exc:  # a bad URI or request: one line, before Ray starts
         if isinstance(exc, UsageError):
             raise

@@ -49,6 +49,10 @@ from geoadapt.version import code_version
 _BATCH = 1000  # MLflow's limit on metrics per log_batch call
 _PARAM_BATCH = 100  # and on params per call
 TOKEN_TAG = "geoadapt.create_token"
+#: The experiment tag MLflow 3's UI reads as the experiment's kind: a sweep's is model training, not GenAI.
+EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
+#: The run tag MLflow's UI shows as a run's description (markdown).
+NOTE_TAG = "mlflow.note.content"
 __all__ = ["RUN_JOURNAL", "MlflowWriter", "SweepTracker", "flatten_params", "read_run_map", "replay",
            "resolve_tracking_uri"]
 
@@ -225,9 +229,11 @@ class SweepTracker:
             exp = self.client.get_experiment_by_name(name)
             if exp is None:
                 exp_id = self.client.create_experiment(name, artifact_location=_artifact_location(
-                    self.tracking_uri, name))
+                    self.tracking_uri, name), tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
             else:
                 exp_id = exp.experiment_id
+                if EXPERIMENT_KIND_TAG not in exp.tags:  # made by earlier code, or by hand: say what it holds
+                    self.client.set_experiment_tag(exp_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
             self._note(experiment_id=exp_id)
         return self.state["experiment_id"]
 
@@ -379,13 +385,14 @@ class SweepTracker:
         return self.state["parent_run_id"]
 
     def start_sweep(self, name: str, spec_text: str, spec_hash: str, params: Mapping[str, Any],
-                    tags: Mapping[str, str] | None = None) -> str | None:
-        """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact."""
+                    tags: Mapping[str, str] | None = None, note: str | None = None) -> str | None:
+        """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact and ``note``
+        (markdown) as the run's description in the UI."""
         if self.state["parent_run_id"] is not None or self._creating(None):
             self._put("update_run", None, status="RUNNING")
             return self.state["parent_run_id"]
         tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version().label,
-                "geoadapt.role": "sweep", **(tags or {})}
+                "geoadapt.role": "sweep", **({NOTE_TAG: note[:5000]} if note else {}), **(tags or {})}
         self._create_run(None, name, tags)
         self._log_params(None, flatten_params(params))
         self._put("log_text", None, text=spec_text, path="spec.yaml")

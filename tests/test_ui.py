@@ -1,0 +1,222 @@
+"""``geoadapt ui``: its argument errors and URL form (no server), what a sweep writes for the UI's landing (the
+experiment's kind, the parent run's note), and, end to end, a no-op sweep's store served and opened in headless
+Chromium with no scripted UI state."""
+
+from __future__ import annotations
+
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from geoadapt.commands import ui
+
+CHROMIUM = Path("/usr/bin/chromium")
+NOOP = """\
+name: uisweep
+description: four no-op trials for the UI
+trial_fn: noop
+fixed: {target_class: hard_switch, iterations: 2}
+space:
+  optimiser: {grid: [cem, sgd]}
+  epsilon: {grid: [0.1, 0.3]}
+"""
+
+
+def _one_line(proc: subprocess.CompletedProcess, *words: str) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.exact
+def test_the_url_opens_the_runs_table_of_the_sweeps_trials_in_the_ml_workflow():
+    # the form measured on MLflow 3.18: ML workflow, the parent's children as flat rows, sorted by the metric
+    assert ui.runs_url("http://127.0.0.1:5000", "3", "abc", "eval/success_rate") == (
+        "http://127.0.0.1:5000/#/experiments/3/runs?workflowType=machine_learning&searchFilter=tags.mlflow."
+        "parentRunId%20%3D%20'abc'&orderByKey=metrics.%60eval%2Fsuccess_rate%60&orderByAsc=false")
+    assert ui.runs_url("http://h:1/", "7", None, "train/loss", "min").endswith(
+        "/#/experiments/7/runs?workflowType=machine_learning&orderByKey=metrics.%60train%2Floss%60&orderByAsc=true")
+    assert ui.runs_url("http://h:1", "7") == "http://h:1/#/experiments/7/runs?workflowType=machine_learning"
+
+
+@pytest.mark.exact
+def test_after_a_sweep_the_hint_is_the_url_or_the_ui_command(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    hint = ui.open_hint("http://10.0.0.5:5000", "qs", "4", "p1", "eval/success_rate", "max", cwd=tmp_path)
+    assert hint == "geoadapt sweep: compare the trials in MLflow: " + ui.runs_url(
+        "http://10.0.0.5:5000", "4", "p1", "eval/success_rate")
+    default = f"sqlite:///{tmp_path.resolve() / 'mlflow.db'}"
+    assert ui.open_hint(default, "qs", "4", "p1", cwd=tmp_path) == (
+        "geoadapt sweep: compare the trials in MLflow: geoadapt ui --experiment qs")
+    assert ui.open_hint("sqlite:////elsewhere/m.db", "qs", "4", "p1", cwd=tmp_path) == (
+        "geoadapt sweep: compare the trials in MLflow: geoadapt ui --experiment qs --tracking-uri "
+        "sqlite:////elsewhere/m.db")
+
+
+@pytest.mark.exact
+def test_argument_errors_are_one_line_before_any_server(cli_in_process, new_mlflow_store, tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    started = []
+    monkeypatch.setattr(ui, "Server", lambda *a, **k: started.append(a) or pytest.fail("a server was started"))
+    _one_line(cli_in_process(["ui", "--experiment", "x"], cwd=tmp_path), "no MLflow store", "mlflow.db")
+    _one_line(cli_in_process(["ui", "--port", "80"], cwd=tmp_path), "--port", "1024..65535")
+    _one_line(cli_in_process(["ui", "--port", "abc"], cwd=tmp_path), "--port", "not an integer")
+    _one_line(cli_in_process(["ui", "--experimnt", "x"], cwd=tmp_path), "--experiment")  # did you mean
+    uri = new_mlflow_store(tmp_path / "mlflow.db")
+    _one_line(cli_in_process(["ui"], cwd=tmp_path), "--experiment NAME is required", "the store has no experiment")
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    for name in ("quickstart", "sawyer"):
+        client.create_experiment(name)
+    line = _one_line(cli_in_process(["ui", "--experiment", "quickstrat"], cwd=tmp_path), "'quickstrat'",
+                     "known experiments: quickstart, sawyer")
+    assert "Default" not in line
+    _one_line(cli_in_process(["ui"], cwd=tmp_path), "--experiment NAME is required", "quickstart, sawyer")
+    _one_line(cli_in_process(["ui", "--tracking-uri", f"sqlite:///{tmp_path / 'no.db'}", "--experiment", "x"],
+                             cwd=tmp_path), "--tracking-uri", "no.db")
+    with socket.socket() as busy:
+        busy.bind((ui.HOST, 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        _one_line(cli_in_process(["ui", "--experiment", "sawyer", "--port", str(port)], cwd=tmp_path), "--port",
+                  "already in use")
+    assert started == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mlflow.db"]  # no log, no artifacts directory
+
+
+@pytest.mark.exact
+def test_a_sweep_tags_its_experiment_as_model_training_and_describes_itself(tmp_path, new_mlflow_store):
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.sweep.run.runner import sweep_note
+    from geoadapt.sweep.spec import parse_spec
+    from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
+
+    loaded = parse_spec(NOOP)
+    note = sweep_note(loaded)
+    assert note.splitlines()[0] == "**Sweep uisweep**: four no-op trials for the UI"
+    assert "4 trials (grid search)" in note and "`eval/success_rate` (max)" in note
+    assert note.splitlines()[-1] == "Reproduce: `geoadapt sweep run SPEC.yaml`"
+    uri = new_mlflow_store(tmp_path / "mlflow.db")
+    client = MlflowClient(tracking_uri=uri)
+    client.create_experiment("old")  # made before the tag: it is tagged when a sweep tracks to it
+    for experiment in ("uisweep", "old"):
+        tracker = SweepTracker(tmp_path / experiment, uri, experiment)
+        parent = tracker.start_sweep("uisweep", NOOP, loaded.hash, {"trials": 4}, note=note)
+        assert tracker.pump(force=True)
+        parent = tracker.parent_run_id
+        run = client.get_run(parent)
+        assert run.info.run_name == "uisweep" and run.data.tags["mlflow.note.content"] == note
+        exp = client.get_experiment_by_name(experiment)
+        assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+
+
+# -- end to end ----------------------------------------------------------------------------------------------------
+def _env() -> dict[str, str]:
+    root = str(Path(__file__).resolve().parents[1])
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+            "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+
+
+def _read_url(proc: subprocess.Popen, timeout: float) -> str:
+    """The first stdout line of ``geoadapt ui`` (its URL), within ``timeout`` seconds."""
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if sel.select(timeout=1.0):
+            line = proc.stdout.readline()
+            if line:
+                return line.strip()
+        if proc.poll() is not None:
+            break
+    pytest.fail(f"geoadapt ui printed no URL in {timeout:.0f} s (rc {proc.poll()})")
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(1)
+        return s.connect_ex((ui.HOST, port)) == 0
+
+
+def _page_text(url: str, names: list[str], timeout_s: float) -> str:
+    """The runs page at ``url`` as a user opens it (no local storage, no clicks), once the trials' names show."""
+    from playwright.sync_api import sync_playwright
+
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+    origin = url.split("/#", 1)[0]
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=flags)
+        try:
+            context = browser.new_context(viewport={"width": 1800, "height": 1000}, service_workers="block")
+            context.route("**/*", lambda route: route.continue_() if route.request.url.startswith(origin + "/")
+                          else route.abort())
+            page = context.new_page()
+            page.set_default_timeout(timeout_s * 1000)
+            page.goto(url, wait_until="domcontentloaded")
+            for name in names:
+                page.get_by_text(name, exact=True).first.wait_for(state="visible")
+            page.get_by_text("eval/success_rate").first.wait_for(state="visible")
+            return page.inner_text("body")
+        finally:
+            browser.close()
+
+
+def _noop_sweep(tmp_path: Path) -> list[str]:
+    """Run the four no-op trials into ./mlflow.db; the trials' run names."""
+    (tmp_path / "uisweep.yaml").write_text(NOOP)
+    proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "sweep", "run", "uisweep.yaml", "--quiet"],
+                          cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "geoadapt sweep: compare the trials in MLflow: geoadapt ui --experiment uisweep"), proc.stderr[-2000:]
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("uisweep")
+    runs = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'trial'")
+    assert len(runs) == 4 and all("eval/success_rate" in r.data.metrics for r in runs)
+    return sorted(r.info.run_name for r in runs)
+
+
+@pytest.mark.integration
+def test_a_users_browser_on_the_printed_url_shows_the_trials_and_their_success(tmp_path):
+    if not CHROMIUM.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} is missing: CI must install Debian's chromium (apt-get install chromium)")
+        pytest.skip(f"{CHROMIUM} is missing (Debian's chromium package)")
+    pytest.importorskip("playwright.sync_api", reason="playwright (pip package) is not installed")
+    names = _noop_sweep(tmp_path)
+    port = ui._free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "geoadapt.cli", "ui", "--experiment", "uisweep", "--port",
+                             str(port)], cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        url = _read_url(proc, timeout=ui.START_TIMEOUT_S + 30)
+        assert url.startswith(f"http://127.0.0.1:{port}/#/experiments/") and "workflowType=machine_learning" in url
+        text = _page_text(url, names, timeout_s=120)
+        assert all(name in text for name in names) and "eval/success_rate" in text
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # stops its server, as Ctrl-C does
+        try:
+            rc = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rc = proc.wait(timeout=30)
+    err = proc.stderr.read()
+    assert rc == 0, err[-3000:]
+    assert "geoadapt ui: stopped" in err and "Traceback" not in err
+    assert not _listening(port)  # the server went with it
