@@ -150,8 +150,9 @@ def _listening(port: int) -> bool:
         return s.connect_ex((ui.HOST, port)) == 0
 
 
-def _page_text(url: str, names: list[str], timeout_s: float) -> str:
-    """The runs page at ``url`` as a user opens it (no local storage, no clicks), once the trials' names show."""
+def _page_text(url: str, names: list[str], timeout_s: float, shot: Path) -> str:
+    """The runs page at ``url`` as a user opens it (no local storage, no clicks), once the trials' names show (and
+    a screenshot of it at ``shot``, to look at when this fails)."""
     from playwright.sync_api import sync_playwright
 
     flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -169,6 +170,7 @@ def _page_text(url: str, names: list[str], timeout_s: float) -> str:
             for name in names:
                 page.get_by_text(name, exact=True).first.wait_for(state="visible")
             page.get_by_text("eval/success_rate").first.wait_for(state="visible")
+            page.screenshot(path=str(shot))
             return page.inner_text("body")
         finally:
             browser.close()
@@ -206,11 +208,11 @@ def test_a_users_browser_on_the_printed_url_shows_the_trials_and_their_success(t
     try:
         url = _read_url(proc, timeout=ui.START_TIMEOUT_S + 30)
         assert url.startswith(f"http://127.0.0.1:{port}/#/experiments/") and "workflowType=machine_learning" in url
-        text = _page_text(url, names, timeout_s=120)
+        text = _page_text(url, names, timeout_s=120, shot=tmp_path / "ui.png")
         assert all(name in text for name in names) and "eval/success_rate" in text
     finally:
         if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)  # stops its server, as Ctrl-C does
+            proc.send_signal(signal.SIGINT)  # Ctrl-C: it stops its server
         try:
             rc = proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
