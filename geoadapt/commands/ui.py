@@ -2,10 +2,11 @@
 
 Starts ``mlflow server`` on the store (``--tracking-uri``, else ``MLFLOW_TRACKING_URI``, else ``./mlflow.db``)
 bound to 127.0.0.1, waits until it answers, prints the URL that opens the experiment's runs table in MLflow's
-"Model training" workflow, and serves until Ctrl-C (which stops the server; exit 0). The URL (MLflow 3.18's
-single-page app, see :func:`runs_url`) selects the ML workflow (the bare experiment URL opens a GenAI overview),
-lists the latest sweep's trials as flat rows (a filter on their parent run) and sorts them by the sweep's metric;
-which param and metric columns are shown is the browser's choice (README, "Comparing trials in MLflow").
+"Model training" workflow, and serves until Ctrl-C or SIGTERM (either stops the server; exit 0). The URL (MLflow
+3.18's single-page app, see :func:`runs_url`) selects the ML workflow (the bare experiment URL opens a GenAI
+overview), lists the latest sweep's trials as flat rows (a filter on their parent run) and sorts them by the
+sweep's metric; which param and metric columns are shown is the browser's choice (README, "Comparing trials in
+MLflow").
 
 A store that does not exist, or an experiment it does not hold, is one line and exit 2 before the server starts.
 An ``http(s)`` tracking URI is a server already running: its URL is printed and nothing is started.
@@ -198,7 +199,9 @@ def _local_paths(uri: str) -> tuple[Path, Path]:
     return root / "mlartifacts", root / "mlflow-ui.log"
 
 
-def _terminate(signum, frame) -> None:  # SIGTERM stops the server as Ctrl-C does
+def _terminate(signum, frame) -> None:
+    """Ctrl-C and SIGTERM stop the server (SIGINT too when the shell started this command with it ignored, as a
+    background job of a script is)."""
     raise KeyboardInterrupt
 
 
@@ -206,7 +209,7 @@ def serve(uri: str, port: int, client, experiment) -> int:
     artifacts, log_path = _local_paths(uri)
     print(f"geoadapt ui: starting mlflow server on {HOST}:{port} (log: {log_path}); this can take a minute",
           file=sys.stderr, flush=True)
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    previous = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGINT, signal.SIGTERM)}
     server = None
     try:
         server = Server(uri, port, artifacts, log_path)
@@ -223,7 +226,8 @@ def serve(uri: str, port: int, client, experiment) -> int:
     finally:
         if server is not None:
             server.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def run(args: argparse.Namespace) -> int:
