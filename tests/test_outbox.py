@@ -167,6 +167,7 @@ class FakeMlflow:
         self.down = False
         self.lose = 0
         self.calls: list[str] = []
+        self.experiment_tags: dict[str, str] = {}
 
     def _net(self, name: str) -> None:
         self.calls.append(name)
@@ -180,7 +181,11 @@ class FakeMlflow:
 
     def get_experiment_by_name(self, name):
         self._net("get_experiment_by_name")
-        return SimpleNamespace(experiment_id="1")
+        return SimpleNamespace(experiment_id="1", tags=self.experiment_tags)
+
+    def set_experiment_tag(self, experiment_id, key, value):
+        self._net("set_experiment_tag")
+        self.experiment_tags[key] = value
 
     def create_run(self, experiment_id, start_time=None, tags=None, run_name=None):
         self._net("create_run")
