@@ -234,8 +234,7 @@ def run(args: argparse.Namespace) -> int:
     from geoadapt.commands._args import quiet_mlflow
 
     quiet_mlflow()
-    from mlflow.tracking import MlflowClient
-
+    from geoadapt.mlflow.runs import MlflowClient
     from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 
     uri = resolve_tracking_uri(args.tracking_uri)
