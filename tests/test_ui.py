@@ -188,8 +188,14 @@ def _noop_sweep(tmp_path: Path) -> list[str]:
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("uisweep")
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    parent = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'sweep'")[0]
+    note = parent.data.tags["mlflow.note.content"]
+    assert parent.info.run_name == "uisweep" and note.startswith("**Sweep uisweep**: four no-op trials for the UI")
+    assert "4 trials" in note and "Reproduce: `geoadapt sweep run " in note and "uisweep.yaml`" in note
     runs = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'trial'")
     assert len(runs) == 4 and all("eval/success_rate" in r.data.metrics for r in runs)
+    assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent.info.run_id}
     return sorted(r.info.run_name for r in runs)
 
 
