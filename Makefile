@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 # The quickstart sweep on the embedded default (in-process Ray on 127.0.0.1, MLflow in ./mlflow.db), then the
-# report (figures and results table in report/quickstart/). Browse the runs: $(BIN)/mlflow ui --backend-store-uri sqlite:///mlflow.db
+# report (figures and results table in report/quickstart/). Browse the runs: $(BIN)/geoadapt ui --experiment quickstart
 quickstart: setup
 	if [ -d sweep_runs/quickstart ]; then $(BIN)/geoadapt sweep resume sweep_runs/quickstart; \
 	else $(BIN)/geoadapt sweep run sweeps/quickstart.yaml; fi
