@@ -100,7 +100,7 @@ def test_a_sweep_tags_its_experiment_as_model_training_and_describes_itself(tmp_
     from mlflow.tracking import MlflowClient
 
     from geoadapt.sweep.run.runner import sweep_note
-    from geoadapt.sweep.spec import parse_spec
+    from geoadapt.sweep.spec import load_spec, parse_spec
     from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
 
     loaded = parse_spec(NOOP)
@@ -108,6 +108,10 @@ def test_a_sweep_tags_its_experiment_as_model_training_and_describes_itself(tmp_
     assert note.splitlines()[0] == "**Sweep uisweep**: four no-op trials for the UI"
     assert "4 trials (grid search)" in note and "`eval/success_rate` (max)" in note
     assert note.splitlines()[-1] == "Reproduce: `geoadapt sweep run SPEC.yaml`"
+    (tmp_path / "mine.yaml").write_text(NOOP)
+    mine = sweep_note(load_spec(tmp_path / "mine.yaml"))
+    assert mine.endswith(f"`geoadapt sweep run {tmp_path.resolve()}/mine.yaml`")
+    assert sweep_note(load_spec("quickstart")).endswith("`geoadapt sweep run quickstart`")
     uri = new_mlflow_store(tmp_path / "mlflow.db")
     client = MlflowClient(tracking_uri=uri)
     client.create_experiment("old")  # made before the tag: it is tagged when a sweep tracks to it
@@ -192,7 +196,8 @@ def _noop_sweep(tmp_path: Path) -> list[str]:
     parent = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'sweep'")[0]
     note = parent.data.tags["mlflow.note.content"]
     assert parent.info.run_name == "uisweep" and note.startswith("**Sweep uisweep**: four no-op trials for the UI")
-    assert "4 trials" in note and "Reproduce: `geoadapt sweep run " in note and "uisweep.yaml`" in note
+    assert note.endswith(f"Reproduce: `geoadapt sweep run {tmp_path.resolve()}/uisweep.yaml`")
+    assert "4 trials" in note
     runs = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'trial'")
     assert len(runs) == 4 and all("eval/success_rate" in r.data.metrics for r in runs)
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent.info.run_id}

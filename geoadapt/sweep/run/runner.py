@@ -42,7 +42,7 @@ from geoadapt.sweep.run.scheduler import FifoScheduler
 from geoadapt.sweep.run.search import optuna_search
 from geoadapt.sweep.run.trainable import COALESCE_S, TRIAL_FUNCTIONS, SweepContext, sweep_trainable
 from geoadapt.sweep.spec.entry import TUNE_KEY
-from geoadapt.sweep.spec.load import LoadedSpec, parse_spec
+from geoadapt.sweep.spec.load import SHIPPED_SPECS, LoadedSpec, parse_spec
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
 from geoadapt.sweep.tracking.callback import TrackingCallback, TrackingOutage
 from geoadapt.sweep.tracking.directory import (
@@ -222,9 +222,12 @@ def _trial_name(trial: Any) -> str:
 
 def sweep_note(loaded: LoadedSpec) -> str:
     """The parent run's description in the MLflow UI (markdown): the sweep's name, description, trial count,
-    metric and the command that runs it again."""
+    metric and the command that runs it again (a shipped spec by its name, a file by its absolute path)."""
     spec = loaded.spec
-    source = str(loaded.path) if loaded.path is not None else "SPEC.yaml"
+    source = "SPEC.yaml"
+    if loaded.path is not None:
+        path = loaded.path.resolve()
+        source = path.stem if path.parent == SHIPPED_SPECS.resolve() else str(path)
     lines = [f"**Sweep {spec.name}**" + (f": {spec.description.strip()}" if spec.description.strip() else ""), "",
              f"{loaded.plan.total} trials ({spec.search.algorithm} search), each a child run of this one; metric "
              f"`{spec.metric}` ({spec.mode}).", "", f"Reproduce: `geoadapt sweep run {source}`"]
