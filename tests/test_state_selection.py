@@ -93,3 +93,12 @@ def test_a_base_that_already_goes_where_the_demo_goes_is_kept_as_it_is_unless_th
     assert all((nominal.adapter_state[k] == v.detach().numpy()).all() for k, v in identity.state_dict().items())
     mirrored = run_trial({**config, "env": {"steer_gain": -1.0}}, cache_dir=tmp_path)
     assert own not in mirrored.info.get("member_kept", {})
+
+
+@pytest.mark.smoke
+def test_where_no_base_goes_where_the_demo_goes_the_training_loss_chooses_a_class_without_an_observation_map(tmp_path):
+    result = run_trial({"target_class": "action_realign", "optimiser": "sgd", "demo_timesteps": 300, "iterations": 3,
+                        "eval_episodes": 2}, cache_dir=tmp_path)  # the default target: no base's goal
+    losses = result.info["member_losses"]
+    assert "member_kept" not in result.info and result.info["chosen_base"] == min(losses, key=losses.get)
+    assert all(e["end"] > 4.0 for e in result.info["member_evidence"].values())

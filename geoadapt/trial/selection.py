@@ -133,8 +133,10 @@ class CrossValSelection(Selection):
 class StateSelection(Selection):
     """Every member fitted on every demo; where its class has a prior, the prior alone is kept unless the fit's
     state evidence is better (the optimiser may not carry T away from what the states show); the member kept is the
-    one of lowest evidence score, near-equal scores (:data:`EVIDENCE_TIE`) going to the lower training loss. Each
-    member's evidence is in ``info["member_evidence"]``."""
+    one of lowest evidence score, near-equal scores (:data:`EVIDENCE_TIE`) going to the lower training loss. A class
+    that maps no observations keeps a base that already goes where the demo goes (:func:`evidence_choice`); where
+    none does, the states cannot see what its fits do, and the training loss chooses. Each member's evidence is in
+    ``info["member_evidence"]``."""
 
     name = "states"
 
@@ -157,6 +159,10 @@ class StateSelection(Selection):
             scored.append((evidence[label]["score"], member))
         least = min(score for score, _ in scored)
         near = [m for score, m in scored if score <= least + EVIDENCE_TIE * max(abs(least), 1.0)]
+        if "base" not in kept.values() and all(m.adapter.observation_map() is None for _, m in scored):
+            # a class that maps no observations, and no base already goes where the demo goes: its fits redirect
+            # the bases in ways the states cannot see, so the training loss ranks them (as ``train`` does)
+            near = [m for _, m in scored]
         best = min(near, key=lambda m: m.fit.selection_loss)
         losses = {m.label: m.fit.selection_loss for _, m in scored}
         return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations, any_diverged,
