@@ -18,7 +18,6 @@ from geoadapt.envs.sawyer import (  # noqa: E402
     ACT_DIM,
     BASE_GOALS,
     MAX_EPISODE_STEPS,
-    OBJ_INIT_POS,
     OBS_DIM,
     SAWYER_ENV_ID,
     SUCCESS_RADIUS,
@@ -29,6 +28,7 @@ from geoadapt.envs.sawyer import (  # noqa: E402
     goal_at,
     sawyer_expert_action,
 )
+from geoadapt.envs.sawyer_sim import OBJ_INIT_POS  # noqa: E402
 
 
 def _metaworld_env():
