@@ -21,7 +21,9 @@ from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.base import Budget, FitContext
 from geoadapt.policies.store import load_store
 from geoadapt.rl.base_policies import seeded_policy
-from geoadapt.rl.ppo import PolicySampler, PPOConfig, train_ppo
+from geoadapt.rl.ppo import train_ppo
+from geoadapt.rl.ppo_config import PPOConfig
+from geoadapt.rl.ppo_rollout import PolicySampler
 from geoadapt.rollout import LocalRollouts, RemoteRollouts, Rollout, StreamServer
 from geoadapt.trial import run_trial
 

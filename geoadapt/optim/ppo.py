@@ -14,7 +14,8 @@ import pydantic
 
 from geoadapt.adapters.base import Adapter
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
-from geoadapt.rl.ppo import PPOConfig, train_ppo
+from geoadapt.rl.ppo import train_ppo
+from geoadapt.rl.ppo_config import PPOConfig
 from geoadapt.rollout import RolloutStream
 from geoadapt.tasks import DEFAULT_TASK, Goal, Task, get_task
 

@@ -1,6 +1,6 @@
 """Training one base policy: a seeded Gaussian MLP, PPO on its goal, and a 200-episode measurement.
 
-Three settings differ from the generic :class:`~geoadapt.rl.ppo.PPOConfig` defaults, all measured on CarGoal
+Three settings differ from the generic :class:`~geoadapt.rl.ppo_config.PPOConfig` defaults, all measured on CarGoal
 (goal (30, 0), 200k env steps, success over 200 deterministic episodes):
 
 * training episodes are cut at 200 timesteps (``TRAIN_MAX_EPISODE_STEPS``; a good policy needs ~55) and
@@ -26,7 +26,8 @@ import torch
 from geoadapt.evaluation import PolicyActor, evaluate
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
 from geoadapt.policies.store import StoreEntry
-from geoadapt.rl.ppo import PPOConfig, train_ppo
+from geoadapt.rl.ppo import train_ppo
+from geoadapt.rl.ppo_config import PPOConfig
 from geoadapt.tasks import DEFAULT_TASK, Goal, Task, get_task
 
 BASE_PPO_CONFIG = PPOConfig(**get_task(DEFAULT_TASK).base_ppo)  # CarGoal's (each task declares its own)
