@@ -12,7 +12,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from geoadapt.bench.scaling import free_ports
+from geoadapt.bench.local_cluster import free_ports
 
 
 class Server:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pytest
 
-from geoadapt.bench.scaling import free_ports, processes_of, read_proc, session_of
+from geoadapt.bench.local_cluster import free_ports, processes_of, read_proc, session_of
 
 # the multi-node tests: ~75 s on 2 shared cores (two Ray nodes, an MLflow server, a 4-trial sweep)
 pytestmark = pytest.mark.integration

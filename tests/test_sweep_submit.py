@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 import geoadapt
-from geoadapt.bench.scaling import free_ports, processes_of
+from geoadapt.bench.local_cluster import free_ports, processes_of
 
 pytestmark = pytest.mark.integration
 

@@ -28,7 +28,7 @@ def _one_line(proc, needle: str) -> None:
 @pytest.fixture
 def no_head(tmp_path, monkeypatch):
     """The URL of a closed loopback port, with a token file for Ray's client (so that it gets as far as asking)."""
-    from geoadapt.bench.scaling import free_ports
+    from geoadapt.bench.local_cluster import free_ports
 
     token = tmp_path / "auth_token"
     token.write_text("0" * 64)
