@@ -13,54 +13,25 @@ from typing import Any
 
 import pydantic
 
-from geoadapt.commands._args import (
-    GOAL_METAVAR,
-    add_task_argument,
-    goal_arg,
-    noise_std,
-    non_negative_int,
-    positive_int,
-    setting,
-    unit_float,
-)
+from geoadapt.commands._flags import add_field_flags
 from geoadapt.errors import UsageError
 from geoadapt.metrics import ConsoleWriter, MetricsSink
+from geoadapt.trial_fields import TrialFields
+
+#: The trial's fields that are flags of ``geoadapt adapt``, in the order of its help: each flag is generated from the
+#: field's declaration (:mod:`geoadapt.trial_fields`: its type, default and docstring; :mod:`geoadapt.commands._flags`).
+FLAG_FIELDS = ("target_class", "optimiser", "task", "env", "eval_env", "goal", "demo_timesteps", "demo_episodes",
+               "selection", "seed", "demo_noise", "epsilon", "alpha", "prior", "env_steps", "iterations",
+               "eval_episodes", "optim", "base_policies")
+#: The flags whose metavar says more than their type's.
+METAVARS = {"seed": "S", "demo_noise": "STD", "epsilon": "E", "alpha": "A", "base_policies": "DIR"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     # The names are checked against the registries when the config is built (an unknown one: exit 2 naming the
-    # flag and the known names), so that building the parser imports no torch.
-    p.add_argument("--target-class", required=True, metavar="NAME",
-                   help="target policy class (geoadapt.adapters.ADAPTERS): obs_align, hard_switch, scratch, ...")
-    p.add_argument("--optimiser", required=True, metavar="NAME",
-                   help="optimiser (geoadapt.optim.OPTIMISERS): cem, sgd, bc, awr, ppo, ...")
-    add_task_argument(p, eval_env=True)
-    p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
-                   help="target goal, the task's goal_dim numbers (default: the task's target; CarGoal's is 45 deg at "
-                   "30 m)")
-    p.add_argument("--demo-timesteps", type=non_negative_int, default=None, metavar="N",  # None: 2,000
-                   help="expert demo timesteps (ignored by an optimiser that learns from no demos, e.g. ppo)")
-    p.add_argument("--demo-episodes", type=positive_int, default=None, metavar="N",
-                   help="expert demo episodes instead of --demo-timesteps (whole episodes: one or two demonstrations)")
-    p.add_argument("--selection", choices=("states", "train", "held_out", "cross_val"), default="states",
-                   help="model selection: by what the demo's states show against each base's own episodes "
-                        "(default), lowest training loss, held-out demo episodes, or 4-fold cross-validation "
-                        "over them (each choosing the base, and fit vs prior)")
-    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S")
-    p.add_argument("--demo-noise", type=noise_std, default=None, metavar="STD",
-                   help="std of the demonstrator's DART action noise (default: 0.5 for switching classes, else 0)")
-    p.add_argument("--epsilon", type=unit_float, default=None, metavar="E", help="hard_switch hysteresis in [0, 1]")
-    p.add_argument("--alpha", type=unit_float, default=None, metavar="A",
-                   help="switching-loss weight of the posterior term in [0, 1] (default 0.9)")
-    p.add_argument("--prior", choices=("states", "rigid", "identity"), default=None,
-                   help="obs_align's initialisation: the rigid motion the demo's states show (default), the one of "
-                        "lowest imitation loss, or the identity")
-    p.add_argument("--env-steps", type=non_negative_int, default=None, metavar="N", help="env-step budget (awr, ppo)")
-    p.add_argument("--iterations", type=positive_int, default=None, metavar="N", help="optimiser iterations")
-    p.add_argument("--eval-episodes", type=positive_int, default=100, metavar="N")
-    p.add_argument("--optim", type=setting, action="append", default=[], metavar="KEY=VALUE",
-                   help="an optimiser setting (repeatable), e.g. --optim population=256")
-    p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
+    # flag and the known names), so that building the parser imports no torch. ``goal`` and ``demo_timesteps``
+    # are None unless given: the task's target and the demo size the optimiser uses are filled in by build_config.
+    add_field_flags(p, TrialFields, FLAG_FIELDS, metavars=METAVARS, unset=("goal", "demo_timesteps"))
     p.add_argument("--artifacts", default=None, metavar="DIR", help="write adapter.npz, config.json, episode.gif")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--progress", action="store_true",
