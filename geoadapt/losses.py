@@ -1,7 +1,7 @@
 """Training losses of the paper (section 4): behavioural cloning and the switching loss.
 
 All are written on closed-form log-likelihoods so that a whole population of flat parameter vectors is
-evaluated in one ``torch.func.vmap`` over ``functional_call`` (:meth:`Objective.population_losses`: CEM and
+evaluated in one ``torch.func.vmap`` over ``functional_call`` (:meth:`ImitationLoss.population_losses`: CEM and
 the rigid prior of observation alignment reach it through the objective they are given).
 """
 
@@ -112,7 +112,7 @@ def mse_loss(adapter: Adapter, obs: torch.Tensor, actions: torch.Tensor, execute
 
 
 @dataclass(frozen=True)
-class Objective:
+class ImitationLoss:
     """The offline loss an optimiser minimises: ``nll`` (BC), ``mse``, or ``switch`` (with ``alpha``)."""
 
     kind: LossKind = "nll"
@@ -154,7 +154,7 @@ class Objective:
 class _LossOf(nn.Module):
     """``objective(adapter, batch)`` as a module, so ``functional_call`` can swap the adapter's parameters."""
 
-    def __init__(self, adapter: Adapter, objective: Objective) -> None:
+    def __init__(self, adapter: Adapter, objective: ImitationLoss) -> None:
         super().__init__()
         self.adapter = adapter
         self.objective = objective
@@ -163,7 +163,7 @@ class _LossOf(nn.Module):
         return self.objective(self.adapter, batch)
 
 
-def _member_loss(adapter: Adapter, objective: Objective, batch: DemoBatch):
+def _member_loss(adapter: Adapter, objective: ImitationLoss, batch: DemoBatch):
     """The loss of one flat parameter vector of ``adapter`` on ``batch`` (the adapter's own tensors untouched)."""
     wrapper = _LossOf(adapter, objective)
 
@@ -174,8 +174,8 @@ def _member_loss(adapter: Adapter, objective: Objective, batch: DemoBatch):
     return loss
 
 
-def default_objective(adapter: Adapter, alpha: float | None) -> Objective:
+def default_objective(adapter: Adapter, alpha: float | None) -> ImitationLoss:
     """The loss the adapter's class declares (``Adapter.default_loss``): the switching loss for the switching
     classes (``alpha``; None: :data:`~geoadapt.adapters.soft_switch.DEFAULT_ALPHA`), BC with the class's
     likelihood (``Adapter.bc_loss``) for every other class."""
-    return Objective(adapter.default_loss(), DEFAULT_ALPHA if alpha is None else float(alpha))
+    return ImitationLoss(adapter.default_loss(), DEFAULT_ALPHA if alpha is None else float(alpha))

@@ -11,7 +11,7 @@ from adapt_fixtures import one_thread, random_base  # noqa: F401 (one_thread: au
 
 from geoadapt.adapters import build_adapter
 from geoadapt.adapters.soft_switch import base_posterior
-from geoadapt.losses import DemoBatch, Objective, adjacent_pairs, mse_loss, nll_loss, switching_loss
+from geoadapt.losses import DemoBatch, ImitationLoss, adjacent_pairs, mse_loss, nll_loss, switching_loss
 from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
 from geoadapt.tasks import CarGoal
 
@@ -71,9 +71,9 @@ def test_switch_objective_on_an_adapter_matches_the_formula():
     batch = DemoBatch(obs, actions, obs[nxt], has, post)
     log_w = adapter.log_weights(obs)
     want = switching_loss(log_w, log_w[nxt], post, has, 0.9)
-    assert torch.allclose(Objective("switch", 0.9)(adapter, batch), want)
+    assert torch.allclose(ImitationLoss("switch", 0.9)(adapter, batch), want)
     with pytest.raises(ValueError, match="switching"):
-        Objective("switch")(build_adapter("obs_align", bases, 0), batch)
+        ImitationLoss("switch")(build_adapter("obs_align", bases, 0), batch)
 
 
 def test_nll_and_mse_by_hand():

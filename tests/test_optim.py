@@ -12,7 +12,7 @@ from adapt_fixtures import one_thread, random_base, random_obs  # noqa: F401 (on
 
 from geoadapt.adapters import ADAPTERS, build_adapter
 from geoadapt.adapters.soft_switch import base_posterior
-from geoadapt.losses import DemoBatch, Objective, default_objective
+from geoadapt.losses import DemoBatch, ImitationLoss, default_objective
 from geoadapt.optim import OPTIMISERS
 from geoadapt.optim.awr import lambda_returns
 from geoadapt.optim.base import Budget, FitContext
@@ -167,7 +167,7 @@ def test_lambda_returns_by_hand():
 @pytest.mark.exact
 def test_objective_kinds(bases):
     adapter = build_adapter("soft_switch", bases)
-    assert default_objective(adapter, None) == Objective("switch", 0.9)
+    assert default_objective(adapter, None) == ImitationLoss("switch", 0.9)
     assert default_objective(adapter, 0.3).alpha == 0.3
     assert default_objective(build_adapter("obs_align", bases, 0), None).kind == "mse_executed"
     assert default_objective(build_adapter("action_realign", bases, 0), None).kind == "nll_raw"

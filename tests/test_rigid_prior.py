@@ -10,7 +10,7 @@ from adapt_fixtures import one_thread, random_base, random_entries, random_obs  
 
 from geoadapt.adapters import build_adapter
 from geoadapt.adapters.rigid import fit_rigid_prior, rigid_affine
-from geoadapt.losses import DemoBatch, Objective
+from geoadapt.losses import DemoBatch, ImitationLoss
 from geoadapt.tasks.cargoal import CarGoal
 from geoadapt.trial import TrialConfig, run_trial
 
@@ -32,7 +32,7 @@ def _batch_acting_under(adapter, theta: float, shift: tuple[float, float], n: in
 def test_rigid_prior_recovers_a_known_rigid_motion(theta, shift):
     adapter = build_adapter("obs_align", [random_base(5)], 0)
     batch = _batch_acting_under(adapter, theta, shift)
-    objective = Objective("mse_executed")
+    objective = ImitationLoss("mse_executed")
     with torch.no_grad():
         start = float(objective(adapter, batch))
     prior = fit_rigid_prior(adapter, objective, batch, torch.Generator().manual_seed(0), CarGoal.geometry)
@@ -51,7 +51,7 @@ def test_rigid_prior_is_deterministic():
     found = []
     for _ in range(2):
         adapter = build_adapter("obs_align", [random_base(5)], 0)
-        found.append(fit_rigid_prior(adapter, Objective("mse_executed"), _batch_acting_under(adapter, 1.0, (1, 1)),
+        found.append(fit_rigid_prior(adapter, ImitationLoss("mse_executed"), _batch_acting_under(adapter, 1.0, (1, 1)),
                                      torch.Generator().manual_seed(7), CarGoal.geometry))
     assert found[0] == found[1]
 

@@ -147,7 +147,7 @@ class Adapter(nn.Module):
     fields_model: ClassVar[type[ClassFields]] = ClassFields
     #: the report draws this class's trajectory first (the paper's Fig. 2 shows a base re-used by alignment)
     report_trajectory_first: ClassVar[bool] = False
-    #: the BC loss of the class (:class:`geoadapt.losses.Objective`): "nll" (likelihood censored to the action
+    #: the BC loss of the class (:class:`geoadapt.losses.ImitationLoss`): "nll" (likelihood censored to the action
     #: box: a saturated base mean is no error), "nll_raw" (the plain Gaussian density: the mean itself is pulled
     #: onto the demo action) or "mse_executed" (squared error of the box-clipped mean)
     bc_loss: ClassVar[str] = "nll"
@@ -175,7 +175,7 @@ class Adapter(nn.Module):
 
     @classmethod
     def default_loss(cls) -> str:
-        """The kind of :class:`geoadapt.losses.Objective` a trial minimises: the class's BC loss."""
+        """The kind of :class:`geoadapt.losses.ImitationLoss` a trial minimises: the class's BC loss."""
         return cls.bc_loss
 
     def __init__(self, bases: Sequence[GaussianMLPPolicy]) -> None:

@@ -12,7 +12,7 @@ and the velocity, and leaves yaw rate and steering alone (:data:`geoadapt.envs.c
 with the right rigid T drives to the rotated goal. :func:`fit_rigid_prior` finds that T from the demos alone:
 a global grid over theta (no shift), then a small CEM over (theta, t_x, t_y), all on the adapter's own offline
 loss and with every candidate evaluated in one batched call (the objective's
-:meth:`~geoadapt.losses.Objective.population_losses`: this module needs the objective it is given, never the
+:meth:`~geoadapt.losses.ImitationLoss.population_losses`: this module needs the objective it is given, never the
 losses module itself). The optimiser then refines the full affine T from there.
 
 Measured on the shipped store, target (21.2, 21.2), 2,000 demo timesteps, 5 seeds: the prior alone finds
@@ -34,7 +34,7 @@ from geoadapt.tasks.base import Geometry
 
 if TYPE_CHECKING:  # annotations only: geoadapt.losses builds on the adapters package, geoadapt.evidence on rollouts
     from geoadapt.evidence import StateEvidence
-    from geoadapt.losses import DemoBatch, Objective
+    from geoadapt.losses import DemoBatch, ImitationLoss
 
 
 def rigid_affine(params: torch.Tensor, obs_dim: int, geometry: Geometry) -> tuple[torch.Tensor, torch.Tensor]:
@@ -92,7 +92,7 @@ class RigidSearch:
     rows: int = 1024
 
 
-def fit_rigid_prior(adapter, objective: Objective, batch: DemoBatch, generator: torch.Generator, geometry: Geometry,
+def fit_rigid_prior(adapter, objective: ImitationLoss, batch: DemoBatch, generator: torch.Generator, geometry: Geometry,
                     search: RigidSearch = RigidSearch()) -> RigidPrior:
     """Set ``adapter`` (an :class:`~geoadapt.adapters.obs_align.ObsAlign`) to the rigid T of lowest
     ``objective`` on ``batch`` (module docstring), of the task's ``geometry``, and return it."""

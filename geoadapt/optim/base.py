@@ -20,10 +20,11 @@ import pydantic
 
 from geoadapt.adapters.base import Adapter
 from geoadapt.demos import Demos
-from geoadapt.losses import DemoBatch, Objective
+from geoadapt.losses import DemoBatch, ImitationLoss
 from geoadapt.rollout import LocalRollouts, RolloutSource, RolloutStream
 from geoadapt.tasks import DEFAULT_TASK, Goal
 
+#: What an optimiser (and a trial) reports progress to: ``report(metrics, step)``, the metrics of one step.
 Report = Callable[[dict[str, float], int], None]
 
 
@@ -45,7 +46,7 @@ class FitContext:
     goal: Goal
     demos: Demos | None
     batch: DemoBatch | None
-    objective: Objective
+    objective: ImitationLoss
     seed: int
     report: Report | None = None
     step_offset: int = 0

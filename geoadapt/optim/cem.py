@@ -1,7 +1,7 @@
 """Cross-entropy method (Rubinstein 1997) over an adapter's flat parameter vector, on the offline loss.
 
 Each iteration samples ``population`` vectors from a diagonal Gaussian N(mu, sigma^2), evaluates all of them
-in one batched call (:meth:`~geoadapt.losses.Objective.population_losses`) on the same minibatch of demo
+in one batched call (:meth:`~geoadapt.losses.ImitationLoss.population_losses`) on the same minibatch of demo
 timesteps, and refits mu and sigma to the ``elite_frac`` best, smoothed with the previous distribution:
 
     mu <- (1 - s) mean(elites) + s mu,    sigma <- max((1 - s) std(elites) + s sigma, noise_floor)

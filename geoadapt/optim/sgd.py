@@ -19,7 +19,7 @@ import pydantic
 import torch
 
 from geoadapt.adapters.base import Adapter
-from geoadapt.losses import Objective
+from geoadapt.losses import ImitationLoss
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 
 DEFAULT_ITERATIONS = 3000
@@ -42,10 +42,10 @@ class SGDSettings(Settings):
     """offline loss minimised (and reported): the class's default, or BC NLL censored / raw, or MSE of the mean"""
 
 
-def resolve_objective(context_objective: Objective, choice: str) -> Objective:
+def resolve_objective(context_objective: ImitationLoss, choice: str) -> ImitationLoss:
     if choice == "default" or context_objective.kind == "switch":
         return context_objective
-    return Objective(choice, context_objective.alpha)  # type: ignore[arg-type]
+    return ImitationLoss(choice, context_objective.alpha)  # type: ignore[arg-type]
 
 
 class SGD(Optimiser):

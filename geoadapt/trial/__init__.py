@@ -16,10 +16,11 @@
 * demos (``Optimiser.learns_from_demos``): an optimiser that learns from env steps alone gets none and records 0.
 """
 
+from geoadapt.optim.base import Report
 from geoadapt.results import TrialResult
 from geoadapt.trial.artifacts import ADAPTER_FILE, CONFIG_FILE, render_episode, write_artifacts
 from geoadapt.trial.config import CLASS_FIELDS, TrialConfig, optimisers, pair_reason, target_classes
-from geoadapt.trial.members import Ensemble, Member, MemberFitter, Report, held_out_choice, held_out_scores, trial_demos
+from geoadapt.trial.members import Ensemble, Member, MemberFitter, held_out_choice, held_out_scores, trial_demos
 from geoadapt.trial.run import EVAL_METRICS, evaluate_best, run_trial, trial_info
 from geoadapt.trial.selection import SELECTIONS, Selection, fit_ensemble
 

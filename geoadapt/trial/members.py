@@ -10,7 +10,6 @@ from the demos before the optimiser runs; a prior from states gets the member's 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -20,13 +19,10 @@ from geoadapt.adapters import Adapter, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
 from geoadapt.demos import Demos
 from geoadapt.evidence import Reference, StateEvidence, demo_ends, reference_episodes
-from geoadapt.losses import Objective, default_objective, demo_batch
-from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
+from geoadapt.losses import ImitationLoss, default_objective, demo_batch
+from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Report
 from geoadapt.rollout import RolloutSource
 from geoadapt.trial.config import TrialConfig
-
-Report = Callable[[dict[str, float], int], None]
-
 
 
 @dataclass
@@ -44,7 +40,7 @@ class Ensemble:
     """Every member's fit, reduced to what the metrics and info report; ``best`` is the lowest-loss member."""
 
     best: Member
-    objective: Objective
+    objective: ImitationLoss
     member_losses: dict[str, float]
     member_priors: dict[str, dict[str, float]]
     env_steps: int
@@ -80,7 +76,7 @@ class MemberFitter:
         self.current, self.rollouts, self.env_budget, self.cache = current, rollouts, env_budget, cache
         self.fields = config.class_fields()
         self.env_steps = self.iterations = 0
-        self.objective: Objective | None = None
+        self.objective: ImitationLoss | None = None
         self._references: dict[int, Reference] = {}
         self._evidence: dict[tuple[int, int], StateEvidence] = {}
 

@@ -18,11 +18,12 @@ import torch
 from geoadapt.adapters import Adapter
 from geoadapt.cache import ArtifactCache
 from geoadapt.evaluation import evaluate
+from geoadapt.optim.base import Report
 from geoadapt.policies.store import load_store
 from geoadapt.results import TrialResult
 from geoadapt.trial.artifacts import write_artifacts
 from geoadapt.trial.config import TrialConfig
-from geoadapt.trial.members import Ensemble, Member, Report, trial_demos
+from geoadapt.trial.members import Ensemble, Member, trial_demos
 from geoadapt.trial.selection import fit_ensemble
 
 #: What an evaluation reports (:func:`geoadapt.evaluation.evaluate`); a diverged trial reports the same keys as

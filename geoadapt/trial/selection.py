@@ -26,9 +26,10 @@ from geoadapt.adapters import Adapter
 from geoadapt.cache import ArtifactCache
 from geoadapt.demos import Demos, fold_demos, split_demos
 from geoadapt.evidence import StateEvidence
+from geoadapt.optim.base import Report
 from geoadapt.rollout import RolloutSource
 from geoadapt.trial.config import TrialConfig
-from geoadapt.trial.members import Ensemble, Member, MemberFitter, Report, member_label
+from geoadapt.trial.members import Ensemble, Member, MemberFitter, member_label
 
 #: State selection's tie: members whose evidence scores lie within this much (of the lowest, or absolutely when the
 #: lowest is below 1) are equally good, and the lower training loss decides.
