@@ -9,9 +9,7 @@ from pathlib import Path
 
 from geoadapt.errors import UsageError
 from geoadapt.goals import Goal, parse_coords
-
-DEFAULT_TASK = "cargoal"  # geoadapt.tasks.DEFAULT_TASK, without importing the tasks (and their envs) to parse
-
+from geoadapt.tasks import DEFAULT_TASK  # no torch: the tasks are light enough to import while parsing
 
 #: The metavar of a goal flag: as many numbers as the task's goals have coordinates (its ``goal_dim``).
 GOAL_METAVAR = "X,Y,..."
