@@ -79,7 +79,8 @@ def evaluate(
     scored = segment.episodes  # exactly one per car
     returns, lengths, success = (np.empty(episodes, dtype=a.dtype) for a in (scored.returns, scored.lengths,
                                                                               scored.success))
-    returns[scored.car], lengths[scored.car], success[scored.car] = scored.returns, scored.lengths, scored.success
+    rows = scored.env_index
+    returns[rows], lengths[rows], success[rows] = scored.returns, scored.lengths, scored.success
     switches = _switches(wrapped.choices, lengths)
     decisions_after_first = max(int(lengths.sum()) - episodes, 1)
     result: dict[str, Any] = {

@@ -90,11 +90,11 @@ def simulate_reference(task: Task, policy: Any, goal: tuple[float, ...], episode
     rollout.close()
     scored = segment.episodes
     states, ends, before = [], [], []
-    for car, length, success in zip(scored.car, scored.lengths, scored.success, strict=True):
+    for row, length, success in zip(scored.env_index, scored.lengths, scored.success, strict=True):
         if success:
-            states.append(segment.obs[:length, car])
-            ends.append(segment.next_obs[length - 1, car])
-            before.append(segment.obs[length - 1, car])
+            states.append(segment.obs[:length, row])
+            ends.append(segment.next_obs[length - 1, row])
+            before.append(segment.obs[length - 1, row])
     dim = segment.obs.shape[-1]
     return Reference(np.concatenate(states).astype(np.float32) if states else np.zeros((0, dim), np.float32),
                      np.asarray(ends, np.float32).reshape(-1, dim), episodes, int(scored.lengths.sum()),

@@ -42,10 +42,10 @@ Actor = Callable[[np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class Episodes:
-    """The episodes that ended during a rollout, in the order they ended (by step, then by car)."""
+    """The episodes that ended during a rollout, in the order they ended (by step, then by sub-env)."""
 
-    car: np.ndarray
-    """int64: which car drove it"""
+    env_index: np.ndarray
+    """int64: which sub-env of the vector env (its row: a car, an arm) ran it"""
     returns: np.ndarray
     """float64: the sum of its rewards (including steps before the rollout began)"""
     lengths: np.ndarray
@@ -54,7 +54,7 @@ class Episodes:
     """bool: ``info["is_success"]`` at its last step"""
 
     def __len__(self) -> int:
-        return len(self.car)
+        return len(self.env_index)
 
 
 @dataclass(frozen=True)
@@ -96,19 +96,19 @@ class _Recorder:
     def __init__(self) -> None:
         self.cols: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "actions", "rewards", "terminated",
                                                                   "truncated", "next_obs")}
-        self.episodes: dict[str, list] = {"car": [], "returns": [], "lengths": [], "success": []}
+        self.episodes: dict[str, list] = {"env_index": [], "returns": [], "lengths": [], "success": []}
 
     def step(self, **columns: np.ndarray) -> None:
         for key, value in columns.items():
             self.cols[key].append(value)
 
-    def episode(self, car: int, ret: float, length: int, success: bool) -> None:
-        for key, value in zip(self.episodes, (car, ret, length, success), strict=True):
+    def episode(self, env_index: int, ret: float, length: int, success: bool) -> None:
+        for key, value in zip(self.episodes, (env_index, ret, length, success), strict=True):
             self.episodes[key].append(value)
 
     def segment(self, last_obs: np.ndarray) -> Segment:
         e = self.episodes
-        episodes = Episodes(np.asarray(e["car"], np.int64), np.asarray(e["returns"], np.float64),
+        episodes = Episodes(np.asarray(e["env_index"], np.int64), np.asarray(e["returns"], np.float64),
                             np.asarray(e["lengths"], np.int64), np.asarray(e["success"], bool))
         return Segment(**{k: np.stack(v) for k, v in self.cols.items()}, last_obs=last_obs, episodes=episodes)
 
@@ -119,7 +119,7 @@ def concat_segments(segments: Sequence[Segment]) -> Segment:
     join = {k: np.concatenate([getattr(s, k) for s in segments]) for k in
             ("obs", "actions", "rewards", "terminated", "truncated", "next_obs")}
     episodes = Episodes(*(np.concatenate([getattr(s.episodes, f) for s in segments])
-                          for f in ("car", "returns", "lengths", "success")))
+                          for f in ("env_index", "returns", "lengths", "success")))
     return replace(first, **join, last_obs=last.last_obs, episodes=episodes)
 
 

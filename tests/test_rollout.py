@@ -65,7 +65,7 @@ def test_segment_holds_the_steps_and_episodes_continue_across_calls() -> None:
     assert len(first.episodes) == 0 and second.truncated[1].all() and not second.truncated[[0, 2, 3]].any()
     # Each car's episode spans both calls: 3 + 2 steps, its return the sum of those rewards.
     rewards = np.concatenate([first.rewards, second.rewards[:2]])
-    np.testing.assert_array_equal(second.episodes.car, [0, 1, 2])
+    np.testing.assert_array_equal(second.episodes.env_index, [0, 1, 2])
     np.testing.assert_array_equal(second.episodes.lengths, [5, 5, 5])
     np.testing.assert_allclose(second.episodes.returns, rewards.sum(axis=0), rtol=1e-12)
     assert not np.array_equal(second.next_obs[1], second.obs[2])  # the final observation, not the reset one

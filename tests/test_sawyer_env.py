@@ -404,9 +404,9 @@ def test_an_evaluation_holding_ended_arms_scores_exactly_what_stepping_them_on_s
     rollout = Rollout(task.make_vec(4, goal=base.goal), seed=3)
     with torch.no_grad():
         first = rollout.first_episodes(lambda obs: actor.act(torch.as_tensor(obs)).numpy())
-        assert len(first.episodes.car) == 4 and first.episodes.success.all()
+        assert len(first.episodes.env_index) == 4 and first.episodes.success.all()
         after = rollout.collect(lambda obs: actor.act(torch.as_tensor(obs)).numpy(), 30)
-    assert after.episodes.success.all() and len(after.episodes.car) >= 4  # every arm was reset and reached again
+    assert after.episodes.success.all() and len(after.episodes.env_index) >= 4  # every arm was reset and reached again
     assert np.all(after.rewards[0] != 0.0)  # no arm still held
 
 

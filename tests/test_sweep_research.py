@@ -40,9 +40,9 @@ def test_seed_aggregates_match_hand_computed_values():
     assert reduce_evaluations([0.1, 0.7, 0.3], "best", "max") == 0.7
     assert reduce_evaluations([0.1, 0.7, 0.3], "best", "min") == 0.1
     assert reduce_evaluations([0.1, 0.7, 0.3], "mean") == pytest.approx(1.1 / 3)
-    units = [{"eval/success_rate": 0.2, "train/loss": 1.0}, {"eval/success_rate": 0.6, "train/loss": 3.0},
+    seeds = [{"eval/success_rate": 0.2, "train/loss": 1.0}, {"eval/success_rate": 0.6, "train/loss": 3.0},
              {"eval/success_rate": 0.7, "train/loss": 2.0}]
-    g = group_metrics(units, "eval/success_rate", "lcb", "max")
+    g = group_metrics(seeds, "eval/success_rate", "lcb", "max")
     sd3 = statistics.stdev([0.2, 0.6, 0.7])
     assert g["eval/success_rate"] == pytest.approx(0.5 - sd3 / math.sqrt(3))
     assert g["eval/success_rate/mean"] == pytest.approx(0.5) and g["eval/success_rate/std"] == pytest.approx(sd3)
