@@ -3,12 +3,18 @@
 ``iqm`` is the interquartile mean of Agarwal et al. (2021): ``floor(N/4)`` values cut from each end of the
 sorted values and the rest averaged (``scipy.stats.trim_mean(x, 0.25)``); a NaN anywhere gives NaN, so a
 diverged seed is never silently dropped.
+
+"Best" by an objective's mode (``max`` or ``min``) is written once, here: :func:`better`, :func:`best_first` (a
+sort key) and :func:`best_by_mode` (the best of many, NaN skipped).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 def has_nan(values: Sequence[float]) -> bool:
@@ -37,6 +43,35 @@ def iqm(values: Sequence[float]) -> float:
     xs = sorted(values)
     k = len(xs) // 4
     return mean(xs[k:len(xs) - k])
+
+
+# -- best by an objective's mode: ``max`` (higher is better) or ``min`` ----------------------------------------------
+def better(value: float, than: float | None, mode: str) -> bool:
+    """``value`` beats ``than`` (None: nothing yet) in ``mode``: higher for ``max``, lower for ``min``; a tie does
+    not."""
+    return than is None or (value > than if mode == "max" else value < than)
+
+
+def best_first(value: float, mode: str) -> float:
+    """A sort key that puts the best value first in ``mode``: ``-value`` for ``max``, ``value`` for ``min``."""
+    return -1.0 * value if mode == "max" else 1.0 * value
+
+
+def best_by_mode(items: Iterable[T], value: Callable[[T], object], mode: str,
+                 filter_nan_and_inf: bool = False) -> T | None:
+    """The item of best ``value(item)`` in ``mode``, the first of equal ones, in the manner of Tune's
+    ``ResultGrid.get_best_result(metric, mode)``: an item whose value is not a number, or NaN, is skipped (and
+    with ``filter_nan_and_inf`` an infinite one too); None when none is left."""
+    best, best_value = None, None
+    for item in items:
+        v = value(item)
+        if not isinstance(v, int | float) or math.isnan(v):
+            continue
+        if filter_nan_and_inf and math.isinf(v):
+            continue
+        if better(v, best_value, mode):
+            best, best_value = item, v
+    return best
 
 
 def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:

@@ -18,7 +18,6 @@ changed within :data:`LEGACY_LIVE_S` (its pid is unknown, so ``cancel`` refuses 
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import socket
@@ -27,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from geoadapt.errors import UsageError
+from geoadapt.stats import best_by_mode
 from geoadapt.sweep.tracking.directory import DEFAULT_ROOT, DONE_DIR, SWEEP_FILE, TUNE_DIR, find_sweep, read_meta
 from geoadapt.sweep.tracking.driver import has_lock_file, last_outcome, live_driver
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, replay
@@ -35,20 +35,25 @@ STATUSES = ("running", "finished", "interrupted", "failed")
 LEGACY_LIVE_S = 120.0
 
 
-def _best(sweep_dir: Path, metric: str, mode: str) -> dict[str, Any] | None:
-    best = None
+def _done_records(sweep_dir: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """The finished trials' records (``done/``), by file name; one being written, or cut short, is left out (the
+    next look sees it)."""
     done = sweep_dir / DONE_DIR
+    out = []
     for path in sorted(done.glob("*.json")) if done.is_dir() else ():
         try:
-            record = json.loads(path.read_text())
+            out.append((path, json.loads(path.read_text())))
         except (OSError, ValueError):
-            continue  # being written, or cut short: the next look sees it
-        value = (record.get("metrics") or {}).get(metric)
-        if not isinstance(value, int | float) or math.isnan(value):
             continue
-        if best is None or (value > best["value"] if mode == "max" else value < best["value"]):
-            best = {"metric": metric, "value": value, "trial": path.stem, "name": record.get("name")}
-    return best
+    return out
+
+
+def _best(sweep_dir: Path, metric: str, mode: str) -> dict[str, Any] | None:
+    found = best_by_mode(_done_records(sweep_dir), lambda pr: (pr[1].get("metrics") or {}).get(metric), mode)
+    if found is None:
+        return None
+    path, record = found
+    return {"metric": metric, "value": record["metrics"][metric], "trial": path.stem, "name": record.get("name")}
 
 
 def _legacy_live(sweep_dir: Path) -> bool:

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 
 from geoadapt.errors import UsageError
 from geoadapt.files import atomic_write
+from geoadapt.stats import best_first
 from geoadapt.sweep.spec.load import parse_spec
 from geoadapt.sweep.spec.model import OPTUNA_ALGORITHMS, SweepSpec
 from geoadapt.sweep.tracking.directory import DONE_DIR, SWEEP_FILE, find_sweep
@@ -156,8 +157,7 @@ def rank_configs(sweep: Sweep) -> list[RankedConfig]:
     for ident, group in groups.items():
         group.value = sum(values[ident]) / len(values[ident])
         group.seeds.sort()
-    sign = -1.0 if spec.mode == "max" else 1.0
-    return sorted(groups.values(), key=lambda g: (sign * g.value, g.trials[0]))
+    return sorted(groups.values(), key=lambda g: (best_first(g.value, spec.mode), g.trials[0]))
 
 
 def best_document(sweep: Sweep, best: list[RankedConfig], name: str | None = None) -> dict[str, Any]:

@@ -39,6 +39,7 @@ from pydantic import (
 )
 
 from geoadapt.errors import UsageError
+from geoadapt.stats import better
 
 Scalar = StrictBool | StrictInt | StrictFloat | StrictStr
 #: A whole ``env`` / ``eval_env`` / ``optim`` mapping as one grid or choice value (``env: {grid: [{}, {friction:
@@ -217,7 +218,7 @@ class Objective:
 
     def better(self, value: float, than: float | None) -> bool:
         """``value`` beats ``than`` (``None``: nothing yet) in this objective's mode."""
-        return than is None or (value > than if self.mode == "max" else value < than)
+        return better(value, than, self.mode)
 
     def record(self) -> dict[str, object]:
         """The fields ``sweep.json`` and the parent run's params record."""
