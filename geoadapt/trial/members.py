@@ -157,7 +157,7 @@ class MemberFitter:
         return Member(index, label, adapter, fit), prior, at_prior
 
 
-def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig,
+def _prepare(adapter: Adapter, objective: ImitationLoss, demos: Demos | None, config: TrialConfig,
              evidence: StateEvidence | None = None) -> tuple[Any, Any]:
     """The member's demo batch, and its class's prior fitted from the demos before the optimiser (None: no prior,
     or no demos), from the task's declared geometry and, for a prior from states, the state ``evidence``."""
@@ -169,7 +169,7 @@ def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config
     return batch, adapter.fit_prior(objective, batch, generator, config.task_spec.geometry, evidence=evidence)
 
 
-def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: FitResult,
+def held_out_choice(adapter: Adapter, objective: ImitationLoss, held: Demos, fit: FitResult,
                     at_prior: torch.Tensor | None) -> tuple[FitResult, str]:
     """The member's held-out loss as its selection criterion, and whether the optimiser's fit (``"fit"``) or the
     class's prior alone (``"prior"``, the parameters ``at_prior``) is kept: the lower held-out loss, the prior on a
@@ -181,7 +181,7 @@ def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: Fi
     return replace(fit, selection=fitted_loss), "fit"
 
 
-def held_out_scores(adapter: Adapter, objective: Objective, held: Demos, at_prior: torch.Tensor | None
+def held_out_scores(adapter: Adapter, objective: ImitationLoss, held: Demos, at_prior: torch.Tensor | None
                     ) -> tuple[float, float | None]:
     """``(loss of the adapter as fitted, loss at the parameters at_prior or None)`` on the held-out demos; the
     adapter is left as fitted."""
