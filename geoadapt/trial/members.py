@@ -10,7 +10,6 @@ from the demos before the optimiser runs; a prior from states gets the member's 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -20,13 +19,10 @@ from geoadapt.adapters import Adapter, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
 from geoadapt.demos import Demos
 from geoadapt.evidence import Reference, StateEvidence, demo_ends, reference_episodes
-from geoadapt.losses import Objective, default_objective, demo_batch
-from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser
+from geoadapt.losses import ImitationLoss, default_objective, demo_batch
+from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Report
 from geoadapt.rollout import RolloutSource
 from geoadapt.trial.config import TrialConfig
-
-Report = Callable[[dict[str, float], int], None]
-
 
 
 @dataclass
@@ -44,7 +40,7 @@ class Ensemble:
     """Every member's fit, reduced to what the metrics and info report; ``best`` is the lowest-loss member."""
 
     best: Member
-    objective: Objective
+    objective: ImitationLoss
     member_losses: dict[str, float]
     member_priors: dict[str, dict[str, float]]
     env_steps: int
@@ -80,7 +76,7 @@ class MemberFitter:
         self.current, self.rollouts, self.env_budget, self.cache = current, rollouts, env_budget, cache
         self.fields = config.class_fields()
         self.env_steps = self.iterations = 0
-        self.objective: Objective | None = None
+        self.objective: ImitationLoss | None = None
         self._references: dict[int, Reference] = {}
         self._evidence: dict[tuple[int, int], StateEvidence] = {}
 
@@ -161,7 +157,7 @@ class MemberFitter:
         return Member(index, label, adapter, fit), prior, at_prior
 
 
-def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config: TrialConfig,
+def _prepare(adapter: Adapter, objective: ImitationLoss, demos: Demos | None, config: TrialConfig,
              evidence: StateEvidence | None = None) -> tuple[Any, Any]:
     """The member's demo batch, and its class's prior fitted from the demos before the optimiser (None: no prior,
     or no demos), from the task's declared geometry and, for a prior from states, the state ``evidence``."""
@@ -173,7 +169,7 @@ def _prepare(adapter: Adapter, objective: Objective, demos: Demos | None, config
     return batch, adapter.fit_prior(objective, batch, generator, config.task_spec.geometry, evidence=evidence)
 
 
-def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: FitResult,
+def held_out_choice(adapter: Adapter, objective: ImitationLoss, held: Demos, fit: FitResult,
                     at_prior: torch.Tensor | None) -> tuple[FitResult, str]:
     """The member's held-out loss as its selection criterion, and whether the optimiser's fit (``"fit"``) or the
     class's prior alone (``"prior"``, the parameters ``at_prior``) is kept: the lower held-out loss, the prior on a
@@ -185,7 +181,7 @@ def held_out_choice(adapter: Adapter, objective: Objective, held: Demos, fit: Fi
     return replace(fit, selection=fitted_loss), "fit"
 
 
-def held_out_scores(adapter: Adapter, objective: Objective, held: Demos, at_prior: torch.Tensor | None
+def held_out_scores(adapter: Adapter, objective: ImitationLoss, held: Demos, at_prior: torch.Tensor | None
                     ) -> tuple[float, float | None]:
     """``(loss of the adapter as fitted, loss at the parameters at_prior or None)`` on the held-out demos; the
     adapter is left as fitted."""
