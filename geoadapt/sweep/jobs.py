@@ -42,7 +42,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from geoadapt.commands._args import positive_int
 from geoadapt.errors import UsageError
 from geoadapt.sweep.tracking.directory import DEFAULT_ROOT, SWEEP_FILE, read_meta
 
@@ -54,74 +53,10 @@ REQUEST_TIMEOUT_S = 30.0
 MAX_SPEC_CHARS = 100_000  # an environment variable holds at most 128 KiB on Linux
 SUBMITTED_DIR = ".submitted"  # under the storage root: the spec file each fresh run was started from
 PROGRESS = re.compile(r"^sweep: (\d+)/(\d+) done, (\d+) running, (\d+) failed, best (\S+) (\S+?)(,|$)")
-ADDRESS_HELP = "the cluster's jobs API, http://HEAD:8265 (default: RAY_API_SERVER_ADDRESS)"
-
-
-# -- the command line ----------------------------------------------------------------------------------------------
-def add_parsers(sub: argparse._SubParsersAction) -> None:
-    """``sweep submit`` and ``sweep logs`` (``status`` and ``cancel`` take ``--address`` in their own parsers)."""
-    s = sub.add_parser("submit", help="run a sweep as a Ray Job on a cluster and return",
-                       description="validate a spec and submit its sweep as a Ray Job (the spec and options travel "
-                       "with it); prints the job id, the sweep name and the MLflow tracking URI, and returns. A "
-                       "resubmitted name resumes its sweep")
-    s.add_argument("spec", metavar="SPEC", help="sweep spec (YAML), or the name of a shipped one")
-    s.add_argument("--address", metavar="URL", help=ADDRESS_HELP)
-    s.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI, as the cluster reaches it (default: "
-                   "the sweep's earlier job's, the spec's, MLFLOW_TRACKING_URI, else sqlite:///$PWD/mlflow.db)")
-    s.add_argument("--storage", metavar="DIR", help="root of sweep directories on the cluster (default: spec, else "
-                   "./sweep_runs, made absolute here)")
-    s.add_argument("--runtime-env-json", metavar="JSON", help="a Ray runtime_env for the job (e.g. pip, env_vars), "
-                   "merged with the one that carries the spec")
-    g = sub.add_parser("logs", help="a submitted sweep's job logs", description="print the logs of a submitted "
-                       "sweep's job (its progress lines and outcome), by job id or sweep name (its latest job)")
-    g.add_argument("sweep", metavar="JOB_OR_NAME", help="a job id, or a sweep name (its latest job)")
-    g.add_argument("--address", metavar="URL", help=ADDRESS_HELP)
-    g.add_argument("--tail", type=positive_int, metavar="N", help="the last N lines only")
-    g.add_argument("--follow", action="store_true", help="stream the logs until the job ends")
-
-
-def handles(args: argparse.Namespace) -> bool:
-    """True for the commands this module runs: ``submit``, ``logs``, and ``status`` / ``cancel`` with --address."""
-    return args.sweep_command in ("submit", "logs") or (args.sweep_command in ("status", "cancel")
-                                                        and getattr(args, "address", None) is not None)
-
-
-def run(args: argparse.Namespace) -> int:
-    import socket  # noqa: PLC0415
-
-    address = _address(args.address)
-    before = socket.getdefaulttimeout()
-    socket.setdefaulttimeout(REQUEST_TIMEOUT_S)  # Ray's client sets none: a silent host would hang the command
-    try:
-        return _run(args, address)
-    finally:
-        socket.setdefaulttimeout(before)
-
-
-def _run(args: argparse.Namespace, address: str) -> int:
-    if args.sweep_command == "submit":
-        out = submit(args.spec, address, tracking_uri=args.tracking_uri, storage=args.storage,
-                     runtime_env_json=args.runtime_env_json)
-        print(json.dumps(out))
-        print(f"geoadapt sweep: submitted {out['sweep']} as job {out['job_id']}"
-              + (" (it resumes the sweep)" if out["resubmitted"] else "") + f"; MLflow: {out['tracking_uri']}; "
-              f"follow it with: geoadapt sweep status {out['sweep']} --address {address}", file=sys.stderr)
-    elif args.sweep_command == "status":
-        status = job_status(_client(address), args.sweep, address)
-        print(json.dumps(status, default=str) if args.json else format_job_status(status))
-    elif args.sweep_command == "logs":
-        print_logs(_client(address), args.sweep, address, tail=args.tail, follow=args.follow)
-    else:
-        result = cancel_job(_client(address), args.sweep, address, wait_s=float(args.wait or 0))
-        print(json.dumps(result))
-        if not result["stopped"]:
-            print(f"geoadapt sweep: asked job {result['job_id']} to stop (SIGINT to its driver); resume later with: "
-                  f"{result['resume']}", file=sys.stderr)
-    return 0
 
 
 # -- the cluster ---------------------------------------------------------------------------------------------------
-def _address(address: str | None) -> str:
+def api_address(address: str | None) -> str:
     address = address or os.environ.get("RAY_API_SERVER_ADDRESS")
     if not address:
         raise UsageError("--address: give the cluster's jobs API, http://HEAD:8265 (or set RAY_API_SERVER_ADDRESS)")
@@ -136,7 +71,7 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0].rstrip(".") if text else exc.__class__.__name__
 
 
-def _client(address: str):
+def job_client(address: str):
     """A :class:`ray.job_submission.JobSubmissionClient` for ``address``; no answer is one line (exit 2)."""
     try:
         from ray.job_submission import JobSubmissionClient  # noqa: PLC0415 (Ray, only when the cluster is asked)
@@ -217,7 +152,7 @@ def submit(spec: str, address: str, *, tracking_uri: str | None = None, storage:
     name = loaded.spec.name
     root = Path(storage or loaded.spec.storage or DEFAULT_ROOT).expanduser().resolve()
     runtime_env = _runtime_env(loaded.text, runtime_env_json)
-    client = _client(address)
+    client = job_client(address)
     previous = sweep_jobs(client, name, address)
     live = [j for j in previous if not j.status.is_terminal()]
     if live:

@@ -1,4 +1,4 @@
-"""``sweep list`` / ``status`` / ``cancel``: a sweep's state from its directory alone, without Ray or MLflow.
+"""``sweep list`` / ``status`` / ``cancel`` / ``stop``: a sweep's state from its directory alone, without Ray or MLflow.
 
 What a sweep directory says (:mod:`geoadapt.sweep.tracking.directory`): ``sweep.json`` (its name, metric, mode and
 trial count), the run journal (each trial's status: :mod:`geoadapt.sweep.tracking.journal`), ``done/`` (each
@@ -8,8 +8,11 @@ A sweep's status is one of
 
 * ``running``: a live driver holds the lock;
 * ``finished``: no driver, and every trial finished or failed;
+* ``cancelled``: no driver, trials left, and the last one stopped on request (``sweep cancel``, ``sweep stop``);
 * ``failed``: no driver, and the last one ended on an error;
-* ``interrupted``: no driver, trials left (Ctrl-C, ``sweep cancel``, a killed driver): ``sweep resume`` finishes it.
+* ``interrupted``: no driver, trials left (Ctrl-C, SIGTERM, a tracking outage, a killed driver).
+
+Every state but ``running`` and ``finished`` is finished by ``sweep resume``.
 
 A sweep started by code older than the lock has no lock file: it reads as running while its journal or Tune's state
 changed within :data:`LEGACY_LIVE_S` (its pid is unknown, so ``cancel`` refuses it).
@@ -28,10 +31,10 @@ from typing import Any
 
 from geoadapt.errors import UsageError
 from geoadapt.sweep.tracking.directory import DEFAULT_ROOT, DONE_DIR, SWEEP_FILE, TUNE_DIR, find_sweep, read_meta
-from geoadapt.sweep.tracking.driver import has_lock_file, last_outcome, live_driver
+from geoadapt.sweep.tracking.driver import has_lock_file, last_outcome, live_driver, request_stop
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, replay
 
-STATUSES = ("running", "finished", "interrupted", "failed")
+STATUSES = ("running", "finished", "cancelled", "interrupted", "failed")
 LEGACY_LIVE_S = 120.0
 
 
@@ -83,8 +86,8 @@ def sweep_status(sweep_dir: str | Path, trials: bool = False) -> dict[str, Any]:
         status = "running"
     elif total is not None and counts["FINISHED"] + counts["FAILED"] >= total:
         status = "finished"
-    elif last is not None and last.get("outcome") == "failed":
-        status = "failed"
+    elif last is not None and last.get("outcome") in ("failed", "cancelled"):
+        status = last["outcome"]
     elif total is None and last is not None and last.get("outcome") == "finished":
         status = "finished"
     else:
@@ -149,36 +152,51 @@ def format_status(s: dict[str, Any]) -> str:
 
 
 def format_cancel(r: dict[str, Any]) -> str:
-    """``sweep cancel``'s result as text (``--json`` prints the mapping)."""
+    """``sweep cancel`` / ``stop``'s result as text (``--json`` prints the mapping)."""
     if r["stopped"]:
-        return f"sweep {r['sweep']}: stopped (its driver, pid {r['pid']}, exited on {r['signal']}); resume with: " \
+        return f"sweep {r['sweep']}: stopped (its driver, pid {r['pid']}, exited, cancelled); resume with: " \
                f"{r['resume']}"
+    if r["signal"] is None:
+        return f"sweep {r['sweep']}: asked its driver (pid {r['pid']}) to stop gracefully (running trials finish, " \
+               f"no new trial starts); resume later with: {r['resume']}"
     return f"sweep {r['sweep']}: asked its driver (pid {r['pid']}) to stop with {r['signal']}; resume later with: " \
            f"{r['resume']}"
 
 
 def cancel_sweep(name_or_path: str | Path, storage: str | Path | None = None, wait_s: float = 0.0
                  ) -> dict[str, Any]:
-    """Stop a running sweep as Ctrl-C would: SIGINT to its driver, which ends its trials, marks their runs
-    killed and exits; ``sweep resume`` then finishes the sweep. With ``wait_s``, wait up to that long for the
-    driver to exit. A sweep that is not running is a :class:`UsageError`."""
+    """``sweep cancel``: :func:`stop_sweep` now."""
+    return stop_sweep(name_or_path, storage, wait_s=wait_s)
+
+
+def stop_sweep(name_or_path: str | Path, storage: str | Path | None = None, *, graceful: bool = False,
+               wait_s: float = 0.0, by: str = "sweep cancel") -> dict[str, Any]:
+    """Stop a running sweep, the stop recorded as asked for (``stop.json``, so it ends ``cancelled``): now (SIGINT
+    to its driver, which ends its trials, marks their runs killed and exits), or ``graceful`` (no signal: the
+    driver starts no new trial, lets the running ones finish, then exits). ``sweep resume`` then finishes the
+    sweep. With ``wait_s``, wait up to that long for the driver to exit. A sweep that is not running is a
+    :class:`UsageError`; a graceful stop works wherever the sweep directory is shared, a signal only on the
+    driver's host."""
     sweep_dir = find_sweep(name_or_path, storage)
     status = sweep_status(sweep_dir)
     if status["status"] != "running":
         raise UsageError(f"sweep {status['name']} is not running ({status['status']}, {status['done']}/"
-                         f"{status['total'] if status['total'] is not None else '?'} done); nothing to cancel")
+                         f"{status['total'] if status['total'] is not None else '?'} done); nothing to stop")
     pid, host = status["pid"], status["host"]
     if pid is None:
         raise UsageError(f"sweep {status['name']}: its driver's pid is not recorded (started by older code); "
                          "stop it where it runs (Ctrl-C)")
-    if host != socket.gethostname():
-        raise UsageError(f"sweep {status['name']}: its driver runs on {host} (pid {pid}); cancel it there")
-    try:
-        os.kill(int(pid), signal.SIGINT)
-    except ProcessLookupError:
-        raise UsageError(f"sweep {status['name']}: its driver (pid {pid}) has just exited") from None
-    except PermissionError:
-        raise UsageError(f"sweep {status['name']}: not allowed to signal its driver (pid {pid})") from None
+    if not graceful and host != socket.gethostname():
+        raise UsageError(f"sweep {status['name']}: its driver runs on {host} (pid {pid}); cancel it there (or "
+                         "`sweep stop --graceful`, which needs no signal)")
+    request_stop(sweep_dir, "graceful" if graceful else "now", by)
+    if not graceful:
+        try:
+            os.kill(int(pid), signal.SIGINT)
+        except ProcessLookupError:
+            raise UsageError(f"sweep {status['name']}: its driver (pid {pid}) has just exited") from None
+        except PermissionError:
+            raise UsageError(f"sweep {status['name']}: not allowed to signal its driver (pid {pid})") from None
     stopped = False
     deadline = time.monotonic() + wait_s
     while wait_s > 0:
@@ -188,5 +206,6 @@ def cancel_sweep(name_or_path: str | Path, storage: str | Path | None = None, wa
         if time.monotonic() > deadline:
             break
         time.sleep(0.2)
-    return {"sweep": status["name"], "path": str(sweep_dir), "pid": pid, "signal": "SIGINT", "stopped": stopped,
+    return {"sweep": status["name"], "path": str(sweep_dir), "pid": pid, "mode": "graceful" if graceful else "now",
+            "signal": None if graceful else "SIGINT", "stopped": stopped,
             "resume": f"geoadapt sweep resume {sweep_dir}"}

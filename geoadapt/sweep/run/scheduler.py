@@ -5,14 +5,20 @@ Tune's ``FIFOScheduler`` looks for the next trial to run from the first trial of
 its event loop, so a sweep's driver does work in proportion to the trials already finished, over and over: a cost
 per trial that grows with the sweep (``geoadapt bench sweep --trials 256 2048``). Finished trials (TERMINATED,
 ERROR) stay finished while the driver runs, so :class:`FifoScheduler` starts its search past them.
+
+Both schedulers a sweep uses (:class:`GatedFifo`, and :class:`GatedAsha` for early stopping) sit behind a
+:class:`Gate` that ``sweep stop --graceful`` closes: no trial starts after it.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from ray.tune.experiment import Trial
-from ray.tune.schedulers import FIFOScheduler
+from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
+
+from geoadapt.sweep.tracking.driver import STOP_FILE, stop_request
 
 _FINISHED = (Trial.TERMINATED, Trial.ERROR)
 
@@ -40,3 +46,49 @@ class FifoScheduler(FIFOScheduler):
                 if trials[index].status == status:
                     return trials[index]
         return None
+
+
+class Gate:
+    """A scheduler's gate for ``sweep stop --graceful``: once the sweep's stop request (``stop.json`` in its
+    directory, :func:`geoadapt.sweep.tracking.driver.stop_request`) asks for a graceful stop, the scheduler starts
+    no trial, and the running ones go on to their end. Only the directory is pickled with the scheduler, so a
+    restored sweep's scheduler reads the request of the driver that resumes it."""
+
+    def __init__(self, sweep_dir: str | None = None) -> None:
+        self.sweep_dir = sweep_dir
+        self._seen: tuple[float, bool] = (-1.0, False)  # (the request file's mtime, graceful)
+
+    def closed(self) -> bool:
+        if self.sweep_dir is None:
+            return False
+        path = Path(self.sweep_dir) / STOP_FILE
+        try:
+            mtime = path.stat().st_mtime
+        except OSError:
+            return False
+        if mtime != self._seen[0]:
+            request = stop_request(self.sweep_dir)
+            self._seen = (mtime, request is not None and request.get("mode") == "graceful")
+        return self._seen[1]
+
+
+class GatedFifo(FifoScheduler):
+    """:class:`FifoScheduler` behind a :class:`Gate`."""
+
+    def __init__(self, sweep_dir: str | None = None) -> None:
+        super().__init__()
+        self.gate = Gate(sweep_dir)
+
+    def choose_trial_to_run(self, tune_controller: Any) -> Trial | None:
+        return None if self.gate.closed() else super().choose_trial_to_run(tune_controller)
+
+
+class GatedAsha(ASHAScheduler):
+    """Tune's ``ASHAScheduler`` behind a :class:`Gate` (early stopping)."""
+
+    def __init__(self, sweep_dir: str | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.gate = Gate(sweep_dir)
+
+    def choose_trial_to_run(self, tune_controller: Any) -> Trial | None:
+        return None if self.gate.closed() else super().choose_trial_to_run(tune_controller)

@@ -222,7 +222,7 @@ class TrackingCallback(Callback):
         best_text = f"{best:.4g}" if best is not None else "-"
         line = (f"sweep: {counts['TERMINATED']}/{total} done, {counts['RUNNING']} running, "
                 f"{counts['ERROR']} failed, best {self.objective.metric} {best_text}{self._eta_text(now, done, total)}")
-        if line == self._last_line and not force:
+        if line == self._last_line and not (force and sys.stderr.isatty()):  # a tty's last line needs its newline
             return
         self._last_print = now
         self._last_line = line

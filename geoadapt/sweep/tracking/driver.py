@@ -5,8 +5,13 @@ runs, with its pid, host and start time written in the file. The kernel releases
 however it ends (SIGKILL included), so "the lock is held" is "a driver is alive": a reader that can take a shared
 lock knows that none is. The file descriptor is not inherited by the driver's children (Python opens files
 non-inheritable), so an orphaned Ray process never keeps a dead driver's lock. A driver that ends writes its
-outcome (finished, interrupted, failed) to ``driver.json``; a SIGKILLed one writes nothing, and the sweep reads as
-interrupted. Two drivers of one sweep cannot run at once: the second one's lock fails first.
+outcome (finished, cancelled, interrupted, failed) to ``driver.json``; a SIGKILLed one writes nothing, and the sweep
+reads as interrupted. Two drivers of one sweep cannot run at once: the second one's lock fails first.
+
+A stop asked for from outside (``sweep cancel``, ``sweep stop [--graceful]``) is written to ``stop.json`` before
+the driver is signalled (:func:`request_stop`): the driver reads it to tell a cancellation from an interruption,
+and a graceful stop (no new trial starts, running trials finish) from an immediate one. A driver that starts
+removes the request an earlier one left.
 """
 
 from __future__ import annotations
@@ -26,6 +31,34 @@ from geoadapt.files import atomic_write
 
 LOCK_FILE = "driver.lock"
 DRIVER_FILE = "driver.json"
+STOP_FILE = "stop.json"
+STOP_MODES = ("now", "graceful")
+
+
+def request_stop(sweep_dir: str | Path, mode: str, by: str) -> dict[str, Any]:
+    """Ask the sweep's driver to stop (``mode`` ``now`` or ``graceful``), as ``by`` (the command) asks; a graceful
+    request does not weaken an immediate one already made."""
+    if mode not in STOP_MODES:
+        raise ValueError(f"stop mode {mode!r}: one of {', '.join(STOP_MODES)}")
+    earlier = stop_request(sweep_dir)
+    if earlier is not None and earlier.get("mode") == "now":
+        mode = "now"
+    request = {"mode": mode, "by": by, "at": time.time(), "pid": os.getpid()}
+    atomic_write(Path(sweep_dir) / STOP_FILE, json.dumps(request))
+    return request
+
+
+def stop_request(sweep_dir: str | Path) -> dict[str, Any] | None:
+    """The stop asked of the sweep's driver (``mode``, ``by``, ``at``), or None."""
+    try:
+        request = json.loads((Path(sweep_dir) / STOP_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return request if isinstance(request, dict) and request.get("mode") in STOP_MODES else None
+
+
+def clear_stop_request(sweep_dir: str | Path) -> None:
+    (Path(sweep_dir) / STOP_FILE).unlink(missing_ok=True)
 
 
 def _read_lock(fd: int) -> dict[str, Any]:
@@ -115,7 +148,7 @@ class DriverLock:
         return self
 
     def finish(self, outcome: str, error: str | None = None) -> None:
-        """Record how this driver ended (``finished``, ``interrupted`` or ``failed``)."""
+        """Record how this driver ended (``finished``, ``cancelled``, ``interrupted`` or ``failed``)."""
         self.outcome = outcome
         if self.sweep_dir.is_dir():  # a run that failed before anything was recorded removes its directory
             atomic_write(self.sweep_dir / DRIVER_FILE, json.dumps({**self.info, "outcome": outcome,

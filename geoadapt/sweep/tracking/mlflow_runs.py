@@ -399,11 +399,14 @@ class SweepTracker:
         self._put("bind_sweep", None)
         return self.state["parent_run_id"]
 
-    def end_sweep(self, status: str, summary: Mapping[str, float] | None = None) -> None:
+    def end_sweep(self, status: str, summary: Mapping[str, float] | None = None,
+                  tags: Mapping[str, str] | None = None) -> None:
         if self.state["parent_run_id"] is None and not self._creating(None):
             return
         if summary:
             self.log_final(None, summary)
+        for name, value in (tags or {}).items():
+            self._put("set_tag", None, key=name, value=value)
         self._put("set_terminated", None, status=status, end_ms=int(time.time() * 1000))
 
     # -- trials -----------------------------------------------------------------------------------------------
