@@ -66,23 +66,35 @@ def test_run_journal_drops_a_line_cut_short_by_a_killed_driver(tmp_path):
         read_run_map(tmp_path)
 
 
-def test_progress_line_shows_an_eta(capsys, monkeypatch):
-    """With 2 of 10 trials done 30 s after this driver started (none done then), 8 are left at 15 s each."""
+def test_progress_line_shows_an_eta_and_counts_what_the_journal_counts(capsys, monkeypatch):
+    """With 2 of 10 trials done 30 s after this driver started (none done then), 8 are left at 15 s each; a trial
+    Tune marked TERMINATED when a stop ended it (its run not finished in the journal) is neither done nor best."""
+    from types import SimpleNamespace
+
     from geoadapt.sweep.spec.model import Objective
     from geoadapt.sweep.spec.plan import Plan
     from geoadapt.sweep.tracking.callback import TrackingCallback, format_eta
 
     class T:
-        def __init__(self, status, value=None):
-            self.status, self.last_result = status, {"eval/success_rate": value} if value is not None else {}
+        def __init__(self, status, key, value=None):
+            self.status, self.key = status, key
+            self.last_result = {"eval/success_rate": value} if value is not None else {}
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
     cb = TrackingCallback("unused", Objective(), Plan(total=10), progress=True)
-    cb._print([T("RUNNING"), T("PENDING")], force=True, now=100.0)
-    cb._print([T("TERMINATED", 0.5), T("TERMINATED", 0.75), T("RUNNING")], force=True, now=130.0)
+    journal = {"trials": {}}
+    cb._tracker = SimpleNamespace(state=journal)
+    monkeypatch.setattr(cb, "key", lambda trial: trial.key)
+    cb._print([T("RUNNING", "a"), T("PENDING", "b")], force=True, now=100.0)
+    journal["trials"] = {"a": {"status": "FINISHED"}, "b": {"status": "FINISHED"}, "d": {"status": "RUNNING"}}
+    cb._print([T("TERMINATED", "a", 0.5), T("TERMINATED", "b", 0.75), T("RUNNING", "c"),
+               T("TERMINATED", "d", 0.9)], force=True, now=130.0)
+    cb._print([T("TERMINATED", "a", 0.5), T("TERMINATED", "b", 0.75), T("RUNNING", "c"),
+               T("TERMINATED", "d", 0.9)], force=True, now=131.0)  # the same line again: not printed twice
     lines = capsys.readouterr().err.splitlines()
     assert lines[0].endswith("ETA -")
     assert lines[1] == "sweep: 2/10 done, 1 running, 0 failed, best eval/success_rate 0.75, ETA 2m00s"
+    assert len(lines) == 2
     assert format_eta(3725) == "1h02m"
 
 

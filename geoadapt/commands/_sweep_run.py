@@ -22,17 +22,19 @@ EXIT_CODES = {"finished": 0, "cancelled": 130, "interrupted": 130, "failed": 1}
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """Until the driver catches stops itself (it holds the sweep's lock), SIGTERM stops the command as Ctrl-C
-    does, so that a stop before anything is recorded is said as well."""
+def _stops_as_interrupts() -> Iterator[None]:
+    """Until the driver catches stops itself (once it holds the sweep's lock), SIGINT and SIGTERM stop the command
+    as Ctrl-C does, so that a stop before anything is recorded is said as well; a SIGINT that a shell's background
+    job inherited as ignored counts too (``sweep cancel`` sends it)."""
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _say(line: str) -> None:
@@ -93,7 +95,7 @@ def run_action(args: argparse.Namespace) -> int:
     from geoadapt.sweep.tracking.directory import sweep_dir_for
 
     sweep_dir = None
-    with _sigterm_as_interrupt():
+    with _stops_as_interrupts():
         try:
             loaded = load_spec(args.spec)
             if args.dry_run:
@@ -115,7 +117,7 @@ def resume_action(args: argparse.Namespace) -> int:
     from geoadapt.sweep.tracking.directory import find_sweep
 
     sweep_dir = find_sweep(args.sweep, args.storage)
-    with _sigterm_as_interrupt():
+    with _stops_as_interrupts():
         try:
             if not _resumable(args):
                 return 0

@@ -247,6 +247,7 @@ def _drive(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tup
         where = address or _ray_address()
         _say(progress, f"joining Ray at {where}" if where else "starting Ray (in-process, 127.0.0.1)")
         init_ray(address, SweepTracker(sweep_dir).tracking_uri)
+        stops.reinstall()
         quiet_ray(verbose)
         stops.check()
         ctx = sweep_context(loaded, sweep_dir, faults, read_meta(sweep_dir).get("cache_dir"))

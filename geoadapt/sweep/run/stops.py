@@ -77,6 +77,13 @@ class StopControl:
                 self._saved[sig] = signal.signal(sig, self._on_signal)
         return self
 
+    def reinstall(self) -> None:
+        """Catch SIGINT and SIGTERM again: Ray's core worker installs its own SIGTERM handler (in C++, unseen by
+        ``signal.getsignal``) when ``ray.init`` connects, which would end the driver with a stack dump."""
+        if self._saved:
+            for sig in _SIGNALS:
+                signal.signal(sig, self._on_signal)
+
     def __exit__(self, *exc: Any) -> None:
         for sig, handler in self._saved.items():
             signal.signal(sig, handler)

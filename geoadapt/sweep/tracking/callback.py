@@ -210,18 +210,24 @@ class TrackingCallback(Callback):
         now = time.monotonic() if now is None else now
         if not force and now - self._last_print < 1.0:
             return
-        counts = {"TERMINATED": 0, "RUNNING": 0, "ERROR": 0, "PENDING": 0, "PAUSED": 0}
-        best = None
+        # done and failed as the run journal has them (what the outcome counts): Tune marks the trials it stops
+        # on a stop TERMINATED too
+        journal = self.tracker.state["trials"]
+        counts = {"FINISHED": 0, "FAILED": 0}
+        for entry in journal.values():
+            counts[entry["status"]] = counts.get(entry["status"], 0) + 1
+        running, best = 0, None
         for t in trials:
-            counts[t.status] = counts.get(t.status, 0) + 1
-            value = (t.last_result or {}).get(self.objective.metric) if t.status == "TERMINATED" else None
+            running += t.status == "RUNNING"
+            finished = t.status == "TERMINATED" and (journal.get(self.key(t)) or {}).get("status") == "FINISHED"
+            value = (t.last_result or {}).get(self.objective.metric) if finished else None
             if isinstance(value, int | float) and not math.isnan(value) and self.objective.better(value, best):
                 best = value
         total = self.plan.total
-        done = counts["TERMINATED"] + counts["ERROR"]
+        done = counts["FINISHED"] + counts["FAILED"]
         best_text = f"{best:.4g}" if best is not None else "-"
-        line = (f"sweep: {counts['TERMINATED']}/{total} done, {counts['RUNNING']} running, "
-                f"{counts['ERROR']} failed, best {self.objective.metric} {best_text}{self._eta_text(now, done, total)}")
+        line = (f"sweep: {counts['FINISHED']}/{total} done, {running} running, {counts['FAILED']} failed, best "
+                f"{self.objective.metric} {best_text}{self._eta_text(now, done, total)}")
         if line == self._last_line and not (force and sys.stderr.isatty()):  # a tty's last line needs its newline
             return
         self._last_print = now
