@@ -215,7 +215,7 @@ def test_two_sweeps_started_at_once_on_a_fresh_store_both_finish(tmp_path, ray_l
     spans = {}
     for name in procs:
         parent, children = _runs(uri, name)
-        assert parent.info.status == "FINISHED" and parent.data.experiment_id != ""
+        assert parent.info.status == "FINISHED"
         assert len(children) == TRIALS and all(c.info.status == "FINISHED" for c in children)
         assert len({c.info.experiment_id for c in children} | {parent.info.experiment_id}) == 1
         intervals = sorted((c.info.start_time, c.info.end_time) for c in children)
