@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from faults import TESTS_DIR
 
 from geoadapt.bench.scaling import free_ports, processes_of, read_proc, session_of
 
@@ -465,10 +466,11 @@ tracking: {experiment: geoadapt-nodeloss}
 """
 
 # `geoadapt sweep run` with slow no-op trials (each report 0.5 s late), so that trials are running when the node goes
-SLOW_DRIVER = """\
+SLOW_DRIVER = f"import sys; sys.path.insert(0, {TESTS_DIR!r})\n" + """\
 import functools, sys
 from geoadapt import cli
-from geoadapt.sweep.run import FaultPlan, runner
+from faults import FaultPlan
+from geoadapt.sweep.run import runner
 faults = (FaultPlan({"target_class": "obs_align"}, sys.argv[1], mode="slow", seconds=float(sys.argv[2])),)
 runner.run_sweep = functools.partial(runner.run_sweep, faults=faults)
 sys.exit(cli.main(sys.argv[3:]))

@@ -261,7 +261,8 @@ def test_cancel_a_real_sweep_then_resume_finishes_it(tmp_path):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
     status = sweep_status(sweep_dir)
-    assert status["status"] == "interrupted" and status["done"] < 60
+    assert status["status"] == "cancelled" and status["done"] < 60  # asked for: the driver read the request
+    assert "cancelled with" in err.strip().splitlines()[-1]
     resumed = subprocess.run([*cli, "resume", "cancelme", "--quiet"], cwd=tmp_path, env=env, capture_output=True,
                              text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-2000:]

@@ -124,7 +124,8 @@ def _expected(cfg: dict, seeds: list[int]) -> list[float]:
 def group_sweep(tmp_path_factory, ray_local, mlflow_server):
     """A grid of two configs x 3 seeds (lcb): seed 1 of epsilon 0.1 raises once (retried), seed 2 of epsilon 0.3
     fails with no retry left (the trial fails), then ``sweep resume`` reruns it."""
-    from geoadapt.sweep.run import FaultPlan
+    from faults import FaultPlan
+
     from geoadapt.sweep.run.runner import resume_sweep, run_sweep
 
     tmp = tmp_path_factory.mktemp("groups")

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import ray
+from faults import FaultPlan
 from mlflow.tracking import MlflowClient
 
-from geoadapt.sweep.run import FaultPlan
 from geoadapt.sweep.run.runner import resume_sweep, run_sweep
 from geoadapt.sweep.spec import load_spec
 from geoadapt.sweep.tracking.directory import DONE_DIR

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
+from faults import TESTS_DIR
 from mlflow.tracking import MlflowClient
 
 from geoadapt.sweep.run.runner import resume_sweep
@@ -36,10 +37,11 @@ SLOW_S = 0.5  # per report: a trial of 3 iterations lasts ~1.5 s
 RAY_LINES = ("Tuner.restore", "Stop signal received", "Failed to fetch metrics", "logging.cc", "Traceback")
 
 #: A driver with slow trials; ``PHASE`` (an environment variable) wraps one of its steps to send it a stop itself.
-DRIVER = """\
+DRIVER = f"import sys; sys.path.insert(0, {TESTS_DIR!r})\n" + """\
 import functools, os, signal, sys
 from geoadapt import cli
-from geoadapt.sweep.run import FaultPlan, runner
+from faults import FaultPlan
+from geoadapt.sweep.run import runner
 from geoadapt.sweep.tracking import callback, schema
 
 faults = (FaultPlan({"target_class": "hard_switch"}, sys.argv[1], mode="slow", seconds=float(sys.argv[2])),)

@@ -13,6 +13,7 @@ import pytest
 from geoadapt.errors import UsageError
 from geoadapt.sweep import jobs
 from geoadapt.sweep.tracking.directory import SWEEP_FILE
+from geoadapt.sweep.tracking.driver import CANCEL_SIGNAL_ENV
 
 pytestmark = pytest.mark.exact
 
@@ -66,7 +67,7 @@ def test_the_runtime_env_carries_the_spec_and_the_stop_signal():
     env = jobs._runtime_env("name: x\n", '{"pip": ["geoadapt"], "env_vars": {"A": "1"}}')
     assert env["pip"] == ["geoadapt"]
     assert env["env_vars"] == {"A": "1", jobs.SPEC_ENV: "name: x\n", "RAY_JOB_STOP_SIGNAL": "SIGINT",
-                               "RAY_JOB_STOP_WAIT_TIME_S": str(jobs.STOP_WAIT_S)}
+                               "RAY_JOB_STOP_WAIT_TIME_S": str(jobs.STOP_WAIT_S), CANCEL_SIGNAL_ENV: "SIGINT"}
     for text, needle in (("{", "not JSON"), ("[1]", "JSON object"), ('{"env_vars": {"MLFLOW_TRACKING_URI": "x"}}',
                                                                       "--tracking-uri")):
         with pytest.raises(UsageError, match=needle):
@@ -96,6 +97,8 @@ def test_the_logs_read_back_as_progress_outcome_and_state():
     stopped = jobs.parse_logs(LOGS + json.dumps({**outcome, "interrupted": True}) + "\ngeoadapt sweep: interrupted "
                               "with 3/4 trials finished; resume with: geoadapt sweep resume /s/sub\n")
     assert jobs.sweep_state("FAILED", 130, stopped) == "interrupted"
+    cancelled = jobs.parse_logs(LOGS + json.dumps({**outcome, "interrupted": True, "state": "cancelled"}) + "\n")
+    assert jobs.sweep_state("FAILED", 130, cancelled) == "cancelled"  # the driver's own outcome
     failed = jobs.parse_logs(LOGS + "geoadapt sweep: error: tracking uri http://x: connection refused\n")
     assert jobs.sweep_state("FAILED", 2, failed) == "failed" and "connection refused" in failed["error"]
     finished = jobs.parse_logs('{"name": "sub", "status": "finished", "done": 4, "failed": 0, "total": 4}\n')

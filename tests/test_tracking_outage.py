@@ -14,11 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
+from faults import TESTS_DIR, FaultPlan
 from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 from mlflow_process import Server
 
-from geoadapt.sweep.run import FaultPlan
 from geoadapt.sweep.run.runner import resume_sweep, run_sweep
 from geoadapt.sweep.spec import load_spec
 from geoadapt.sweep.tracking.directory import DONE_DIR
@@ -117,10 +117,11 @@ def test_a_25_s_outage_mid_sweep_loses_nothing(tmp_path, ray_local, server):
     _check_runs(server.uri, "outage", total)
 
 
-DRIVER = """\
+DRIVER = f"import sys; sys.path.insert(0, {TESTS_DIR!r})\n" + """\
 import functools, sys
 from geoadapt import cli
-from geoadapt.sweep.run import FaultPlan, runner
+from faults import FaultPlan
+from geoadapt.sweep.run import runner
 faults = (FaultPlan({"target_class": "obs_align"}, sys.argv[1], mode="slow", seconds=float(sys.argv[2])),)
 runner.run_sweep = functools.partial(runner.run_sweep, faults=faults)
 sys.exit(cli.main(sys.argv[3:]))

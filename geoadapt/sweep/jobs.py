@@ -20,8 +20,9 @@ Jobs and sweeps
     Each submission is one Ray job, ``geoadapt-NAME-DATE-TIME-XXXX``, whose metadata names the sweep
     (:data:`META_SWEEP`), so that ``status``, ``logs`` and ``cancel`` take a job id or a sweep name (its latest
     job). ``cancel`` is Ray's ``stop_job``, and the job asks Ray to stop it with SIGINT and to wait
-    :data:`STOP_WAIT_S` before SIGKILL: the sweep's driver stops as it does on Ctrl-C or a local ``sweep cancel``
-    (its trials end, their runs are marked killed), and submitting the same spec again resumes it.
+    :data:`STOP_WAIT_S` before SIGKILL: the sweep's driver stops as it does on a local ``sweep cancel`` (its trials
+    end, their runs are marked killed, the sweep ends ``cancelled``: :data:`~geoadapt.sweep.tracking.driver.
+    CANCEL_SIGNAL_ENV` tells it that SIGINT is a cancellation), and submitting the same spec again resumes it.
 
 Ray 2.61 authenticates its HTTP API: the client reads the cluster's token from ``~/.ray/auth_token`` or the file
 ``RAY_AUTH_TOKEN_PATH`` names (``ray get-auth-token`` on the head prints it). Nothing here imports Ray until a
@@ -44,6 +45,7 @@ from typing import Any
 
 from geoadapt.errors import UsageError
 from geoadapt.sweep.tracking.directory import DEFAULT_ROOT, SWEEP_FILE, read_meta
+from geoadapt.sweep.tracking.driver import CANCEL_SIGNAL_ENV
 
 SPEC_ENV = "GEOADAPT_SWEEP_SPEC"
 META_SWEEP, META_STORAGE, META_TRACKING, META_SPEC = ("geoadapt.sweep", "geoadapt.storage", "geoadapt.tracking_uri",
@@ -135,7 +137,7 @@ def _runtime_env(spec_text: str, runtime_env_json: str | None) -> dict[str, Any]
     env_vars = dict(env.get("env_vars") or {})
     if "MLFLOW_TRACKING_URI" in env_vars:  # the driver gives it to every trial itself, from the sweep's record
         raise UsageError("--runtime-env-json: env_vars.MLFLOW_TRACKING_URI: give it as --tracking-uri")
-    env_vars.update({SPEC_ENV: spec_text, "RAY_JOB_STOP_SIGNAL": "SIGINT",
+    env_vars.update({SPEC_ENV: spec_text, "RAY_JOB_STOP_SIGNAL": "SIGINT", CANCEL_SIGNAL_ENV: "SIGINT",
                      "RAY_JOB_STOP_WAIT_TIME_S": str(STOP_WAIT_S)})
     return {**env, "env_vars": env_vars}
 
@@ -215,6 +217,8 @@ def sweep_state(ray_status: str, exit_code: int | None, parsed: dict[str, Any]) 
     if ray_status == "STOPPED":
         return "cancelled"
     outcome = parsed["outcome"] or {}
+    if outcome.get("state") in ("cancelled", "interrupted", "failed"):  # the driver's own word
+        return outcome["state"]
     if exit_code == 130 or outcome.get("interrupted"):
         return "interrupted"
     return "finished" if ray_status == "SUCCEEDED" else "failed"

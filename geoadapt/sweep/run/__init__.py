@@ -9,10 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from geoadapt.sweep.run.group import FaultPlan
-
 _RUNNER = ("SweepOutcome", "init_ray", "resume_sweep", "run_sweep")
-__all__ = ["FaultPlan", *_RUNNER]
+__all__ = list(_RUNNER)
 
 
 def __getattr__(name: str) -> Any:

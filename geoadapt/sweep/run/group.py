@@ -13,16 +13,13 @@ hands in ``report(TrialReport, checkpoint: bool)``.
 from __future__ import annotations
 
 import math
-import os
 import queue
 import shutil
 import tempfile
 import threading
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from geoadapt.sweep.run.seeds import reduce_evaluations, step_metrics
 from geoadapt.sweep.spec.model import Objective
@@ -31,39 +28,21 @@ from geoadapt.sweep.tracking.report import TrialReport
 Report = Callable[[TrialReport, bool], None]  # (report, with the trial's checkpoint)
 
 
-@dataclass(frozen=True)
-class FaultPlan:
-    """Deliberate faults for tests and drills: a trial whose config matches ``match`` fails ``times`` times (per
-    key) after ``after_reports`` per-iteration reports, by raising (``raise``) or by its worker process dying
-    (``exit``); ``nan`` makes it diverge instead (NaN losses and scores, ``diverged`` in its info, as
-    ``run_trial`` reports a diverged fit), and ``slow`` makes each of its reports take ``seconds`` longer (a trial
-    that lasts, for drills of faults elsewhere while trials run). ``marker_dir`` counts the failures so far."""
+class Fault(Protocol):
+    """A deliberate fault that tests and drills hand a sweep (``run_sweep(..., faults=...)``; the tests'
+    ``FaultPlan``): for a seed whose config it ``applies`` to, it ``diverges`` (NaN losses and scores,
+    ``diverged`` in the info, as ``run_trial`` reports a diverged fit) or, after each report from the
+    ``after_reports``-th on, ``fire``s (raises, ends the worker process, or sleeps). It travels to the trials'
+    workers with the sweep's context, pickled."""
 
-    match: dict[str, Any]
-    marker_dir: str
-    mode: str = "raise"
-    after_reports: int = 1
-    times: int = 1
-    seconds: float = 0.0  # the delay of a ``slow`` trial's every report
+    after_reports: int
 
-    def applies(self, cfg: dict[str, Any]) -> bool:
-        return all(cfg.get(k) == v for k, v in self.match.items())
+    @property
+    def diverges(self) -> bool: ...
 
-    def fire(self, key: str) -> None:
-        if self.mode == "nan":
-            return
-        if self.mode == "slow":
-            time.sleep(self.seconds)
-            return
-        marker = Path(self.marker_dir) / f"{key}.{self.mode}.failed"
-        count = int(marker.read_text()) if marker.exists() else 0
-        if count >= self.times:
-            return
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text(str(count + 1))
-        if self.mode == "exit":
-            os._exit(17)
-        raise RuntimeError(f"injected fault in trial {key}")
+    def applies(self, cfg: dict[str, Any]) -> bool: ...
+
+    def fire(self, key: str) -> None: ...
 
 
 class _Stopped(Exception):
@@ -76,7 +55,7 @@ class SeedGroup:
     ``workdir`` the checkpoint directory, where the first seed's artifacts end up."""
 
     def __init__(self, cfg: dict[str, Any], key: str, objective: Objective, trial_fn: Callable[..., Any],
-                 trial_kwargs: dict[str, Any], faults: tuple[FaultPlan, ...], state: dict[str, Any],
+                 trial_kwargs: dict[str, Any], faults: tuple[Fault, ...], state: dict[str, Any],
                  workdir: Path, report: Report) -> None:
         self.cfg, self.key, self.objective, self.trial_fn = cfg, key, objective, trial_fn
         self.trial_kwargs, self.faults, self.state, self.workdir, self.report = (
@@ -97,7 +76,7 @@ class SeedGroup:
     def _run_seed(self, i: int) -> None:
         unit_cfg = {**self.cfg, "seed": self.seeds[i]} if len(self.seeds) > 1 else self.cfg
         faults = [f for f in self.faults if f.applies(unit_cfg)]
-        diverge = any(f.mode == "nan" for f in faults)
+        diverge = any(f.diverges for f in faults)
         count = 0
 
         def report(metrics: dict[str, float], step: int) -> None:

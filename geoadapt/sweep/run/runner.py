@@ -37,7 +37,7 @@ from typing import Any
 import ray
 
 from geoadapt.errors import UsageError
-from geoadapt.sweep.run.group import FaultPlan
+from geoadapt.sweep.run.group import Fault
 from geoadapt.sweep.run.stops import StopControl, StopRequested, quiet_ray
 from geoadapt.sweep.run.tuning import (
     cache_dir_for,
@@ -151,7 +151,7 @@ def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str, prov
 
 
 def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: str | None = None,
-              storage: str | Path | None = None, faults: tuple[FaultPlan, ...] = (), progress: bool = True,
+              storage: str | Path | None = None, faults: tuple[Fault, ...] = (), progress: bool = True,
               verbose: bool = False) -> SweepOutcome:
     """Run a validated spec to the end (or until it is stopped) and return its outcome."""
     spec = loaded.spec
@@ -181,7 +181,7 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
     return outcome
 
 
-def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults: tuple[FaultPlan, ...] = (),
+def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults: tuple[Fault, ...] = (),
                  progress: bool = True, tracking_uri: str | None = None, verbose: bool = False) -> SweepOutcome:
     """Finish a sweep whose driver stopped (any outcome but finished: Ctrl-C, ``sweep cancel``, SIGKILL, a lost
     node): no finished trial is rerun and every trial keeps its one MLflow run. ``tracking_uri``: the sweep's
@@ -234,7 +234,7 @@ def _say(progress: bool, line: str) -> None:
         print(f"geoadapt sweep: {line}", file=sys.stderr, flush=True)
 
 
-def _drive(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tuple[FaultPlan, ...], progress: bool,
+def _drive(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tuple[Fault, ...], progress: bool,
            verbose: bool, stops: StopControl, restore: bool) -> SweepOutcome:
     """Ray, the actors, the Tuner, with a stop honoured between each and inside Tune's loop (:mod:`.stops`); then
     the books are closed, whatever happened."""

@@ -32,7 +32,7 @@ from typing import Any
 
 from ray.tune import Callback
 
-from geoadapt.sweep.tracking.driver import STOP_FILE, clear_stop_request, stop_request
+from geoadapt.sweep.tracking.driver import CANCEL_SIGNAL_ENV, STOP_FILE, clear_stop_request, stop_request
 
 #: Tune's handler for its graceful stop (SIGUSR1, and SIGINT unless disabled), by its function's name.
 TUNE_HANDLER = "signal_interrupt_tune_run"
@@ -105,8 +105,10 @@ class StopControl:
 
     @property
     def cancelled(self) -> bool:
-        """A stop asked for by a command (``sweep cancel``, ``sweep stop``), not by a signal alone."""
-        return self.request is not None
+        """A stop asked for by a command (``sweep cancel``, ``sweep stop``, a submitted sweep's ``cancel``), not by
+        a signal alone."""
+        by_job = self.signal_name is not None and os.environ.get(CANCEL_SIGNAL_ENV) == self.signal_name
+        return by_job or self.request is not None
 
     def now(self) -> bool:
         """An immediate stop is asked for (a signal, or a request to stop now)."""

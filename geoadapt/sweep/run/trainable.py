@@ -34,7 +34,7 @@ from geoadapt.exiting import freeze_at_exit
 from geoadapt.files import atomic_write
 from geoadapt.results import TrialResult
 from geoadapt.sweep.run.actors import PoolEvaluator, frozen_bases
-from geoadapt.sweep.run.group import FaultPlan, SeedGroup
+from geoadapt.sweep.run.group import Fault, SeedGroup
 from geoadapt.sweep.run.seeds import group_metrics
 from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import Objective
@@ -61,7 +61,7 @@ class SweepContext:
     planned: tuple[TrialEntry, ...] | ray.ObjectRef | None = None  # the plan's entries (grid, random), or their ref
     objective: Objective = Objective()
     trial_fn: str = "run_trial"
-    faults: tuple[FaultPlan, ...] = ()
+    faults: tuple[Fault, ...] = ()
     cache_dir: str | None = None  # the artifact cache of every trial (run_trial's cache_dir)
     coalesce_s: float = 0.0  # iteration rows sent at most this often (0: each on its own, for a scheduler)
 

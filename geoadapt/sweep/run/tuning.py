@@ -19,7 +19,7 @@ from ray.tune.logger import JsonLoggerCallback
 from geoadapt.cache import CACHE_ENV
 from geoadapt.errors import UsageError
 from geoadapt.sweep.run.actors import NAMESPACE, base_policy_actor, rollout_names, rollout_pool
-from geoadapt.sweep.run.group import FaultPlan
+from geoadapt.sweep.run.group import Fault
 from geoadapt.sweep.run.scheduler import GatedAsha, GatedFifo
 from geoadapt.sweep.run.search import optuna_search
 from geoadapt.sweep.run.stops import StopCallback, StopControl
@@ -95,7 +95,7 @@ def cache_dir_for(sweep_dir: Path) -> str:
     return os.environ.get(CACHE_ENV) or str(sweep_dir.parent / "cache")
 
 
-def sweep_context(loaded: LoadedSpec, sweep_dir: Path, faults: tuple[FaultPlan, ...], cache_dir: str | None = None
+def sweep_context(loaded: LoadedSpec, sweep_dir: Path, faults: tuple[Fault, ...], cache_dir: str | None = None
              ) -> SweepContext:
     spec = loaded.spec
     planned = None if loaded.plan.trials is None else ray.put(loaded.plan.trials)  # fetched once per worker process

@@ -33,6 +33,9 @@ LOCK_FILE = "driver.lock"
 DRIVER_FILE = "driver.json"
 STOP_FILE = "stop.json"
 STOP_MODES = ("now", "graceful")
+#: Names the signal that, for this driver, is a cancellation (a submitted sweep's job is stopped by Ray's jobs API
+#: with it, from a machine that cannot write the sweep's stop request).
+CANCEL_SIGNAL_ENV = "GEOADAPT_CANCEL_SIGNAL"
 
 
 def request_stop(sweep_dir: str | Path, mode: str, by: str) -> dict[str, Any]:
