@@ -11,8 +11,10 @@ The three subpackages follow the data, and each imports only the ones before it:
     tracking/  the sweep's directory (directory.py: sweep.json, done/, tune/), the MLflow run layout and its
                append-only trial -> run journal (mlflow_runs.py), TrialReport, the one encoding of a result
                in Tune's metric dict (report.py), the driver's Tune callback that writes MLflow and shows
-               progress (callback.py), and provenance (provenance.py).
-    run/       the runner (runner.py: Ray, actors, Tuner, outcome), the thin trainable (trainable.py:
+               progress (callback.py), provenance (provenance.py), the driver's lock, outcome and stop requests
+               (driver.py), and the shared sqlite store's first contact under a lock (schema.py).
+    run/       the runner (runner.py: the parent run, the phases, the outcome), Ray and the Tuner (tuning.py),
+               the stops (stops.py: signals, cancel, graceful stop), the thin trainable (trainable.py:
                TrialEntry -> run_trial -> TrialReport), the lock-step seeds of a trial (group.py) and their
                aggregates (seeds.py), the shared actors (actors.py) and the Optuna searcher (search.py).
 

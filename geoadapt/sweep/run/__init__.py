@@ -1,6 +1,7 @@
-"""Running a sweep on Ray: the runner (:mod:`.runner`), the thin trainable (:mod:`.trainable`), a trial's seeds
-in lock step (:mod:`.group`) and their aggregates (:mod:`.seeds`), the shared actors (:mod:`.actors`) and the
-Optuna searcher (:mod:`.search`).
+"""Running a sweep on Ray: the runner (:mod:`.runner`), Ray and the Tuner (:mod:`.tuning`), how a driver stops
+(:mod:`.stops`), the schedulers (:mod:`.scheduler`), the thin trainable (:mod:`.trainable`), a trial's seeds in
+lock step (:mod:`.group`) and their aggregates (:mod:`.seeds`), the shared actors (:mod:`.actors`) and the Optuna
+searcher (:mod:`.search`).
 
 The runner's names are loaded on first use: every trial's worker process imports this package (to unpickle the
 trainable) and must not pay for the driver's imports (MLflow, Optuna, the callback)."""
