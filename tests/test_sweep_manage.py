@@ -277,3 +277,89 @@ def test_cancel_a_real_sweep_then_resume_finishes_it(tmp_path):
     from mlflow.tracking import MlflowClient
 
     assert MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").search_registered_models() == []
+
+
+@pytest.mark.exact
+def test_graceful_stop_writes_the_request_and_sends_no_signal_and_a_cancelled_sweep_reads_so(tmp_path):
+    from geoadapt.sweep.manage import stop_sweep
+    from geoadapt.sweep.run.scheduler import Gate
+    from geoadapt.sweep.tracking.driver import STOP_FILE, stop_request
+
+    sweep_dir = _fake_sweep(tmp_path, "g", 4, {"a": "FINISHED", "b": "RUNNING"})
+    gate = Gate(str(sweep_dir))
+    assert not gate.closed()
+    proc = _hold(sweep_dir)
+    try:
+        result = stop_sweep("g", tmp_path, graceful=True, by="sweep stop --graceful")
+        assert result["mode"] == "graceful" and result["signal"] is None and not result["stopped"]
+        time.sleep(0.3)
+        assert proc.poll() is None  # no signal: the driver goes on (its running trials finish)
+        assert stop_request(sweep_dir)["mode"] == "graceful" and gate.closed()  # no new trial starts
+        now = stop_sweep("g", tmp_path, wait_s=10)  # then an immediate stop on top of it
+        assert now["stopped"] and stop_request(sweep_dir)["mode"] == "now"
+        stop_sweep_later = stop_request(sweep_dir)
+        assert stop_sweep_later["by"] == "sweep cancel"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+    record = json.loads((sweep_dir / DRIVER_FILE).read_text())
+    (sweep_dir / DRIVER_FILE).write_text(json.dumps({**record, "outcome": "cancelled"}))  # as a real driver writes
+    assert sweep_status(sweep_dir)["status"] == "cancelled"
+    assert (sweep_dir / STOP_FILE).is_file()
+    with DriverLock(sweep_dir, "resume"):
+        pass
+    from geoadapt.sweep.run.stops import StopControl
+
+    with StopControl(sweep_dir, announce=False):  # a driver that starts drops an earlier driver's request
+        assert not (sweep_dir / STOP_FILE).exists()
+
+
+@pytest.mark.exact
+def test_the_driver_records_a_signal_and_stops_where_it_checks(tmp_path, monkeypatch):
+    from geoadapt.sweep.run.stops import StopControl, StopRequested
+    from geoadapt.sweep.tracking.driver import CANCEL_SIGNAL_ENV, request_stop
+
+    monkeypatch.delenv(CANCEL_SIGNAL_ENV, raising=False)
+    before = signal.getsignal(signal.SIGTERM)
+    with StopControl(tmp_path, announce=False) as stops:
+        stops.check()  # nothing asked
+        os.kill(os.getpid(), signal.SIGTERM)  # recorded, not raised
+        assert stops.signal_name == "SIGTERM" and stops.outcome() == "interrupted"
+        with pytest.raises(StopRequested):
+            stops.check()
+        with stops.held():
+            os.kill(os.getpid(), signal.SIGINT)  # a second one while the books close: recorded only
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)  # a third outside: at once
+        request_stop(tmp_path, "now", "sweep cancel")
+        assert stops.outcome() == "cancelled"
+    assert signal.getsignal(signal.SIGTERM) == before
+    with StopControl(tmp_path, announce=False) as stops:
+        request_stop(tmp_path, "graceful", "sweep stop --graceful")
+        stops.check(trials_running=True)  # trials run: a graceful stop waits for them
+        with pytest.raises(StopRequested):
+            stops.check()
+    monkeypatch.setenv(CANCEL_SIGNAL_ENV, "SIGINT")  # a submitted sweep's job is cancelled with SIGINT
+    with StopControl(tmp_path, announce=False) as stops:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stops.outcome() == "cancelled"
+
+
+@pytest.mark.exact
+@pytest.mark.parametrize(("state", "sig", "code", "said"), [
+    ("finished", None, 0, None), ("finished", "SIGINT", 0, "came after the last trial ended"),
+    ("cancelled", None, 130, "cancelled with 1/3"), ("interrupted", "SIGINT", 130, "interrupted (SIGINT) with"),
+    ("interrupted", "SIGTERM", 143, "interrupted (SIGTERM) with"), ("failed", None, 1, "failed (RuntimeError: x)")])
+def test_each_outcome_has_its_exit_code_and_its_last_line(state, sig, code, said, tmp_path, capsys):
+    from geoadapt.commands._sweep_run import report_outcome
+    from geoadapt.sweep.run.runner import SweepOutcome
+
+    outcome = SweepOutcome(sweep_dir=tmp_path, tracking_uri="sqlite:///x.db", parent_run_id="p", total=3,
+                           finished=1 if state != "finished" else 3, failed=0, stopped=0, state=state, best=None,
+                           wall_s=1.0, signal=sig, error="RuntimeError: x" if state == "failed" else None)
+    assert report_outcome(outcome) == code
+    out, err = capsys.readouterr()
+    assert json.loads(out)["state"] == state
+    if said is not None:
+        assert said in err and f"geoadapt sweep resume {tmp_path}" in err.strip().splitlines()[-1]
