@@ -154,8 +154,8 @@ def format_status(s: dict[str, Any]) -> str:
 def format_cancel(r: dict[str, Any]) -> str:
     """``sweep cancel`` / ``stop``'s result as text (``--json`` prints the mapping)."""
     if r["stopped"]:
-        return f"sweep {r['sweep']}: stopped (its driver, pid {r['pid']}, exited, cancelled); resume with: " \
-               f"{r['resume']}"
+        how = f"exited on {r['signal']}" if r["signal"] else "exited once its running trials finished"
+        return f"sweep {r['sweep']}: stopped (its driver, pid {r['pid']}, {how}); resume with: {r['resume']}"
     if r["signal"] is None:
         return f"sweep {r['sweep']}: asked its driver (pid {r['pid']}) to stop gracefully (running trials finish, " \
                f"no new trial starts); resume later with: {r['resume']}"
