@@ -30,6 +30,7 @@ import os
 import shutil
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -268,6 +269,8 @@ def _drive(loaded: LoadedSpec, sweep_dir: Path, address: str | None, faults: tup
     except Exception as exc:  # the tracking callback gave up on the server where it could not stop Tune
         if not _caused_by(exc, TrackingOutage):
             error = exc
+            if verbose and not isinstance(exc, UsageError):
+                traceback.print_exc()  # the outcome keeps its first line only
     finally:
         with stops.held():
             if owned and ray.is_initialized():
