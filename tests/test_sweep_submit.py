@@ -240,7 +240,8 @@ def test_submitted_sweeps_finish_and_a_cancelled_one_resumes_when_submitted_agai
     follow = head.cli("logs", "joba", "--follow", timeout=60)  # the job has ended: the stream ends with it
     assert follow.returncode == 0 and '"finished": 4' in follow.stdout, follow.stderr[-2000:]
     assert "geoadapt job: geoadapt sweep resume" in head.cli("logs", "jobb").stdout  # the latest job's
-    assert "interrupted with" in head.cli("logs", first["job_id"]).stdout  # SIGINT: the driver stopped cleanly
+    # SIGINT from the jobs API: the driver stopped cleanly, and says it was cancelled (not merely interrupted)
+    assert "geoadapt sweep: cancelled with" in head.cli("logs", first["job_id"]).stdout
 
 
 def test_unknown_jobs_and_sweeps_are_one_line(head):
