@@ -222,8 +222,10 @@ def test_ppo_learns_a_near_goal() -> None:
     from geoadapt.rl.base_policies import BASE_PPO_CONFIG, TRAIN_MAX_EPISODE_STEPS
 
     torch.set_num_threads(1)
-    goal = (20.0, 0.0)  # two thirds of the base goals' distance: 80 rollouts of 1024 steps
-    cfg = PPOConfig(**{**BASE_PPO_CONFIG.to_dict(), "total_env_steps": 80 * 1024})
+    # two thirds of the base goals' distance: 120 rollouts of 1024 steps (80 gave 0.71 on seed 0 on one CPU and 1.00
+    # on seeds 1-3; 120 gave 0.98-1.00 on seeds 0-3 there)
+    goal = (20.0, 0.0)
+    cfg = PPOConfig(**{**BASE_PPO_CONFIG.to_dict(), "total_env_steps": 120 * 1024})
     policy = seeded_policy(None, 0)
     env = gym.make_vec(ENV_ID, num_envs=cfg.num_envs, goal=goal, max_episode_steps=TRAIN_MAX_EPISODE_STEPS)
     train_ppo(policy, env, cfg, seed=0)
