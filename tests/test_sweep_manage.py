@@ -145,7 +145,7 @@ def test_cancel_signals_the_driver_and_refuses_a_sweep_that_is_not_running(tmp_p
     sweep_dir = _fake_sweep(tmp_path, "c", 4, {"a": "FINISHED", "b": "RUNNING"})
     proc = _hold(sweep_dir, ignore_sigint)
     try:
-        result = cancel_sweep("c", tmp_path, wait_s=10)
+        result = cancel_sweep("c", tmp_path, wait_s=30)  # returns once the driver has gone
         assert result["pid"] == proc.pid and result["stopped"] and result["signal"] == "SIGINT"
         proc.wait(timeout=10)
     finally:

@@ -74,27 +74,27 @@ sys.exit(cli.main(sys.argv[3:]))
 """
 
 
-def _spec(tmp_path: Path, name: str, concurrent: int = 1) -> Path:
+def _spec(tmp_path: Path, name: str, concurrent: int = 1, trials: int = TRIALS) -> Path:
     path = tmp_path / f"{name}.yaml"
     path.write_text(f"""\
 name: {name}
 trial_fn: noop
 fixed: {{target_class: hard_switch, optimiser: sgd, iterations: 3}}
 space:
-  seed: {{grid: {list(range(TRIALS))}}}
+  seed: {{grid: {list(range(trials))}}}
 max_concurrent_trials: {concurrent}
 tracking: {{experiment: {name}}}
 """)
     return path
 
 
-def _driver(tmp_path: Path, args: list[str], phase: str | None = None) -> subprocess.Popen:
+def _driver(tmp_path: Path, args: list[str], phase: str | None = None, slow_s: float = SLOW_S) -> subprocess.Popen:
     env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "TRIALS": str(TRIALS)}
     for key in ("PHASE", "RAY_ADDRESS"):  # a driver without --address starts its own Ray
         env.pop(key, None)
     if phase is not None:
         env["PHASE"] = phase
-    return subprocess.Popen([sys.executable, "-c", DRIVER, str(tmp_path / "markers"), str(SLOW_S), "sweep", *args],
+    return subprocess.Popen([sys.executable, "-c", DRIVER, str(tmp_path / "markers"), str(slow_s), "sweep", *args],
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -207,8 +207,12 @@ def test_a_stop_at_any_phase_leaves_the_sweep_resumable(phase, tmp_path, ray_loc
 def test_two_sweeps_started_at_once_on_a_fresh_store_both_finish(tmp_path, ray_local):
     uri = f"sqlite:///{tmp_path / 'shared.db'}"  # does not exist yet: both drivers would make its schema
     address = ray_local.get_runtime_context().gcs_address
-    procs = {name: _driver(tmp_path, ["run", str(_spec(tmp_path, name)), "--tracking-uri", uri, "--storage",
-                                      str(tmp_path / "runs"), "--address", address, "--quiet"])
+    # six trials of ~3 s each a sweep: one driver's head start (the store's schema, made once under the lock, its
+    # experiment, Tune's start) is a small part of either sweep's span, however loaded the machine
+    trials = 6
+    procs = {name: _driver(tmp_path, ["run", str(_spec(tmp_path, name, trials=trials)), "--tracking-uri", uri,
+                                      "--storage", str(tmp_path / "runs"), "--address", address, "--quiet"],
+                           slow_s=1.0)
              for name in ("left", "right")}
     for name, proc in procs.items():
         out, err = proc.communicate(timeout=240)
@@ -218,7 +222,7 @@ def test_two_sweeps_started_at_once_on_a_fresh_store_both_finish(tmp_path, ray_l
     for name in procs:
         parent, children = _runs(uri, name)
         assert parent.info.status == "FINISHED"
-        assert len(children) == TRIALS and all(c.info.status == "FINISHED" for c in children)
+        assert len(children) == trials and all(c.info.status == "FINISHED" for c in children)
         assert len({c.info.experiment_id for c in children} | {parent.info.experiment_id}) == 1
         intervals = sorted((c.info.start_time, c.info.end_time) for c in children)
         for (_, end), (start, _) in zip(intervals, intervals[1:], strict=False):
