@@ -12,12 +12,20 @@
   the sweep's start to its first trial's, i.e. actors, the store load, worker processes).
 
 Ray start-up and the creation of the MLflow database are reported apart (``ray_init_s``, ``tracking_init_s``).
+
+``--spec PATH`` runs that spec instead (e.g. ``sweeps/quickstart.yaml``; ``--tracking-uri`` and ``--storage`` say
+where, a fresh temporary directory by default) and reports the driver's share of its wall time:
+``driver_share`` = the time Tune's event loop spent inside the tracking callback's hooks (it waits for them; the
+callback's own record, ``driver_time.json``) / the sweep's wall time (the bar: <= 0.05); ``driver_cpu_share`` =
+the driver process's CPU time over the sweep (every thread of it: Tune, the callback, the MLflow sender) / wall
+time; ``slow_warnings``: how many times Tune warned that an operation "may be a performance bottleneck".
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import tempfile
 import time
 from pathlib import Path
@@ -32,6 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-episodes", type=positive_int, default=20, help="evaluation episodes per real trial")
     p.add_argument("--skip-real", action="store_true", help="only the trivial-trial overhead")
     p.add_argument("--base-policies", default=None, metavar="DIR", help="base-policy store (default: shipped)")
+    p.add_argument("--spec", default=None, metavar="PATH",
+                   help="run this sweep spec alone and report the driver's share of its wall time")
+    p.add_argument("--tracking-uri", default=None, help="with --spec: the MLflow store (default: a fresh sqlite)")
+    p.add_argument("--storage", default=None, metavar="DIR", help="with --spec: where the sweep directory goes")
 
 
 def _trivial_spec(n: int, name: str = "bench-trivial") -> str:
@@ -73,11 +85,53 @@ def _trivial(n: int, name: str, uri: str, root: Path) -> dict:
             "per_trial_slot_s": out.wall_s * 2 / n, "bar_per_trial_s": 1.5, "meets_bar": out.wall_s / n <= 1.5}
 
 
+class _SlowWarnings(logging.Handler):
+    """Counts Tune's "... may be a performance bottleneck" warnings."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.count = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if "performance bottleneck" in record.getMessage():
+            self.count += 1
+
+
+def driver_share(path: str, tracking_uri: str | None, storage: str | None) -> dict:
+    """Run the spec at ``path`` and measure its driver (module docstring)."""
+    from geoadapt.sweep.run import run_sweep
+    from geoadapt.sweep.spec import load_spec
+    from geoadapt.sweep.tracking.callback import DRIVER_TIME_FILE
+
+    loaded = load_spec(path)
+    root = Path(storage) if storage else Path(tempfile.mkdtemp(prefix="geoadapt-bench-sweep-"))
+    uri = tracking_uri or f"sqlite:///{root / 'mlflow.db'}"
+    counter = _SlowWarnings()
+    logger = logging.getLogger("ray.tune")
+    logger.addHandler(counter)
+    cpu = time.process_time()
+    try:
+        out = run_sweep(loaded, tracking_uri=uri, storage=root, progress=False)
+    finally:
+        logger.removeHandler(counter)
+    cpu = time.process_time() - cpu
+    drivers = json.loads((out.sweep_dir / DRIVER_TIME_FILE).read_text())
+    hooks_s = drivers[-1]["hooks_s"]
+    work = _trial_work(out.sweep_dir)
+    return {"spec": str(path), "tracking_uri": uri, "sweep_dir": str(out.sweep_dir), "trials": out.total,
+            "finished": out.finished, "failed": out.failed, "wall_s": out.wall_s, "trial_work_s": sum(work),
+            "hooks_s": hooks_s, "driver_share": hooks_s / out.wall_s, "bar_driver_share": 0.05,
+            "meets_bar": hooks_s / out.wall_s <= 0.05, "driver_cpu_s": cpu, "driver_cpu_share": cpu / out.wall_s,
+            "slow_warnings": counter.count, "hooks": drivers[-1]["hooks"], **drivers[-1].get("sender", {})}
+
+
 def run(args: argparse.Namespace) -> dict:
     from geoadapt.errors import UsageError
     from geoadapt.sweep.run.runner import init_ray, run_sweep
     from geoadapt.sweep.spec import parse_spec
 
+    if args.spec is not None:
+        return driver_share(args.spec, args.tracking_uri, args.storage)
     demos = [int(x) for x in args.demos.split(",")]
     if len(demos) != 2 or min(demos) <= 0:
         raise UsageError(f"--demos: expected two positive sizes A,B, got {args.demos!r}")

@@ -35,6 +35,25 @@ from geoadapt.sweep.tracking.report import TrialReport
 
 _FLUSH_ROWS = 200
 _FLUSH_S = 2.0
+#: What each driver of a sweep spent inside this callback's hooks (Tune's event loop waits for them), written at
+#: the experiment's end: ``geoadapt bench sweep`` reads it for the driver's share of the wall time.
+DRIVER_TIME_FILE = "driver_time.json"
+
+
+def _timed(hook):
+    """Count the wall time of a Tune hook (on Tune's event-loop thread) in ``self.hook_s``."""
+    name = hook.__name__
+
+    def timed(self, *args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return hook(self, *args, **kwargs)
+        finally:
+            calls, seconds = self.hook_s.get(name, (0, 0.0))
+            self.hook_s[name] = (calls + 1, seconds + time.perf_counter() - start)
+
+    timed.__name__, timed.__doc__ = name, hook.__doc__
+    return timed
 
 
 class TrackingOutage(Exception):
@@ -69,6 +88,7 @@ class TrackingCallback(Callback):
         self._start: tuple[float, int] | None = None  # (time, trials done) when this driver first looked
         self._eta = ("", -1)  # (text, trials done when computed)
         self.stopped_for_outage = False
+        self.hook_s: dict[str, tuple[int, float]] = {}  # hook -> (calls, seconds) of this driver
 
     def __getstate__(self) -> dict:
         return {k: getattr(self, k) for k in ("sweep_dir", "objective", "plan", "progress", "outage_limit_s",
@@ -115,6 +135,7 @@ class TrackingCallback(Callback):
                 raise TrackingOutage(f"tracking server away for {tracker.outbox.outage_s:.0f} s")
 
     # -- runs ---------------------------------------------------------------------------------------------------
+    @_timed
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         entry = self.entry(trial)
         key = entry.key_for(trial.trial_id)
@@ -130,6 +151,7 @@ class TrackingCallback(Callback):
         if self.objective.seed_runs and n > 1:
             self.tracker.start_seeds(key, seeds, params)
 
+    @_timed
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
         report = TrialReport.from_tune(result)
         if report.done or report.checkpoint_only:  # a checkpoint's report is no iteration's row
@@ -153,12 +175,14 @@ class TrackingCallback(Callback):
             self._writers.pop(k).close()
         self._last_flush = time.monotonic()
 
+    @_timed
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = self.key(trial)
         self.flush(key)
         if self.tracker.trial(key) is not None:  # else it failed before it started (its node lost as it was placed)
             self.tracker.set_tag(key, "geoadapt.retries", str(trial.run_metadata.num_failures))
 
+    @_timed
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = self.key(trial)
         self.flush(key)
@@ -183,6 +207,7 @@ class TrackingCallback(Callback):
         self.tracker.end_seeds(key, "FINISHED", seed_finals)
         self.tracker.end_trial(key, "FINISHED", final, artifacts_dir=artifacts, tags=tags)
 
+    @_timed
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = self.key(trial)
         self.flush(key)
@@ -194,10 +219,23 @@ class TrackingCallback(Callback):
                                                    "geoadapt.retries": str(trial.run_metadata.num_failures)})
 
     def on_experiment_end(self, trials: list, **info: Any) -> None:
+        start = time.perf_counter()
         self.flush()
         self._print(trials, force=True)
+        calls, seconds = self.hook_s.get("on_experiment_end", (0, 0.0))
+        self.hook_s["on_experiment_end"] = (calls + 1, seconds + time.perf_counter() - start)
+        self._write_driver_time()
+
+    def _write_driver_time(self) -> None:
+        """This driver's time in the hooks (``driver_time.json``, one record per driver appended to a list)."""
+        path = Path(self.sweep_dir, DRIVER_TIME_FILE)
+        records = json.loads(path.read_text()) if path.is_file() else []
+        hooks = {k: {"calls": n, "s": round(t, 4)} for k, (n, t) in sorted(self.hook_s.items())}
+        records.append({"hooks_s": round(sum(t for _, t in self.hook_s.values()), 4), "hooks": hooks})
+        path.write_text(json.dumps(records, indent=1))
 
     # -- progress -----------------------------------------------------------------------------------------------
+    @_timed
     def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
         if time.monotonic() - self._last_flush > _FLUSH_S:
             self.flush()
