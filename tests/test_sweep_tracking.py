@@ -96,6 +96,9 @@ class _Tracker:
         self.calls.append((key, list(rows), seed))
         return len(rows)
 
+    def pump(self):  # the tracking thread retries the outbox between jobs: nothing is queued here
+        return True
+
 
 def test_mlflow_writer_is_a_sink_writer_that_batches_until_flushed():
     from geoadapt.metrics import MetricsSink, MetricsWriter

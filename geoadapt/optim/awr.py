@@ -24,7 +24,7 @@ from geoadapt.losses import nll_loss
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.rollout import Roller, Transitions
 from geoadapt.rl.ppo import ValueNet
-from geoadapt.tasks import get_task
+from geoadapt.tasks import DEFAULT_TASK, get_task
 
 DEFAULT_ENV_STEPS = 16_384
 OFFLINE_ITERATIONS = 5
@@ -148,12 +148,19 @@ class AWR(Optimiser):
             return "awr needs demo_timesteps > 0 or env_steps > 0"
         return None
 
+    def resolved_budget(self, budget: Budget, task: str = DEFAULT_TASK) -> dict[str, int | None]:
+        s: AWRSettings = self.settings  # type: ignore[assignment]
+        env_steps = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
+        online_iters = env_steps // (s.num_envs * s.num_steps)
+        return {"iterations": budget.iterations or (online_iters if online_iters else OFFLINE_ITERATIONS),
+                "env_steps": env_steps}
+
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         s: AWRSettings = self.settings  # type: ignore[assignment]
-        env_budget = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
+        used = self.resolved_budget(budget)
+        env_budget, iterations = used["env_steps"], used["iterations"]
         per_rollout = s.num_envs * s.num_steps
         online_iters = env_budget // per_rollout
-        iterations = budget.iterations or (online_iters if online_iters else OFFLINE_ITERATIONS)
         buffer = demo_transitions(context)
         if buffer is None and online_iters == 0:
             raise ValueError("awr needs demonstrations or an env-step budget")

@@ -105,6 +105,11 @@ class Optimiser(ABC):
     def __init__(self, settings: Mapping[str, Any] | None = None) -> None:
         self.settings = self.settings_model(**dict(settings or {}))
 
+    def resolved_budget(self, budget: Budget, task: str = DEFAULT_TASK) -> dict[str, int | None]:
+        """The budget :meth:`fit` gives each ensemble member, the optimiser's defaults filled in: ``iterations`` (at
+        most: an optimiser may stop earlier) and ``env_steps`` (None: the optimiser steps no env)."""
+        return {"iterations": budget.iterations, "env_steps": budget.env_steps if self.uses_env else None}
+
     @classmethod
     def pair_reason(cls, adapter_cls: type[Adapter]) -> str | None:
         """Why this optimiser does not apply to ``adapter_cls`` (None: it applies)."""

@@ -12,6 +12,7 @@ import torch
 from geoadapt.adapters.base import Adapter
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.sgd import resolve_objective
+from geoadapt.tasks import DEFAULT_TASK
 
 DEFAULT_ITERATIONS = 1000
 
@@ -31,6 +32,9 @@ class BC(Optimiser):
     name = "bc"
     settings_model = BCSettings
 
+    def resolved_budget(self, budget: Budget, task: str = DEFAULT_TASK) -> dict[str, int | None]:
+        return {"iterations": budget.iterations or DEFAULT_ITERATIONS, "env_steps": None}
+
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         s: BCSettings = self.settings  # type: ignore[assignment]
         batch = context.batch
@@ -40,7 +44,7 @@ class BC(Optimiser):
         params = [p for _, p in adapter.trainable()]
         opt = torch.optim.Adam(params, lr=s.lr, weight_decay=s.weight_decay)
         gen = torch.Generator().manual_seed(int(context.seed))
-        iterations = budget.iterations or DEFAULT_ITERATIONS
+        iterations = self.resolved_budget(budget)["iterations"]
         n = len(batch)
         perm, pos = torch.randperm(n, generator=gen), 0
         result = FitResult(loss=float("nan"))

@@ -22,6 +22,7 @@ import torch
 
 from geoadapt.adapters.base import Adapter
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+from geoadapt.tasks import DEFAULT_TASK
 
 DEFAULT_ITERATIONS = 30
 IDENTITY_INIT_STD = 0.5
@@ -58,12 +59,15 @@ class CEM(Optimiser):
                     "whole MLP policy (thousands of parameters): use bc, sgd, awr or ppo")
         return None
 
+    def resolved_budget(self, budget: Budget, task: str = DEFAULT_TASK) -> dict[str, int | None]:
+        return {"iterations": budget.iterations or DEFAULT_ITERATIONS, "env_steps": None}
+
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         s: CEMSettings = self.settings  # type: ignore[assignment]
         batch, objective = context.batch, context.objective
         if batch is None:
             raise ValueError("cem needs demonstrations")
-        iterations = budget.iterations or DEFAULT_ITERATIONS
+        iterations = self.resolved_budget(budget)["iterations"]
         gen = torch.Generator().manual_seed(int(context.seed))
         mu = adapter.get_flat()
         init_std = s.init_std or (PRIOR_INIT_STD if context.prior_fitted else IDENTITY_INIT_STD)

@@ -74,12 +74,21 @@ class PPO(Optimiser):
     needs_demos = False
     uses_env = True
 
-    def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
-        s: PPOSettings = self.settings  # type: ignore[assignment]
+    def resolved_budget(self, budget: Budget, task: str = DEFAULT_TASK) -> dict[str, int | None]:
+        """``iterations``: PPO's updates, whole rollouts within the env-step budget (``iterations`` caps them)."""
+        config = self._config(budget, task)
+        return {"iterations": config.total_env_steps // config.batch_size, "env_steps": config.total_env_steps}
+
+    def _config(self, budget: Budget, task: str) -> PPOConfig:
         env_steps = DEFAULT_ENV_STEPS if budget.env_steps is None else budget.env_steps
-        config = ppo_config(s, env_steps, context.task)
+        config = ppo_config(self.settings, env_steps, task)  # type: ignore[arg-type]
         if budget.iterations is not None:
             config = replace(config, total_env_steps=min(config.total_env_steps, budget.iterations * config.batch_size))
+        return config
+
+    def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
+        s: PPOSettings = self.settings  # type: ignore[assignment]
+        config = self._config(budget, context.task)
         stream = open_train_rollouts(context, s, config.num_envs)
         result = FitResult(loss=float("nan"))
 

@@ -21,6 +21,7 @@ import torch
 from geoadapt.adapters.base import Adapter
 from geoadapt.losses import Objective
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
+from geoadapt.tasks import DEFAULT_TASK
 
 DEFAULT_ITERATIONS = 3000
 TOL_WINDOW = 100
@@ -52,13 +53,16 @@ class SGD(Optimiser):
     name = "sgd"
     settings_model = SGDSettings
 
+    def resolved_budget(self, budget: Budget, task: str = DEFAULT_TASK) -> dict[str, int | None]:
+        return {"iterations": budget.iterations or DEFAULT_ITERATIONS, "env_steps": None}
+
     def fit(self, adapter: Adapter, context: FitContext, budget: Budget) -> FitResult:
         s: SGDSettings = self.settings  # type: ignore[assignment]
         if context.batch is None:
             raise ValueError("sgd needs demonstrations")
         objective = resolve_objective(context.objective, s.loss)
         params = [p for _, p in adapter.trainable()]
-        iterations = budget.iterations or DEFAULT_ITERATIONS
+        iterations = self.resolved_budget(budget)["iterations"]
         lr = s.lr
         velocity = [torch.zeros_like(p) for p in params]
         prev_loss, prev_params = math.inf, [p.detach().clone() for p in params]

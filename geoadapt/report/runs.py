@@ -8,6 +8,7 @@ from typing import Any
 
 from geoadapt.adapters import ADAPTERS, Adapter
 from geoadapt.errors import UsageError
+from geoadapt.mlflow.run_config import run_params
 from geoadapt.optim import OPTIMISERS, Optimiser
 from geoadapt.tasks import DEFAULT_TASK
 
@@ -165,7 +166,7 @@ def load_sweep_runs(client: Any, experiment: str) -> SweepRuns:
             run_id=r.info.run_id,
             name=r.info.run_name or r.info.run_id,
             status=r.info.status,
-            params=dict(r.data.params),
+            params=run_params(r.data.params),
             metrics=dict(r.data.metrics),
             defaulted=frozenset(n for n in r.data.tags.get(DEFAULTED_TAG, "").split(",") if n),
         )

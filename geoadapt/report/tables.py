@@ -13,11 +13,13 @@ from geoadapt.report.runs import NON_CONFIG_PARAMS, QUIET_DEFAULTS, SUCCESS, SWI
 from geoadapt.report.shape import (
     _alpha,
     _by_epsilon,
+    _condition_of,
     _conditions,
     _data_size,
     _demo_size,
     _fmt_mean_ci,
     _group,
+    condition_text,
     demos_needed,
     sample_efficiency,
 )
@@ -113,16 +115,24 @@ def _task_table(runs: SweepRuns) -> str:
 
 
 def _best_table(title: str, trials: Sequence[TrialRun]) -> list[str]:
+    """Each class's best configuration on each task condition (the goal, ``env``, ``eval_env``): a condition is
+    what a method is tested on, not one of its settings, so the best is chosen within a condition; a column of
+    conditions only where the runs hold several."""
+    conditions = _conditions(trials)
+    several = len(conditions) > 1
     lines = ["", f"## {title}", "",
-             "| class | best configuration | seeds | success (mean [95% CI]) | IQM | switch rate |",
-             "| --- | --- | ---: | --- | ---: | ---: |"]
+             f"| class |{' task condition |' if several else ''} best configuration | seeds | "
+             "success (mean [95% CI]) | IQM | switch rate |",
+             f"| --- |{' --- |' if several else ''} --- | ---: | --- | ---: | ---: |"]
     for cls, group in sorted(_group(trials, lambda t: t.target_class).items()):
-        configs = _group(group, lambda t: t.config_key())
-        best = max(configs.values(), key=lambda g: (np.mean([t.metrics[SUCCESS] for t in g]), len(g)))
-        values = [t.metrics[SUCCESS] for t in best]
-        switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
-        lines.append(f"| {cls} | {_fmt_config(best[0])} | {len(best)} | {_fmt_mean_ci(values)} | "
-                     f"{iqm(values):.3f} | {switch:.4f} |")
+        for cond, runs in sorted(_group(group, lambda t: _condition_of(t, conditions)).items()):
+            configs = _group(runs, lambda t: t.config_key())
+            best = max(configs.values(), key=lambda g: (np.mean([t.metrics[SUCCESS] for t in g]), len(g)))
+            values = [t.metrics[SUCCESS] for t in best]
+            switch = np.mean([t.metrics.get(SWITCH_RATE, 0.0) for t in best])
+            where = f" {condition_text(cond)} |" if several else ""
+            lines.append(f"| {cls} |{where} {_fmt_config(best[0])} | {len(best)} | {_fmt_mean_ci(values)} | "
+                         f"{iqm(values):.3f} | {switch:.4f} |")
     return lines
 
 

@@ -215,6 +215,12 @@ class Task:
             raise ValueError(_one_line(exc, label)) from None
         return {k: getattr(model, k) for k in params if getattr(model, k) is not None}
 
+    def env_defaults(self) -> dict[str, Any]:
+        """The value each parameter of :attr:`params_model` takes when a trial leaves it out (the env's own default,
+        in evaluation and the demos), for the tracking layer to record what a trial used. A parameter missing here
+        has a default this task does not state (a plugin's env): it is recorded as ``default``."""
+        return {}
+
     # -- envs -------------------------------------------------------------------------------------------------
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> Any:
         """A vector env of ``num_envs`` sub-envs on ``goal`` (conventions in the module docstring); ``kwargs``

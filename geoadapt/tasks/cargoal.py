@@ -10,6 +10,7 @@ Its env parameters (:class:`CarGoalParams`, a trial's ``env:``) are the car's ph
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import asdict, fields
 from typing import Any
@@ -104,6 +105,16 @@ class CarGoal(Task):
     base_ppo = {"gamma": 0.99, "num_envs": 64, "num_steps": 16}
     params_model = CarGoalParams
     goal_reaching = True  # success: within goal_radius of the goal, which ends the episode
+
+    def env_defaults(self) -> dict[str, Any]:
+        """The car's physics (:class:`CarParams`), the env's own keyword defaults, and the time limit of evaluation
+        and the demos (training rollouts stop at :attr:`train_episode_steps` unless ``max_episode_steps`` is set)."""
+        from geoadapt.envs.cargoal import CarGoalEnv
+
+        own = {k: p.default for k, p in inspect.signature(CarGoalEnv.__init__).parameters.items()
+               if p.default is not inspect.Parameter.empty}
+        values = {**own, **asdict(CarParams()), "max_episode_steps": MAX_EPISODE_STEPS}
+        return {k: values[k] for k in self.params_model.model_fields if k in values}
 
     def check_goal(self, goal: Any) -> Goal:
         """Two finite numbers inside the arena the car drives in (``|x|, |y| <= ARENA_HALF_SIZE``, 50 m: leaving it

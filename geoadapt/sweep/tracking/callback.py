@@ -6,11 +6,17 @@ from disk in ``setup``, so a resumed sweep continues its runs instead of duplica
 progress, and how long the tracking server may stay away, belong to the driver that runs it, not to the pickle:
 :meth:`TrackingCallback.attach` sets them.
 
+The hooks run on Tune's event loop, which waits for them: each reads what it needs of Tune's trial and hands the
+MLflow writes to the callback's tracking thread (:mod:`.worker`), which makes them in order, buffering each run's
+per-iteration metrics and sending them in one ``log_batch`` per run every few seconds. A finished trial's record
+(``done/``) is still written on Tune's thread, before its MLflow writes are handed over, so a driver dying in
+between replays it. The experiment's end waits (bounded) for the thread to finish.
+
 When the tracking server is away, the tracker's writes queue in its outbox (:mod:`.outbox`) and the sweep goes
-on; the callback retries them (with the outbox's backoff) at every Tune step. Once the server has been away for
-longer than ``outage_limit_s`` (the spec's ``tracking.outage_limit_s``), the callback stops the sweep as Ctrl-C
-does (Tune's own stop signal: its state is saved, running trials are left for ``sweep resume``), and the queued
-writes stay on disk for the driver that resumes it.
+on; the tracking thread retries them (with the outbox's backoff). Once the server has been away for longer than
+``outage_limit_s`` (the spec's ``tracking.outage_limit_s``), the callback stops the sweep as Ctrl-C does (Tune's
+own stop signal: its state is saved, running trials are left for ``sweep resume``), and the queued writes stay on
+disk for the driver that resumes it.
 """
 
 from __future__ import annotations
@@ -31,10 +37,13 @@ from geoadapt.sweep.spec.model import OUTAGE_LIMIT_S, RETRY_MAX_S, Objective
 from geoadapt.sweep.spec.plan import Plan
 from geoadapt.sweep.tracking.directory import read_done, write_done
 from geoadapt.sweep.tracking.mlflow_runs import MlflowWriter, SweepTracker
+from geoadapt.sweep.tracking.params import sweep_env_keys, used_config
 from geoadapt.sweep.tracking.report import TrialReport
+from geoadapt.sweep.tracking.worker import TrackerThread
 
-_FLUSH_ROWS = 200
-_FLUSH_S = 2.0
+_FLUSH_ROWS = 1000  # buffered metric rows sent at once (each run's in one log_batch) ...
+_FLUSH_S = 5.0  # ... or once the oldest has waited this long
+DRAIN_S = 300.0  # how long the experiment's end waits for the tracking thread
 #: What each driver of a sweep spent inside this callback's hooks (Tune's event loop waits for them), written at
 #: the experiment's end: ``geoadapt bench sweep`` reads it for the driver's share of the wall time.
 DRIVER_TIME_FILE = "driver_time.json"
@@ -81,13 +90,15 @@ class TrackingCallback(Callback):
 
     def _init_runtime(self) -> None:
         self._tracker: SweepTracker | None = None
-        self._writers: dict[tuple[str, int | None], MlflowWriter] = {}  # by (trial key, seed index)
+        self._writers: dict[tuple[str, int | None], MlflowWriter] = {}  # by (trial key, seed index): the thread's
+        self._worker: TrackerThread | None = None
         self._last_flush = time.monotonic()
         self._last_print = 0.0
         self._last_line = ""
         self._start: tuple[float, int] | None = None  # (time, trials done) when this driver first looked
         self._eta = ("", -1)  # (text, trials done when computed)
         self.stopped_for_outage = False
+        self._keys: dict[str, frozenset[str]] | None = None
         self.hook_s: dict[str, tuple[int, float]] = {}  # hook -> (calls, seconds) of this driver
 
     def __getstate__(self) -> dict:
@@ -121,26 +132,64 @@ class TrackingCallback(Callback):
     def setup(self, **info: Any) -> None:
         self._tracker = SweepTracker(self.sweep_dir, retry_max_s=self.retry_max_s)  # the map on disk, not the pickle
 
-    # -- the outbox -----------------------------------------------------------------------------------------------
-    def _pump(self) -> None:
-        """Retry what the outbox holds (if its backoff allows); past the outage limit, stop the sweep."""
-        tracker = self.tracker
-        if tracker.pump() or self.stopped_for_outage:
-            return
-        if tracker.outbox.outage_s > self.outage_limit_s:
-            self.stopped_for_outage = True
-            if getattr(signal.getsignal(signal.SIGUSR1), "__name__", "") == "signal_interrupt_tune_run":
-                os.kill(os.getpid(), signal.SIGUSR1)  # Tune's own graceful stop (as Ctrl-C)
-            else:  # Tune runs outside the main thread: no stop signal to send
-                raise TrackingOutage(f"tracking server away for {tracker.outbox.outage_s:.0f} s")
+    # -- the tracking thread ----------------------------------------------------------------------------------
+    @property
+    def worker(self) -> TrackerThread:
+        if self._worker is None:
+            self._worker = TrackerThread(self._tick)
+        return self._worker
 
-    # -- runs ---------------------------------------------------------------------------------------------------
+    def _submit(self, fn: Any, *args: Any) -> None:
+        """Hand ``fn(*args)`` to the tracking thread (:mod:`.worker`), after raising what an earlier job raised."""
+        worker = self.worker
+        worker.raise_error()
+        worker.submit(fn, *args)
+
+    def _tick(self) -> None:
+        """On the tracking thread, between jobs: send the metric rows buffered longest, retry the outbox."""
+        rows = sum(map(len, self._writers.values()))
+        if rows >= _FLUSH_ROWS or (rows and time.monotonic() - self._last_flush > _FLUSH_S):
+            self._flush_now()
+        self.tracker.pump()
+
+    def _check_outage(self) -> None:
+        """On Tune's thread: past the outage limit (the outbox still holding writes), stop the sweep."""
+        box = self.tracker._outbox  # made by the thread's first write (None: nothing written yet)
+        if self.stopped_for_outage or box is None or not len(box.queue) or box.outage_s <= self.outage_limit_s:
+            return
+        self.stopped_for_outage = True
+        if getattr(signal.getsignal(signal.SIGUSR1), "__name__", "") == "signal_interrupt_tune_run":
+            os.kill(os.getpid(), signal.SIGUSR1)  # Tune's own graceful stop (as Ctrl-C)
+        else:  # Tune runs outside the main thread: no stop signal to send
+            raise TrackingOutage(f"tracking server away for {box.outage_s:.0f} s")
+
+    def flush(self, key: str | None = None) -> None:
+        """Send the buffered metric rows (of trial ``key``; None: all) and wait for the tracking thread to be done
+        with everything handed to it so far (bounded by :data:`DRAIN_S`)."""
+        self._submit(self._flush_now, key)
+        if not self.worker.drain(DRAIN_S):
+            print(f"geoadapt sweep: MLflow writes still running after {DRAIN_S:.0f} s", file=sys.stderr)
+        self.worker.raise_error()
+
+    # -- runs (each hook reads what it needs of Tune's trial, then hands the writes to the tracking thread) -------
+    def _env_keys(self, entry: TrialEntry) -> dict[str, frozenset[str]]:
+        """The ``env``/``eval_env`` keys every run of the sweep records (:mod:`.params`): the plan's, and under
+        Optuna those of the trials this driver has seen."""
+        if self._keys is None:
+            self._keys = sweep_env_keys(self.plan.trials)
+        seen = sweep_env_keys([entry])
+        self._keys = {f: self._keys[f] | seen[f] for f in self._keys}
+        return self._keys
+
     @_timed
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         entry = self.entry(trial)
-        key = entry.key_for(trial.trial_id)
-        params = {**entry.params, "trial_key": key}
-        tags = {"geoadapt.tune_trial_id": trial.trial_id, "geoadapt.defaulted": ",".join(entry.defaulted)}
+        self._submit(self._start, entry, entry.key_for(trial.trial_id), trial.trial_id)
+
+    def _start(self, entry: TrialEntry, key: str, trial_id: str) -> None:
+        config, filled = used_config(entry.params, self._env_keys(entry))
+        params = {**config, "trial_key": key}
+        tags = {"geoadapt.tune_trial_id": trial_id, "geoadapt.defaulted": ",".join([*entry.defaulted, *filled])}
         n = self.objective.seeds_per_trial
         if n > 1:
             seed0 = int(params["seed"])
@@ -156,36 +205,39 @@ class TrackingCallback(Callback):
         report = TrialReport.from_tune(result)
         if report.done or report.checkpoint_only:  # a checkpoint's report is no iteration's row
             return
-        key = self.key(trial)
+        self._submit(self._rows, self.key(trial), report)
+
+    def _rows(self, key: str, report: TrialReport) -> None:
+        """Buffer a report's iteration rows; :meth:`_tick` sends each run's in one batch (``log_batch``)."""
         seed_runs = self.tracker.trial(key).get("seeds")
         for row in report.rows():
             self._writer(key, None).write(row.metrics, row.step)
             for index, metrics in (row.seeds or {}).items() if seed_runs else ():
                 self._writer(key, int(index)).write({k: v for k, v in metrics.items() if "/" in k}, row.step)
-        if sum(map(len, self._writers.values())) >= _FLUSH_ROWS or time.monotonic() - self._last_flush > _FLUSH_S:
-            self.flush()
 
     def _writer(self, key: str, seed: int | None) -> MlflowWriter:
         if (key, seed) not in self._writers:
             self._writers[(key, seed)] = MlflowWriter(self.tracker, key, seed)
         return self._writers[(key, seed)]
 
-    def flush(self, key: str | None = None) -> None:
+    def _flush_now(self, key: str | None = None) -> None:
         for k in [k for k in self._writers if key is None or k[0] == key]:
             self._writers.pop(k).close()
-        self._last_flush = time.monotonic()
+        if key is None:
+            self._last_flush = time.monotonic()
 
     @_timed
     def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        key = self.key(trial)
-        self.flush(key)
+        self._submit(self._recover, self.key(trial), str(trial.run_metadata.num_failures))
+
+    def _recover(self, key: str, retries: str) -> None:
+        self._flush_now(key)
         if self.tracker.trial(key) is not None:  # else it failed before it started (its node lost as it was placed)
-            self.tracker.set_tag(key, "geoadapt.retries", str(trial.run_metadata.num_failures))
+            self.tracker.set_tag(key, "geoadapt.retries", retries)
 
     @_timed
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         key = self.key(trial)
-        self.flush(key)
         report = TrialReport.from_tune(trial.last_result or {})
         tags: dict[str, str] = {"geoadapt.retries": str(trial.run_metadata.num_failures)}
         done = read_done(self.sweep_dir, key) if report.replayed else None
@@ -196,7 +248,7 @@ class TrackingCallback(Callback):
             artifacts = None
             if trial.checkpoint is not None and Path(trial.checkpoint.path, "artifacts").is_dir():
                 artifacts = str(Path(trial.checkpoint.path, "artifacts"))
-            if report.done:  # recorded before MLflow: a driver dying in between replays it
+            if report.done:  # recorded before MLflow (here, on Tune's thread): a driver dying in between replays it
                 entry = self.entry(trial)
                 write_done(self.sweep_dir, key, {"metrics": final, "artifacts": artifacts, "step": report.step,
                                                  "info": info, "config": entry.config, "name": entry.name,
@@ -204,42 +256,55 @@ class TrackingCallback(Callback):
             else:
                 tags["geoadapt.early_stopped"] = "true"
         tags.update(_info_tags(info or {}, final))
-        self.tracker.end_seeds(key, "FINISHED", seed_finals)
-        self.tracker.end_trial(key, "FINISHED", final, artifacts_dir=artifacts, tags=tags)
+        self._submit(self._end, key, "FINISHED", final, seed_finals, artifacts, tags)
+
+    def _end(self, key: str, status: str, final: dict | None, seed_finals: dict | None, artifacts: str | None,
+             tags: dict[str, str]) -> None:
+        self._flush_now(key)
+        self.tracker.end_seeds(key, status, seed_finals)
+        self.tracker.end_trial(key, status, final, artifacts_dir=artifacts, tags=tags)
 
     @_timed
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        key = self.key(trial)
-        self.flush(key)
         error = ""
         if trial.error_file and Path(trial.error_file).is_file():
             error = Path(trial.error_file).read_text()[-4000:]
-        self.tracker.end_seeds(key, "FAILED")
-        self.tracker.end_trial(key, "FAILED", tags={"geoadapt.error": error or "trial failed",
-                                                   "geoadapt.retries": str(trial.run_metadata.num_failures)})
+        tags = {"geoadapt.error": error or "trial failed", "geoadapt.retries": str(trial.run_metadata.num_failures)}
+        self._submit(self._end, self.key(trial), "FAILED", None, None, None, tags)
 
     def on_experiment_end(self, trials: list, **info: Any) -> None:
+        """Wait (bounded) for the tracking thread to send what it was handed, then end it."""
         start = time.perf_counter()
-        self.flush()
-        self._print(trials, force=True)
-        calls, seconds = self.hook_s.get("on_experiment_end", (0, 0.0))
-        self.hook_s["on_experiment_end"] = (calls + 1, seconds + time.perf_counter() - start)
-        self._write_driver_time()
+        try:
+            if self._worker is not None or self._writers:
+                self._submit(self._flush_now)
+                if not self.worker.stop(DRAIN_S):
+                    print(f"geoadapt sweep: MLflow writes still running after {DRAIN_S:.0f} s; what the outbox "
+                          "holds is sent by the end of the sweep or by `sweep resume`", file=sys.stderr)
+                self.worker.raise_error()
+        finally:
+            self._print(trials, force=True)
+            calls, seconds = self.hook_s.get("on_experiment_end", (0, 0.0))
+            self.hook_s["on_experiment_end"] = (calls + 1, seconds + time.perf_counter() - start)
+            self._write_driver_time()
 
     def _write_driver_time(self) -> None:
-        """This driver's time in the hooks (``driver_time.json``, one record per driver appended to a list)."""
+        """This driver's time in the hooks and in the tracking thread (``driver_time.json``, a record per driver)."""
         path = Path(self.sweep_dir, DRIVER_TIME_FILE)
         records = json.loads(path.read_text()) if path.is_file() else []
         hooks = {k: {"calls": n, "s": round(t, 4)} for k, (n, t) in sorted(self.hook_s.items())}
-        records.append({"hooks_s": round(sum(t for _, t in self.hook_s.values()), 4), "hooks": hooks})
+        worker = self._worker or TrackerThread()
+        records.append({"hooks_s": round(sum(t for _, t in self.hook_s.values()), 4), "hooks": hooks,
+                        "sender": {"sender_busy_s": round(worker.busy_s, 4), "sender_jobs": worker.jobs}})
+        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(records, indent=1))
 
     # -- progress -----------------------------------------------------------------------------------------------
     @_timed
     def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
-        if time.monotonic() - self._last_flush > _FLUSH_S:
-            self.flush()
-        self._pump()
+        if self._worker is not None:
+            self._worker.raise_error()
+        self._check_outage()
         self._print(trials)
 
     def _print(self, trials: list, force: bool = False, now: float | None = None) -> None:

@@ -6,9 +6,9 @@ fails with an error of the outage kind (:func:`is_outage`: connection refused or
 not a 4xx validation error, which is raised as before), the operation stays queued, and so does every later
 one behind it: one global FIFO, so the order of a run's writes (and of the runs' creations before their writes)
 is the order they were made in. The queue is retried with capped exponential backoff whenever :meth:`Outbox.pump`
-is called (the tracking callback calls it at every Tune step), and ``outage_s`` says how long the server has
-been away (wall clock, recorded in the file too, so that a later driver counts from the same moment), for the
-sweep's ``tracking.outage_limit_s``.
+is called (the tracking callback's thread calls it between its jobs: :mod:`.worker`), and ``outage_s`` says how
+long the server has been away (wall clock, recorded in the file too, so that a later driver counts from the same
+moment), for the sweep's ``tracking.outage_limit_s``.
 
 While anything is queued the queue is also on disk (``outbox.jsonl`` in the sweep directory: a line per queued
 operation with its sequence number, a line per acknowledged one), so a driver that stops (or is killed) during
