@@ -267,7 +267,7 @@ def test_an_outage_mid_sweep_loses_nothing_and_makes_one_run_per_trial(tmp_path)
     assert sorted((k, s, v) for k, _, s, v in t0["metrics"]) == [("eval/success_rate", 1, 0.25),
                                                                  ("train/loss", 0, 1.0), ("train/loss", 1, 0.5)]
     t1 = fake.runs[tracker.trial("t1")["run_id"]]
-    assert t1["tags"]["mlflow.parentRunId"] == parent and t1["params"] == {"x": "2"}
+    assert t1["tags"]["mlflow.parentRunId"] == parent and t1["params"] == {"x": "2", "run_config": "{\"x\":2}"}
     for index, seed in enumerate((7, 8)):
         run = fake.runs[tracker.trial("t1")["seeds"][str(index)]["run_id"]]
         assert run["tags"]["mlflow.parentRunId"] == tracker.trial("t1")["run_id"]

@@ -114,5 +114,7 @@ def test_search_runs_of_a_sweep_over_env_has_no_nan_in_a_swept_param(tmp_path):
     assert sorted(c["env"]["friction"] for c in configs) == [0.4, 0.4, 1.0, 1.0]
     runs = load_sweep_runs(mlflow.MlflowClient(uri), "envs")
     assert all(RUN_CONFIG_PARAM not in t.params and not math.isnan(t.number("env.friction")) for t in runs.trials)
-    assert {t.condition for t in runs.trials} == {(), (("env.friction", "0.4"),), (("eval_env.start_radius", "15"),),
-                                                  (("env.friction", "0.4"), ("eval_env.start_radius", "15"))}
+    # a value filled in is no part of a task condition: the nominal trial is nominal, not "friction=1.0"
+    conditions = {tuple(kv for kv in t.condition if kv[0] != "goal") for t in runs.trials}
+    assert conditions == {(), (("env.friction", "0.4"),), (("eval_env.start_radius", "15"),),
+                          (("env.friction", "0.4"), ("eval_env.start_radius", "15"))}

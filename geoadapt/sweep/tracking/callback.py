@@ -184,9 +184,9 @@ class TrackingCallback(Callback):
     @_timed
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         entry = self.entry(trial)
-        self._submit(self._start, entry, entry.key_for(trial.trial_id), trial.trial_id)
+        self._submit(self._open_run, entry, entry.key_for(trial.trial_id), trial.trial_id)
 
-    def _start(self, entry: TrialEntry, key: str, trial_id: str) -> None:
+    def _open_run(self, entry: TrialEntry, key: str, trial_id: str) -> None:
         config, filled = used_config(entry.params, self._env_keys(entry))
         params = {**config, "trial_key": key}
         tags = {"geoadapt.tune_trial_id": trial_id, "geoadapt.defaulted": ",".join([*entry.defaulted, *filled])}
