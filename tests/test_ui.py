@@ -29,6 +29,22 @@ space:
 """
 
 
+def quickstart_noop() -> str:
+    """The shipped quickstart's space (its 26 trials) run by no-op trials, under the experiment ``uisweep``."""
+    import yaml
+
+    from geoadapt.sweep.spec.load import spec_path
+
+    spec = yaml.safe_load(spec_path("quickstart").read_text())
+    spec.update(name="uisweep", description="the quickstart's trials, no-op, for the UI", trial_fn="noop",
+                tracking={"experiment": "uisweep"})
+    spec["fixed"] = {**spec.get("fixed", {}), "iterations": 2}
+    return yaml.safe_dump(spec, sort_keys=False)
+
+
+QUICKSTART_TRIALS = 26
+
+
 def _one_line(proc: subprocess.CompletedProcess, *words: str) -> str:
     assert proc.returncode == 2, (proc.returncode, proc.stderr)
     lines = proc.stderr.strip().splitlines()
@@ -181,8 +197,8 @@ def _page_text(url: str, names: list[str], timeout_s: float, shot: Path) -> str:
 
 
 def _noop_sweep(tmp_path: Path) -> list[str]:
-    """Run the four no-op trials into ./mlflow.db; the trials' run names."""
-    (tmp_path / "uisweep.yaml").write_text(NOOP)
+    """Run the quickstart's 26 trials as no-op trials into ./mlflow.db; the trials' run names."""
+    (tmp_path / "uisweep.yaml").write_text(quickstart_noop())
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "sweep", "run", "uisweep.yaml", "--quiet"],
                           cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -195,11 +211,12 @@ def _noop_sweep(tmp_path: Path) -> list[str]:
     assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
     parent = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'sweep'")[0]
     note = parent.data.tags["mlflow.note.content"]
-    assert parent.info.run_name == "uisweep" and note.startswith("**Sweep uisweep**: four no-op trials for the UI")
+    assert parent.info.run_name == "uisweep" and note.startswith("**Sweep uisweep**: the quickstart's trials, no-op")
     assert note.endswith(f"Reproduce: `geoadapt sweep run {tmp_path.resolve()}/uisweep.yaml`")
-    assert "4 trials" in note
+    assert f"{QUICKSTART_TRIALS} trials" in note
     runs = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'trial'")
-    assert len(runs) == 4 and all("eval/success_rate" in r.data.metrics for r in runs)
+    assert len(runs) == QUICKSTART_TRIALS and len({r.info.run_name for r in runs}) == QUICKSTART_TRIALS
+    assert all("eval/success_rate" in r.data.metrics for r in runs)
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent.info.run_id}
     return sorted(r.info.run_name for r in runs)
 
