@@ -197,7 +197,8 @@ def _page_text(url: str, names: list[str], timeout_s: float, shot: Path) -> str:
 
 
 def _noop_sweep(tmp_path: Path) -> list[str]:
-    """Run the quickstart's 26 trials as no-op trials into ./mlflow.db; the trials' run names."""
+    """Run the quickstart's 26 trials as no-op trials into ./mlflow.db; the trials' run names, best
+    ``eval/success_rate`` first."""
     (tmp_path / "uisweep.yaml").write_text(quickstart_noop())
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", "sweep", "run", "uisweep.yaml", "--quiet"],
                           cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600)
@@ -218,7 +219,7 @@ def _noop_sweep(tmp_path: Path) -> list[str]:
     assert len(runs) == QUICKSTART_TRIALS and len({r.info.run_name for r in runs}) == QUICKSTART_TRIALS
     assert all("eval/success_rate" in r.data.metrics for r in runs)
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent.info.run_id}
-    return sorted(r.info.run_name for r in runs)
+    return [r.info.run_name for r in sorted(runs, key=lambda r: -r.data.metrics["eval/success_rate"])]
 
 
 @pytest.mark.integration
@@ -237,7 +238,11 @@ def test_a_users_browser_on_the_printed_url_shows_the_trials_and_their_success(t
         url = _read_url(proc, timeout=ui.START_TIMEOUT_S + 30)
         assert url.startswith(f"http://127.0.0.1:{port}/#/experiments/") and "workflowType=machine_learning" in url
         text = _page_text(url, names, timeout_s=120, shot=tmp_path / "ui.png")
-        assert all(name in text for name in names) and "eval/success_rate" in text
+        assert all(name in text for name in names) and "Sort: eval/success_rate" in text
+        # the rows as the user sees them: every trial, ranked by its success (the values themselves are a column
+        # the user picks: browser-side state)
+        rows = [line.strip() for line in text.splitlines() if line.strip() in set(names)]
+        assert rows == names, (rows, names)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)  # Ctrl-C: it stops its server
