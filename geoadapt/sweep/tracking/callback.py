@@ -295,7 +295,8 @@ class TrackingCallback(Callback):
         hooks = {k: {"calls": n, "s": round(t, 4)} for k, (n, t) in sorted(self.hook_s.items())}
         worker = self._worker or TrackerThread()
         records.append({"hooks_s": round(sum(t for _, t in self.hook_s.values()), 4), "hooks": hooks,
-                        "sender": {"sender_busy_s": round(worker.busy_s, 4), "sender_jobs": worker.jobs}})
+                        "sender": {"sender_busy_s": round(worker.busy_s, 4), "sender_jobs": worker.jobs,
+                                   "sender_by_job_s": {k: round(v, 3) for k, v in sorted(worker.by_job.items())}}})
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(records, indent=1))
 

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-_STOP = object()
+_STOP, _BARRIER = object(), object()
 
 
 class TrackerThread:
@@ -35,6 +35,7 @@ class TrackerThread:
         self.error: BaseException | None = None
         self.busy_s = 0.0
         self.jobs = 0
+        self.by_job: dict[str, float] = {}  # seconds by job (its function's name; "tick" for the ticks)
 
     @property
     def alive(self) -> bool:
@@ -54,7 +55,7 @@ class TrackerThread:
         if not self.alive:
             return self._jobs.empty()
         done = threading.Event()
-        self._jobs.put((done.set, (), {}))
+        self._jobs.put((_BARRIER, (done,), {}))
         return done.wait(timeout_s)
 
     def stop(self, timeout_s: float) -> bool:
@@ -82,14 +83,23 @@ class TrackerThread:
                 fn = None
             if fn is _STOP:
                 return
+            if fn is _BARRIER:  # a drain waiting for the jobs before it
+                args[0].set()
+                continue
             start = time.perf_counter()
             try:
                 if fn is not None:
                     fn(*args, **kwargs)
                     self.jobs += 1
+                    self._count(getattr(fn, "__name__", "job"), start)
+                tick = time.perf_counter()
                 self.tick()
+                self._count("tick", tick)
             except BaseException as exc:  # kept for Tune's thread (module docstring)
                 if self.error is None:
                     self.error = exc
             finally:
                 self.busy_s += time.perf_counter() - start
+
+    def _count(self, name: str, start: float) -> None:
+        self.by_job[name] = self.by_job.get(name, 0.0) + time.perf_counter() - start
