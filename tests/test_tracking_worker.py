@@ -52,7 +52,7 @@ class _SlowTracker:
     """A tracker whose every metric write takes ``delay`` seconds (a slow MLflow store)."""
 
     def __init__(self, delay: float) -> None:
-        self.delay, self.calls, self._outbox = delay, [], None
+        self.delay, self.calls, self.outage_s = delay, [], 0.0
 
     def trial(self, key):
         return {}

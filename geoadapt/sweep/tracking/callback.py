@@ -154,14 +154,14 @@ class TrackingCallback(Callback):
 
     def _check_outage(self) -> None:
         """On Tune's thread: past the outage limit (the outbox still holding writes), stop the sweep."""
-        box = self.tracker._outbox  # made by the thread's first write (None: nothing written yet)
-        if self.stopped_for_outage or box is None or not len(box.queue) or box.outage_s <= self.outage_limit_s:
+        outage_s = self.tracker.outage_s
+        if self.stopped_for_outage or outage_s <= self.outage_limit_s:
             return
         self.stopped_for_outage = True
         if getattr(signal.getsignal(signal.SIGUSR1), "__name__", "") == "signal_interrupt_tune_run":
             os.kill(os.getpid(), signal.SIGUSR1)  # Tune's own graceful stop (as Ctrl-C)
         else:  # Tune runs outside the main thread: no stop signal to send
-            raise TrackingOutage(f"tracking server away for {box.outage_s:.0f} s")
+            raise TrackingOutage(f"tracking server away for {outage_s:.0f} s")
 
     def flush(self, key: str | None = None) -> None:
         """Send the buffered metric rows (of trial ``key``; None: all) and wait for the tracking thread to be done

@@ -104,6 +104,13 @@ class TrackerCore:
         """Writes queued in the outbox (this driver's and any an earlier one left)."""
         return len(self.outbox)
 
+    @property
+    def outage_s(self) -> float:
+        """How long the server has been away while writes wait in the outbox (0: none wait, or nothing has been
+        written yet); reads the outbox without loading it, so another thread may ask while the tracker writes."""
+        box = self._outbox
+        return box.outage_s if box is not None and box.queue else 0.0
+
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_client": None, "_outbox": None}
 
