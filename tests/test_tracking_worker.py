@@ -12,9 +12,8 @@ import pytest
 from geoadapt.sweep.tracking.report import TrialReport
 from geoadapt.sweep.tracking.worker import TrackerThread
 
-pytestmark = pytest.mark.exact
 
-
+@pytest.mark.exact
 def test_jobs_run_in_order_on_their_own_thread_and_drain_waits_for_them():
     seen: list[tuple[int, str]] = []
     worker = TrackerThread(tick_s=0.01)
@@ -25,6 +24,7 @@ def test_jobs_run_in_order_on_their_own_thread_and_drain_waits_for_them():
     assert worker.jobs == 50 and worker.stop(10.0) and not worker.alive
 
 
+@pytest.mark.exact
 def test_an_error_is_kept_for_the_caller_and_later_jobs_still_run():
     seen = []
     worker = TrackerThread(tick_s=0.01)
@@ -37,6 +37,7 @@ def test_an_error_is_kept_for_the_caller_and_later_jobs_still_run():
     worker.stop(10.0)
 
 
+@pytest.mark.exact
 def test_drain_and_stop_are_bounded():
     release = threading.Event()
     worker = TrackerThread(tick_s=0.01)
@@ -66,6 +67,7 @@ class _SlowTracker:
         return True
 
 
+@pytest.mark.exact
 def test_a_slow_write_does_not_hold_up_the_hook_and_each_run_gets_one_batch(monkeypatch):
     from geoadapt.sweep.tracking import callback as cb
 
@@ -81,3 +83,20 @@ def test_a_slow_write_does_not_hold_up_the_hook_and_each_run_gets_one_batch(monk
     callback.flush()
     assert tracker.calls == [("k", [("train/loss", 0.0, 0), ("train/loss", 1.0, 1), ("train/loss", 2.0, 2)])]
     assert callback.hook_s["on_trial_result"][0] == 3
+
+
+@pytest.mark.integration
+def test_the_sweep_bench_reports_the_drivers_share_of_a_real_sweep(tmp_path):
+    """``geoadapt bench sweep --spec``: a no-op sweep's wall time, the time Tune waited in the callback's hooks (a
+    hook per trial start, none missing), the tracking thread's, and Tune's slow-operation warnings."""
+    from geoadapt.bench.sweep import driver_share
+
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text("name: tiny\ntrial_fn: noop\nfixed: {target_class: obs_align, optimiser: cem, iterations: 3}\n"
+                    "space:\n  seed: {grid: [0, 1, 2]}\nmax_concurrent_trials: 2\ntracking: {experiment: tiny}\n")
+    out = driver_share(str(spec), None, str(tmp_path / "runs"))
+    assert out["finished"] == 3 and out["hooks"]["on_trial_start"]["calls"] == 3
+    assert out["hooks"]["on_trial_complete"]["calls"] == 3 and out["sender_jobs"] >= 3 * 3
+    assert 0 < out["hooks_s"] < out["wall_s"] and out["driver_share"] == out["hooks_s"] / out["wall_s"]
+    assert out["meets_bar"] == (out["driver_share"] <= 0.05) and isinstance(out["slow_warnings"], int)
+    assert 0 < out["sender_busy_s"] and set(out["sender_by_job_s"]) >= {"_open_run", "_end", "tick"}

@@ -12,7 +12,8 @@ import json
 
 BENCHES: dict[str, tuple[str, str]] = {
     "env": ("geoadapt.bench.env", "CarGoal env steps/s (single, gymnasium.make, vectorised) and the expert"),
-    "sweep": ("geoadapt.bench.sweep", "sweep service overhead per trivial trial and a 12-trial real sweep"),
+    "sweep": ("geoadapt.bench.sweep", "sweep service overhead per trivial trial and a 12-trial real sweep; --spec: "
+              "the driver's share of that sweep's wall time"),
     "cem": ("geoadapt.bench.cem", "CEM population loss: batched (functional_call + vmap) vs a Python loop"),
     "ppo-scratch": ("geoadapt.bench.ppo_scratch", "env steps PPO from scratch needs for 90% success on the target"),
     "ppo": ("geoadapt.bench.ppo", "our PPO vs Stable-Baselines3 PPO on CarGoal: env-steps/s and success"),
