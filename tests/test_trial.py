@@ -174,11 +174,14 @@ def test_a_sweep_trial_run_records_the_values_used_as_params(tmp_path):
     callback.setup()
     trial = SimpleNamespace(trial_id="t0", config=loaded.plan.trials[0].to_tune())
     callback.on_trial_start(0, [trial], trial)
+    callback.flush()  # the writes are made on the callback's tracking thread: wait for them
     key = loaded.plan.trials[0].key
     run = MlflowClient(tracking_uri=uri).get_run(callback.tracker.trial(key)["run_id"])
     params = run.data.params
     assert (params["alpha"], params["epsilon"], params["demo_noise"], params["prior"]) == ("0.9", "0.0", "0.5", "None")
-    assert run.data.tags["geoadapt.defaulted"] == "demo_noise,epsilon,alpha"
+    assert params["iterations"] == "1000" and params["base_policies"].endswith("base_policies")  # bc's, the shipped
+    assert run.data.tags["geoadapt.defaulted"] == "demo_noise,epsilon,alpha,iterations,base_policies"
+    callback.on_experiment_end([])
 
 
 @pytest.mark.smoke
