@@ -18,7 +18,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "ppo-scratch": ("geoadapt.bench.ppo_scratch", "env steps PPO from scratch needs for 90% success on the target"),
     "ppo": ("geoadapt.bench.ppo", "our PPO vs Stable-Baselines3 PPO on CarGoal: env-steps/s and success"),
     "demo-cache": ("geoadapt.bench.demo_cache", "demo-building time a sweep's trials save through the artifact cache"),
-    "trial": ("geoadapt.bench.trial", "where a trial's seconds go, by phase, for each expensive kind of a sweep's trials"),
+    "trial": ("geoadapt.bench.trial", "where a trial's seconds go, by phase, for each expensive kind of a sweep's "
+              "trials"),
     "tracking": ("geoadapt.bench.tracking", "MLflow store write rates per trial run: batched and one-by-one metrics, "
                  "runs, artifacts"),
     "scaling": ("geoadapt.bench.scaling", "trials per minute of one real sweep on a one-node and a two-node cluster"),
