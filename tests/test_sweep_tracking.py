@@ -157,7 +157,7 @@ def test_a_seed_finishing_first_checkpoints_without_claiming_a_step(tmp_path):
 
     objective = Objective(metric="eval/success_rate", mode="max", metric_reduction="last", seeds_per_trial=2,
                           aggregate="mean", seed_runs=True)
-    state = {"units": {}, "infos": {}, "rows": {}, "emitted": -1}
+    state = {"seeds": {}, "infos": {}, "rows": {}, "emitted": -1}
     SeedGroup({"seed": 0}, "k", objective, trial_fn, {}, (), state, tmp_path, record).run()
     marker, row = reports[0][0], reports[1][0]
     assert marker.checkpoint_only and reports[0][1] and marker.step == 0

@@ -56,10 +56,13 @@ def test_the_run_config_round_trips_and_an_old_run_falls_back_to_its_params():
     params = {"goal": "21.2,21.2", "env.friction": "0.4", "epsilon": "None", "seed": "3",
               RUN_CONFIG_PARAM: encode_run_config(config)}
     assert decode_run_config(params) == config
-    assert run_params(params) == {k: v for k, v in params.items() if k != RUN_CONFIG_PARAM}
-    old = {"seed": "3", "env": "{}"}
-    assert decode_run_config(old) is None and run_params(old) == old
-    assert run_params({**old, RUN_CONFIG_PARAM: "{not json"}) == old
+    # what the report reads: the fields the run set, an unset one (None, an empty section) left out
+    assert run_params(params) == {"goal": "21.2,21.2", "env.friction": "0.4", "seed": "3"}
+    nested = {"adapter": {"epsilon": None}, "optim": {}, "env": {"friction": 0.4}, "seed": 3}
+    assert run_params({RUN_CONFIG_PARAM: encode_run_config(nested)}) == {"env.friction": "0.4", "seed": "3"}
+    old = {"seed": "3", "env": "{}", "epsilon": "None", "goal": ""}
+    assert decode_run_config(old) is None and run_params(old) == {"seed": "3"}  # read as they were flattened
+    assert run_params({**old, RUN_CONFIG_PARAM: "{not json"}) == {"seed": "3"}
     assert encode_run_config({"x": "y" * 7000}) is None  # beyond a param's limit: the flat params stand alone
 
 

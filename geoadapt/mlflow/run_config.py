@@ -53,10 +53,26 @@ def decode_run_config(params: Mapping[str, str]) -> dict[str, Any] | None:
     return config if isinstance(config, dict) else None
 
 
+#: How a flat param says "not set" (a None, an empty dict or an empty list, flattened by :func:`flatten_params`).
+UNSET = ("None", "{}", "")
+
+
+def _given(config: Mapping[str, Any]) -> dict[str, Any]:
+    """``config`` without its unset fields, at every depth (a section left with none is unset too)."""
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        if isinstance(value, Mapping):
+            value = _given(value)
+        if value is not None and value != {} and value != []:
+            out[key] = value
+    return out
+
+
 def run_params(params: Mapping[str, str]) -> dict[str, str]:
-    """A run's flat params as the config it logged says them: from ``run_config`` when the run has it (the params
-    flattened from it, with no ``run_config`` among them), else the params as logged."""
+    """A run's flat params as the config it logged says them, the fields it left unset (None, an empty section)
+    left out: from ``run_config`` when the run has it (the config flattened, with no ``run_config`` among them),
+    else the params as logged, read by how :func:`flatten_params` writes an unset field (:data:`UNSET`)."""
     config = decode_run_config(params)
     if config is None:
-        return {k: v for k, v in params.items() if k != RUN_CONFIG_PARAM}
-    return flatten_params(config)
+        return {k: v for k, v in params.items() if k != RUN_CONFIG_PARAM and v not in UNSET}
+    return flatten_params(_given(config))

@@ -96,8 +96,7 @@ class TrialRun:
     @property
     def condition(self) -> tuple[tuple[str, str], ...]:
         """The task the method was tested on, the method aside: the goal and the env and eval_env settings given."""
-        return tuple(sorted((k, v) for k, v in self.params.items() if _is_condition(k) and k not in self.defaulted
-                            and v not in ("None", "{}", "")))
+        return tuple(sorted((k, v) for k, v in self.params.items() if _is_condition(k) and k not in self.defaulted))
 
     @property
     def from_scratch_online(self) -> bool:
@@ -108,7 +107,7 @@ class TrialRun:
 
     def number(self, key: str) -> float | None:
         value = self.params.get(key)
-        if value in (None, "None", ""):
+        if value is None:
             return None
         try:
             return float(value)

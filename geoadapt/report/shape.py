@@ -104,7 +104,7 @@ def _curve_label(t: TrialRun, with_goal: bool = False, method_only: bool = False
     goal too (an experiment over several); ``method_only``: none of the task's settings (a table by condition)."""
     free = _CURVE_FREE - ({"goal"} if with_goal and not method_only else set())
     extra = {k: v for k, v in t.params.items() if k not in free and k not in t.defaulted
-             and v not in ("None", "{}", "") and QUIET_DEFAULTS.get(k) != v
+             and QUIET_DEFAULTS.get(k) != v
              and not (method_only and _is_condition(k))}
     label = t.method + (" (episodes)" if t.number("demo_episodes") else "")
     return label + (f" ({', '.join(f'{k}={v}' for k, v in sorted(extra.items()))})" if extra else "")
@@ -147,7 +147,7 @@ def run_settings(t: TrialRun, with_goal: bool = False, conditions: bool = True) 
     names): runs that differ in any of them are separate lines. ``conditions``: the task's (``env.*``) too."""
     free = _CURVE_FREE - ({"goal"} if with_goal else set())
     return tuple(sorted((k, v) for k, v in t.params.items() if k not in free and k not in t.defaulted
-                        and v not in ("None", "{}", "") and QUIET_DEFAULTS.get(k) != v
+                        and QUIET_DEFAULTS.get(k) != v
                         and (conditions or not _is_condition(k))))
 
 

@@ -31,10 +31,13 @@ def _fmt_config(trial: TrialRun) -> str:
     them (an optimiser that learns from no demos uses none)."""
     params = dict(trial.params)
     used = trial.metrics.get("data/demo_timesteps")
-    if used is not None and "demo_timesteps" in params:
-        params["demo_timesteps"] = str(int(used)) if used else "None"
+    if used is not None:
+        if used:
+            params["demo_timesteps"] = str(int(used))
+        else:
+            params.pop("demo_timesteps", None)
     keep = {k: v for k, v in params.items() if k not in NON_CONFIG_PARAMS | {"target_class", "goal", "task"}
-            and k not in trial.defaulted and v not in ("None", "{}") and QUIET_DEFAULTS.get(k) != v}
+            and k not in trial.defaulted and QUIET_DEFAULTS.get(k) != v}
     return ", ".join(f"{k}={v}" for k, v in sorted(keep.items()))
 
 

@@ -82,7 +82,7 @@ def figure_inputs(client: Any, runs) -> FigureInputs:
     trajectory, traj_run = _trajectory_of(client, runs.complete)
     task = traj_run.task if traj_run is not None else runs.tasks[0]
     goal = _target_goal(task)
-    if traj_run is not None and traj_run.params.get("goal") not in (None, "None", ""):
+    if traj_run is not None and traj_run.params.get("goal") is not None:
         goal = tuple(float(v) for v in traj_run.params["goal"].split(","))
     label = f"{traj_run.method} ({traj_run.name})" if traj_run is not None else "no trajectory logged"
     return FigureInputs(runs.of_task(task).complete, task, trajectory, goal, label)

@@ -25,7 +25,7 @@ from geoadapt.sweep.run.seeds import reduce_evaluations, step_metrics
 from geoadapt.sweep.spec.model import Objective
 from geoadapt.sweep.tracking.report import TrialReport
 
-Report = Callable[[TrialReport, bool], None]  # (report, with the trial's checkpoint)
+SeedGroupReport = Callable[[TrialReport, bool], None]  # (report, with the trial's checkpoint)
 
 
 class Fault(Protocol):
@@ -50,20 +50,20 @@ class _Stopped(Exception):
 
 
 class SeedGroup:
-    """The seeds of one trial (module docstring). ``state`` is the trial's checkpointed state (``units``: finished
+    """The seeds of one trial (module docstring). ``state`` is the trial's checkpointed state (``seeds``: finished
     seeds' metrics, ``infos``, ``rows``: their per-iteration rows, ``emitted``: the last reported iteration);
     ``workdir`` the checkpoint directory, where the first seed's artifacts end up."""
 
     def __init__(self, cfg: dict[str, Any], key: str, objective: Objective, trial_fn: Callable[..., Any],
                  trial_kwargs: dict[str, Any], faults: tuple[Fault, ...], state: dict[str, Any],
-                 workdir: Path, report: Report) -> None:
+                 workdir: Path, report: SeedGroupReport) -> None:
         self.cfg, self.key, self.objective, self.trial_fn = cfg, key, objective, trial_fn
         self.trial_kwargs, self.faults, self.state, self.workdir, self.report = (
             trial_kwargs, faults, state, workdir, report)
         n = objective.seeds_per_trial
         seed0 = int(cfg.get("seed", 0))
         self.seeds = [seed0 + i for i in range(n)]
-        self.pending = [i for i in range(n) if str(i) not in state["units"]]
+        self.pending = [i for i in range(n) if str(i) not in state["seeds"]]
         self.events: queue.Queue = queue.Queue()
         self.stop = threading.Event()
         self.scratch = Path(tempfile.mkdtemp(prefix="geoadapt-seeds-"))
@@ -128,7 +128,7 @@ class SeedGroup:
             for t in threads:
                 t.join()
             shutil.rmtree(self.scratch, ignore_errors=True)
-        return [self.state["units"][str(i)] for i in range(len(self.seeds))]
+        return [self.state["seeds"][str(i)] for i in range(len(self.seeds))]
 
     def _emit_ready(self) -> None:
         """Report every iteration all running seeds have passed, aggregated over the seeds that reported it."""
@@ -153,11 +153,11 @@ class SeedGroup:
             metrics[obj.metric] = reduce_evaluations(evaluations, obj.metric_reduction, obj.mode)
         if i == 0 and (self.scratch / "unit0").is_dir():  # the first seed's artifacts stand for the trial
             shutil.move(str(self.scratch / "unit0"), str(self.workdir / "artifacts"))
-        self.state["units"][str(i)] = metrics
+        self.state["seeds"][str(i)] = metrics
         self.state["infos"][str(i)] = result.info
         self.state["rows"][str(i)] = {str(s): r for s, r in self.rows.get(i, {}).items()}
         self.live.discard(i)
         self._emit_ready()
         if self.live:  # a retry resumes with this seed done
             self.report(TrialReport(step=max(self.state["emitted"], 0), checkpoint_only=True,
-                                    metrics={"seeds/done": float(len(self.state["units"]))}), True)
+                                    metrics={"seeds/done": float(len(self.state["seeds"]))}), True)

@@ -25,7 +25,6 @@ could still act, and every outcome but ``finished`` is resumable.
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import sys
@@ -38,6 +37,7 @@ from typing import Any
 import ray
 
 from geoadapt.errors import UsageError
+from geoadapt.stats import best_by_mode
 from geoadapt.sweep.run.group import Fault
 from geoadapt.sweep.run.stops import StopControl, StopRequested, quiet_ray
 from geoadapt.sweep.run.tuning import (
@@ -305,7 +305,7 @@ def _close_books(loaded: LoadedSpec, sweep_dir: Path, stops: StopControl, error:
     tracker.pump(budget_s=60.0, force=True)
     tracker.kill_running()
     finished = failed = stopped = 0
-    best = None
+    results: list[dict] = []  # the finished trials' sweep metric, for the best
     for key, entry in tracker.state["trials"].items():
         if entry["status"] == "FAILED":
             failed += 1
@@ -316,10 +316,9 @@ def _close_books(loaded: LoadedSpec, sweep_dir: Path, stops: StopControl, error:
         if record is None:  # stopped early by the scheduler: no final metrics
             stopped += 1
             continue
-        value = record["metrics"].get(spec.metric)
-        if value is not None and not math.isnan(value) and objective.better(value, best and best["value"]):
-            best = {"metric": spec.metric, "value": value, "trial": key, "run_id": entry.get("run_id"),
-                    "name": entry["name"]}
+        results.append({"metric": spec.metric, "value": record["metrics"].get(spec.metric), "trial": key,
+                        "run_id": entry.get("run_id"), "name": entry["name"]})
+    best = best_by_mode(results, lambda r: r["value"], objective.mode)
     total = loaded.plan.total
     state = "finished" if finished + failed >= total else stops.outcome()
     message = None

@@ -61,16 +61,16 @@ def reduce_evaluations(values: Sequence[float], how: str, mode: str = "max") -> 
     raise ValueError(f"unknown metric reduction {how!r} (known: {', '.join(REDUCTIONS)})")
 
 
-def group_metrics(units: Sequence[Mapping[str, float]], metric: str, how: str, mode: str) -> dict[str, float]:
+def group_metrics(per_seed: Sequence[Mapping[str, float]], metric: str, how: str, mode: str) -> dict[str, float]:
     """The group's metrics from its seeds' final metrics: the sweep metric aggregated by ``how`` (with its
     ``/mean``, ``/std``, ``/min``, ``/max`` across seeds), every other metric averaged, every ``eval/`` metric
     with its ``/std``; ``seeds/n`` the group's size. One seed: its metrics unchanged."""
-    if len(units) == 1:
-        return {k: float(v) for k, v in units[0].items()}
-    keys = [k for k in units[0] if all(k in u for u in units)]
+    if len(per_seed) == 1:
+        return {k: float(v) for k, v in per_seed[0].items()}
+    keys = [k for k in per_seed[0] if all(k in u for u in per_seed)]
     out: dict[str, float] = {}
     for k in keys:
-        values = [float(u[k]) for u in units]
+        values = [float(u[k]) for u in per_seed]
         out[k] = aggregate(values, how, mode) if k == metric else mean(values)
         if k == metric:
             out[f"{k}/mean"] = mean(values)
@@ -78,7 +78,7 @@ def group_metrics(units: Sequence[Mapping[str, float]], metric: str, how: str, m
             out[f"{k}/max"] = math.nan if _has_nan(values) else max(values)
         if k == metric or k.startswith("eval/"):
             out[f"{k}/std"] = std(values)
-    out["seeds/n"] = float(len(units))
+    out["seeds/n"] = float(len(per_seed))
     return out
 
 

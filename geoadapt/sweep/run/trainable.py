@@ -140,8 +140,11 @@ def _restore(workdir: Path) -> dict[str, Any]:
     if checkpoint is not None:
         checkpoint.to_directory(str(workdir))
         if (workdir / STATE).is_file():
-            return json.loads((workdir / STATE).read_text())
-    return {"units": {}, "infos": {}, "rows": {}, "emitted": -1}
+            state = json.loads((workdir / STATE).read_text())
+            if "units" in state:  # a checkpoint written before the finished seeds' key was named for them
+                state["seeds"] = state.pop("units")
+            return state
+    return {"seeds": {}, "infos": {}, "rows": {}, "emitted": -1}
 
 
 class TuneWriter:
@@ -217,9 +220,9 @@ def sweep_trainable(config: dict[str, Any], ctx: SweepContext) -> None:
         trial_kwargs = {"bases": bases, "evaluator": evaluator, "cache_dir": ctx.cache_dir}
         group = SeedGroup(entry.params if function.validated else entry.config, key, obj, function.run, trial_kwargs,
                           ctx.faults, state, workdir, report)
-        units = group.run()
-        state["final"] = {**group_metrics(units, obj.metric, obj.aggregate, obj.mode),
+        per_seed = group.run()
+        state["final"] = {**group_metrics(per_seed, obj.metric, obj.aggregate, obj.mode),
                           "time/trial_fn_s": time.perf_counter() - start, "time/bases_s": setup_s}
     report(TrialReport(step=max(state["emitted"], 0), metrics=state["final"], done=True,
-                       info=state["infos"].get("0", {}), seeds=state["units"] if obj.seed_runs else None), True)
+                       info=state["infos"].get("0", {}), seeds=state["seeds"] if obj.seed_runs else None), True)
     shutil.rmtree(workdir, ignore_errors=True)  # report() has persisted the checkpoint to the sweep's storage

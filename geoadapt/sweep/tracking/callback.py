@@ -32,6 +32,7 @@ from typing import Any
 
 from ray.tune import Callback
 
+from geoadapt.stats import best_by_mode
 from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import OUTAGE_LIMIT_S, RETRY_MAX_S, Objective
 from geoadapt.sweep.spec.plan import Plan
@@ -320,13 +321,10 @@ class TrackingCallback(Callback):
         counts = {"FINISHED": 0, "FAILED": 0}
         for entry in journal.values():
             counts[entry["status"]] = counts.get(entry["status"], 0) + 1
-        running, best = 0, None
-        for t in trials:
-            running += t.status == "RUNNING"
-            finished = t.status == "TERMINATED" and (journal.get(self.key(t)) or {}).get("status") == "FINISHED"
-            value = (t.last_result or {}).get(self.objective.metric) if finished else None
-            if isinstance(value, int | float) and not math.isnan(value) and self.objective.better(value, best):
-                best = value
+        running = sum(t.status == "RUNNING" for t in trials)
+        finished = [(t.last_result or {}).get(self.objective.metric) for t in trials
+                    if t.status == "TERMINATED" and (journal.get(self.key(t)) or {}).get("status") == "FINISHED"]
+        best = best_by_mode(finished, lambda v: v, self.objective.mode)
         total = self.plan.total
         done = counts["FINISHED"] + counts["FAILED"]
         best_text = f"{best:.4g}" if best is not None else "-"

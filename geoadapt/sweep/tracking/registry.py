@@ -22,6 +22,7 @@ from mlflow.tracking import MlflowClient
 
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.model import MODEL_NAME
+from geoadapt.stats import best_by_mode
 from geoadapt.sweep.records import RankedConfig, Sweep, finished_trials
 from geoadapt.sweep.tracking.journal import read_run_map
 from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
@@ -32,9 +33,9 @@ _LEGACY_DIR = "model"  # where runs tracked before LoggedModels kept the model, 
 
 
 def _best_trial(sweep: Sweep, config: RankedConfig, values: dict[str, float]) -> str:
-    sign = -1.0 if sweep.spec.mode == "max" else 1.0
-    scored = [(sign * values[k], k) for k in config.trials if k in values and not math.isnan(values[k])]
-    return min(scored)[1]
+    best = best_by_mode(sorted(k for k in config.trials if k in values), values.get, sweep.spec.mode)
+    assert best is not None, "a ranked configuration has a trial with a value"
+    return best
 
 
 def _model_source(client: MlflowClient, key: str, run_id: str, uri: str) -> tuple[str, str | None]:
