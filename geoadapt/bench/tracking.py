@@ -50,9 +50,7 @@ def _redacted(uri: str) -> str:
 
 def measure_store(uri: str, runs: int, params: int, rows: int, artifact_kb: int, scratch: Path) -> dict[str, Any]:
     """Write ``runs`` trial-shaped runs to ``uri``; the time of each kind of write and its rate."""
-    from mlflow.entities import Metric, Param
-
-    from geoadapt.mlflow.runs import MlflowClient
+    from geoadapt.mlflow.runs import Metric, MlflowClient, Param
 
     start = time.perf_counter()
     client = MlflowClient(uri)

@@ -1,4 +1,5 @@
-"""A trial's files from its MLflow run, and the client that commands outside the sweep service read a store with."""
+"""A trial's files from its MLflow run, and the client (with the entities it writes) that commands outside the sweep
+service use a store with."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from mlflow.entities import Metric, Param
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
@@ -13,7 +15,7 @@ from geoadapt.errors import UsageError
 from geoadapt.mlflow.model import quiet
 from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 
-__all__ = ["MlflowClient", "MlflowException", "download_run_files"]
+__all__ = ["Metric", "MlflowClient", "MlflowException", "Param", "download_run_files"]
 
 
 def download_run_files(run_id: str, names: tuple[str, ...], tracking_uri: str | None = None) -> Path:
