@@ -17,6 +17,23 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+#: What a test may set in this process's environment (``mlflow.set_tracking_uri`` exports the URI; a command run
+#: in process with ``--address`` exports Ray's) and later tests' subprocesses would inherit.
+_LEAKY_ENV = ("MLFLOW_TRACKING_URI", "RAY_ADDRESS")
+
+
+@pytest.fixture(autouse=True)
+def _no_environment_leaks():
+    """Each test leaves the variables of :data:`_LEAKY_ENV` as it found them."""
+    before = {key: os.environ.get(key) for key in _LEAKY_ENV}
+    yield
+    for key, value in before.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
 @pytest.fixture(scope="session")
 def ray_local():
     """In-process Ray with 2 CPUs on loopback only; the sweep runner uses it instead of starting its own."""

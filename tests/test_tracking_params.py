@@ -104,8 +104,11 @@ def test_search_runs_of_a_sweep_over_env_has_no_nan_in_a_swept_param(tmp_path):
                       "max_concurrent_trials: 2\ntracking: {experiment: envs}\n")
     out = run_sweep(spec, tracking_uri=uri, storage=tmp_path / "runs", progress=False)
     assert out.finished == 4
-    mlflow.set_tracking_uri(uri)
-    df = mlflow.search_runs(experiment_names=["envs"], filter_string="tags.`geoadapt.role` = 'trial'")
+    mlflow.set_tracking_uri(uri)  # MLflow also exports it as MLFLOW_TRACKING_URI, for every later subprocess
+    try:
+        df = mlflow.search_runs(experiment_names=["envs"], filter_string="tags.`geoadapt.role` = 'trial'")
+    finally:
+        mlflow.set_tracking_uri(None)
     assert len(df) == 4
     for column in ("params.env.friction", "params.eval_env.start_radius", "params.iterations",
                    "params.base_policies", "params.target_class"):
