@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 import geoadapt
-from geoadapt.bench.local_cluster import free_ports, processes_of
+from geoadapt.bench.local_cluster import free_ports, processes_of, start_in_session
 
 pytestmark = pytest.mark.integration
 
@@ -92,16 +92,7 @@ class Head:
                f"--dashboard-agent-listen-port={agent}", f"--dashboard-agent-grpc-port={agent_grpc}",
                f"--metrics-export-port={metrics}", f"--runtime-env-agent-port={runtime_env}",
                "--object-store-memory=200000000", "--disable-usage-stats"]
-        with open(self.root / "head.log", "w") as log:
-            proc = subprocess.Popen(cmd, cwd=self.root, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-        self.sids.add(proc.pid)
-        try:
-            rc = proc.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            rc = None
-        if rc != 0:
-            raise RuntimeError(f"the Ray head did not start (rc {rc}): {(self.root / 'head.log').read_text()[-3000:]}")
+        start_in_session(cmd, self.root / "head.log", self.env, "the Ray head", self.sids, timeout=120, cwd=self.root)
         self.address = f"http://127.0.0.1:{dash}"
 
     def stop(self) -> None:

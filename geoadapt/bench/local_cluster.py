@@ -98,6 +98,23 @@ def processes_of(sids: set[int], marker: str | None = None) -> list[int]:
     return out
 
 
+def start_in_session(cmd: list[str], log_path: Path, env: dict[str, str], what: str, sids: set[int],
+                     timeout: float = 180.0, cwd: Path | None = None) -> None:
+    """Run a Ray starter (``ray start``, a node script) in a session of its own, its output in ``log_path``, and
+    wait for it to exit (the daemons it starts stay, in that session, whose id joins ``sids`` at once, so that a
+    stop finds them even when the starter fails). A starter that fails or hangs is a RuntimeError naming ``what``,
+    with the log's tail."""
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    sids.add(proc.pid)
+    try:
+        rc = proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        rc = None
+    if rc != 0:
+        raise RuntimeError(f"{what} did not start (rc {rc}): {log_path.read_text()[-3000:]}")
+
+
 def _signal_all(pids: list[int], sig: int) -> None:
     for pid in pids:
         try:
@@ -171,17 +188,7 @@ class LocalCluster:
 
     def _run(self, cmd: list[str], name: str) -> None:
         """Start a node in its own session and wait for its starter to exit (the node's daemons stay)."""
-        log_path = self.root / f"{name}.log"
-        with open(log_path, "w") as log:
-            proc = subprocess.Popen(cmd, env=cluster_env(), stdout=log, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-        self.sids.add(proc.pid)
-        try:
-            rc = proc.wait(timeout=180)
-        except subprocess.TimeoutExpired:
-            rc = None
-        if rc != 0:
-            raise RuntimeError(f"Ray node {name} did not start (rc {rc}): {log_path.read_text()[-2000:]}")
+        start_in_session(cmd, self.root / f"{name}.log", cluster_env(), f"Ray node {name}", self.sids)
 
     def probe(self) -> dict:
         out = subprocess.run([sys.executable, "-c", PROBE, self.address], env=cluster_env(), capture_output=True,
