@@ -32,7 +32,7 @@ from pathlib import Path
 import pytest
 from faults import TESTS_DIR
 
-from geoadapt.bench.local_cluster import free_ports, processes_of, read_proc, session_of
+from geoadapt.bench.local_cluster import free_ports, processes_of, read_proc, session_of, wait_started
 
 # the multi-node tests: ~75 s on 2 shared cores (two Ray nodes, an MLflow server, a 4-trial sweep)
 pytestmark = pytest.mark.integration
@@ -249,12 +249,7 @@ def _start_worker(root: Path, address: str, ports: list[int]) -> subprocess.Pope
 
 
 def _wait(proc: subprocess.Popen, log: Path, what: str, timeout: float = 120) -> None:
-    try:
-        rc = proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        rc = None
-    if rc != 0:
-        raise RuntimeError(f"{what} did not start (rc {rc}): {log.read_text()[-3000:]}")
+    wait_started(proc, log, what, timeout)
 
 
 def _probe(address: str) -> dict:

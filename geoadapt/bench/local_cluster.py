@@ -107,6 +107,12 @@ def start_in_session(cmd: list[str], log_path: Path, env: dict[str, str], what: 
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     sids.add(proc.pid)
+    wait_started(proc, log_path, what, timeout)
+
+
+def wait_started(proc: subprocess.Popen, log_path: Path, what: str, timeout: float = 180.0) -> None:
+    """Wait for a Ray starter to exit; one that fails or hangs is a RuntimeError naming ``what``, with its log's
+    tail."""
     try:
         rc = proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
