@@ -160,7 +160,7 @@ def test_lambda_returns_by_hand():
     r0 = 1.0 + g * ((1 - lam) * 10.0 + lam * r1)
     r4 = 1.0 + g * 50.0
     r3 = 1.0 + g * ((1 - lam) * 40.0 + lam * r4)
-    got = lambda_returns(t, np.zeros(5), v_next, g, lam)
+    got = lambda_returns(t, v_next, g, lam)
     assert np.allclose(got, [r0, r1, r2, r3, r4])
 
 

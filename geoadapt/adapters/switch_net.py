@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from geoadapt.kernels import Tanh
 from geoadapt.policies.mlp import init_linear_
 
 
@@ -15,7 +16,7 @@ def small_mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, generator: tor
     layers: list[nn.Module] = []
     sizes = (in_dim, *hidden)
     for i in range(len(sizes) - 1):
-        layers += [init_linear_(nn.Linear(sizes[i], sizes[i + 1]), 2**0.5, generator), nn.Tanh()]
+        layers += [init_linear_(nn.Linear(sizes[i], sizes[i + 1]), 2**0.5, generator), Tanh()]
     last = nn.Linear(sizes[-1], out_dim)
     if last_gain == 0.0:
         nn.init.zeros_(last.weight)

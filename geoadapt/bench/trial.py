@@ -133,7 +133,7 @@ def profile_trial(config: dict[str, Any], profile: bool = True) -> dict[str, Any
         torch.set_num_threads(threads)
     out: dict[str, Any] = {"wall_s": wall_s,
                            "trial_metrics": {k: v for k, v in result.metrics.items()
-                                             if k.startswith(("time/", "data/", "train/iterations"))}}
+                                             if k.startswith(("time/", "data/", "train/iterations", "eval/"))}}
     if profiler is not None:
         stats = pstats.Stats(profiler)
         out["phases"] = _phases(stats, wall_s)
@@ -141,28 +141,37 @@ def profile_trial(config: dict[str, Any], profile: bool = True) -> dict[str, Any
     return out
 
 
-def run(args: argparse.Namespace) -> dict:
+def trial_kinds(spec: str, by_fields: str, only_kinds: str | None, only_option: str = "--only"
+                ) -> dict[str, tuple[Any, int]]:
+    """``spec``'s kinds of trial by the comma-separated ``by_fields`` (all, or the comma-separated ``only_kinds``, given
+    as ``only_option``): each kind's (trial of the largest data budget, the number of its trials); a usage error
+    names the bad option."""
     from geoadapt.errors import UsageError
     from geoadapt.suggest import did_you_mean
     from geoadapt.sweep.spec import load_spec
 
-    loaded = load_spec(args.spec)
+    loaded = load_spec(spec)
     planned = list(loaded.plan.trials or ())
     if not planned:
-        raise UsageError(f"--spec {args.spec}: a model-based sweep has no trial list to profile")
-    by = [f.strip() for f in args.by.split(",") if f.strip()]
+        raise UsageError(f"--spec {spec}: a model-based sweep has no trial list to profile")
+    by = [f.strip() for f in by_fields.split(",") if f.strip()]
     unknown = [f for f in by if f not in planned[0].params]
     if not by or unknown:
-        raise UsageError(f"--by: not a trial field: {', '.join(unknown) or repr(args.by)}"
+        raise UsageError(f"--by: not a trial field: {', '.join(unknown) or repr(by_fields)}"
                          + (did_you_mean(unknown[0], planned[0].params) if unknown else ""))
     found = kinds(planned, by)
-    only = [k.strip() for k in args.only.split(",")] if args.only else list(found)
+    only = [k.strip() for k in only_kinds.split(",")] if only_kinds else list(found)
     missing = [k for k in only if k not in found]
     if missing:
-        raise UsageError(f"--only: no trial of kind {', '.join(missing)} in {args.spec} (kinds: {', '.join(found)})")
+        raise UsageError(f"{only_option}: no trial of kind {', '.join(missing)} in {spec} (kinds: {', '.join(found)})")
+    return {kind: found[kind] for kind in only}
+
+
+def run(args: argparse.Namespace) -> dict:
+    chosen = trial_kinds(args.spec, args.by, args.only)
+    by = [f.strip() for f in args.by.split(",") if f.strip()]
     result: dict[str, Any] = {"spec": args.spec, "by": by, "torch_threads": 1, "kinds": {}}
-    for kind in only:
-        entry, count = found[kind]
+    for kind, (entry, count) in chosen.items():
         result["kinds"][kind] = {"trial": entry.name, "trials_of_kind": count,
                                  **profile_trial(entry.config, profile=not args.no_profile)}
     return result

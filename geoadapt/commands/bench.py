@@ -22,6 +22,8 @@ BENCHES: dict[str, tuple[str, str]] = {
               "trials"),
     "tracking": ("geoadapt.bench.tracking", "MLflow store write rates per trial run: batched and one-by-one metrics, "
                  "runs, artifacts"),
+    "kernels": ("geoadapt.bench.kernels", "geoadapt's tanh and Adam against torch's own; --trials: whole trials "
+                "both ways"),
     "scaling": ("geoadapt.bench.scaling", "trials per minute of one real sweep on a one-node and a two-node cluster"),
 }
 

@@ -20,6 +20,7 @@ import pydantic
 import torch
 
 from geoadapt.adapters.base import Adapter
+from geoadapt.kernels import adam
 from geoadapt.losses import nll_loss
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.rollout import Roller, Transitions
@@ -57,19 +58,20 @@ class AWRSettings(Settings):
     """most recent timesteps kept (demos included until pushed out)"""
 
 
-def lambda_returns(t: Transitions, values: np.ndarray, next_values: np.ndarray, gamma: float,
-                   lam: float) -> np.ndarray:
+def lambda_returns(t: Transitions, next_values: np.ndarray, gamma: float, lam: float) -> np.ndarray:
     """TD(lambda) returns over time-ordered segments:
     ``R_t = r_t + gamma (1 - terminal_t) [(1 - lambda) V(s_{t+1}) + lambda R_{t+1}]``, with ``R_{t+1}``
     replaced by ``V(s_{t+1})`` where the segment is cut."""
-    out = np.zeros(len(t), dtype=np.float64)
+    n = len(t)
+    rewards, nxt = t.rewards.tolist(), next_values.tolist()  # Python floats: a float64 loop without NumPy's scalars
+    stop = (t.cut | t.terminal).tolist()
+    terminal = t.terminal.tolist()
+    out = [0.0] * n
     nxt_ret = 0.0
-    for i in range(len(t) - 1, -1, -1):
-        boundary = t.cut[i] or t.terminal[i] or i == len(t) - 1
-        tail = next_values[i] if boundary else (1 - lam) * next_values[i] + lam * nxt_ret
-        out[i] = t.rewards[i] + gamma * (0.0 if t.terminal[i] else tail)
-        nxt_ret = out[i]
-    return out
+    for i in range(n - 1, -1, -1):
+        tail = nxt[i] if stop[i] or i == n - 1 else (1 - lam) * nxt[i] + lam * nxt_ret
+        nxt_ret = out[i] = rewards[i] + gamma * (0.0 if terminal[i] else tail)
+    return np.asarray(out, dtype=np.float64)
 
 
 def demo_transitions(context: FitContext) -> Transitions | None:
@@ -90,8 +92,8 @@ class _Learner:
         self.value = ValueNet(obs_dim, generator=torch.Generator().manual_seed(int(seed) + 1))
         if buffer is not None:
             self.value.obs_norm.update(torch.as_tensor(buffer.obs))
-        self.v_opt = torch.optim.Adam(self.value.parameters(), lr=settings.value_lr)
-        self.p_opt = torch.optim.Adam([p for _, p in adapter.trainable()], lr=settings.lr)
+        self.v_opt = adam(self.value.parameters(), lr=settings.value_lr)
+        self.p_opt = adam([p for _, p in adapter.trainable()], lr=settings.lr)
 
     def add(self, fresh: Transitions) -> None:
         if self.buffer is None:
@@ -105,9 +107,8 @@ class _Learner:
         s, buffer, value = self.s, self.buffer, self.value
         self.obs, self.act = torch.as_tensor(buffer.obs), torch.as_tensor(buffer.actions)
         with torch.no_grad():
-            v_now = value(self.obs).numpy()
             v_next = value(torch.as_tensor(buffer.next_obs)).numpy()
-        ret = torch.as_tensor(lambda_returns(buffer, v_now, v_next, s.gamma, s.lam), dtype=torch.float32)
+        ret = torch.as_tensor(lambda_returns(buffer, v_next, s.gamma, s.lam), dtype=torch.float32)
         n = len(buffer)
         for _ in range(s.value_steps):
             idx = torch.randint(0, n, (min(s.batch_size, n),), generator=self.gen)

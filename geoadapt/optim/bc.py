@@ -10,6 +10,7 @@ import pydantic
 import torch
 
 from geoadapt.adapters.base import Adapter
+from geoadapt.kernels import adam
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Settings
 from geoadapt.optim.sgd import resolve_objective
 from geoadapt.tasks import DEFAULT_TASK
@@ -42,7 +43,7 @@ class BC(Optimiser):
             raise ValueError("bc needs demonstrations")
         objective = resolve_objective(context.objective, s.loss)
         params = [p for _, p in adapter.trainable()]
-        opt = torch.optim.Adam(params, lr=s.lr, weight_decay=s.weight_decay)
+        opt = adam(params, lr=s.lr, weight_decay=s.weight_decay)
         gen = torch.Generator().manual_seed(int(context.seed))
         iterations = self.resolved_budget(budget)["iterations"]
         n = len(batch)

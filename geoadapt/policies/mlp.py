@@ -16,6 +16,8 @@ import torch
 from torch import nn
 from torch.distributions import Independent, Normal
 
+from geoadapt.kernels import Tanh
+
 
 @dataclass(frozen=True)
 class PolicyConfig:
@@ -85,7 +87,7 @@ def init_linear_(layer: nn.Linear, gain: float, generator: torch.Generator) -> n
     return layer
 
 
-def mlp(sizes: tuple[int, ...], activation: type[nn.Module] = nn.Tanh) -> nn.Sequential:
+def mlp(sizes: tuple[int, ...], activation: type[nn.Module] = Tanh) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers += [nn.Linear(sizes[i], sizes[i + 1]), activation()]

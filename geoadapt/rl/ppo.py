@@ -34,6 +34,7 @@ import torch
 from gymnasium.vector import VectorEnv
 from torch import nn
 
+from geoadapt.kernels import adam
 from geoadapt.policies.mlp import RunningNorm, init_linear_, mlp
 from geoadapt.rl.ppo_config import PPOConfig
 from geoadapt.rl.ppo_rollout import PolicySampler, collect_rollout, compute_gae, no_distribution_validation
@@ -81,15 +82,6 @@ def _trainable(modules: Iterable[nn.Module]) -> list[nn.Parameter]:
                 seen.add(id(p))
                 params.append(p)
     return params
-
-
-def _adam(params: list[nn.Parameter], config: PPOConfig) -> torch.optim.Adam:
-    """Adam, fused into one kernel where this torch supports it on these tensors (4x faster on CPU)."""
-    try:
-        return torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps, fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps, foreach=True)
-
 
 
 def train_ppo(
@@ -145,7 +137,7 @@ def _train(
     params = _trainable((policy, value_net))
     if not params:
         raise ValueError("the policy and value net have no trainable parameters")
-    optimizer = _adam(params, config)
+    optimizer = adam(params, lr=config.lr, eps=config.adam_eps)
     norms = _obs_norms(policy, value_net)
     actor = PolicySampler(policy, gen)
     result = PPOResult(env_steps=0)
