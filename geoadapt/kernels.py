@@ -1,7 +1,7 @@
 """The two CPU kernels every network and fit in geoadapt goes through: the tanh activation and Adam.
 
 * :class:`Tanh` is ``nn.Tanh`` with NumPy's SIMD ``tanh`` on tensors of at least :data:`NUMPY_TANH_MIN` elements.
-  torch 2.13's CPU ``tanh`` evaluates about 5.5 ns per float32 element, NumPy's about 0.6 ns (same machine, one
+  torch 2.13's CPU ``tanh`` evaluates about 5 ns per float32 element, NumPy's about 0.6 ns (same machine, one
   thread: ``geoadapt bench kernels``), and the adapters' fits spend up to 40% of their time in it (``geoadapt
   bench trial``). The two agree to within 1 ulp (|difference| <= 6e-8); below the threshold torch's own kernel is
   kept, since the conversion costs more than it saves there. The gradient is ``tanh_backward`` on the saved output,
@@ -25,6 +25,9 @@ from torch import nn
 NUMPY_TANH_MIN = 4096
 
 _reference = False  # inside torch_reference(): torch's own kernels
+#: whether a tensor is a ``torch.func`` wrapper (a vmapped or grad-tracked view); where this torch lacks the check, a
+#: wrapper fails NumPy's conversion instead and takes torch's kernel
+_is_wrapped = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", lambda x: False)
 
 
 @contextmanager
@@ -88,7 +91,7 @@ def tanh(x: torch.Tensor) -> torch.Tensor:
     """``torch.tanh(x)``, through NumPy's kernel where ``x`` has at least :data:`NUMPY_TANH_MIN` elements."""
     if _reference:
         return torch.tanh(x)
-    if torch._C._functorch.is_functorch_wrapped_tensor(x):
+    if _is_wrapped(x):
         return _BatchedTanh.apply(x)
     if x.numel() < NUMPY_TANH_MIN:
         return torch.tanh(x)
