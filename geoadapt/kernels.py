@@ -53,6 +53,8 @@ def _numpy_tanh(x: torch.Tensor) -> torch.Tensor | None:
 
 
 class _NumpyTanh(torch.autograd.Function):
+    """NumPy's tanh in eager autograd, its output saved for ``tanh_backward``."""
+
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         y = _numpy_tanh(x)
@@ -110,7 +112,7 @@ class Tanh(nn.Module):
 
 def adam(params: Iterable[torch.Tensor], **options: float) -> torch.optim.Adam:
     """Adam over ``params`` with ``options`` (lr, eps, weight_decay), fused into one kernel where this torch supports
-    it on these tensors (4x faster on CPU than the per-tensor loop), else ``foreach``."""
+    it on these tensors (a step 2.6x faster than the per-tensor loop on a (64, 64) MLP), else ``foreach``."""
     params = list(params)
     if _reference:
         return torch.optim.Adam(params, **options)
