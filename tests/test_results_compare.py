@@ -53,6 +53,20 @@ def test_a_moved_number_a_changed_word_and_a_missing_row_are_named():
     assert d.table == "Demo timesteps needed" and "only in the first" in d.what
 
 
+def test_columns_are_matched_by_header_and_a_column_only_one_has_is_named_once():
+    newer = DOC.replace("| class + optimiser | tried | success at each |\n| --- | --- | --- |",
+                        "| class + optimiser | tried | success at each | seeds |\n| --- | --- | --- | ---: |")
+    row = "| obs_align + sgd | 500, 2000 | 1.00, 0.74 |"
+    newer = newer.replace(row, row + " 1, 1 |")
+    (d,) = compare_tables(newer, DOC)
+    assert d.table == "Demo timesteps needed" and d.what == "column 'seeds' only in the first"
+    reordered = DOC.replace("| class + optimiser | tried | success at each |",
+                            "| class + optimiser | success at each | tried |")
+    reordered = reordered.replace(row, "| obs_align + sgd | 1.00, 0.94 | 500, 2000 |")
+    (d,) = compare_tables(DOC, reordered)
+    assert d.what == "success at each: 1.00, 0.74 against 1.00, 0.94"
+
+
 def test_the_command_exits_0_1_and_2(tmp_path: Path, cli_in_process):
     a, b = tmp_path / "a.md", tmp_path / "b.md"
     a.write_text(DOC)
