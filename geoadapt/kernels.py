@@ -41,14 +41,14 @@ def torch_reference() -> Iterator[None]:
         _reference = before
 
 
-def _numpy_tanh(x: torch.Tensor) -> torch.Tensor | None:
-    """NumPy's tanh of a plain CPU float tensor, or None where ``x`` is not one (a functorch wrapper, a GPU tensor)."""
+def _numpy_tanh(x: torch.Tensor) -> torch.Tensor:
+    """NumPy's tanh of a plain CPU float tensor; torch's where ``x`` is not one (a functorch wrapper, a GPU tensor)."""
     if x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
-        return None
+        return torch.tanh(x)
     try:
         array = x.detach().numpy()
     except (RuntimeError, TypeError):
-        return None
+        return torch.tanh(x)
     return torch.from_numpy(np.tanh(array))
 
 
@@ -58,7 +58,6 @@ class _NumpyTanh(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         y = _numpy_tanh(x)
-        y = torch.tanh(x) if y is None else y
         ctx.save_for_backward(y)
         return y
 
@@ -99,8 +98,7 @@ def tanh(x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(x)
     if x.requires_grad and torch.is_grad_enabled():
         return _NumpyTanh.apply(x)
-    y = _numpy_tanh(x)
-    return torch.tanh(x) if y is None else y
+    return _numpy_tanh(x)
 
 
 class Tanh(nn.Module):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from typing import Any
 
 from geoadapt.commands._args import positive_int
@@ -98,10 +99,7 @@ def _trials(args: argparse.Namespace) -> dict[str, Any]:
         metrics: dict[str, dict[str, float]] = {}
         for _ in range(args.repeats):
             for way in ("torch", "geoadapt"):
-                if way == "torch":
-                    with kernels.torch_reference():
-                        timed = profile_trial(entry.config, profile=False)
-                else:
+                with kernels.torch_reference() if way == "torch" else nullcontext():
                     timed = profile_trial(entry.config, profile=False)
                 walls[way].append(timed["wall_s"])
                 metrics[way] = {k: v for k, v in timed["trial_metrics"].items() if k.startswith("eval/")}
