@@ -311,6 +311,60 @@ def test_driver_sigkill_then_resume(tmp_path, ray_local, mlflow_server, sweep_st
     assert sum(_fresh_finals(sweep_dir).values()) == 4
 
 
+#: A driver whose tracking thread never gets past a trial's end (a tracking server that stops answering as the
+#: first trial ends): Tune's snapshot records the trial TERMINATED while the journal still has its run RUNNING.
+_STUCK_DRIVER = """
+import sys, threading
+from geoadapt.sweep.tracking.callback import TrackingCallback
+TrackingCallback._end = lambda self, *args: threading.Event().wait()
+from geoadapt.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _snapshot_says(sweep_dir: Path, status: str) -> bool:
+    """Tune's saved experiment state has a trial of this status (each trial's state is a JSON text in it)."""
+    for path in (sweep_dir / "tune").glob("experiment_state-*.json"):
+        with contextlib.suppress(ValueError, OSError):  # being rewritten
+            if any(json.loads(trial)["status"] == status for trial, _ in json.loads(path.read_text())["trial_data"]):
+                return True
+    return False
+
+
+def test_a_driver_killed_between_tunes_snapshot_and_the_runs_end_leaves_the_end_to_the_resume(
+        tmp_path, ray_local, mlflow_server, sweep_store):
+    """The driver dies after Tune's snapshot recorded a trial's end and before the run's end reached the journal:
+    Tune runs that trial no more on resume, so the resuming driver ends its run from the trial's record."""
+    body = ("fixed: {demo_timesteps: 100, iterations: 2, eval_episodes: 4, target_class: obs_align}\n"
+            "space:\n  optimiser: {grid: [bc, sgd]}\nmax_concurrent_trials: 1\ntracking: {experiment: stuck}\n")
+    spec_path = _spec(tmp_path, "stuck", body, sweep_store)
+    address = ray_local.get_runtime_context().gcs_address
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    proc = subprocess.Popen([sys.executable, "-c", _STUCK_DRIVER, "sweep", "run", str(spec_path), "--address", address,
+                             "--tracking-uri", mlflow_server, "--storage", str(tmp_path / "runs"), "--quiet"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sweep_dir = tmp_path / "runs" / "stuck"
+    (first,) = _wait_done(sweep_dir, 1, proc)
+    deadline = time.monotonic() + 60
+    while not _snapshot_says(sweep_dir, "TERMINATED") and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _snapshot_says(sweep_dir, "TERMINATED"), "Tune saved no snapshot with the trial ended"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    key = first.stem
+    assert read_run_map(sweep_dir)["trials"][key]["status"] == "RUNNING"
+    recorded, mtime = json.loads(first.read_text()), first.stat().st_mtime_ns
+
+    outcome = resume_sweep(sweep_dir, progress=False)
+    assert (outcome.total, outcome.finished, outcome.state) == (2, 2, "finished")
+    client = MlflowClient(mlflow_server)
+    children = _children(client, outcome.parent_run_id)
+    assert len(children) == 2 and all(c.info.status == "FINISHED" for c in children)
+    ended = client.get_run(outcome.runs[key])
+    assert ended.data.metrics["eval/success_rate"] == recorded["metrics"]["eval/success_rate"]
+    assert first.stat().st_mtime_ns == mtime  # the record is read, not written again
+
+
 def test_ctrl_c_stops_cleanly_and_prints_how_to_resume(tmp_path, ray_local, mlflow_server, sweep_store):
     spec_path = _spec(tmp_path, "interrupted", TINY + GRID + "tracking: {experiment: interrupted}\n", sweep_store)
     address = ray_local.get_runtime_context().gcs_address

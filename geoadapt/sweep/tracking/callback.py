@@ -10,7 +10,9 @@ The hooks run on Tune's event loop, which waits for them: each reads what it nee
 MLflow writes to the callback's tracking thread (:mod:`.worker`), which makes them in order, buffering each run's
 per-iteration metrics and sending them in one ``log_batch`` per run every few seconds. A finished trial's record
 (``done/``) is still written on Tune's thread, before its MLflow writes are handed over, so a driver dying in
-between replays it. The experiment's end waits (bounded) for the thread to finish.
+between replays it, or, if Tune's snapshot of the experiment already records the trial's end (Tune then runs it no
+more), the resuming driver ends its run from that record at its first step. The experiment's end waits (bounded)
+for the thread to finish.
 
 When the tracking server is away, the tracker's writes queue in its outbox (:mod:`.outbox`) and the sweep goes
 on; the tracking thread retries them (with the outbox's backoff). Once the server has been away for longer than
@@ -100,6 +102,7 @@ class TrackingCallback(Callback):
         self._eta = ("", -1)  # (text, trials done when computed)
         self.stopped_for_outage = False
         self._keys: dict[str, frozenset[str]] | None = None
+        self._settled = False  # the trials Tune restored as ended have been looked at (:meth:`_end_restored`)
         self.hook_s: dict[str, tuple[int, float]] = {}  # hook -> (calls, seconds) of this driver
 
     def __getstate__(self) -> dict:
@@ -238,12 +241,40 @@ class TrackingCallback(Callback):
 
     @_timed
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._complete(trial, recorded=False)
+
+    @_timed
+    def on_step_begin(self, iteration: int, trials: list, **info: Any) -> None:
+        if not self._settled:
+            self._settled = True
+            self._end_restored(trials)
+
+    def _end_restored(self, trials: list) -> None:
+        """Trials Tune restored as ended whose end the journal lacks (the driver before died after Tune's snapshot
+        recorded it, before its tracking thread wrote it): Tune runs them no more, so their runs end here, from
+        their ``done/`` record, else as stopped early (a stop leaves running trials RUNNING in the snapshot)."""
+        journal = self.tracker.state["trials"]
+        for trial in trials:
+            if trial.status != "TERMINATED":
+                continue
+            key = self.key(trial)
+            entry = journal.get(key)
+            if entry is not None and entry["status"] in ("FINISHED", "FAILED"):
+                continue
+            if entry is None:  # its run was not even opened
+                self._submit(self._open_run, self.entry(trial), key, trial.trial_id)
+            self._complete(trial, recorded=True)
+
+    def _complete(self, trial: Any, recorded: bool) -> None:
+        """End a trial's run: from its ``done/`` record if it was written before (a replayed trial, or one
+        ``recorded`` as ended by the driver before), else from Tune's last result, writing the record first."""
         key = self.key(trial)
         report = TrialReport.from_tune(trial.last_result or {})
         tags: dict[str, str] = {"geoadapt.retries": str(trial.run_metadata.num_failures)}
-        done = read_done(self.sweep_dir, key) if report.replayed else None
+        done = read_done(self.sweep_dir, key) if report.replayed or recorded else None
         if done is not None:  # finished before a resume
-            final, artifacts, seed_finals, info = done["metrics"], done.get("artifacts"), done.get("seeds"), None
+            final, artifacts, seed_finals = done["metrics"], done.get("artifacts"), done.get("seeds")
+            info = done.get("info")
         else:
             final, seed_finals, info = report.metrics, report.seeds, report.info
             artifacts = None
