@@ -1,5 +1,6 @@
 """The sweep's own records, without Ray or MLflow: the trial report's one encoding in Tune's metric dict, the
-append-only trial -> run journal (replayed after a killed driver), and the progress line's ETA."""
+append-only trial -> run journal (replayed after a killed driver), the progress line's ETA, and a resume ending the
+runs of trials Tune restored as ended."""
 
 from __future__ import annotations
 
@@ -201,3 +202,67 @@ def test_coalesced_rows_reach_the_callback_each_with_its_step(monkeypatch):
               for seed in (None, 0)}
     assert logged[None] == [("train/loss", 1.0 / (s + 1), s) for s in range(5)]
     assert logged[0] == [("train/loss", float(s), s) for s in range(5)]
+
+
+class _EndingTracker:
+    """Records the runs a callback ends (and the seeds' ends it asks for); its journal is ``state``."""
+
+    def __init__(self, trials: dict) -> None:
+        self.state = {"trials": trials}
+        self.ended: dict[str, tuple] = {}
+
+    def end_seeds(self, key, status, finals):
+        pass
+
+    def end_trial(self, key, status, metrics=None, artifacts_dir=None, tags=None):
+        self.ended[key] = (status, metrics, tags)
+
+    def pump(self):
+        return True
+
+
+def test_a_resume_ends_the_runs_of_trials_tune_restored_as_ended(tmp_path):
+    """At the resuming driver's first step: a trial Tune restored TERMINATED whose run the journal has not ended is
+    ended from its ``done/`` record (read, not rewritten), else as stopped early; one whose run was never opened is
+    opened first; ended runs and trials Tune will run again are left alone; later steps look no more."""
+    from types import SimpleNamespace
+
+    from geoadapt.sweep.tracking.callback import TrackingCallback
+    from geoadapt.sweep.tracking.directory import done_path, write_done
+
+    for key, value in (("a", 0.75), ("d", 0.5)):
+        write_done(tmp_path, key, {"metrics": {"eval/success_rate": value}, "info": {"chosen_base": 1}})
+    written = {k: done_path(tmp_path, k).stat().st_mtime_ns for k in "ad"}
+    tracker = _EndingTracker({"a": {"status": "RUNNING"}, "b": {"status": "KILLED"}, "c": {"status": "FINISHED"},
+                              "e": {"status": "RUNNING"}})
+    callback = TrackingCallback.__new__(TrackingCallback)
+    callback._init_runtime()
+    callback.sweep_dir, callback._tracker, callback.key = str(tmp_path), tracker, lambda trial: trial.trial_id
+    callback.entry = lambda trial: trial.trial_id
+    opened = []
+    callback._open_run = lambda entry, key, trial_id: (opened.append(key), tracker.state["trials"].update(
+        {key: {"status": "RUNNING"}}))
+
+    def trial(key, status, result):
+        return SimpleNamespace(trial_id=key, status=status, last_result=result, checkpoint=None,
+                               run_metadata=SimpleNamespace(num_failures=0))
+
+    stopped = TrialReport(step=3, metrics={"train/loss": 0.5}).to_tune()
+    trials = [trial("a", "TERMINATED", {}), trial("b", "TERMINATED", stopped), trial("c", "TERMINATED", {}),
+              trial("d", "TERMINATED", {}), trial("e", "RUNNING", {})]
+    callback.on_step_begin(0, trials)
+    callback.flush()
+    assert opened == ["d"]
+    assert sorted(tracker.ended) == ["a", "b", "d"]
+    status, metrics, tags = tracker.ended["a"]
+    assert (status, metrics) == ("FINISHED", {"eval/success_rate": 0.75}) and tags["geoadapt.info.chosen_base"] == "1"
+    assert tracker.ended["d"][1] == {"eval/success_rate": 0.5}
+    status, metrics, tags = tracker.ended["b"]
+    assert (status, metrics, tags["geoadapt.early_stopped"]) == ("FINISHED", {"train/loss": 0.5}, "true")
+    assert {k: done_path(tmp_path, k).stat().st_mtime_ns for k in "ad"} == written
+    assert not done_path(tmp_path, "b").exists()
+    tracker.ended.clear()
+    callback.on_step_begin(1, [trial("b", "TERMINATED", stopped)])
+    callback.flush()
+    assert tracker.ended == {}
+    assert callback.worker.stop(10.0)
