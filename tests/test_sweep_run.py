@@ -253,9 +253,12 @@ def _keys_modes(outcome, by_pair):
             (keys[by_pair[("hard_switch", "sgd")].info.run_id], "exit")]
 
 
-def _driver(args: list[str], cwd: Path) -> subprocess.Popen:
+def _driver(args: list[str], cwd: Path, code: str | None = None) -> subprocess.Popen:
+    """``geoadapt sweep ARGS`` in its own process; ``code``: a Python program to run instead of the command line,
+    given ``sweep ARGS`` as its arguments."""
     env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-    return subprocess.Popen([sys.executable, "-m", "geoadapt.cli", "sweep", *args], cwd=cwd, env=env,
+    program = ["-m", "geoadapt.cli"] if code is None else ["-c", code]
+    return subprocess.Popen([sys.executable, *program, "sweep", *args], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -339,10 +342,8 @@ def test_a_driver_killed_between_tunes_snapshot_and_the_runs_end_leaves_the_end_
             "space:\n  optimiser: {grid: [bc, sgd]}\nmax_concurrent_trials: 1\ntracking: {experiment: stuck}\n")
     spec_path = _spec(tmp_path, "stuck", body, sweep_store)
     address = ray_local.get_runtime_context().gcs_address
-    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-    proc = subprocess.Popen([sys.executable, "-c", _STUCK_DRIVER, "sweep", "run", str(spec_path), "--address", address,
-                             "--tracking-uri", mlflow_server, "--storage", str(tmp_path / "runs"), "--quiet"],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _driver(["run", str(spec_path), "--address", address, "--tracking-uri", mlflow_server,
+                    "--storage", str(tmp_path / "runs"), "--quiet"], tmp_path, code=_STUCK_DRIVER)
     sweep_dir = tmp_path / "runs" / "stuck"
     (first,) = _wait_done(sweep_dir, 1, proc)
     deadline = time.monotonic() + 60
