@@ -1,9 +1,16 @@
 # The entry points the README gives: `make quickstart` (the main job), `make test` (CI) and `make test-fast`.
-# Both create .venv with the CPU build of torch first, so no CUDA build is ever pulled.
+# Both create .venv with the CPU build of torch first (TORCH_INDEX below), so no CUDA build is ever pulled.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 export RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER := 0
+
+# torch comes from PyTorch's CPU wheel index, never from PyPI (whose Linux wheel is the CUDA build, several GB).
+# TORCH_INDEX= (empty) installs from the default indexes instead: a GPU machine's choice.
+TORCH_VERSION ?= 2.13.0
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+# How long the CPU index may take to answer before setup falls back to the configured indexes (seconds).
+TORCH_INDEX_TIMEOUT ?= 5
 
 .PHONY: setup quickstart test test-fast lint
 
@@ -12,7 +19,19 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet torch==2.13.0
+	@if [ -z "$(TORCH_INDEX)" ]; then \
+	  echo "setup: torch==$(TORCH_VERSION) from the default indexes (TORCH_INDEX is empty: this may be a CUDA build)"; \
+	  $(BIN)/pip install --quiet torch==$(TORCH_VERSION); \
+	elif $(BIN)/python -c "import sys, urllib.request; urllib.request.urlopen(sys.argv[1], timeout=float(sys.argv[2]))" \
+	    "$(TORCH_INDEX)/torch/" "$(TORCH_INDEX_TIMEOUT)" 2>/dev/null; then \
+	  echo "setup: torch==$(TORCH_VERSION) from the CPU wheel index $(TORCH_INDEX)"; \
+	  $(BIN)/pip install --quiet torch==$(TORCH_VERSION) --index-url $(TORCH_INDEX); \
+	else \
+	  echo "setup: $(TORCH_INDEX) cannot be reached; torch==$(TORCH_VERSION)+cpu from the configured indexes instead"; \
+	  $(BIN)/pip install --quiet torch==$(TORCH_VERSION)+cpu || { \
+	    echo "setup: no CPU build of torch $(TORCH_VERSION) on the configured indexes either; nothing CUDA was downloaded." \
+	         "Point TORCH_INDEX at a mirror of the CPU index, or set TORCH_INDEX= to take the default build."; exit 1; }; \
+	fi
 	$(BIN)/pip install --quiet -e '.[test,bench,metaworld]'
 	touch $@
 
