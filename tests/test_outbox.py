@@ -11,7 +11,8 @@ import pytest
 import requests
 from mlflow.exceptions import MlflowException, RestException
 
-from geoadapt.sweep.tracking.mlflow_runs import TOKEN_TAG, SweepTracker
+from geoadapt.mlflow.tags import CREATE_TOKEN
+from geoadapt.sweep.tracking.mlflow_runs import SweepTracker
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE, Outbox, is_outage
 
 pytestmark = pytest.mark.exact
@@ -198,7 +199,7 @@ class FakeMlflow:
         self._net("search_runs")
         token = filter_string.split("= '")[1].rstrip("'")
         return [SimpleNamespace(info=SimpleNamespace(run_id=r)) for r, run in self.runs.items()
-                if run["tags"].get(TOKEN_TAG) == token][:max_results]
+                if run["tags"].get(CREATE_TOKEN) == token][:max_results]
 
     def log_batch(self, run_id, metrics=(), params=(), tags=()):
         self._net("log_batch")

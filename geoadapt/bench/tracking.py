@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from geoadapt.commands._args import positive_int
+from geoadapt.mlflow.tags import ROLE, Role
 
 METRICS_PER_ROW = ("train/loss", "train/lr", "train/grad_norm")
 BATCH_LIMIT = 1000  # MLflow's most metrics per log_batch call
@@ -66,7 +67,7 @@ def measure_store(uri: str, runs: int, params: int, rows: int, artifact_kb: int,
     one_by_one_runs = max(1, runs // 5)  # the slow path is measured on fewer runs
     for i in range(runs):
         t0 = time.perf_counter()
-        run = client.create_run(experiment, tags={"geoadapt.role": "trial"}, run_name=f"trial-{i}")
+        run = client.create_run(experiment, tags={ROLE: Role.TRIAL}, run_name=f"trial-{i}")
         run_id = run.info.run_id
         client.log_batch(run_id, params=[Param(f"param_{k}", str(k)) for k in range(params)])
         t1 = time.perf_counter()

@@ -34,8 +34,8 @@ def run(args: argparse.Namespace) -> int:
     # module to build its parser, and a command that needs no tracking (a bad sweep spec, too) must not import MLflow.
     quiet_mlflow()
     from geoadapt.mlflow.runs import MlflowClient
+    from geoadapt.mlflow.stores import require_store, resolve_tracking_uri
     from geoadapt.report import write_report
-    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 
     out = args.out if args.out is not None else Path("report") / args.experiment
     if out.exists() and not out.is_dir():

@@ -27,6 +27,8 @@ import urllib.request
 from pathlib import Path
 
 from geoadapt.errors import UsageError
+from geoadapt.mlflow.stores import local_store, require_store, resolve_tracking_uri
+from geoadapt.mlflow.tags import PARENT_RUN_ID, Role, role_filter
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 5000
@@ -60,7 +62,7 @@ def runs_url(base: str, experiment_id: str, parent_run_id: str | None = None, me
     ``orderByAsc`` from the URL (MLflow 3.18)."""
     query: list[tuple[str, str]] = [("workflowType", "machine_learning")]
     if parent_run_id:
-        query.append(("searchFilter", f"tags.mlflow.parentRunId = '{parent_run_id}'"))
+        query.append(("searchFilter", f"tags.{PARENT_RUN_ID} = '{parent_run_id}'"))
     if metric:
         query += [("orderByKey", f"metrics.`{metric}`"), ("orderByAsc", "true" if mode == "min" else "false")]
     text = urllib.parse.urlencode(query, quote_via=urllib.parse.quote, safe="'")
@@ -74,7 +76,6 @@ def open_hint(tracking_uri: str, experiment: str, experiment_id: str | None, par
     if _is_server(tracking_uri) and experiment_id is not None:
         url = runs_url(tracking_uri, experiment_id, parent_run_id, metric, mode)
         return f"geoadapt sweep: compare the trials in MLflow: {url}"
-    from geoadapt.sweep.tracking.mlflow_runs import resolve_tracking_uri
 
     default = f"sqlite:///{(cwd or Path.cwd()).resolve() / 'mlflow.db'}"
     where = "" if tracking_uri in (default, resolve_tracking_uri(cwd=cwd)) else f" --tracking-uri {tracking_uri}"
@@ -103,7 +104,7 @@ def _experiment(client, name: str | None, uri: str):
 def latest_sweep(client, experiment_id: str) -> tuple[str | None, str | None, str]:
     """The newest sweep parent run of the experiment: (its run id, its metric, its mode); (None, None, "max") when
     the experiment holds no sweep."""
-    runs = client.search_runs([experiment_id], "tags.`geoadapt.role` = 'sweep'", max_results=1,
+    runs = client.search_runs([experiment_id], role_filter(Role.SWEEP), max_results=1,
                               order_by=["attributes.start_time DESC"])
     if not runs:
         return None, None, "max"
@@ -192,8 +193,6 @@ class Server:
 
 def _local_paths(uri: str) -> tuple[Path, Path]:
     """Artifacts destination and server log beside a local store."""
-    from geoadapt.sweep.tracking.mlflow_runs import local_store
-
     store = local_store(uri)
     root = store.parent if store is not None and store.suffix == ".db" else (store or Path.cwd())
     return root / "mlartifacts", root / "mlflow-ui.log"
@@ -235,7 +234,6 @@ def run(args: argparse.Namespace) -> int:
 
     quiet_mlflow()
     from geoadapt.mlflow.runs import MlflowClient
-    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 
     uri = resolve_tracking_uri(args.tracking_uri)
     if _is_server(uri):

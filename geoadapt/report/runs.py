@@ -1,4 +1,5 @@
-"""A sweep's trial runs as the report reads them: one :class:`TrialRun` per MLflow trial run, and the sweep's."""
+"""A sweep's runs as the report reads them: one :class:`TrialRun` per run that scored one configuration on one seed
+(a trial run, or a seed run of a seed group: :data:`geoadapt.mlflow.tags.SCORED_ROLES`), and the sweep's."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from typing import Any
 from geoadapt.adapters import ADAPTERS, Adapter
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.run_config import run_params
+from geoadapt.mlflow.tags import DEFAULTED, LAYOUT_PARAMS, PARENT_RUN_ID, ROLE, SCORED_ROLES, Role
 from geoadapt.optim import OPTIMISERS, Optimiser
 from geoadapt.tasks import DEFAULT_TASK
 
@@ -16,13 +18,10 @@ SUCCESS = "eval/success_rate"
 SWITCH_RATE = "eval/switch_rate"
 THRESHOLD = 0.9
 #: Trial params that do not define a configuration (seeds are what a configuration is repeated over).
-NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "trial_key", "name"}
+NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "name"}
 #: Trial fields shown only when set to other than their default (``selection``'s is ``states``; runs logged before
 #: the field existed, which have no such param, selected by ``train`` and say so nowhere).
 QUIET_DEFAULTS = {"selection": "states"}
-#: Tag of a trial run listing the params its class's defaults filled in (``TrialConfig.defaulted``): the table
-#: shows a configuration as it was given, so those are left out as the ``None`` of older runs are.
-DEFAULTED_TAG = "geoadapt.defaulted"
 
 
 def _is_condition(key: str) -> bool:
@@ -41,7 +40,9 @@ class TrialRun:
     metrics: dict[str, float]
     history: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
     defaulted: frozenset[str] = frozenset()
-    """params filled in from the class's defaults (not given in the trial's config)"""
+    """params filled in from the class's defaults (not given in the trial's config: the run's
+    :data:`~geoadapt.mlflow.tags.DEFAULTED` tag, a seed run's its group's); the table shows a configuration as it was
+    given, so those are left out"""
 
     @property
     def task(self) -> str:
@@ -151,23 +152,27 @@ class SweepRuns:
 
 
 def load_sweep_runs(client: Any, experiment: str) -> SweepRuns:
-    """Read the experiment's trial runs (and hard-switching success histories) through ``MlflowClient``."""
+    """Read the experiment's scored runs (trial runs and seed runs; hard-switching success histories too) through
+    ``MlflowClient``. A seed run takes its group run's defaulted fields (the group is its MLflow parent)."""
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
         raise UsageError(f"--experiment: no MLflow experiment named {experiment!r} at this tracking URI")
     runs = client.search_runs([exp.experiment_id], max_results=50000)
-    parents = [r.info.run_id for r in runs if r.data.tags.get("geoadapt.role") == "sweep"]
+    parents = [r.info.run_id for r in runs if r.data.tags.get(ROLE) == Role.SWEEP]
+    defaulted = {r.info.run_id: _defaulted(r.data.tags) for r in runs if r.data.tags.get(ROLE) == Role.GROUP}
     trials = []
     for r in runs:
-        if r.data.tags.get("geoadapt.role") != "trial":
+        role = r.data.tags.get(ROLE)
+        if role not in SCORED_ROLES:
             continue
         trial = TrialRun(
             run_id=r.info.run_id,
             name=r.info.run_name or r.info.run_id,
             status=r.info.status,
-            params=run_params(r.data.params),
+            params={k: v for k, v in run_params(r.data.params).items() if k not in LAYOUT_PARAMS},
             metrics=dict(r.data.metrics),
-            defaulted=frozenset(n for n in r.data.tags.get(DEFAULTED_TAG, "").split(",") if n),
+            defaulted=defaulted.get(r.data.tags.get(PARENT_RUN_ID), frozenset()) if role == Role.SEED else
+            _defaulted(r.data.tags),
         )
         if trial.has_field("epsilon"):  # Fig. 3: success over training, per epsilon
             trial.history[SUCCESS] = [(m.step, m.value) for m in client.get_metric_history(trial.run_id, SUCCESS)]
@@ -176,3 +181,6 @@ def load_sweep_runs(client: Any, experiment: str) -> SweepRuns:
         raise UsageError(f"--experiment: experiment {experiment!r} has no trial runs (has its sweep run?)")
     return SweepRuns(experiment, exp.experiment_id, parents, trials)
 
+
+def _defaulted(tags: dict[str, str]) -> frozenset[str]:
+    return frozenset(n for n in tags.get(DEFAULTED, "").split(",") if n)

@@ -165,8 +165,9 @@ def _epsilon_table(trials: Sequence[TrialRun]) -> list[str]:
                                               else -1, _data_size(t)))
         for (alpha, opt, _, demos), sub in sorted(by_setting.items()):
             success = np.mean([t.metrics[SUCCESS] for t in sub])
-            switch = np.mean([t.metrics[SWITCH_RATE] for t in sub])
-            lines.append(f"| {eps:g} | {alpha} | {opt} | {demos} | {len(sub)} | {success:.3f} | {switch:.4f} |")
+            rates = [t.metrics[SWITCH_RATE] for t in sub if SWITCH_RATE in t.metrics]
+            switch = f"{np.mean(rates):.4f}" if len(rates) == len(sub) else "-"  # a run that reported none: no mean
+            lines.append(f"| {eps:g} | {alpha} | {opt} | {demos} | {len(sub)} | {success:.3f} | {switch} |")
     return lines
 
 

@@ -37,6 +37,8 @@ from typing import Any
 import ray
 
 from geoadapt.errors import UsageError
+from geoadapt.mlflow.stores import resolve_tracking_uri
+from geoadapt.mlflow.tags import OUTCOME
 from geoadapt.stats import best_by_mode
 from geoadapt.sweep.run.group import Fault
 from geoadapt.sweep.run.stops import StopControl, StopRequested, quiet_ray
@@ -62,7 +64,7 @@ from geoadapt.sweep.tracking.directory import (
     write_meta,
 )
 from geoadapt.sweep.tracking.driver import DriverLock
-from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map, resolve_tracking_uri
+from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE
 from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
 from geoadapt.sweep.tracking.schema import store_lock
@@ -72,7 +74,6 @@ __all__ = ["OUTCOMES", "SweepOutcome", "init_ray", "resume_sweep", "run_sweep", 
 OUTCOMES = ("finished", "cancelled", "interrupted", "failed")
 #: The parent run's MLflow status for each outcome.
 PARENT_STATUS = {"finished": "FINISHED", "cancelled": "KILLED", "interrupted": "KILLED", "failed": "FAILED"}
-OUTCOME_TAG = "geoadapt.outcome"
 
 
 @dataclass
@@ -329,7 +330,7 @@ def _close_books(loaded: LoadedSpec, sweep_dir: Path, stops: StopControl, error:
     summary = {"sweep/trials_finished": finished, "sweep/trials_failed": failed, "sweep/trials_stopped": stopped}
     if best is not None:
         summary[f"best/{spec.metric}"] = best["value"]
-    tracker.end_sweep(PARENT_STATUS[state], summary, tags={OUTCOME_TAG: state})
+    tracker.end_sweep(PARENT_STATUS[state], summary, tags={OUTCOME: state})
     outage = None
     limit = spec.tracking.outage_limit_s
     if tracker.pending and not tracker.outbox.settle(limit):

@@ -34,6 +34,7 @@ from typing import Any
 
 from ray.tune import Callback
 
+from geoadapt.mlflow import tags as run_tags
 from geoadapt.stats import best_by_mode
 from geoadapt.sweep.spec.entry import TrialEntry
 from geoadapt.sweep.spec.model import OUTAGE_LIMIT_S, RETRY_MAX_S, Objective
@@ -193,13 +194,13 @@ class TrackingCallback(Callback):
     def _open_run(self, entry: TrialEntry, key: str, trial_id: str) -> None:
         config, filled = used_config(entry.params, self._env_keys(entry))
         params = {**config, "trial_key": key}
-        tags = {"geoadapt.tune_trial_id": trial_id, "geoadapt.defaulted": ",".join([*entry.defaulted, *filled])}
+        tags = {run_tags.TUNE_TRIAL_ID: trial_id, run_tags.DEFAULTED: ",".join([*entry.defaulted, *filled])}
         n = self.objective.seeds_per_trial
         if n > 1:
             seed0 = int(params["seed"])
             seeds = [seed0 + i for i in range(n)]
             params.update({"seeds": seeds, "seeds_per_trial": n, "seeds_aggregate": self.objective.aggregate})
-            tags["geoadapt.role"] = "group" if self.objective.seed_runs else "trial"
+            tags[run_tags.ROLE] = run_tags.Role.GROUP if self.objective.seed_runs else run_tags.Role.TRIAL
         self.tracker.start_trial(key, entry.name or key, params, tags=tags)
         if self.objective.seed_runs and n > 1:
             self.tracker.start_seeds(key, seeds, params)
@@ -237,7 +238,7 @@ class TrackingCallback(Callback):
     def _recover(self, key: str, retries: str) -> None:
         self._flush_now(key)
         if self.tracker.trial(key) is not None:  # else it failed before it started (its node lost as it was placed)
-            self.tracker.set_tag(key, "geoadapt.retries", retries)
+            self.tracker.set_tag(key, run_tags.RETRIES, retries)
 
     @_timed
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -270,7 +271,7 @@ class TrackingCallback(Callback):
         ``recorded`` as ended by the driver before), else from Tune's last result, writing the record first."""
         key = self.key(trial)
         report = TrialReport.from_tune(trial.last_result or {})
-        tags: dict[str, str] = {"geoadapt.retries": str(trial.run_metadata.num_failures)}
+        tags: dict[str, str] = {run_tags.RETRIES: str(trial.run_metadata.num_failures)}
         done = read_done(self.sweep_dir, key) if report.replayed or recorded else None
         if done is not None:  # finished before a resume
             final, artifacts, seed_finals = done["metrics"], done.get("artifacts"), done.get("seeds")
@@ -286,7 +287,7 @@ class TrackingCallback(Callback):
                                                  "info": info, "config": entry.config, "name": entry.name,
                                                  "seeds": seed_finals})
             else:
-                tags["geoadapt.early_stopped"] = "true"
+                tags[run_tags.EARLY_STOPPED] = "true"
         tags.update(_info_tags(info or {}, final))
         self._submit(self._end, key, "FINISHED", final, seed_finals, artifacts, tags)
 
@@ -301,7 +302,7 @@ class TrackingCallback(Callback):
         error = ""
         if trial.error_file and Path(trial.error_file).is_file():
             error = Path(trial.error_file).read_text()[-4000:]
-        tags = {"geoadapt.error": error or "trial failed", "geoadapt.retries": str(trial.run_metadata.num_failures)}
+        tags = {run_tags.ERROR: error or "trial failed", run_tags.RETRIES: str(trial.run_metadata.num_failures)}
         self._submit(self._end, self.key(trial), "FAILED", None, None, None, tags)
 
     def on_experiment_end(self, trials: list, **info: Any) -> None:
@@ -391,9 +392,9 @@ class TrackingCallback(Callback):
 
 def _info_tags(info: dict[str, Any], final: dict[str, float]) -> dict[str, str]:
     """``geoadapt.info.*`` from ``run_trial``'s info, ``geoadapt.diverged`` and ``geoadapt.nan_metrics``."""
-    tags = {f"geoadapt.info.{k}": v if isinstance(v, str) else json.dumps(v) for k, v in info.items()}
+    tags = {f"{run_tags.INFO_PREFIX}{k}": v if isinstance(v, str) else json.dumps(v) for k, v in info.items()}
     if info.get("diverged"):
-        tags["geoadapt.diverged"] = "true"
+        tags[run_tags.DIVERGED] = "true"
     if any(math.isnan(v) for v in final.values()):
-        tags["geoadapt.nan_metrics"] = ",".join(k for k, v in final.items() if math.isnan(v))
+        tags[run_tags.NAN_METRICS] = ",".join(k for k, v in final.items() if math.isnan(v))
     return tags

@@ -36,16 +36,27 @@ from mlflow.tracking import MlflowClient
 from geoadapt.artifacts import DATASET_FILE, MODEL_FILE
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.run_config import RUN_CONFIG_PARAM, encode_run_config, flatten_params
+from geoadapt.mlflow.stores import require_store
+from geoadapt.mlflow.tags import (
+    CODE_VERSION,
+    GROUP_RUN_ID_PARAM,
+    NOTE,
+    PARENT_RUN_ID,
+    ROLE,
+    SEED_INDEX,
+    SEED_INDEX_PARAM,
+    SPEC_HASH,
+    SWEEP,
+    SWEEP_RUN_ID,
+    TRIAL_KEY,
+    Role,
+)
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, read_run_map, replay
-from geoadapt.sweep.tracking.stores import local_store, require_store, resolve_tracking_uri
-from geoadapt.sweep.tracking.tracker_core import TOKEN_TAG, Ref, TrackerCore, _read_dataset
+from geoadapt.sweep.tracking.tracker_core import Ref, TrackerCore, _read_dataset
 from geoadapt.version import code_version
 
 _BATCH = 1000  # MLflow's limit on metrics per log_batch call
-#: The run tag MLflow's UI shows as a run's description (markdown).
-NOTE_TAG = "mlflow.note.content"
-__all__ = ["RUN_JOURNAL", "TOKEN_TAG", "MlflowWriter", "SweepTracker", "flatten_params", "local_store",
-           "read_run_map", "replay", "require_store", "resolve_tracking_uri"]
+__all__ = ["RUN_JOURNAL", "MlflowWriter", "SweepTracker", "flatten_params", "read_run_map", "replay"]
 
 
 def trial_params(config: Mapping[str, Any]) -> dict[str, str]:
@@ -113,8 +124,8 @@ class SweepTracker(TrackerCore):
         if self.state["parent_run_id"] is not None or self._creating(None):
             self._put("update_run", None, status="RUNNING")
             return self.state["parent_run_id"]
-        tags = {"geoadapt.sweep": name, "geoadapt.spec_hash": spec_hash, "geoadapt.code_version": code_version().label,
-                "geoadapt.role": "sweep", **({NOTE_TAG: note[:5000]} if note else {}), **(tags or {})}
+        tags = {SWEEP: name, SPEC_HASH: spec_hash, CODE_VERSION: code_version().label, ROLE: Role.SWEEP,
+                **({NOTE: note[:5000]} if note else {}), **(tags or {})}
         self._create_run(None, name, tags)
         self._log_params(None, flatten_params(params))
         self._put("log_text", None, text=spec_text, path="spec.yaml")
@@ -149,12 +160,12 @@ class SweepTracker(TrackerCore):
                 self._put("update_run", key, status="RUNNING")
                 self._note(key, status="RUNNING")
             return self._known_run(key)
-        all_tags = {"geoadapt.trial_key": key, "geoadapt.role": "trial", **(tags or {})}
+        all_tags = {TRIAL_KEY: key, ROLE: Role.TRIAL, **(tags or {})}
         if entry is None:
             self._note(key, name=name, status="RUNNING", last_step=-1)
         elif entry["status"] != "RUNNING":
             self._note(key, status="RUNNING")
-        self._create_run(key, name, all_tags, {"mlflow.parentRunId": None})
+        self._create_run(key, name, all_tags, {PARENT_RUN_ID: None})
         self._log_params(key, trial_params(params))
         return self._known_run(key)
 
@@ -176,13 +187,13 @@ class SweepTracker(TrackerCore):
             ref = self._ref(key, i)
             entry = group.get("seeds", {}).get(str(i))
             if entry is None or not self._exists(ref):
-                tags = {"geoadapt.trial_key": key, "geoadapt.role": "seed", "geoadapt.seed_index": str(i)}
+                tags = {TRIAL_KEY: key, ROLE: Role.SEED, SEED_INDEX: str(i)}
                 if entry is None:
                     self._note(key, i, seed=seed, status="RUNNING", last_step=-1)
                 self._create_run(ref, f"{group['name']}-seed{seed}", tags,
-                                 {"mlflow.parentRunId": key, "geoadapt.sweep_run_id": None})
-                self._log_params(ref, trial_params({**params, "seed": seed, "seed_index": i}),
-                                 {"group_run_id": key})
+                                 {PARENT_RUN_ID: key, SWEEP_RUN_ID: None})
+                self._log_params(ref, trial_params({**params, "seed": seed, SEED_INDEX_PARAM: i}),
+                                 {GROUP_RUN_ID_PARAM: key})
             elif entry["status"] != "FINISHED":
                 self._put("update_run", ref, status="RUNNING")
                 self._note(key, i, status="RUNNING")

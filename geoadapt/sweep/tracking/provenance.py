@@ -9,6 +9,7 @@ from __future__ import annotations
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
+from geoadapt.mlflow.tags import GIT_COMMIT, GIT_DIRTY, VERSION_PREFIX
 from geoadapt.version import code_version
 
 #: Packages whose versions change a sweep's numbers or its behaviour.
@@ -32,7 +33,6 @@ def provenance() -> dict[str, Any]:
 
 def provenance_tags(prov: dict[str, Any]) -> dict[str, str]:
     """MLflow tags of the parent run: ``geoadapt.git_commit``, ``geoadapt.git_dirty``, ``geoadapt.version.<pkg>``."""
-    tags = {"geoadapt.git_commit": str(prov.get("git_commit")),
-            "geoadapt.git_dirty": str(prov.get("git_dirty")).lower()}
-    tags.update({f"geoadapt.version.{k}": v for k, v in prov.get("packages", {}).items()})
+    tags = {GIT_COMMIT: str(prov.get("git_commit")), GIT_DIRTY: str(prov.get("git_dirty")).lower()}
+    tags.update({f"{VERSION_PREFIX}{k}": v for k, v in prov.get("packages", {}).items()})
     return tags

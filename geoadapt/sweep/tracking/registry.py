@@ -22,10 +22,11 @@ from mlflow.tracking import MlflowClient
 
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.model import MODEL_NAME
+from geoadapt.mlflow.stores import require_store, resolve_tracking_uri
+from geoadapt.mlflow.tags import CONFIG_MEAN, METRIC, RANK, SEEDS, SWEEP, TRIAL, VALUE
 from geoadapt.stats import best_by_mode
 from geoadapt.sweep.records import RankedConfig, Sweep, finished_trials
 from geoadapt.sweep.tracking.journal import read_run_map
-from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
 
 #: The alias the best config's version gets unless told otherwise.
 DEFAULT_ALIAS = "champion"
@@ -101,9 +102,8 @@ def register_winners(sweep: Sweep, best: list[RankedConfig], model: str, trackin
         client.create_registered_model(model, description=f"geoadapt adapters, winners of sweeps on {metric}")
     rows = []
     for rank, config, key, run_id, source, model_id in chosen:
-        tags = {"geoadapt.sweep": sweep.meta.get("name", sweep.path.name), "geoadapt.trial": key,
-                "geoadapt.rank": str(rank), "geoadapt.metric": metric, "geoadapt.value": repr(values[key]),
-                "geoadapt.config_mean": repr(config.value), "geoadapt.seeds": ",".join(map(str, config.seeds))}
+        tags = {SWEEP: sweep.meta.get("name", sweep.path.name), TRIAL: key, RANK: str(rank), METRIC: metric,
+                VALUE: repr(values[key]), CONFIG_MEAN: repr(config.value), SEEDS: ",".join(map(str, config.seeds))}
         version, new = _version(client, model, run_id, source, model_id, tags,
                                 _describe(sweep, config, rank, key, values[key], metric))
         if rank == 1:

@@ -20,14 +20,12 @@ from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.model import dataset_entity, log_trial_model
+from geoadapt.mlflow.stores import artifact_location
+from geoadapt.mlflow.tags import CREATE_TOKEN, CUSTOM_MODEL_DEVELOPMENT, EXPERIMENT_KIND
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, _apply, replay
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE, Outbox, drop_cut_line
-from geoadapt.sweep.tracking.stores import artifact_location
 
 _PARAM_BATCH = 100  # MLflow's limit on params per log_batch call
-TOKEN_TAG = "geoadapt.create_token"
-#: The experiment tag MLflow 3's UI reads as the experiment's kind: a sweep's is model training, not GenAI.
-EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 
 Ref = str | list | None  # a run by its place in the map: None the sweep's, "key" a trial's, [key, index] a seed's
 
@@ -133,11 +131,11 @@ class TrackerCore:
             exp = self.client.get_experiment_by_name(name)
             if exp is None:
                 exp_id = self.client.create_experiment(name, artifact_location=artifact_location(
-                    self.tracking_uri, name), tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
+                    self.tracking_uri, name), tags={EXPERIMENT_KIND: CUSTOM_MODEL_DEVELOPMENT})
             else:
                 exp_id = exp.experiment_id
-                if EXPERIMENT_KIND_TAG not in exp.tags:  # made by earlier code, or by hand: say what it holds
-                    self.client.set_experiment_tag(exp_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+                if EXPERIMENT_KIND not in exp.tags:  # made by earlier code, or by hand: say what it holds
+                    self.client.set_experiment_tag(exp_id, EXPERIMENT_KIND, CUSTOM_MODEL_DEVELOPMENT)
             self._note(experiment_id=exp_id)
         return self.state["experiment_id"]
 
@@ -169,7 +167,7 @@ class TrackerCore:
         return run_id
 
     def _find_token(self, token: str) -> str | None:
-        found = self.client.search_runs([self._experiment_id()], f"tags.`{TOKEN_TAG}` = '{token}'",
+        found = self.client.search_runs([self._experiment_id()], f"tags.`{CREATE_TOKEN}` = '{token}'",
                                         run_view_type=ViewType.ALL, max_results=1)
         return found[0].info.run_id if found else None
 
@@ -213,7 +211,7 @@ class TrackerCore:
             run_id = self._find_token(op["token"]) if op.get("tried") else None
             if run_id is None:
                 tags = {**op["tags"], **{k: self._run_id(r) for k, r in op["tag_refs"].items()},
-                        TOKEN_TAG: op["token"]}
+                        CREATE_TOKEN: op["token"]}
                 run_id = self.client.create_run(self._experiment_id(), start_time=op.get("start_ms"), tags=tags,
                                                 run_name=op["name"]).info.run_id
             self._bind(ref, run_id)
