@@ -20,6 +20,8 @@ from geoadapt.suggest import closest, did_you_mean, with_hint
 COMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
     "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
+    "check-task": ("geoadapt.commands.check_task", "check a task's conventions (your own robot's, a Gymnasium env ID): "
+                   "each ok, not declared or broken"),
     "pretrain": ("geoadapt.commands.pretrain", "train one base policy per base goal with PPO and write a store"),
     "evaluate": ("geoadapt.commands.evaluate", "evaluate the base policies of a store on their goals (or one goal)"),
     "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),

@@ -57,7 +57,8 @@ class TaskParam(argparse.Action):
 def add_task_argument(p: argparse.ArgumentParser, eval_env: bool = False) -> None:
     """``--task`` and ``--env KEY=VALUE`` (repeatable: the task's parameters), and ``--eval-env`` when asked."""
     p.add_argument("--task", default=DEFAULT_TASK, metavar="NAME",
-                   help="task: a registered name (cargoal, sawyer_reach) or module:Class (default cargoal)")
+                   help="task: a registered name (cargoal, sawyer_reach), module:Class or gym:ENV_ID (default "
+                   "cargoal)")
     p.add_argument("--env", type=setting, action=TaskParam, default=[], metavar="KEY=VALUE",
                    help="a task parameter (repeatable), e.g. --env friction=0.3 --env steer_gain=-1")
     if eval_env:

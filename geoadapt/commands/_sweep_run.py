@@ -89,6 +89,14 @@ def _stopped_early(sweep_dir, again: str) -> int:
     return 130
 
 
+def check_task_of(spec) -> None:
+    """The spec's task checked (:func:`geoadapt.tasks.check_users_task`) before a plan is shown or Ray starts: a task
+    of the user's (a dotted path, a Gymnasium env ID) that breaks a convention is one line and exit 2."""
+    from geoadapt.tasks import check_users_task
+
+    check_users_task(spec.task)
+
+
 def run_action(args: argparse.Namespace) -> int:
     """``sweep run SPEC``."""
     from geoadapt.sweep.spec import load_spec
@@ -98,6 +106,7 @@ def run_action(args: argparse.Namespace) -> int:
     with _stops_as_interrupts():
         try:
             loaded = load_spec(args.spec)
+            check_task_of(loaded.spec)
             if args.dry_run:
                 print(json.dumps(dry_run(loaded, args.show), indent=1, default=str))
                 return 0

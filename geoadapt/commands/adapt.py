@@ -98,9 +98,11 @@ def run(args: argparse.Namespace) -> int:
     # imported here, as in build_config: the command line's other commands need no torch
     import torch
 
+    from geoadapt.tasks import check_users_task
     from geoadapt.trial import run_trial
 
     config = build_config(args)
+    check_users_task(config.task_spec)  # a task of the user's that breaks a convention: one line, before any work
     torch.set_num_threads(1)
     sink = MetricsSink([ConsoleWriter(total=_planned_iterations(config))]) if args.progress else None
     result = run_trial(config, report=sink, artifacts_dir=args.artifacts)

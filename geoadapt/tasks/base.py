@@ -16,8 +16,9 @@ A task is a subclass of :class:`Task` that declares, as class attributes and met
 * its env parameters (:attr:`Task.params_model`, validated by :meth:`Task.env_kwargs`): what a trial's ``env:`` may
   set (a dynamics variant, a start distribution, the time limit), passed as keyword arguments to the task's envs.
 
-Tasks are found by name in :data:`TASKS` (:func:`register` adds one) or by dotted path, ``mypkg.tasks:MyTask``
-(:func:`get_task`). :func:`geoadapt.tasks.check_task` verifies these conventions (:mod:`geoadapt.tasks.check`).
+Tasks are found by name in :data:`TASKS` (:func:`register` adds one), by Gymnasium env ID (``gym:ENV_ID``,
+:mod:`geoadapt.tasks.gymnasium_task`) or by dotted path, ``mypkg.tasks:MyTask`` (:func:`get_task`).
+:func:`geoadapt.tasks.check_task` verifies these conventions (:mod:`geoadapt.tasks.check`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar
@@ -42,6 +43,13 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 
 class TaskError(UsageError):
     """An unknown task, a dotted path that does not import or is not a task, or a task without its extra."""
+
+
+class NotDeclared(TaskError, ValueError):
+    """A part of a task it does not declare (its goals, geometry, expert: a task over a bare Gymnasium env ID,
+    :mod:`geoadapt.tasks.gymnasium_task`), raised in one line naming what to declare by whatever needs it. A
+    ``ValueError`` too, so that a goal check refused for it is the goal field's error; :func:`check_task` reports the
+    convention as not declared rather than broken."""
 
 
 @dataclass(frozen=True)
@@ -103,25 +111,34 @@ class EnvParams(pydantic.BaseModel):
     model_config = pydantic.ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+def _first(info: Mapping[str, Any]) -> dict[str, Any]:
+    """Sub-env 0's entries of a one-sub-env vector env's ``info`` (its arrays; masks and ``final_obs`` left out)."""
+    return {k: v[0] for k, v in info.items() if not k.startswith("_") and k != "final_obs"
+            and isinstance(v, np.ndarray) and len(v) == 1}
+
+
 class VectorAsEnv(gym.Env):
     """A one-sub-env vector env (``SAME_STEP`` autoreset) as a single Gymnasium env: an episode's last step returns
-    its last observation (``final_obs``), and :meth:`reset` starts the next one."""
+    its last observation (``final_obs``), and :meth:`reset` starts the next one.
+
+    :meth:`reset` seeds the env's own ``np_random`` as Gymnasium's ``Env.reset`` does (``super().reset(seed=seed)``,
+    what ``gymnasium.utils.env_checker.check_env`` verifies); the vector env draws the episode's start from its
+    own generators, seeded with the same seed. Observations are copies: none is shared with a later step's."""
 
     def __init__(self, venv: Any) -> None:
         self.venv = venv
         self.observation_space, self.action_space = venv.single_observation_space, venv.single_action_space
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = self.venv.reset(seed=seed)
-        return obs[0], {}
+        super().reset(seed=seed)
+        obs, info = self.venv.reset(seed=seed, **({"options": options} if options else {}))
+        return np.array(obs[0], copy=True), _first(info)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.venv.step(np.asarray(action)[None])
         done = bool(terminated[0] or truncated[0])
         last = info["final_obs"][0] if done else obs[0]
-        one = {k: v[0] for k, v in info.items() if not k.startswith("_") and k != "final_obs"
-               and isinstance(v, np.ndarray) and len(v) == 1}
-        return last, float(reward[0]), bool(terminated[0]), bool(truncated[0]), one
+        return np.array(last, copy=True), float(reward[0]), bool(terminated[0]), bool(truncated[0]), _first(info)
 
     def close(self) -> None:
         self.venv.close()
@@ -159,6 +176,9 @@ class Task:
     position group) reaches the goal, from one start distribution for every goal. What the state evidence
     (:mod:`geoadapt.evidence`: obs_align's default ``states`` prior, ``selection: states``) needs; a task that does
     not declare it is refused there in one line"""
+    env_id: ClassVar[str | None] = None
+    """the Gymnasium env ID registered for the task's env (None: none): ``--task ID`` and ``--task gym:ID`` name this
+    task, its store and expert with it (:mod:`geoadapt.tasks.gymnasium_task`)"""
     params_model: ClassVar[type[pydantic.BaseModel]] = EnvParams
     """the env parameters a trial may set (its ``env:``): a pydantic model with ``extra="forbid"``, every field
     Optional with None meaning the env's default; validated and turned into env kwargs by :meth:`env_kwargs`"""
@@ -289,6 +309,9 @@ def _one_line(exc: pydantic.ValidationError, label: str) -> str:
 #: The registered tasks by name (:func:`register`).
 TASKS: dict[str, type[Task]] = {}
 _INSTANCES: dict[str, Task] = {}
+#: What a task name that is not registered may also be, tried before a dotted path: functions ``name -> Task | None``
+#: (None: not theirs). :mod:`geoadapt.tasks.gymnasium_task` adds ``gym:ENV_ID`` and Gymnasium's registered IDs.
+RESOLVERS: list[Callable[[str], Task | None]] = []
 
 
 def register(cls: type[Task]) -> type[Task]:
@@ -301,6 +324,14 @@ def register(cls: type[Task]) -> type[Task]:
 
 def known_tasks() -> str:
     return ", ".join(TASKS)
+
+
+def _resolve(name: str) -> Task | None:
+    for resolver in RESOLVERS:
+        found = resolver(name)
+        if found is not None:
+            return found
+    return None
 
 
 def _import_task(path: str) -> Task:
@@ -322,8 +353,9 @@ def _import_task(path: str) -> Task:
 
 
 def get_task(task: str | Task, require: bool = True) -> Task:
-    """The task named ``task`` (a registered name, or ``module:Class``; a :class:`Task` passes through), its extra
-    checked (:meth:`Task.require`) unless ``require`` is false. Raises :class:`TaskError` in one line."""
+    """The task named ``task`` (a registered name, a name of :data:`RESOLVERS` such as ``gym:ENV_ID``, or
+    ``module:Class``; a :class:`Task` passes through), its extra checked (:meth:`Task.require`) unless ``require`` is
+    false. Raises :class:`TaskError` in one line."""
     if isinstance(task, Task):
         obj = task
     elif not isinstance(task, str) or not task:
@@ -333,10 +365,12 @@ def get_task(task: str | Task, require: bool = True) -> Task:
     else:
         if task in TASKS:
             obj = TASKS[task]()
+        elif (found := _resolve(task)) is not None:
+            obj = found
         elif ":" in task:
             obj = _import_task(task)
         else:
-            raise TaskError(f"unknown task {task!r} (known: {known_tasks()}; or module:Class)")
+            raise TaskError(f"unknown task {task!r} (known: {known_tasks()}; or module:Class, or gym:ENV_ID)")
         _INSTANCES[task] = obj
     if require:
         obj.require()

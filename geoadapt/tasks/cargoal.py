@@ -93,6 +93,7 @@ class CarGoal(Task):
     steering are unchanged."""
 
     name = "cargoal"
+    env_id = ENV_ID
     obs_dim, act_dim, goal_dim = OBS_DIM, ACT_DIM, 2
     base_goals = BASE_GOALS
     target_goal = TARGET_GOAL

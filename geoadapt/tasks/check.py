@@ -16,15 +16,21 @@ The conventions:
   ``(obs_dim,)`` and ``(act_dim,)``, and a reset returns ``(num_envs, obs_dim)`` observations;
 * ``action box``: :attr:`~geoadapt.tasks.Task.action_bounds` is the action space's box;
 * ``expert``: the expert's actions for ``n`` observations are ``(n, act_dim)``, finite and inside the action box;
+* ``is_success``: every step's ``info["is_success"]`` is a bool array with one entry per sub-env;
 * ``autoreset``: ``SAME_STEP``: the step that ends an episode returns the next episode's first observation, and
   ``info["final_obs"]`` (rows where ``info["_final_obs"]``) the last one of the episode that ended;
-* ``is_success``: every step's ``info["is_success"]`` is a bool array with one entry per sub-env;
 * ``determinism``: one env reset twice with one seed starts from the same observations, and two envs reset with one
   seed and stepped with the same actions give the same observations;
 * ``seeding``: sub-env ``i`` of an env reset with ``seed`` starts as a one-sub-env env reset with ``seed + i``.
 
 The env conventions run on short episodes where the task's env parameters have ``max_episode_steps``; the expert
-drives, so an episode also ends on success.
+drives, so an episode also ends on success (a task with no expert: seeded draws from the action box).
+
+A part the task does not declare (:class:`~geoadapt.tasks.base.NotDeclared`: the goals, geometry or expert of a task
+over a bare Gymnasium env ID) leaves its convention *not declared*, not broken: what needs it refuses in one line.
+:func:`check_conventions` gives each convention's verdict (``geoadapt check-task`` prints them);
+:func:`check_users_task` runs the check on a task the project's tests do not cover, as ``adapt`` and ``sweep run``
+do.
 """
 
 from __future__ import annotations
@@ -32,13 +38,15 @@ from __future__ import annotations
 import pickle
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from geoadapt.tasks.base import Task, TaskError, get_task
+from geoadapt.goals import Goal
+from geoadapt.tasks.base import TASKS, NotDeclared, Task, TaskError, get_task
 
 SEED = 123
 SHORT_EPISODE = 5  # decisions per episode in the autoreset check, where the task lets a trial set its time limit
@@ -62,9 +70,17 @@ def _require(ok: Any, detail: str) -> None:
         raise _Broken(detail)
 
 
+def _target(task: Task) -> Goal | None:
+    """The task's default target, None where it declares none (its env's own default goal)."""
+    try:
+        return task.target_goal
+    except NotDeclared:
+        return None
+
+
 @contextmanager
 def _vec(task: Task, num_envs: int, **kwargs: Any) -> Iterator[Any]:
-    env = task.make_vec(num_envs, goal=task.target_goal, **kwargs)
+    env = task.make_vec(num_envs, goal=_target(task), **kwargs)
     try:
         yield env
     finally:
@@ -80,6 +96,24 @@ def _values(bounds: Any) -> list[float]:
 def _expert_actions(task: Task, obs: np.ndarray) -> np.ndarray:
     goals = np.tile(np.asarray(task.target_goal, dtype=np.float64), (len(obs), 1))
     return np.asarray(task.expert(np.asarray(obs), goals), dtype=np.float32)
+
+
+class _Driver:
+    """The actions the env conventions are checked with: the expert's on the target, or, for a task that declares
+    no expert (or no target), seeded draws from the action box (one driver per rollout: the same draws each time)."""
+
+    def __init__(self, task: Task) -> None:
+        self.task, self.rng = task, np.random.default_rng(SEED)
+        self.expert = _target(task) is not None
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self.expert:
+            try:
+                return _expert_actions(self.task, obs)
+            except NotDeclared:
+                self.expert = False
+        low, high = (np.asarray(b, dtype=np.float64) for b in self.task.action_bounds)
+        return self.rng.uniform(low, high, (len(obs), len(low))).astype(np.float32)
 
 
 # -- the object -------------------------------------------------------------------------------------------------
@@ -100,6 +134,8 @@ def check_goals(task: Task) -> None:
         _require(len(goal) == task.goal_dim, f"{label} has {len(goal)} coordinates, goal_dim is {task.goal_dim}")
         try:
             checked = task.check_goal(goal)
+        except NotDeclared:
+            raise
         except ValueError as exc:
             raise _Broken(f"check_goal refuses {label}: {exc}") from None
         _require(len(checked) == task.goal_dim, f"check_goal gives {checked!r} for {label}, not goal_dim "
@@ -168,8 +204,9 @@ def check_autoreset(task: Task) -> None:
         _require(mode in (None, AutoresetMode.SAME_STEP, AutoresetMode.SAME_STEP.value),
                  f"the env declares autoreset_mode {mode}, not SAME_STEP")
         obs, _ = env.reset(seed=SEED)
+        drive = _Driver(task)
         for _ in range(limit + 1):
-            obs, _, terminated, truncated, info = env.step(_expert_actions(task, obs))
+            obs, _, terminated, truncated, info = env.step(drive(obs))
             done = np.asarray(terminated) | np.asarray(truncated)
             if done.any():
                 break
@@ -189,8 +226,9 @@ def check_autoreset(task: Task) -> None:
 def check_is_success(task: Task) -> None:
     with _vec(task, 2) as env:
         obs, _ = env.reset(seed=SEED)
+        drive = _Driver(task)
         for _ in range(3):
-            obs, _, _, _, info = env.step(_expert_actions(task, obs))
+            obs, _, _, _, info = env.step(drive(obs))
             _require("is_success" in info, "a step's info has no 'is_success'")
             flags = np.asarray(info["is_success"])
             _require(flags.shape == (2,) and flags.dtype == bool, f"info['is_success'] is {flags.dtype} of shape "
@@ -211,8 +249,9 @@ def _trajectory(task: Task, steps: int = 3) -> list[np.ndarray]:
     with _vec(task, 2) as env:
         obs, _ = env.reset(seed=SEED)
         out = [np.asarray(obs).copy()]
+        drive = _Driver(task)
         for _ in range(steps):
-            obs, *_ = env.step(_expert_actions(task, obs))
+            obs, *_ = env.step(drive(obs))
             out.append(np.asarray(obs).copy())
     return out
 
@@ -230,6 +269,9 @@ def check_determinism(task: Task) -> None:
 def check_expert(task: Task) -> None:
     with _vec(task, 2) as env:
         obs, _ = env.reset(seed=SEED)
+    if _target(task) is None:  # not declared: the expert's own absence first, else the target it is checked on
+        task.expert(np.asarray(obs), np.zeros((len(obs), task.goal_dim)))
+        task.target_goal  # noqa: B018 - raises NotDeclared
     actions = _expert_actions(task, obs)
     _require(actions.shape == (2, task.act_dim), f"the expert gives actions of shape {actions.shape} for 2 "
              f"observations, not (2, {task.act_dim})")
@@ -247,23 +289,64 @@ CONVENTIONS: tuple[tuple[str, Callable[[Task], None]], ...] = (
     ("spaces", check_spaces),
     ("action box", check_action_box),
     ("expert", check_expert),  # before the checks it drives
-    ("autoreset", check_autoreset),
     ("is_success", check_is_success),
+    ("autoreset", check_autoreset),
     ("determinism", check_determinism),
     ("seeding", check_seeding),
 )
 
 
-def check_task(task: str | Task) -> Task:
-    """Verify ``task``'s conventions (module docstring); the task, if it keeps them all. Raises
-    :class:`TaskCheckError` for the first it breaks, and :class:`TaskError` for a task that cannot be found."""
+@dataclass(frozen=True)
+class Verdict:
+    """One convention's verdict: ``status`` ``ok``, ``not declared`` (a part the task leaves out), ``broken`` (the
+    first one broken: ``detail`` says how) or ``not checked`` (after the broken one)."""
+
+    convention: str
+    status: str
+    detail: str = ""
+
+
+def _one_line(exc: BaseException) -> str:
+    """What a check's exception says: its message (a convention broken, or the task's own one-line error), else the
+    exception's type and its message's first line (the task's own code failing)."""
+    if isinstance(exc, _Broken | TaskError):
+        return " ".join(str(exc).split())
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}".rstrip(": ")
+
+
+def check_conventions(task: str | Task) -> list[Verdict]:
+    """Each of ``task``'s conventions checked in :data:`CONVENTIONS`' order (the module docstring), up to the first it
+    breaks; :class:`TaskError` for a task that cannot be found."""
     task = get_task(task)
+    verdicts: list[Verdict] = []
     for convention, check in CONVENTIONS:
+        if verdicts and verdicts[-1].status in ("broken", "not checked"):
+            verdicts.append(Verdict(convention, "not checked"))
+            continue
         try:
             check(task)
-        except _Broken as exc:
-            raise TaskCheckError(task, convention, str(exc)) from None
+        except NotDeclared as exc:
+            verdicts.append(Verdict(convention, "not declared", _one_line(exc)))
         except Exception as exc:  # noqa: BLE001 - the task's own code failing is the convention broken
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-            raise TaskCheckError(task, convention, f"{type(exc).__name__}: {first}".rstrip(": ")) from None
+            verdicts.append(Verdict(convention, "broken", _one_line(exc)))
+        else:
+            verdicts.append(Verdict(convention, "ok"))
+    return verdicts
+
+
+def check_task(task: str | Task) -> Task:
+    """Verify ``task``'s conventions (module docstring); the task, if it keeps every one it declares. Raises
+    :class:`TaskCheckError` for the first it breaks, and :class:`TaskError` for a task that cannot be found."""
+    task = get_task(task)
+    for verdict in check_conventions(task):
+        if verdict.status == "broken":
+            raise TaskCheckError(task, verdict.convention, verdict.detail)
     return task
+
+
+def check_users_task(task: str | Task) -> Task:
+    """:func:`check_task` for a task the project's own tests do not check (a dotted path, a Gymnasium env ID that no
+    registered task wraps); a registered task as it is. What ``adapt`` and ``sweep run`` call before any trial."""
+    task = get_task(task)
+    return task if TASKS.get(task.name) is type(task) else check_task(task)

@@ -34,6 +34,7 @@ class SawyerReach(Task):
     gripper), success when the tool centre point is within 5 cm of the goal, 150 decisions at most."""
 
     name = "sawyer_reach"
+    env_id = sawyer.SAWYER_ENV_ID
     obs_dim, act_dim, goal_dim = sawyer.OBS_DIM, sawyer.ACT_DIM, sawyer.GOAL_DIM
     base_goals = sawyer.BASE_GOALS
     target_goal = sawyer.TARGET_GOAL
