@@ -1,18 +1,33 @@
-"""``check_task``: every registered task keeps its conventions, and a task that breaks one is refused in one line
-naming it (one broken task per convention, each a small CarGoal subclass in this file), at ``geoadapt pretrain``
-too (exit 2, before any training). The model is Gymnasium's ``tests/envs/test_envs.py`` over every spec."""
+"""``check_task``: every registered task keeps its conventions, and its single env passes Gymnasium's own
+``check_env``; a task that breaks one is refused in one line naming it (one broken task per convention, each a small
+CarGoal subclass in this file), at ``geoadapt pretrain``, ``adapt`` and ``sweep run`` too (exit 2, before any
+work), and ``geoadapt check-task`` prints each convention's verdict. The model is Gymnasium's
+``tests/envs/test_envs.py`` over every spec."""
 
 from __future__ import annotations
 
+import json
 import threading
+import warnings
 from typing import Any
 
 import numpy as np
 import pytest
 from gymnasium import spaces
+from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
-from geoadapt.tasks import CONVENTIONS, TASKS, CarGoal, Geometry, TaskCheckError, TaskError, check_task, get_task
+from geoadapt.tasks import (
+    CONVENTIONS,
+    TASKS,
+    CarGoal,
+    Geometry,
+    TaskCheckError,
+    TaskError,
+    check_conventions,
+    check_task,
+    get_task,
+)
 
 pytestmark = pytest.mark.exact
 
@@ -24,6 +39,31 @@ def test_every_registered_task_keeps_its_conventions(name: str) -> None:
 
 def test_a_task_from_the_tests_keeps_them_too() -> None:
     assert check_task("test_tasks:Dot").name == "dot"
+
+
+def _episode(env: Any, seed: int, steps: int = 5) -> list[Any]:
+    """What ``env`` returns over a few steps of seeded random actions from a reset with ``seed``."""
+    env.action_space.seed(seed)
+    out = [env.reset(seed=seed)]
+    for _ in range(steps):
+        out.append(env.step(env.action_space.sample()))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_every_registered_tasks_single_env_passes_gymnasiums_check_env(name: str) -> None:
+    """``Task.make_env()`` (what SB3 and other libraries build their own vector envs on): Gymnasium's ``check_env``,
+    as Gymnasium's own tests run it over every registered spec (its warnings are advice, not failures), then two envs
+    reset with one seed and stepped with the same actions return equal data."""
+    task = get_task(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # infinite Box bounds and the like: advice that check_env prints as warnings
+        env = task.make_env(goal=task.target_goal)
+        check_env(env)
+        check_env(env.unwrapped)
+        env.close()
+        first, second = (_episode(task.make_env(goal=task.target_goal), seed=7) for _ in range(2))
+    assert data_equivalence(first, second, exact=True)
 
 
 # -- broken tasks: each a CarGoal that breaks one convention --------------------------------------------------------
@@ -265,3 +305,47 @@ def test_pretrain_refuses_a_broken_task_in_one_line_before_training(cli_in_proce
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert proc.stderr.startswith("geoadapt pretrain: error: task no_final_obs: autoreset: "), proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == "" and not out.exists()
+
+
+def test_check_task_prints_every_conventions_verdict(cli_in_process) -> None:
+    proc = cli_in_process(["check-task", "cargoal"])
+    assert proc.returncode == 0 and proc.stderr == ""
+    lines = proc.stdout.splitlines()
+    assert [line.split()[0] for line in lines[:-1]] == [name.split()[0] for name, _ in CONVENTIONS]
+    assert all(line.endswith("  ok") for line in lines[:-1]) and lines[-1] == "task cargoal keeps every convention"
+    proc = cli_in_process(["check-task", "test_check_task:NoFinalObs", "--json"])
+    assert proc.returncode == 1 and proc.stderr == ""
+    doc = json.loads(proc.stdout)
+    statuses = {c["convention"]: c["status"] for c in doc["conventions"]}
+    assert doc["task"] == "no_final_obs" and doc["ok"] is False and list(statuses) == [n for n, _ in CONVENTIONS]
+    broken = [c for c in doc["conventions"] if c["status"] == "broken"]
+    assert [c["convention"] for c in broken] == ["autoreset"] and "no info['final_obs']" in broken[0]["detail"]
+    after = list(statuses)[list(statuses).index("autoreset") + 1:]
+    assert {statuses[c] for c in after} == {"not checked"} and all(statuses[c] == "ok" for c in list(statuses)[:6])
+    proc = cli_in_process(["check-task", "test_check_task:NoFinalObs"])
+    assert proc.returncode == 1 and proc.stdout.splitlines()[-1] == "task no_final_obs breaks its autoreset convention"
+    assert any(line.startswith("autoreset    broken: the step that ends an episode has no info['final_obs']")
+               for line in proc.stdout.splitlines())
+
+
+def test_check_conventions_stops_at_the_first_broken() -> None:
+    verdicts = check_conventions(ExpertRaises())
+    assert [v.status for v in verdicts] == ["ok"] * 5 + ["broken"] + ["not checked"] * (len(CONVENTIONS) - 6)
+    assert verdicts[5].detail == "RuntimeError: the expert's model file is missing"
+
+
+def test_adapt_and_sweep_run_refuse_a_broken_task_in_one_line_before_any_work(cli_in_process, tmp_path) -> None:
+    artifacts = tmp_path / "artifacts"
+    proc = cli_in_process(["adapt", "--task", "test_check_task:NoFinalObs", "--target-class", "obs_align",
+                           "--optimiser", "cem", "--artifacts", str(artifacts), "--json"])
+    assert proc.returncode == 2 and proc.stdout == "" and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith("geoadapt adapt: error: task no_final_obs: autoreset: ") and not artifacts.exists()
+    spec = tmp_path / "broken.yaml"
+    spec.write_text("name: broken\ntask: 'test_check_task:NoFinalObs'\nfixed: {optimiser: sgd, target_class: "
+                    "obs_align, demo_timesteps: 100, iterations: 2}\n")
+    storage = tmp_path / "sweeps"
+    for extra in (["--dry-run"], ["--storage", str(storage)]):
+        proc = cli_in_process(["sweep", "run", str(spec), *extra])
+        assert proc.returncode == 2 and proc.stdout == "" and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert "task no_final_obs: autoreset: " in proc.stderr and "Traceback" not in proc.stderr
+    assert not storage.exists()

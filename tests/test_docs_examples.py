@@ -1,6 +1,8 @@
 """The extension guide's example files (docs/examples/), imported by path and run for real at a tiny budget: the
 task's env keeps geoadapt's conventions and its expert reaches the goal; the class and the optimiser, registered
-through the public API, run through ``run_trial``, alone and together on the example task."""
+through the public API, run through ``run_trial``, alone and together on the example task; ``check-task`` prints what
+the guide shows; the Gymnasium-ID recipe (a subclass over a plain Gymnasium env) is the guide's code, keeps every
+convention and runs a trial, and its bare ``gym:`` ID refuses what it does not declare as the guide quotes."""
 
 from __future__ import annotations
 
@@ -53,6 +55,28 @@ def examples():
     OPTIMISERS.pop("one_plus_one")
     for name in ("my_task", "my_class", "my_optimiser"):
         sys.modules.pop(name, None)
+
+
+@pytest.fixture(scope="module")
+def gym_example():
+    """The Gymnasium-ID recipe: the plain env (registered with Gymnasium on import) and the task over it."""
+    load_example("my_gym_env")
+    task = load_example("my_gym_task")
+    yield task
+    for key in ("my_gym_task:Slide", "gym:my_robot/Slide-v0"):
+        _INSTANCES.pop(key, None)
+    for name in ("my_gym_task", "my_gym_env"):
+        sys.modules.pop(name, None)
+
+
+GUIDE = EXAMPLES.parent / "extending.md"
+
+
+def guide_block(after: str, fence: str) -> str:
+    """The first ``fence`` code block of docs/extending.md after the line ``after``, without its fences."""
+    text = GUIDE.read_text(encoding="utf-8")
+    start = text.index(f"```{fence}\n", text.index(after)) + len(fence) + 4
+    return text[start:text.index("```", start)]
 
 
 def fast_eval(actor, goal, episodes, task="cargoal", **env):
@@ -135,3 +159,49 @@ def test_all_three_together_a_trial_on_the_example_task(examples, tmp_path):
     assert result.metrics["data/demo_timesteps"] == 80 and math.isfinite(result.metrics["train/loss"])
     again = run_trial(config, bases=point_bases(), evaluator=fast_eval, cache_dir=tmp_path)
     assert again.metrics["train/loss"] == result.metrics["train/loss"]  # the same config and seed, the same numbers
+
+
+def test_check_task_prints_what_the_guide_shows(examples, cli_in_process):
+    shown = guide_block("### Checking a task", "console").splitlines()
+    assert shown[0] == "$ PYTHONPATH=docs/examples geoadapt check-task my_task:PointReach"
+    proc = cli_in_process(["check-task", "my_task:PointReach"])
+    assert proc.returncode == 0 and proc.stdout.splitlines() == shown[1:]
+
+
+def test_the_gymnasium_recipe_is_the_guides_code_and_keeps_every_convention(gym_example):
+    source = (EXAMPLES / "my_gym_task.py").read_text(encoding="utf-8")
+    block = guide_block("## A robot that already has a Gymnasium env ID", "python")
+    assert block in source and len(block.strip().splitlines()) <= 15  # the whole task, as the guide shows it
+    task = tasks.check_task("my_gym_task:Slide")
+    assert isinstance(task, tasks.GymnasiumTask) and (task.obs_dim, task.act_dim, task.max_episode_steps) == (4, 2, 100)
+    for goal in (*task.base_goals, task.target_goal):  # its expert reaches every goal, in its own vector env
+        venv = task.make_vec(8, goal=goal)
+        obs, _ = venv.reset(seed=0)
+        reached = np.zeros(8, dtype=bool)
+        for _ in range(task.max_episode_steps):
+            obs, _, terminated, truncated, info = venv.step(task.expert(obs, np.asarray(goal)))
+            reached |= info["is_success"]
+        assert reached.all(), goal
+
+
+def test_the_gymnasium_recipe_runs_a_trial(gym_example, tmp_path):
+    bases = [SimpleNamespace(name=f"slide{i}", goal=goal, manifest={},
+                             policy=GaussianMLPPolicy(PolicyConfig(obs_dim=4, act_dim=2, hidden=(8,)),
+                                                      generator=torch.Generator().manual_seed(i)).freeze())
+             for i, goal in enumerate(gym_example.Slide.base_goals)]
+    config = TrialConfig(task="my_gym_task:Slide", target_class="obs_align", optimiser="sgd", demo_timesteps=60,
+                         iterations=3, eval_episodes=4)
+    assert config.goal == (-3.0, 0.0)
+    result = run_trial(config, bases=bases, cache_dir=tmp_path)
+    assert result.info["chosen_base"] in {"slide0", "slide1"} and 0.0 <= result.metrics["eval/success_rate"] <= 1.0
+    assert result.metrics["data/demo_timesteps"] == 60 and math.isfinite(result.metrics["train/loss"])
+
+
+def test_the_bare_id_refuses_as_the_guide_quotes(gym_example, cli_in_process):
+    quoted = ("task gym:my_robot/Slide-v0 declares no expert, which demos from the expert need: declare "
+              "expert(obs, goals) in a GymnasiumTask subclass")
+    assert " ".join(quoted.split()) in " ".join(GUIDE.read_text(encoding="utf-8").split())
+    with pytest.raises(tasks.NotDeclared, match=quoted.replace("(", r"\(").replace(")", r"\)")):
+        tasks.get_task("gym:my_robot/Slide-v0").expert(np.zeros((1, 4)), np.zeros((1, 2)))
+    proc = cli_in_process(["check-task", "gym:my_robot/Slide-v0"])
+    assert proc.returncode == 0 and "expert       not declared: declares no expert" in proc.stdout

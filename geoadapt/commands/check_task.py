@@ -1,7 +1,8 @@
 """``geoadapt check-task TASK``: a task's conventions, each ok, not declared, or the one it breaks and how.
 
 One line per convention of :data:`geoadapt.tasks.CONVENTIONS`, in the order they are checked (up to the first one
-broken; the rest are not checked), then a line saying what it comes to; ``--json`` prints one JSON object instead.
+broken; the rest are not checked), then a line saying what it comes to; ``--json`` prints one JSON object instead,
+with the check's wall time (``time/wall_s``: what ``adapt`` and ``sweep run`` spend on it for a task of the user's).
 Exit 0 when the task keeps every convention it declares, 1 when it breaks one (the check ran and found it, as a linter
 does); a task that cannot be found or imported is a usage error: one line on stderr and exit 2.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 
 from geoadapt.errors import UsageError
 
@@ -41,11 +43,14 @@ def run(args: argparse.Namespace) -> int:
         task = get_task(args.task)
     except TaskError as exc:
         raise UsageError(f"TASK: {exc}") from None
+    start = time.perf_counter()
     verdicts = check_conventions(task)
+    wall = time.perf_counter() - start
     ok = all(v.status != "broken" for v in verdicts)
     if args.json:
         print(json.dumps({"task": task.name, "ok": ok, "conventions": [
-            {"convention": v.convention, "status": v.status, "detail": v.detail} for v in verdicts]}))
+            {"convention": v.convention, "status": v.status, "detail": v.detail} for v in verdicts],
+            "time/wall_s": wall}))
     else:
         width = max(len(v.convention) for v in verdicts)
         for v in verdicts:
