@@ -71,7 +71,8 @@ def glide_to_target(target=(1.5, 0.0), **kwargs) -> GlideEnv:
 
 for env_id, extra in ((GLIDE, {}), ("geoadapt_test/GlideReached-v0", {"kwargs": {"success_info": "reached"}}),
                       ("geoadapt_test/GlideNoLimit-v0", {"max_episode_steps": None}),
-                      ("geoadapt_test/GlideTarget-v0", {"entry_point": glide_to_target})):
+                      ("geoadapt_test/GlideTarget-v0", {"entry_point": glide_to_target}),
+                      ("geoadapt_test/VectorOnly-v0", {"entry_point": None, "vector_entry_point": GlideEnv})):
     if env_id not in gym.registry:
         gym.register(env_id, **{"entry_point": GlideEnv, "max_episode_steps": 30, **extra})
 
@@ -252,6 +253,7 @@ def test_make_env_is_sub_env_0_and_passes_gymnasiums_check_env():
                                   "geoadapt_test"),
     ("gym:", "gym:ENV_ID names a Gymnasium env ID"),
     ("gym:CartPole-v1", "env CartPole-v1 takes no keyword argument 'goal': set goal_kwarg"),
+    ("gym:geoadapt_test/VectorOnly-v0", "registers no entry_point (a single env)"),
     ("gym:geoadapt_no_such_pkg:Robot-v0", "module geoadapt_no_such_pkg does not import"),
 ])
 def test_a_bad_env_id_is_one_line(name: str, message: str, cli_in_process, tmp_path):
@@ -338,3 +340,16 @@ def test_the_cars_env_id_is_the_shipped_car(cli_in_process, tmp_path):
     assert out.is_file()
     proc = cli_in_process(["check-task", "geoadapt/CarGoal-v0"])
     assert proc.returncode == 0 and proc.stdout.splitlines()[-1] == "task cargoal keeps every convention"
+
+
+@pytest.mark.smoke
+def test_a_sweep_plans_on_the_subclass_after_checking_it(cli_in_process, tmp_path):
+    store = random_store(tmp_path / "bases", Glide.base_goals)
+    spec = tmp_path / "glide.yaml"
+    spec.write_text(f"name: glide\ntask: 'test_gymnasium_task:Glide'\nbase_policies: {store}\n"
+                    "targets: [[-1.5, 0], [0, -1.5]]\nfixed: {optimiser: sgd, demo_timesteps: 60, iterations: 2}\n"
+                    "space: {target_class: {grid: [obs_align, action_realign]}}\n")
+    proc = cli_in_process(["sweep", "run", str(spec), "--dry-run"])
+    assert proc.returncode == 0, proc.stderr
+    plan = json.loads(proc.stdout)
+    assert plan["trials"] == 4 and {c["config"]["task"] for c in plan["first"]} == {"test_gymnasium_task:Glide"}

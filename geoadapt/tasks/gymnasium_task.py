@@ -180,6 +180,9 @@ class GymnasiumTask(Task):
         if not self.env_id:
             raise TaskError(f"task {type(self).__name__} sets no env_id (the Gymnasium env ID it wraps)")
         spec = env_spec(self.env_id)  # an unknown ID is refused here, in one line
+        if spec.entry_point is None:
+            raise TaskError(f"task {self.name}: env {self.env_id} registers no entry_point (a single env), which "
+                            "GymnasiumTask vectorises in a SyncVectorEnv")
         if self._goal_parameter(spec) is False:
             raise TaskError(f"task {self.name}: env {self.env_id} takes no keyword argument {self.goal_kwarg!r}: set "
                             f"goal_kwarg to the one that takes the goal {_SUBCLASS}")
