@@ -6,6 +6,11 @@ A store is a directory::
     goal_30_0.pt         weights: ``torch.save(policy.state_dict())``, loaded with ``weights_only=True``
     ...
 
+An entry's ``policy`` record names its kind (:mod:`geoadapt.policies.kinds`; none: a Gaussian MLP's state dict as
+above), which says how its weights file is written and read. A policy brought from another tool
+(``geoadapt store import``, :mod:`geoadapt.policies.importing`) is an entry like any other, with a ``source``
+record besides (what was read, from which file, and its sha256).
+
 Each manifest entry records ``name``, ``goal``, ``seed``, ``env`` (the training env's configuration),
 ``policy`` (:class:`~geoadapt.policies.mlp.PolicyConfig`), ``ppo`` (the PPO settings), ``env_steps``,
 ``success_rate`` (measured over ``eval_episodes`` deterministic episodes on its own goal), ``mean_return``,
@@ -29,12 +34,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from geoadapt.cache import file_sha256
 from geoadapt.errors import UsageError
 from geoadapt.files import temporary_path
-from geoadapt.policies.mlp import GaussianMLPPolicy, PolicyConfig
+from geoadapt.policies.kinds import DEFAULT_KIND, kind_of, policy_class
+from geoadapt.policies.mlp import GaussianMLPPolicy
 from geoadapt.version import code_version
 
 FORMAT = "geoadapt-base-policies"
@@ -68,7 +72,7 @@ class BasePolicy:
 
     name: str
     goal: tuple[float, ...]
-    policy: GaussianMLPPolicy
+    policy: GaussianMLPPolicy  # or another kind's module with the same interface (geoadapt.policies.kinds)
     manifest: dict[str, Any]
 
 
@@ -87,6 +91,7 @@ class StoreEntry:
     eval_episodes: int
     mean_return: float
     extra: dict[str, Any] = field(default_factory=dict)  # e.g. train_wall_s; written as is
+    source: dict[str, Any] | None = None  # an imported policy's: what was read, from which file (its sha256)
 
 
 def default_store_path() -> Path:
@@ -123,14 +128,15 @@ def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
             weights = f"{e.name}.pt"
             if Path(weights).name != weights or weights.startswith("."):
                 raise StoreError(f"{path}: policy name {e.name!r} is not a plain file name")
-            state = {k: v.detach().cpu().clone() for k, v in e.policy.state_dict().items()}
-            torch.save(state, tmp / weights)
+            e.policy.save_weights(tmp / weights)
+            kind = getattr(e.policy, "kind", DEFAULT_KIND)
             records.append({
                 "name": e.name,
                 "goal": [float(v) for v in e.goal],
                 "seed": int(e.seed),
                 "env": e.env,
-                "policy": e.policy.config.to_dict(),
+                "policy": e.policy.config.to_dict() if kind == DEFAULT_KIND else {"kind": kind,
+                                                                                   **e.policy.config.to_dict()},
                 "ppo": e.ppo,
                 "env_steps": int(e.env_steps),
                 "success_rate": float(e.success_rate),
@@ -140,6 +146,7 @@ def save_store(path: str | Path, entries: Sequence[StoreEntry]) -> Path:
                 "weights": weights,
                 "sha256": file_sha256(tmp / weights),
                 **e.extra,
+                **({"source": e.source} if e.source is not None else {}),
             })
         manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "policies": records}
         with open(tmp / MANIFEST, "w") as f:  # inside the temporary directory: the rename below is the atomic step
@@ -214,8 +221,10 @@ def _validate_manifest(manifest: Any, where: Path) -> None:
             raise StoreError(f"{label}.weights must be a file name inside the store, got {weights!r}")
         if len(entry["sha256"]) != 64 or any(c not in "0123456789abcdef" for c in entry["sha256"]):
             raise StoreError(f"{label}.sha256 is not a sha256 hex digest")
+        if "source" in entry and not isinstance(entry["source"], dict):
+            raise StoreError(f"{label}.source has the wrong type ({type(entry['source']).__name__})")
         try:
-            PolicyConfig.from_dict(entry["policy"])
+            policy_class(kind_of(entry["policy"])).check_config(entry["policy"])
         except (KeyError, TypeError, ValueError) as exc:
             raise StoreError(f"{label}.policy is not a policy config ({exc})") from None
 
@@ -227,20 +236,9 @@ def _load_policy(path: Path, entry: dict[str, Any]) -> BasePolicy:
     if file_sha256(weights_path) != entry["sha256"]:
         raise StoreError(f"{weights_path}: sha256 does not match the manifest (corrupt or replaced file)")
     try:
-        state = torch.load(weights_path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a bad file; all mean the same here
-        raise StoreError(f"{weights_path}: cannot read weights ({type(exc).__name__}: {exc})") from None
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise StoreError(f"{weights_path}: not a state dict of tensors")
-    policy = GaussianMLPPolicy(PolicyConfig.from_dict(entry["policy"]))
-    try:
-        policy.load_state_dict(state, strict=True)
-    except RuntimeError as exc:
-        first = str(exc).strip().splitlines()
-        detail = " ".join(line.strip() for line in first[:3])
-        raise StoreError(f"{weights_path}: weights do not match the manifest's policy config ({detail})") from None
-    if not all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point()):
-        raise StoreError(f"{weights_path}: weights contain NaN or infinite values")
+        policy = policy_class(kind_of(entry["policy"])).load_weights(weights_path, entry["policy"])
+    except ValueError as exc:
+        raise StoreError(f"{weights_path}: {exc}") from None
     policy.freeze()
     goal = tuple(float(v) for v in entry["goal"])
     return BasePolicy(name=entry["name"], goal=goal, policy=policy, manifest=dict(entry))
