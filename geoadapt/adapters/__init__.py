@@ -21,6 +21,7 @@ from geoadapt.adapters.obs_align import ObsAlign
 from geoadapt.adapters.residual import Residual
 from geoadapt.adapters.scratch import Scratch
 from geoadapt.adapters.soft_switch import SoftSwitch
+from geoadapt.errors import UsageError
 from geoadapt.policies.mlp import GaussianMLPPolicy
 from geoadapt.tasks import DEFAULT_TASK, Task, get_task
 
@@ -47,6 +48,23 @@ def register(cls: type[Adapter]) -> type[Adapter]:
     return cls
 
 
+class BaseMismatchError(UsageError, ValueError):
+    """A target class cannot be built over these bases (one line: the class, the base and why)."""
+
+
+def check_bases(name: str, bases: Sequence[GaussianMLPPolicy]) -> None:
+    """Refuse target class ``name`` over ``bases`` that lack what it is built on: a class that needs the bases'
+    penultimate features (``needs_features``) over a base whose ``features_missing`` says why it has none."""
+    cls = ADAPTERS.get(name)
+    if cls is None or not cls.needs_features:
+        return
+    for base in bases:
+        reason = getattr(base, "features_missing", None)
+        if reason:
+            raise BaseMismatchError(f"target class {name} needs the bases' penultimate features h = pi_-1(s): "
+                                    f"{reason}")
+
+
 def build_adapter(name: str, bases: Sequence[GaussianMLPPolicy], base_index: int | None = None,
                   epsilon: float | None = None, seed: int = 0, fields: ClassFields | None = None,
                   task: str | Task = DEFAULT_TASK) -> Adapter:
@@ -59,6 +77,7 @@ def build_adapter(name: str, bases: Sequence[GaussianMLPPolicy], base_index: int
     cls = ADAPTERS[name]
     if cls.uses_bases and not bases:
         raise ValueError(f"{name} needs base policies")
+    check_bases(name, bases)
     if fields is None:
         given = {"epsilon": epsilon} if epsilon is not None else {}
         fields = cls.fields_model(**{k: v for k, v in given.items() if k in cls.fields_model.model_fields})
@@ -68,4 +87,5 @@ def build_adapter(name: str, bases: Sequence[GaussianMLPPolicy], base_index: int
     return adapter.set_action_box(*spec.action_bounds)
 
 
-__all__ = ["ADAPTERS", "Adapter", "ClassFields", "SingleBaseAdapter", "build_adapter", "hysteresis", "register"]
+__all__ = ["ADAPTERS", "Adapter", "BaseMismatchError", "ClassFields", "SingleBaseAdapter", "build_adapter",
+           "check_bases", "hysteresis", "register"]

@@ -23,6 +23,7 @@ class ActionRealign(SingleBaseAdapter):
 
     name = "action_realign"
     geometric = True
+    needs_features = True
     bc_loss = "nll_raw"
     report_trajectory_first = True
 

@@ -143,6 +143,10 @@ class Adapter(nn.Module):
     #: True for the paper's geometric classes, which reuse the bases through a map of the observations or the
     #: actions or a choice among the bases; the report sets them against the residual and learning from scratch.
     geometric: ClassVar[bool] = False
+    #: True for a class built on the bases' penultimate features h = pi_-1(s) and last layer (``features``,
+    #: ``head``, ``mean_head``): a base that cannot give them says why in ``features_missing``, and the class is
+    #: refused over it (:func:`geoadapt.adapters.check_bases`)
+    needs_features: ClassVar[bool] = False
     #: the class's own trial fields (:class:`ClassFields`: their defaults and ranges)
     fields_model: ClassVar[type[ClassFields]] = ClassFields
     #: the report draws this class's trajectory first (the paper's Fig. 2 shows a base re-used by alignment)

@@ -72,9 +72,18 @@ class SB3Options(SourceOptions):
 
 
 # -- the zip ------------------------------------------------------------------------------------------------------
+def _check_complete(raw: bytes, label: str) -> None:
+    """The zip's end-of-directory record ends the file. ``zipfile`` would take any such record in the last 64 KiB, and
+    the tensor files inside an SB3 zip are zips too: a truncated SB3 zip would open as the inner one."""
+    pos = raw.rfind(b"PK\x05\x06", max(0, len(raw) - (1 << 16) - 22))
+    if pos < 0 or len(raw) - pos < 22 or pos + 22 + int.from_bytes(raw[pos + 20:pos + 22], "little") != len(raw):
+        raise SourceError(f"{label}: not a readable zip (truncated or corrupt: its directory does not end the file)")
+
+
 def _members(raw: bytes, label: str) -> dict[str, bytes]:
     """``data``, ``policy.pth`` and the version file of the zip ``raw``; ``SourceError`` for a file that is not a
     complete zip or lacks one of the first two."""
+    _check_complete(raw, label)
     try:
         with zipfile.ZipFile(io.BytesIO(raw)) as zf:
             names = set(zf.namelist())

@@ -191,7 +191,7 @@ def _restore(data: bytes, config: dict[str, Any], label: str, frozen: bool) -> S
 class ScriptOptions(SourceOptions):
     """A TorchScript entry's options."""
 
-    log_std: float | list[float] | None = pydantic.Field(None, allow_inf_nan=False)
+    log_std: pydantic.FiniteFloat | list[pydantic.FiniteFloat] | None = None
     """the action log std for a module that has no ``log_std`` attribute: one number or act_dim (default 0)"""
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from geoadapt.adapters import Adapter
+from geoadapt.adapters import Adapter, check_bases
 from geoadapt.cache import ArtifactCache
 from geoadapt.evaluation import evaluate
 from geoadapt.optim.base import Report
@@ -83,6 +83,7 @@ def run_trial(
     if not isinstance(config, TrialConfig):
         config = TrialConfig.model_validate(config)
     entries = bases if bases is not None else load_store(config.store)
+    check_bases(config.target_class, [e.policy for e in entries])  # before any demo is made: one line
     demos = trial_demos(config, ArtifactCache(cache_dir) if cache_dir is not None else None)
     evaluator = evaluator or evaluate
     current: list[Adapter] = []  # the adapter being fitted, for evaluations during training
