@@ -104,10 +104,10 @@ class _Record:
         pass
 
     def __setstate__(self, state: Any) -> None:
-        if isinstance(state, tuple) and len(state) == 2:  # (dict, slots)
-            state = {**(state[0] or {}), **(state[1] or {})}
-        if isinstance(state, dict):
-            self.__dict__.update(state)
+        parts = state if isinstance(state, tuple) else (state,)  # (dict, slots), or a random generator's own tuple
+        for part in parts:
+            if isinstance(part, dict):
+                self.__dict__.update(part)
 
 
 _RECORDS = {
