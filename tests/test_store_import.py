@@ -144,12 +144,12 @@ def test_the_manifest_records_what_was_read(trained, store):
     manifest = {p["name"]: p for p in json.loads((store["path"] / "manifest.json").read_text())["policies"]}
     norm = manifest["ppo_norm"]["source"]
     assert (norm["kind"], norm["file"], norm["sha256"]) == ("sb3", "ppo_norm.zip", file_sha256(d / "ppo_norm.zip"))
-    assert (norm["algorithm"], norm["net_arch"], norm["activation"], norm["activation_from"]) == ("ppo", [64, 64],
+    assert (norm["algorithm"], norm["net_arch"], norm["activation"], norm["activation_from"]) == ("PPO", [64, 64],
                                                                                                  "tanh", "default")
     assert norm["normalisation"]["sha256"] == file_sha256(d / "ppo_norm.npz")
     assert norm["normalisation"]["clip"] == 10.0 and norm["normalisation"]["epsilon"] == 1e-8
     a2c = manifest["a2c"]["source"]
-    assert (a2c["algorithm"], a2c["net_arch"], a2c["activation"], a2c["activation_from"]) == ("a2c", [32, 16], "relu",
+    assert (a2c["algorithm"], a2c["net_arch"], a2c["activation"], a2c["activation_from"]) == ("A2C", [32, 16], "relu",
                                                                                              "zip")
     assert a2c["normalisation"] is None and manifest["a2c"]["policy"]["normalise"] is False
     assert manifest["a2c"]["env_steps"] == trained["models"]["a2c"].num_timesteps

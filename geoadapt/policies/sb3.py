@@ -46,7 +46,7 @@ from geoadapt.policies.sources import (
 
 #: SB3's class for the MlpPolicy of PPO and A2C, and its default activation (``nn.Tanh``) for each algorithm
 POLICY_CLASS = "ActorCriticPolicy"
-DEFAULT_ACTIVATION = {"ppo": "tanh", "a2c": "tanh"}
+DEFAULT_ACTIVATION = {"PPO": "tanh", "A2C": "tanh"}
 #: ``str(cls)`` of torch's activation modules, as ``data`` writes ``policy_kwargs.activation_fn``
 TORCH_ACTIVATIONS = {
     "tanh": "Tanh", "relu": "ReLU", "elu": "ELU", "leaky_relu": "LeakyReLU", "silu": "SiLU", "gelu": "GELU",
@@ -145,9 +145,9 @@ def _policy_class(data: dict[str, Any], label: str) -> str:
 
 def _algorithm(data: dict[str, Any], label: str) -> str:
     if "clip_range" in data and "n_epochs" in data:
-        return "ppo"
+        return "PPO"
     if not {"clip_range", "n_epochs", "target_kl"} & set(data) and "n_steps" in data:
-        return "a2c"
+        return "A2C"
     raise SourceError(f"{label}: an {POLICY_CLASS} of an algorithm other than PPO or A2C")
 
 
