@@ -198,6 +198,15 @@ def test_torchscript_modules_that_break_the_interface(cli_in_process, tmp_path):
     refused(cli_in_process, tmp_path, [entry(torchscript="means.pt", log_std=[0.0, 1.0])],
             "log_std: 2 numbers, the task's actions have 3")
 
+    class Picky(MeansOnly):  # passes the probe batch, raises on the evaluation's
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            if obs.shape[0] != 64:
+                raise RuntimeError("only batches of 64")
+            return self.net(obs)
+
+    script(Picky(), tmp_path / "picky.pt")
+    refused(cli_in_process, tmp_path, [entry(torchscript="picky.pt")], "picky.pt: failed in its evaluation")
+
 
 # -- specs ---------------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("policy,needle", [

@@ -159,6 +159,20 @@ def _env_record(task: Any, goal: tuple[float, ...], env: dict[str, Any], episode
         venv.close()
 
 
+def _evaluate(imported: Any, entry: SpecEntry, plan: ImportPlan) -> dict[str, Any]:
+    """The policy's deterministic episodes on its own goal; a policy that fails or gives non-finite results there
+    (a module's own code raising on the evaluation's batch) is one ``SourceError`` naming its file."""
+    try:
+        scores = evaluate(PolicyActor(imported.policy), entry.goal, episodes=plan.episodes, seed=EVAL_SEED,
+                          task=plan.task, **plan.env)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SourceError(f"{entry.source} {entry.file}: failed in its evaluation ({detail[:200]})") from None
+    if not math.isfinite(scores["eval/mean_return"]):
+        raise SourceError(f"{entry.source} {entry.file}: its evaluation gave a non-finite return")
+    return scores
+
+
 def import_store(spec_path: str | Path, out: str | Path, *, unpickle: bool = False,
                  on_policy: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Import the policies ``spec_path`` names into a store at ``out`` (module docstring); returns a summary with
@@ -178,10 +192,7 @@ def import_store(spec_path: str | Path, out: str | Path, *, unpickle: bool = Fal
     entries, rows = [], []
     for entry, imported, read_s in read:
         t0 = time.perf_counter()
-        scores = evaluate(PolicyActor(imported.policy), entry.goal, episodes=plan.episodes, seed=EVAL_SEED,
-                          task=plan.task, **plan.env)
-        if not math.isfinite(scores["eval/mean_return"]):
-            raise SourceError(f"{entry.source} {entry.file}: its evaluation returned a non-finite return")
+        scores = _evaluate(imported, entry, plan)
         seconds = read_s + time.perf_counter() - t0
         entries.append(StoreEntry(
             name=entry.name, goal=entry.goal, seed=imported.seed, policy=imported.policy,
