@@ -205,7 +205,8 @@ def test_torchscript_modules_that_break_the_interface(cli_in_process, tmp_path):
             return self.net(obs)
 
     script(Picky(), tmp_path / "picky.pt")
-    refused(cli_in_process, tmp_path, [entry(torchscript="picky.pt")], "picky.pt: failed in its evaluation")
+    refused(cli_in_process, tmp_path, [entry(torchscript="picky.pt")],
+            "picky.pt: failed in its evaluation (builtins.RuntimeError: only batches of 64)")
 
 
 # -- specs ---------------------------------------------------------------------------------------------------------

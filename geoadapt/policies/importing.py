@@ -31,7 +31,7 @@ import torch
 import yaml
 
 from geoadapt.evaluation import PolicyActor, evaluate
-from geoadapt.policies.sources import SOURCES, ReadContext, SourceError, get_source
+from geoadapt.policies.sources import SOURCES, ReadContext, SourceError, get_source, one_line
 from geoadapt.policies.store import StoreEntry, save_store
 
 DEFAULT_EPISODES = 100
@@ -165,9 +165,8 @@ def _evaluate(imported: Any, entry: SpecEntry, plan: ImportPlan) -> dict[str, An
     try:
         scores = evaluate(PolicyActor(imported.policy), entry.goal, episodes=plan.episodes, seed=EVAL_SEED,
                           task=plan.task, **plan.env)
-    except (RuntimeError, ValueError, TypeError) as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise SourceError(f"{entry.source} {entry.file}: failed in its evaluation ({detail[:200]})") from None
+    except (RuntimeError, ValueError, TypeError, torch.jit.Error) as exc:
+        raise SourceError(f"{entry.source} {entry.file}: failed in its evaluation ({one_line(exc)})") from None
     if not math.isfinite(scores["eval/mean_return"]):
         raise SourceError(f"{entry.source} {entry.file}: its evaluation gave a non-finite return")
     return scores

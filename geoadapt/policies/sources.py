@@ -95,6 +95,15 @@ def get_source(key: str) -> Source:
     return getattr(importlib.import_module(module), name)
 
 
+def one_line(exc: BaseException, limit: int = 200) -> str:
+    """An exception as one short line: its first line, or for an error raised inside TorchScript code (whose first
+    line only says so) its last, the error itself."""
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    return (lines[-1] if lines[0].startswith("The following operation failed") else lines[0])[:limit]
+
+
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 

@@ -38,6 +38,7 @@ from geoadapt.policies.sources import (
     Source,
     SourceError,
     SourceOptions,
+    one_line,
     read_bytes,
     sha256_bytes,
 )
@@ -261,9 +262,8 @@ def read_torchscript(path: Path, options: ScriptOptions, context: ReadContext) -
             mean = _check_output(module(obs), "forward(obs)", len(obs), task.act_dim)
         feature_dim = _feature_dim(module, obs, mean)
         log_std, log_std_from = _log_std(module, options, task.act_dim)
-    except (ValueError, RuntimeError, TypeError) as exc:  # RuntimeError: the module's own code failed on the probe
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise SourceError(f"torchscript {path}: {detail[:300]}") from None
+    except (ValueError, RuntimeError, TypeError, torch.jit.Error) as exc:  # the module's own code failed on the probe
+        raise SourceError(f"torchscript {path}: {one_line(exc, 300)}") from None
     config = ScriptConfig(obs_dim=task.obs_dim, act_dim=task.act_dim, log_std=log_std, log_std_from=log_std_from,
                           feature_dim=feature_dim)
     policy = ScriptPolicy(data, config, label=f"TorchScript module {path.name}").freeze()
