@@ -5,7 +5,9 @@ manifests as before."""
 
 from __future__ import annotations
 
+import json
 import pickle
+import sys
 import zipfile
 
 import gymnasium as gym
@@ -25,6 +27,7 @@ from store_import_fixtures import (
 from torch import nn
 
 from geoadapt.policies.mlp import GaussianMLPPolicy, NoNorm, PolicyConfig, RunningNorm
+from geoadapt.policies.store import load_store
 
 pytestmark = pytest.mark.exact
 pytest.importorskip("stable_baselines3")
@@ -274,3 +277,22 @@ def test_no_normaliser_is_an_exact_identity_and_a_clip_of_none_clips_nothing():
     norm = RunningNorm(8, eps=0.0, clip=None)
     assert torch.equal(norm(x), x)  # mean 0, var 1: (x - 0) / 1
     assert RunningNorm(8)(x).abs().max() == 10.0
+
+
+def test_the_importer_needs_neither_sb3_nor_cloudpickle(cli_in_process, tmp_path, zips, monkeypatch):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    venv = VecNormalize(DummyVecEnv([sb3_env]))
+    venv.reset()
+    venv.save(str(tmp_path / "vn.pkl"))
+    for module in [m for m in sys.modules if m.split(".")[0] in ("stable_baselines3", "cloudpickle")]:
+        monkeypatch.delitem(sys.modules, module)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # any import of them now fails
+    monkeypatch.setitem(sys.modules, "cloudpickle", None)
+    spec = write_spec(tmp_path / "spec.yaml", [entry(sb3=str(zips["relu"]), obs_norm="vn.pkl")])
+    r = cli_in_process(["store", "import", str(spec), "--out", str(tmp_path / "out"), "--unpickle", "--json"])
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())["policies"][0]
+    assert manifest["source"]["activation"] == "relu" and manifest["source"]["normalisation"]["file"] == "vn.pkl"
+    norm = load_store(tmp_path / "out")[0].policy.obs_norm
+    assert torch.equal(norm.mean, torch.as_tensor(venv.obs_rms.mean, dtype=torch.float32))
