@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
     "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
     "pretrain": ("geoadapt.commands.pretrain", "train one base policy per base goal with PPO and write a store"),
-    "store": ("geoadapt.commands.store", "import policies trained by other tools (SB3, TorchScript) as a store"),
+    "store": ("geoadapt.commands.store", "import policies trained by other tools as a base-policy store"),
     "evaluate": ("geoadapt.commands.evaluate", "evaluate the base policies of a store on their goals (or one goal)"),
     "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),
     "rollout": ("geoadapt.commands.rollout", "evaluate (and render) a trained adapter: artifacts or an MLflow run"),

@@ -37,8 +37,8 @@ def _import_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="store directory to write (a new or empty directory, or a store, which is replaced)")
     p.add_argument("--unpickle", action="store_true",
-                   help="allow reading the pickles a source can only be read from (an SB3 vecnormalize.pkl): this "
-                   "unpickles them, rebuilding only the classes such a file holds")
+                   help="allow reading a file the spec names that exists only as a pickle (see docs/bring_your_own.md):"
+                   " this unpickles it, each reader rebuilding only the classes its format holds")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
 
 
@@ -70,9 +70,9 @@ def _import(args: argparse.Namespace) -> int:
 
 
 ACTIONS: dict[str, Action] = {
-    "import": Action("turn policies trained by other tools into a store", "read the policies a spec names (SB3 "
-                     "zips, TorchScript modules), evaluate each on its own goal and write them as a base-policy "
-                     "store", _import_args, _import),
+    "import": Action("turn policies trained by other tools into a store", "read the policies a spec names (the "
+                     "formats of geoadapt.policies.sources), evaluate each on its own goal and write them as a "
+                     "base-policy store", _import_args, _import),
 }
 
 
