@@ -12,8 +12,8 @@ from geoadapt import envs as _envs  # noqa: E402,F401  (registers geoadapt/CarGo
 
 
 def load_adapter(source, tracking_uri=None):
-    """A trained adapter from a trial's artifacts directory or an MLflow run id (:func:`geoadapt.loading.load_adapter`:
-    ``.act(obs)`` gives its actions, ``.evaluate()`` scores it)."""
+    """A trained adapter from a trial's artifacts directory, an MLflow run id or ``models:/NAME@ALIAS``
+    (:func:`geoadapt.loading.load_adapter`: ``.act(obs)`` gives its actions, ``.evaluate()`` scores it)."""
     from geoadapt.loading import load_adapter as _load
 
     return _load(source, tracking_uri)

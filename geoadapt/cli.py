@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("geoadapt.commands.evaluate", "evaluate the base policies of a store on their goals (or one goal)"),
     "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),
     "rollout": ("geoadapt.commands.rollout", "evaluate (and render) a trained adapter: artifacts or an MLflow run"),
+    "export": ("geoadapt.commands.export", "a trained adapter's executed policy as a file loaded without geoadapt"),
     "report": ("geoadapt.commands.report", "draw the paper's figures and a results table from a sweep in MLflow"),
     "sweep": ("geoadapt.commands.sweep", "run or resume a hyperparameter sweep (YAML spec, Ray Tune, MLflow)"),
     "ui": ("geoadapt.commands.ui", "serve the MLflow UI on a sweep's store (127.0.0.1) and print its runs table's URL"),

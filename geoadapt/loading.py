@@ -1,17 +1,20 @@
 """Load a trained adapter back: from a trial's artifacts directory (``adapter.npz`` + ``config.json``, what
-``geoadapt adapt --artifacts DIR`` and every sweep trial write) or from an MLflow run id (its artifacts).
+``geoadapt adapt --artifacts DIR`` and every sweep trial write), from an MLflow run id (its artifacts), or from a
+registered version of its MLflow model, ``models:/NAME@ALIAS`` or ``models:/NAME/VERSION`` (what ``geoadapt sweep best
+NAME --register MODEL`` makes, ``@champion`` its best), over the copy of the bases that the model carries.
 
 ``load_adapter(source)`` rebuilds the trial's target class over the same frozen base policies (the store its
 config names, else the task's shipped one), takes the member the trial kept (``info["chosen_base_index"]``) and
 the task's action box, loads the adapter's own state (``numpy.load`` with ``allow_pickle=False``: no code is
 unpickled), and returns a :class:`LoadedAdapter` that acts on observations. A missing, corrupt or mismatched file
-is a :class:`~geoadapt.errors.UsageError` naming it. A directory needs no MLflow; a run id is read through the MLflow
-seam (:mod:`geoadapt.mlflow.runs`), with no progress bars.
+is a :class:`~geoadapt.errors.UsageError` naming it. A directory needs no MLflow; a run id and a model are read through
+the MLflow seam (:mod:`geoadapt.mlflow.runs`), with no progress bars.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,8 +83,20 @@ def _read_state(path: Path) -> dict[str, np.ndarray]:
         raise UsageError(f"{path}: not a readable adapter file ({exc})") from None
 
 
+#: How a source names a registered model's version rather than a directory or a run.
+MODEL_URI_PREFIX = "models:/"
+
+
 def load_adapter(source: str | Path, tracking_uri: str | None = None) -> LoadedAdapter:
-    """The adapter of a trial: ``source`` an artifacts directory, else an MLflow run id (module docstring)."""
+    """The adapter of a trial: ``source`` an artifacts directory, an MLflow run id, or ``models:/NAME@ALIAS`` /
+    ``models:/NAME/VERSION`` (module docstring); ``tracking_uri``: the MLflow store of a run or a model (default:
+    ``MLFLOW_TRACKING_URI``, else ``./mlflow.db``)."""
+    if str(source).startswith(MODEL_URI_PREFIX):
+        from geoadapt.mlflow.runs import download_model_files  # the seam: only a run or a model needs MLflow
+
+        with tempfile.TemporaryDirectory(prefix="geoadapt-model-") as tmp:
+            config, state, bases = download_model_files(str(source), Path(tmp), tracking_uri)
+            return load_adapter_files(config, state, store=bases, source=str(source))
     directory = Path(source)
     if not directory.is_dir():
         if any(sep in str(source) for sep in ("/", "\\")):

@@ -89,7 +89,7 @@ def affine(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``x @ a.T + b``, written as ``(a @ x.T).T + b``: the same numbers, but under ``vmap`` over a population of
     ``a`` with ``x`` shared (the demo rows), the product is one matrix multiply for all members instead of a
     batched one over copies of ``x`` (action re-alignment's head: 1.3 ms -> 0.28 ms for 256 members x 256 rows)."""
-    return (a @ x.mT).mT + b
+    return (a @ x.transpose(-2, -1)).transpose(-2, -1) + b  # mT, spelt so that ONNX exports it
 
 
 def identity_affine(dim: int) -> tuple[nn.Parameter, nn.Parameter]:
@@ -257,6 +257,24 @@ class Adapter(nn.Module):
 
     def reset(self, mask: np.ndarray) -> None:
         """Episode starts for the cars in ``mask``; stateless classes have nothing to reset."""
+
+    # --- the deterministic policy as a pure function (what an export traces) ------------------------------
+    #: the name of the state a class carries from one step to the next, kept per row by :meth:`act` (hard
+    #: switching: the acting member); None for a stateless class. An export takes it as an explicit input and
+    #: output of this name (:mod:`geoadapt.export`).
+    state_name: ClassVar[str | None] = None
+    #: what that state holds, for the exported file's signature
+    state_help: ClassVar[str] = ""
+
+    def initial_state(self, n: int) -> torch.Tensor | None:
+        """The state of ``n`` rows whose episodes begin (None: the class is stateless)."""
+        return None
+
+    def step(self, obs: torch.Tensor, state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`act` as a pure function of the observations and the state: ``(actions, next state)``, changing
+        nothing of the adapter, with no Python branch on a value or a batch size (so it traces into a graph that
+        holds for every batch). Stateless classes: ``forward`` and the state as given."""
+        return self.forward(obs), state
 
     # --- before the optimiser: the demos ---------------------------------------------------------------------
     def observe_demos(self, obs: torch.Tensor) -> None:

@@ -49,6 +49,10 @@ class HardSwitch(SoftSwitch):
 
     name = "hard_switch"
     fields_model = HardSwitchFields
+    state_name = "member"
+    state_help = ("the base each row acts with (int64, one per row), -1 where an episode begins: the h of the "
+                  "hysteresis rule (eq. 5), which the next step keeps while W(s, h) + epsilon beats every other "
+                  "base's weight")
 
     @classmethod
     def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,
@@ -72,6 +76,15 @@ class HardSwitch(SoftSwitch):
 
     def choose(self, log_w: torch.Tensor) -> torch.Tensor:
         if self._current is None or len(self._current) != len(log_w):
-            self._current = torch.full((len(log_w),), -1, dtype=torch.long)
+            self._current = self.initial_state(len(log_w))
         self._current = hysteresis(log_w.exp(), self._current, self.epsilon)
         return self._current
+
+    def initial_state(self, n: int) -> torch.Tensor:
+        return torch.full((n,), -1, dtype=torch.long)
+
+    def step(self, obs: torch.Tensor, state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """One step of :meth:`act` with the current bases ``state`` given and returned instead of kept."""
+        member = hysteresis(self.log_weights(obs).exp(), self.initial_state(len(obs)) if state is None else state,
+                            self.epsilon)
+        return self.member_means(obs, member), member

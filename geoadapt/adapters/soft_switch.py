@@ -131,16 +131,21 @@ class SoftSwitch(Adapter):
         """Which base acts, per car (soft switching: the argmax)."""
         return log_w.argmax(-1)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def member_means(self, obs: torch.Tensor, member: torch.Tensor) -> torch.Tensor:
+        """Row ``i``'s mean action under base ``member[i]``, [n, act_dim]: a gather, which picks the same numbers
+        as indexing by ``arange(n)`` but names no batch size (an export's trace holds for every batch)."""
         means = self.base_means(obs)
-        choice = self.log_weights(obs).argmax(-1)
-        return means[torch.arange(len(obs)), choice]
+        index = member.reshape(-1, 1, 1).expand(-1, 1, means.shape[-1])
+        return means.gather(-2, index).select(-2, 0)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.member_means(obs, self.log_weights(obs).argmax(-1))
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         choice = self.choose(self.log_weights(obs))
         self.last_choice = choice.cpu().numpy()
-        return self.base_means(obs)[torch.arange(len(obs)), choice]
+        return self.member_means(obs, choice)
 
     def mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError("a mixture has no single mean; use distribution() or log_prob()")

@@ -1,5 +1,6 @@
-"""``geoadapt rollout``: evaluate (and on request render) a trained adapter, from an artifacts directory or an
-MLflow run; ``--json`` prints the same ``eval/*`` metrics as ``adapt``."""
+"""``geoadapt rollout SOURCE``: evaluate (and on request render) a trained adapter, from an artifacts directory, an
+MLflow run or a registered model (``models:/NAME@ALIAS``); ``--json`` prints the same ``eval/*`` metrics as
+``adapt``. ``--artifacts DIR`` and ``--run-id RUN`` name the first two as before."""
 
 from __future__ import annotations
 
@@ -7,13 +8,13 @@ import argparse
 import json
 from pathlib import Path
 
+from geoadapt.commands._adapter_source import SOURCE_HELP, add_tracking_uri, load_source, scores
 from geoadapt.commands._args import (
     GOAL_METAVAR,
     TaskParam,
     goal_arg,
     non_negative_int,
     positive_int,
-    quiet_mlflow,
     setting,
     writable_file,
 )
@@ -21,9 +22,10 @@ from geoadapt.commands._args import (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("source", nargs="?", default=None, metavar="SOURCE", help=SOURCE_HELP)
     source.add_argument("--artifacts", type=Path, metavar="DIR", help="a trial's artifacts directory")
-    source.add_argument("--run-id", metavar="RUN", help="an MLflow run of a trial (its artifacts)")
-    p.add_argument("--tracking-uri", default=None, metavar="URI", help="MLflow tracking URI of --run-id")
+    source.add_argument("--run-id", metavar="RUN", help="an MLflow run of a trial (its artifacts), or models:/...")
+    add_tracking_uri(p)
     p.add_argument("--goal", type=goal_arg, default=None, metavar=GOAL_METAVAR,
                    help="another goal than the trial's (its task's goal_dim numbers)")
     p.add_argument("--env", type=setting, action=TaskParam, default=[], metavar="KEY=VALUE",
@@ -35,29 +37,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    quiet_mlflow()  # a --run-id download
     import numpy as np
     import torch
     from PIL import Image
 
     from geoadapt.errors import UsageError
     from geoadapt.files import atomic_open
-    from geoadapt.loading import load_adapter
     from geoadapt.trial import render_episode
 
     torch.set_num_threads(1)
-    loaded = load_adapter(args.artifacts if args.artifacts is not None else args.run_id, args.tracking_uri)
+    given = next(s for s in (args.source, args.artifacts, args.run_id) if s is not None)
+    loaded = load_source(given, args.tracking_uri)
     task = loaded.config.task_spec
-    try:
-        env = task.env_kwargs(dict(args.env), label="--env")
-        goal = task.check_goal(args.goal) if args.goal is not None else None
-    except ValueError as exc:
-        raise UsageError(str(exc) if str(exc).startswith("--env") else f"--goal: {exc}") from None
-    scores = loaded.evaluate(episodes=args.episodes, goal=goal, seed=args.seed, **env)
-    doc = {k: v for k, v in scores.items() if k.startswith("eval/")}
-    doc.update({"source": loaded.source, "target_class": loaded.config.target_class, "task": loaded.config.task,
-                "goal": list(goal if goal is not None else loaded.config.goal),
-                "trial_success_rate": loaded.metrics.get("eval/success_rate")})
+    doc, goal, env = scores(loaded, args.goal, args.env, args.episodes, args.seed)
     if args.gif is not None:
         frames = render_episode(loaded.adapter, goal if goal is not None else loaded.config.goal, seed=args.seed,
                                 task=loaded.config.task, **{**loaded.config.eval_kwargs, **env})

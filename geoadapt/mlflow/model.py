@@ -42,6 +42,8 @@ CODE_FILE = Path(__file__).with_name("model_code.py")
 #: The LoggedModel's name on every trial run.
 MODEL_NAME = "adapter"
 _FILES = ("adapter.npz", "config.json")
+#: The model's artifacts (its MLmodel's ``python_function`` artifacts), in the order :func:`model_files` returns them.
+ARTIFACTS = ("config", "adapter", "bases")
 
 
 @contextlib.contextmanager
@@ -93,6 +95,20 @@ def read_model_file(trial_dir: Path) -> dict[str, Any] | None:
     if not isinstance(doc, dict) or not all(k in doc for k in ("obs_dim", "act_dim", "store")):
         return None
     return doc if all((Path(trial_dir) / f).is_file() for f in _FILES) else None
+
+
+def model_files(model_dir: Path) -> tuple[Path, Path, Path] | None:
+    """The trial config, adapter state and base-policy store inside a downloaded adapter model (the directory holding
+    its ``MLmodel``), as its MLmodel names them; None if it is not such a model."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load((Path(model_dir) / "MLmodel").read_text())
+        artifacts = doc["flavors"]["python_function"]["artifacts"]
+        paths = tuple(Path(model_dir) / artifacts[key]["path"] for key in ARTIFACTS)
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    return paths if all(p.exists() for p in paths) else None  # type: ignore[return-value]
 
 
 def _model_args(trial_dir: Path, doc: dict[str, Any], tmp: Path) -> dict[str, Any]:
