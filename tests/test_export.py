@@ -7,6 +7,7 @@ missing or corrupt, or a policy the trace cannot hold, is one line; nothing is w
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 import shutil
@@ -18,11 +19,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from adapt_fixtures import one_thread  # noqa: F401 (autouse fixture)
+from adapt_fixtures import one_thread, random_base  # noqa: F401 (one_thread: autouse fixture)
 
 import geoadapt
-from geoadapt.adapters import ADAPTERS, SingleBaseAdapter
+from geoadapt.adapters import ADAPTERS, SingleBaseAdapter, build_adapter
 from geoadapt.export import FORMATS, ExportError, export_adapter, get_format
+from geoadapt.kernels import torch_reference
 from geoadapt.loading import LoadedAdapter
 from geoadapt.tasks import get_task
 from geoadapt.trial import run_trial
@@ -275,6 +277,60 @@ def test_a_policy_the_trace_cannot_hold_is_refused_and_the_old_file_kept(trials,
         assert str(caught.value).startswith(f"{out}: ") and "\n" not in str(caught.value)
         assert out.read_bytes() == b"the policy exported before"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.onnx", "policy.pt"]
+
+
+class TorchScriptBase(torch.nn.Module):
+    """A base behind the base interface whose hidden layers are a TorchScript module (as an imported store's may be),
+    built from a seeded random policy."""
+
+    def __init__(self, seed: int) -> None:
+        super().__init__()
+        policy = random_base(seed)
+        self.config, self.obs_norm, self.mean_head, self.log_std = (policy.config, policy.obs_norm, policy.mean_head,
+                                                                    policy.log_std)
+        with torch_reference():
+            self.body = torch.jit.trace(policy.body, torch.zeros(2, 8))
+
+    def features(self, obs):
+        return self.body(self.obs_norm(obs))
+
+    def head(self, h):
+        return self.mean_head(h)
+
+    def forward(self, obs):
+        return self.head(self.features(obs))
+
+    def freeze(self):
+        return self.eval().requires_grad_(False)
+
+
+def test_a_class_and_bases_written_elsewhere_export(tmp_path):
+    """The extension guide's own class (docs/examples/my_class.py) over a seeded base, and the hard switch over
+    TorchScript bases: both formats act as ``act`` on batches of every size."""
+    spec = importlib.util.spec_from_file_location("my_class", DOC.parent / "examples" / "my_class.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    task = get_task("cargoal")
+    made = {"obs_shift": example.ObsShift(random_base(0)).set_action_box(*task.action_bounds),
+            "hard_switch": build_adapter("hard_switch", [TorchScriptBase(i) for i in range(3)], epsilon=0.1,
+                                         task=task)}
+    gen = torch.Generator().manual_seed(0)
+    for name, adapter in made.items():
+        with torch.no_grad():
+            for p in adapter.parameters():
+                p.add_(torch.randn(p.shape, generator=gen) * 0.3)
+        loaded = LoadedAdapter(adapter.eval(), SimpleNamespace(task_spec=task, target_class=name, task="cargoal"),
+                               {}, {}, "a class of the docs")
+        obs = walk(ROWS, 4)
+        for fmt in FORMATS.values():
+            done = export_adapter(loaded, fmt.name, tmp_path / f"{name}{fmt.suffix}")
+            run = fmt.runner(Path(done["out"]))
+            adapter.reset(np.ones(ROWS, dtype=bool))
+            initial = adapter.initial_state(ROWS)
+            state = None if initial is None else initial.numpy()
+            for step in obs:
+                actions, state = run(step, state)
+                np.testing.assert_allclose(actions, loaded.act(step), rtol=0, atol=1e-5, err_msg=f"{name} {fmt.name}")
 
 
 @pytest.mark.parametrize("name", list(FORMATS))
