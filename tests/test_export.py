@@ -274,7 +274,8 @@ def test_a_policy_the_trace_cannot_hold_is_refused_and_the_old_file_kept(trials,
         out.write_bytes(b"the policy exported before")
         with pytest.raises(ExportError) as caught:
             export_adapter(loaded, fmt.name, out)
-        assert str(caught.value).startswith(f"{out}: ") and "\n" not in str(caught.value)
+        message = str(caught.value)
+        assert message.startswith(f"{out}: not written: ") and "\n" not in message and "the tracer warned" in message
         assert out.read_bytes() == b"the policy exported before"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.onnx", "policy.pt"]
 

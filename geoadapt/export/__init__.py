@@ -57,6 +57,16 @@ def get_format(name: str) -> ExportFormat:
     return fmt
 
 
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+
+
+def _warned(notes: list[str]) -> str:
+    """What the tracer warned first (a trace that may not hold for other inputs says so), for a refusal."""
+    return f"; the tracer warned: {notes[0]}" if notes else ""
+
+
 def export_adapter(loaded: Any, format: str, out: str | Path) -> dict[str, Any]:
     """Write the executed policy of ``loaded`` (a :class:`~geoadapt.loading.LoadedAdapter`) to ``out`` in
     ``format`` (module docstring); returns what was written: the path, its size, the signature and the largest
@@ -66,20 +76,19 @@ def export_adapter(loaded: Any, format: str, out: str | Path) -> dict[str, Any]:
     fmt = get_format(format)
     out = Path(out)
     signature = signature_of(loaded)
-    traced, example, notes = trace_policy(loaded)
     tmp = temporary_path(out, fmt.suffix)
+    notes: list[str] = []
     try:
         try:
+            traced, example, notes = trace_policy(loaded)
             fmt.write(traced, example, signature, tmp)
             error = verify(fmt.runner(tmp), loaded, signature)
-        except Exception as exc:  # noqa: BLE001 (an exporter's or runtime's refusal: one line, nothing at out)
-            raise ExportError(f"{out}: {format} cannot hold this {loaded.config.target_class} policy "
-                              f"({type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''})"
-                              ) from None
+        except Exception as exc:  # noqa: BLE001 (the tracer's, exporter's or runtime's refusal: one line, nothing at out)
+            raise ExportError(f"{out}: not written: {format} cannot hold this {loaded.config.target_class} policy "
+                              f"({_first_line(exc)}){_warned(notes)}") from None
         if not error <= TOLERANCE:
-            why = f"; the tracer warned: {notes[0]}" if notes else ""
             raise ExportError(f"{out}: not written: the {format} file's actions differ from act by {error:.3g} "
-                              f"(> {TOLERANCE:g}) on probe observations{why}")
+                              f"(> {TOLERANCE:g}) on probe observations{_warned(notes)}")
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)

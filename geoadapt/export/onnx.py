@@ -87,7 +87,7 @@ class Onnx(ExportFormat):
 
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = options.inter_op_num_threads = 1
-        options.log_severity_level = 3  # errors only: stderr belongs to the command
+        options.log_severity_level = 4  # fatal only: a run's error is raised, and stderr belongs to the command
         return onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
     def runner(self, path: Path) -> Runner:
