@@ -21,9 +21,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
     "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
     "pretrain": ("geoadapt.commands.pretrain", "train one base policy per base goal with PPO and write a store"),
-    "evaluate": ("geoadapt.commands.evaluate", "evaluate the base policies of a store on their goals (or one goal)"),
+    "evaluate": ("geoadapt.commands.evaluate", "evaluate the base policies of a store on their goals (or one goal), "
+                 "or one trained adapter (SOURCE)"),
     "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),
-    "rollout": ("geoadapt.commands.rollout", "evaluate (and render) a trained adapter: artifacts or an MLflow run"),
+    "rollout": ("geoadapt.commands.rollout", "evaluate (and render) a trained adapter: artifacts, an MLflow run or "
+                "models:/NAME@ALIAS"),
     "export": ("geoadapt.commands.export", "a trained adapter's executed policy as a file loaded without geoadapt"),
     "report": ("geoadapt.commands.report", "draw the paper's figures and a results table from a sweep in MLflow"),
     "sweep": ("geoadapt.commands.sweep", "run or resume a hyperparameter sweep (YAML spec, Ray Tune, MLflow)"),
