@@ -342,3 +342,16 @@ def test_a_format_whose_packages_are_missing_names_its_extra(name, monkeypatch):
         get_format(name)
     with pytest.raises(ExportError, match="unknown format"):
         get_format(name + "x")
+
+
+def test_bench_export_times_a_source_in_every_format(trials, cli_in_process_module):
+    """``geoadapt bench export --source``: one row per format and one for ``act``, each with its rate (no timing is
+    asserted: the figures are for a person to read)."""
+    done = cli_in_process_module(["bench", "export", "--source", str(trials["hard_switch"]), "--batch", "16",
+                                  "--repeats", "1", "--json"])
+    assert done.returncode == 0, done.stderr
+    doc = json.loads(done.stdout)
+    assert [r["format"] for r in doc["rows"]] == [*FORMATS, "act (geoadapt, in process)"]
+    files = [r for r in doc["rows"] if r["format"] in FORMATS]
+    assert all(r["actions_per_s"] > 0 and r["batch1_calls_per_s"] > 0 and r["max_abs_error"] <= 1e-5 for r in files)
+    assert doc["min_actions_per_s"] == min(r["actions_per_s"] for r in files) and doc["bar_actions_per_s"] == 10_000
