@@ -71,6 +71,28 @@ def cli_in_process(capsys, monkeypatch):
     return run
 
 
+@pytest.fixture(scope="module")
+def cli_module():
+    """``cli_module(args) -> CompletedProcess``: ``geoadapt ARGS`` in this process, as :func:`cli_in_process`, its
+    streams captured by redirection, so that module-scoped fixtures can run commands too."""
+    import contextlib
+    import io
+    import subprocess
+
+    from geoadapt.cli import main
+
+    def run(args: list[str]) -> subprocess.CompletedProcess:
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as exc:  # argparse's own exit
+                code = exc.code if isinstance(exc.code, int) else 1
+        return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
+
+    return run
+
+
 @pytest.fixture(scope="session")
 def new_mlflow_store(tmp_path_factory):
     """``new_mlflow_store(path) -> uri``: an empty MLflow sqlite store at ``path``, copied from one migrated once

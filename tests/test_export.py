@@ -115,37 +115,17 @@ def reference(directory: Path, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray 
 
 
 @pytest.fixture(scope="module")
-def exported(trials, tmp_path_factory, cli_in_process_module) -> dict[tuple[str, str], dict]:
+def exported(trials, tmp_path_factory, cli_module) -> dict[tuple[str, str], dict]:
     """Every class in every format, through ``geoadapt export --json``: (class, format) -> what it printed."""
     root = tmp_path_factory.mktemp("exported")
     out = {}
     for name, directory in trials.items():
         for fmt in FORMATS.values():
-            done = cli_in_process_module(["export", str(directory), "--format", fmt.name, "--out",
+            done = cli_module(["export", str(directory), "--format", fmt.name, "--out",
                                           str(root / f"{name}{fmt.suffix}"), "--json"])
             assert done.returncode == 0, done.stderr
             out[name, fmt.name] = json.loads(done.stdout)
     return out
-
-
-@pytest.fixture(scope="module")
-def cli_in_process_module():
-    """``geoadapt ARGS`` in this process, its streams captured (the module-scoped fixtures need it)."""
-    import contextlib
-    import io
-
-    from geoadapt.cli import main
-
-    def run(args: list[str]) -> subprocess.CompletedProcess:
-        out, err = io.StringIO(), io.StringIO()
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                code = main(list(args))
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else 1
-        return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
-
-    return run
 
 
 def run_doc_script(runtime: str, jobs: list[tuple[str, np.ndarray]], tmp_path: Path, blocked: str) -> list[np.ndarray]:
@@ -237,7 +217,7 @@ def test_stateless_classes_have_one_input_and_the_signature_is_in_the_file(expor
             assert embedded["inputs"][0]["shape"] == ["batch", 8]
 
 
-def test_a_bad_source_is_one_line_exit_2_and_writes_nothing(trials, tmp_path, cli_in_process_module, new_mlflow_store):
+def test_a_bad_source_is_one_line_exit_2_and_writes_nothing(trials, tmp_path, cli_module, new_mlflow_store):
     broken = tmp_path / "broken"
     shutil.copytree(trials["obs_align"], broken)
     (broken / "adapter.npz").write_bytes(b"not an npz file")
@@ -247,7 +227,7 @@ def test_a_bad_source_is_one_line_exit_2_and_writes_nothing(trials, tmp_path, cl
                             (str(broken), "not a readable adapter file"),
                             ("models:/nobody@champion", "not readable from the model registry"),
                             ("models:/nobody", "not a registered model version")):
-        done = cli_in_process_module(["export", source, "--format", "onnx", "--out", str(out), "--tracking-uri", uri])
+        done = cli_module(["export", source, "--format", "onnx", "--out", str(out), "--tracking-uri", uri])
         err = done.stderr.strip()
         assert done.returncode == 2 and message in err and len(err.splitlines()) == 1 and "Traceback" not in err
         assert done.stdout == ""
@@ -344,10 +324,10 @@ def test_a_format_whose_packages_are_missing_names_its_extra(name, monkeypatch):
         get_format(name + "x")
 
 
-def test_bench_export_times_a_source_in_every_format(trials, cli_in_process_module):
+def test_bench_export_times_a_source_in_every_format(trials, cli_module):
     """``geoadapt bench export --source``: one row per format and one for ``act``, each with its rate (no timing is
     asserted: the figures are for a person to read)."""
-    done = cli_in_process_module(["bench", "export", "--source", str(trials["hard_switch"]), "--batch", "16",
+    done = cli_module(["bench", "export", "--source", str(trials["hard_switch"]), "--batch", "16",
                                   "--repeats", "1", "--json"])
     assert done.returncode == 0, done.stderr
     doc = json.loads(done.stdout)

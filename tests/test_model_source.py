@@ -70,27 +70,6 @@ def registered(tmp_path_factory, sweep_store, new_mlflow_store, cli_module):
     return uri, actions, json.loads(done.stdout)
 
 
-@pytest.fixture(scope="module")
-def cli_module():
-    """``geoadapt ARGS`` in this process, its streams captured (for module-scoped fixtures too)."""
-    import contextlib
-    import io
-    import subprocess
-
-    from geoadapt.cli import main
-
-    def run(args: list[str]) -> subprocess.CompletedProcess:
-        out, err = io.StringIO(), io.StringIO()
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                code = main(list(args))
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else 1
-        return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
-
-    return run
-
-
 @pytest.mark.parametrize("source", [f"models:/{NAME}@champion", f"models:/{NAME}/1"])
 def test_load_adapter_takes_a_registered_version(source, registered):
     uri, actions, _ = registered
