@@ -116,3 +116,23 @@ def test_a_missing_version_alias_or_a_bad_uri_is_one_line_exit_2(registered, cli
         err = done.stderr.strip()
         assert done.returncode == 2 and message in err and len(err.splitlines()) == 1 and "Traceback" not in err, argv
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_model_whose_mlmodel_points_outside_it_is_no_adapter_model(tmp_path):
+    from geoadapt.mlflow.model import model_files
+
+    model = tmp_path / "model"
+    (model / "artifacts" / "bases").mkdir(parents=True)
+    for name in ("config.json", "adapter.npz"):
+        (model / "artifacts" / name).write_text("{}")
+    (tmp_path / "elsewhere.json").write_text("{}")
+    layout = {"config": "artifacts/config.json", "adapter": "artifacts/adapter.npz", "bases": "artifacts/bases"}
+
+    def mlmodel(paths: dict[str, str]) -> None:
+        artifacts = "".join(f"      {k}:\n        path: {v}\n" for k, v in paths.items())
+        (model / "MLmodel").write_text(f"flavors:\n  python_function:\n    artifacts:\n{artifacts}")
+
+    mlmodel(layout)
+    assert model_files(model) == tuple((model / layout[k]).resolve() for k in ("config", "adapter", "bases"))
+    mlmodel({**layout, "config": "../elsewhere.json"})
+    assert model_files(model) is None

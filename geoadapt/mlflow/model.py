@@ -99,16 +99,18 @@ def read_model_file(trial_dir: Path) -> dict[str, Any] | None:
 
 def model_files(model_dir: Path) -> tuple[Path, Path, Path] | None:
     """The trial config, adapter state and base-policy store inside a downloaded adapter model (the directory holding
-    its ``MLmodel``), as its MLmodel names them; None if it is not such a model."""
+    its ``MLmodel``), as its MLmodel names them; None if it is not such a model, or names a path outside it."""
     import yaml
 
+    root = Path(model_dir).resolve()
     try:
-        doc = yaml.safe_load((Path(model_dir) / "MLmodel").read_text())
+        doc = yaml.safe_load((root / "MLmodel").read_text())
         artifacts = doc["flavors"]["python_function"]["artifacts"]
-        paths = tuple(Path(model_dir) / artifacts[key]["path"] for key in ARTIFACTS)
+        paths = tuple((root / artifacts[key]["path"]).resolve() for key in ARTIFACTS)
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return None
-    return paths if all(p.exists() for p in paths) else None  # type: ignore[return-value]
+    inside = all(p.is_relative_to(root) and p.exists() for p in paths)
+    return paths if inside else None  # type: ignore[return-value]
 
 
 def _model_args(trial_dir: Path, doc: dict[str, Any], tmp: Path) -> dict[str, Any]:
