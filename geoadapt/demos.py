@@ -13,7 +13,7 @@ rewards        (N,)      float32 reward of the timestep
 terminated     (N,)      bool    the episode ended here (goal reached or arena left)
 truncated      (N,)      bool    the episode was cut here (time limit, or the file's N-step cut)
 episode        (N,)      int64   episode index, 0, 1, ... in order
-goal           (2,)      float64 the goal the expert drove to
+goal           (2,)      float64 optional: the goal the expert drove to (absent: a recording that names none)
 meta           (3,)      int64   format version, seed, frame_skip
 noise          ()        float64 optional: std of the demonstrator's action noise (absent: 0)
 task           ()        str     optional: the task's name or module:Class (absent: cargoal)
@@ -26,6 +26,10 @@ states a slightly-wrong learner drifts into, labelled with the expert's correcti
 
 Whole episodes are recorded in order; the last one is cut at exactly ``N`` timesteps (and marked
 truncated there).
+
+A demo set need not come from the task's expert: :mod:`geoadapt.demo_sources` reads recordings (a person's, another
+program's) into the same :class:`Demos`, with ``goal`` None where the recording names no goal and ``origin``
+saying where it came from.
 """
 
 from __future__ import annotations
@@ -55,15 +59,18 @@ _SCHEMA: dict[str, tuple[tuple[int | str | None, ...], type]] = {  # None: N; a 
     "goal": (("goal_dim",), np.float64),
     "meta": ((3,), np.int64),
 }
+#: Arrays of :data:`_SCHEMA` a file may leave out.
+_OPTIONAL = frozenset({"goal"})
 
 
-class DemoFileError(ValueError):
+class DemoFileError(UsageError, ValueError):
     """A demo file is missing, corrupt or mis-shaped; the message names the file and the problem."""
 
 
 @dataclass(frozen=True)
 class Demos:
-    """A set of expert timesteps (see the module docstring for the fields)."""
+    """A set of demonstrated timesteps (see the module docstring for the fields): the task's expert's, or a
+    recording's (``origin``)."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -72,12 +79,17 @@ class Demos:
     terminated: np.ndarray
     truncated: np.ndarray
     episode: np.ndarray
-    goal: Goal
+    goal: Goal | None
+    """the goal the demonstrator drove to; None: not known (a recording that names no goal)"""
     seed: int
     frame_skip: int
     """simulation steps per decision in the env the demos came from (``Task.frame_skip``; CarGoal's is 4)"""
     noise: float = 0.0
+    """std of the expert's DART noise (0 for a recording: no expert made it)"""
     task: str = DEFAULT_TASK
+    origin: dict[str, str] | None = None
+    """where a recording came from (:func:`geoadapt.demo_sources.load_demo_source`: its source, format, location,
+    size, clipped actions); None: the task's expert made these demos (:func:`generate_demos`)"""
 
     def __len__(self) -> int:
         return len(self.obs)
@@ -112,7 +124,7 @@ class Demos:
             "terminated": self.terminated,
             "truncated": self.truncated,
             "episode": self.episode,
-            "goal": np.asarray(self.goal, dtype=np.float64),
+            **({"goal": np.asarray(self.goal, dtype=np.float64)} if self.goal is not None else {}),
             "meta": np.array([FORMAT_VERSION, self.seed, self.frame_skip], dtype=np.int64),
             **({"noise": np.float64(self.noise)} if self.noise else {}),
             **({"task": np.asarray(self.task)} if self.task != DEFAULT_TASK else {}),
@@ -233,7 +245,7 @@ def load_demos(path: str | os.PathLike) -> Demos:
             arrays = {k: data[k] for k in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise DemoFileError(f"{path}: not a readable npz demo file ({exc})") from None
-    missing = sorted(set(_SCHEMA) - set(arrays))
+    missing = sorted(set(_SCHEMA) - _OPTIONAL - set(arrays))
     if missing:
         raise DemoFileError(f"{path}: missing array(s) {', '.join(missing)}")
     n = len(arrays["obs"])
@@ -243,6 +255,8 @@ def load_demos(path: str | os.PathLike) -> Demos:
     except UsageError as exc:
         raise DemoFileError(f"{path}: {exc}") from None
     for key, (shape, dtype) in _SCHEMA.items():
+        if key not in arrays:
+            continue  # an optional array left out
         arr = arrays[key]
         expected = tuple(n if s is None else getattr(task, s) if isinstance(s, str) else s for s in shape)
         if arr.dtype != dtype:
@@ -255,7 +269,7 @@ def load_demos(path: str | os.PathLike) -> Demos:
     if version != FORMAT_VERSION:
         raise DemoFileError(f"{path}: format version {version}, this geoadapt reads {FORMAT_VERSION}")
     for key in ("obs", "actions", "next_obs", "rewards", "goal"):
-        if not np.isfinite(arrays[key]).all():
+        if key in arrays and not np.isfinite(arrays[key]).all():
             raise DemoFileError(f"{path}: array {key!r} holds non-finite values")
     ep = arrays["episode"]
     if ep[0] != 0 or np.any(np.diff(ep) < 0) or np.any(np.diff(ep) > 1):
@@ -268,7 +282,7 @@ def load_demos(path: str | os.PathLike) -> Demos:
         terminated=arrays["terminated"],
         truncated=arrays["truncated"],
         episode=ep,
-        goal=as_goal(arrays["goal"], task.goal_dim),
+        goal=as_goal(arrays["goal"], task.goal_dim) if "goal" in arrays else None,
         seed=seed,
         frame_skip=frame_skip,
         noise=float(arrays["noise"]) if "noise" in arrays else 0.0,

@@ -57,14 +57,26 @@ def known_task(v: str) -> str:
 
 
 def task_goal(v: tuple[float, ...], info: pydantic.ValidationInfo) -> tuple[float, ...]:
-    if "task" not in info.data:
-        return v  # the task is invalid: its own error says so
+    if "task" not in info.data or not v:
+        return v  # the task is invalid (its own error says so), or no goal: a recording's trial (default_goal)
     return get_task(info.data["task"]).check_goal(v)
 
 
 def task_params(v: dict[str, Any], info: pydantic.ValidationInfo) -> dict[str, Any]:
     if "task" in info.data:
         get_task(info.data["task"]).env_kwargs(v, label=info.field_name)  # ValueError naming the parameter
+    return v
+
+
+def demo_source(v: str | None) -> str | None:
+    """A SOURCE's form (whether it exists is for the trial that reads it: a saved config still loads)."""
+    if v is not None:
+        from geoadapt.demo_sources import DemoSourceError, check_form  # numpy, no torch
+
+        try:
+            check_form(v)
+        except DemoSourceError as exc:
+            raise ValueError(str(exc)) from None
     return v
 
 
@@ -75,13 +87,16 @@ NoiseStd = Annotated[float, AfterValidator(noise_std)]
 TaskName = Annotated[str, AfterValidator(known_task)]
 TaskGoal = Annotated[tuple[float, ...], AfterValidator(task_goal)]
 TaskParams = Annotated[dict[str, float | int], AfterValidator(task_params)]
+DemoSource = Annotated[str | None, AfterValidator(demo_source)]
 Settings = dict[str, float | int | str | bool]
 
 
 # -- the checks of the whole record, before the fields' -----------------------------------------------------------
 def default_goal(data: Any) -> Any:
-    """An absent or empty goal is the task's default target (an unknown task is the task field's error)."""
-    if isinstance(data, dict) and not data.get("goal"):
+    """An absent or empty goal is the task's default target (an unknown task is the task field's error), except in a
+    trial that learns from a recording (``demo_source``): there the goal is only where the evaluation is scored,
+    the recording's own where it names one (:func:`geoadapt.trial.members.trial_demos`)."""
+    if isinstance(data, dict) and not data.get("goal") and not data.get("demo_source"):
         try:
             data = {**data, "goal": get_task(data.get("task", DEFAULT_TASK), require=False).target_goal}
         except TaskError:
@@ -120,12 +135,22 @@ class TrialFields(pydantic.BaseModel, extra="forbid", frozen=True, use_attribute
     task: TaskName = DEFAULT_TASK
     """the task (:mod:`geoadapt.tasks`): a registered name (``cargoal``, ``sawyer_reach``) or ``module:Class``"""
     goal: TaskGoal = ()
-    """target goal, the task's ``goal_dim`` numbers (CarGoal: (x, y) in metres; default, or empty: the task's target)"""
+    """target goal, the task's ``goal_dim`` numbers (CarGoal: (x, y) in metres; default, or empty: the task's target;
+    with ``demo_source``: only where the evaluation is scored, default the goal the recording names)"""
     demo_timesteps: NonNegativeInt = 2000
-    """expert demo timesteps (>= 0; ignored, recorded as 0, by an optimiser that learns from no demos)"""
+    """demo timesteps: the expert's, or a recording's first (>= 0; ignored, recorded as 0, by an optimiser that
+    learns from no demos)"""
     demo_episodes: PositiveInt | None = None
-    """expert demo episodes, whole ones (>= 1): the demos' size in episodes instead of ``demo_timesteps``, which it
-    replaces (learning from one or two demonstrations)"""
+    """demo episodes, whole ones (>= 1): the expert's, or a recording's first; the demos' size in episodes instead
+    of ``demo_timesteps``, which it replaces (learning from one or two demonstrations)"""
+    demo_source: DemoSource = None
+    """recorded demonstrations to learn from instead of the task's expert (:mod:`geoadapt.demo_sources`): a geoadapt
+    npz file or a directory of them, ``minari:DATASET_ID``, a LeRobot v3 dataset directory; the recording's first
+    ``demo_timesteps`` timesteps or ``demo_episodes`` episodes, and ``goal`` only where the evaluation is scored
+    (absent: the goal the recording names; none: the trial fits and reports no success)"""
+    clip_actions: bool = False
+    """clip a recording's actions that lie outside the task's action box (recorded in the run) instead of refusing
+    the recording"""
     selection: Literal["states", "train", "held_out", "cross_val"] = "states"
     """model selection: ``states`` keeps the ensemble member whose base's own episodes the demo's states look most
     like under its observation map (:mod:`geoadapt.evidence`; near-equal evidence: the lower training loss), and

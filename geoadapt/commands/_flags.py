@@ -58,7 +58,9 @@ def flag_arguments(info: FieldInfo, metavar: str | None = None) -> dict[str, Any
     annotation, named = _unwrapped(info.annotation)
     named += [m.func for m in info.metadata if isinstance(m, pydantic.AfterValidator)]
     kwargs: dict[str, Any] = {"help": field_help(info)}
-    if typing.get_origin(annotation) is Literal:
+    if annotation is bool:
+        kwargs["action"] = "store_true"
+    elif typing.get_origin(annotation) is Literal:
         kwargs["choices"] = typing.get_args(annotation)
     elif typing.get_origin(annotation) is dict:
         action = TaskParam if checks.task_params in named else "append"  # a task's parameters are numbers

@@ -13,7 +13,7 @@ from typing import Any
 
 import pydantic
 
-from geoadapt.commands._flags import add_field_flags
+from geoadapt.commands._flags import add_field_flags, field_help
 from geoadapt.errors import UsageError
 from geoadapt.metrics import ConsoleWriter, MetricsSink
 from geoadapt.trial_fields import TrialFields
@@ -21,8 +21,8 @@ from geoadapt.trial_fields import TrialFields
 #: The trial's fields that are flags of ``geoadapt adapt``, in the order of its help: each flag is generated from the
 #: field's declaration (:mod:`geoadapt.trial_fields`: its type, default and docstring; :mod:`geoadapt.commands._flags`).
 FLAG_FIELDS = ("target_class", "optimiser", "task", "env", "eval_env", "goal", "demo_timesteps", "demo_episodes",
-               "selection", "seed", "demo_noise", "epsilon", "alpha", "prior", "env_steps", "iterations",
-               "eval_episodes", "optim", "base_policies")
+               "clip_actions", "selection", "seed", "demo_noise", "epsilon", "alpha", "prior", "env_steps",
+               "iterations", "eval_episodes", "optim", "base_policies")
 #: The flags whose metavar says more than their type's.
 METAVARS = {"seed": "S", "demo_noise": "STD", "epsilon": "E", "alpha": "A", "base_policies": "DIR"}
 
@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     # flag and the known names), so that building the parser imports no torch. ``goal`` and ``demo_timesteps``
     # are None unless given: the task's target and the demo size the optimiser uses are filled in by build_config.
     add_field_flags(p, TrialFields, FLAG_FIELDS, metavars=METAVARS, unset=("goal", "demo_timesteps"))
+    p.add_argument("--demos", dest="demo_source", default=None, metavar="SOURCE",
+                   help=f"{field_help(TrialFields.model_fields['demo_source'])}; with neither --demo-timesteps nor "
+                        "--demo-episodes, all of it")
     p.add_argument("--artifacts", default=None, metavar="DIR", help="write adapter.npz, config.json, episode.gif")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--progress", action="store_true",
@@ -60,12 +63,14 @@ def build_config(args: argparse.Namespace):
         "iterations": args.iterations, "eval_episodes": args.eval_episodes, "optim": dict(args.optim),
         "base_policies": args.base_policies, "task": args.task, "env": dict(args.env),
         "demo_episodes": args.demo_episodes, "selection": args.selection,
-        "eval_env": dict(args.eval_env),
+        "eval_env": dict(args.eval_env), "demo_source": args.demo_source, "clip_actions": args.clip_actions,
     }
     if args.goal is not None:
         fields["goal"] = args.goal
     if args.demo_timesteps is not None or args.demo_episodes is None:  # given, or the default size (2,000)
         requested = 2000 if args.demo_timesteps is None else args.demo_timesteps
+        if args.demo_source is not None and args.demo_timesteps is None:  # a recording, no size given: all of it
+            requested = _recorded_timesteps(args)
         # the config records the demo timesteps the optimiser uses (none: 0)
         used = OPTIMISERS[args.optimiser].demo_timesteps_used(requested) if args.optimiser in OPTIMISERS else requested
         fields["demo_timesteps"] = used
@@ -80,6 +85,18 @@ def build_config(args: argparse.Namespace):
         if loc in ("target_class", "optimiser", "task", "goal", "env", "eval_env"):
             loc = f"--{loc.replace('_', '-')}"
         raise UsageError(f"{loc}: {msg}" if loc != "config" else msg) from None
+
+
+def _recorded_timesteps(args: argparse.Namespace) -> int:
+    """The timesteps of the whole recording ``--demos`` names (read and checked as the trial reads it)."""
+    from geoadapt.demo_sources import load_demo_source
+    from geoadapt.tasks import get_task
+
+    try:
+        task = get_task(args.task)
+    except UsageError as exc:
+        raise UsageError(f"--task: {exc}") from None
+    return len(load_demo_source(args.demo_source, task, clip_actions=args.clip_actions))
 
 
 def _planned_iterations(config) -> int | None:

@@ -45,6 +45,18 @@ def render_episode(actor: Any, goal: tuple[float, ...], seed: int = 10_000, max_
     return frames
 
 
+def demo_description(config: TrialConfig, demos: Demos) -> tuple[dict[str, Any], str]:
+    """``(source, name)`` of the trial's demo set for ``dataset.json``: a recording's origin (its source, format,
+    location, size, clipped actions) named by the recording, or how the task's expert made them."""
+    if demos.origin is not None:
+        return {"task": config.task, **demos.origin, **({"goal": list(demos.goal)} if demos.goal else {})}, \
+            demos.origin["name"]
+    return {"generator": "geoadapt.demos.generate_demos", "task": config.task, "goal": list(config.goal),
+            "seed": demos.seed, "noise": demos.noise, "episodes": demos.num_episodes, "timesteps": len(demos),
+            "expert": config.task_spec.expert_id(config.env_kwargs),
+            **{f"env.{k}": v for k, v in config.env_kwargs.items()}}, "demos"
+
+
 def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, adapter: Any,
                     demos: Demos | None = None) -> None:
     """adapter.npz (the adapter's own state), config.json (config, metrics, info), model.json (what a model of the
@@ -57,18 +69,16 @@ def write_artifacts(directory: Path, config: TrialConfig, result: TrialResult, a
     doc = {"config": config.model_dump(mode="json"), "metrics": result.metrics, "info": result.info}
     with atomic_open(directory / CONFIG_FILE) as f:
         json.dump(doc, f, indent=2, default=str)
-    task = config.task_spec
-    model = model_description(task, str(Path(config.store).resolve()),
+    model = model_description(config.task_spec, str(Path(config.store).resolve()),
                               {"task": config.task, "target_class": config.target_class,
                                "optimiser": config.optimiser, "seed": config.seed, "goal": list(config.goal)})
     with atomic_open(directory / MODEL_FILE) as f:
         json.dump(model, f, indent=2)
     if demos is not None:
-        source = {"generator": "geoadapt.demos.generate_demos", "task": config.task, "goal": list(config.goal),
-                  "seed": demos.seed, "noise": demos.noise, "episodes": demos.num_episodes, "timesteps": len(demos),
-                  "expert": task.expert_id(config.env_kwargs), **{f"env.{k}": v for k, v in config.env_kwargs.items()}}
         with atomic_open(directory / DATASET_FILE) as f:
-            json.dump(demo_dataset(demos.obs, demos.actions, source, name="demos"), f)
+            json.dump(demo_dataset(demos.obs, demos.actions, *demo_description(config, demos)), f)
+    if not config.goal:  # a recording's trial with no goal: nothing to drive to, no episode to draw
+        return
     path = evaluate(adapter, config.goal, episodes=1, record_trajectory=True, task=config.task,
                     **config.eval_kwargs)["trajectory"]
     with atomic_open(directory / "trajectory.json") as f:

@@ -94,6 +94,12 @@ def check_demos_and_budget(config: TrialConfig) -> None:
     reason = config.optimiser_class.budget_reason(demos, config.env_steps)
     if reason is not None:
         raise ValueError(reason)
+    if config.demo_source is not None and not config.uses_demos:
+        raise ValueError(f"demo_source: optimiser {config.optimiser} learns from no demos")
+    if config.clip_actions and config.demo_source is None:
+        raise ValueError("clip_actions applies to a recording (demo_source): the expert's actions lie in the box")
+    if config.demo_source is not None and config.demo_noise is not None:
+        raise ValueError("demo_noise is the expert's DART noise: a recording (demo_source) is not made by the expert")
 
 
 def check_optim_settings(config: TrialConfig) -> None:
@@ -127,7 +133,7 @@ def resolved_params(config: TrialConfig) -> dict[str, Any]:
     out = config.model_dump(mode="json")
     used = config.class_fields().model_dump(mode="json")
     for name in CLASS_FIELDS:
-        if name in used and not (name == "demo_noise" and not config.uses_demos):
+        if name in used and not (name == "demo_noise" and not config.uses_expert_demos):
             out[name] = used[name]
     # a class's fields beyond the flat ones (a plugin's own), each a param of its own, as optim's are
     out.pop("adapter")
@@ -221,14 +227,20 @@ class TrialConfig(TrialFields):
         return self.demo_steps != 0
 
     @property
+    def uses_expert_demos(self) -> bool:
+        """Demos made by the task's expert (not a recording: ``demo_source``)."""
+        return self.uses_demos and self.demo_source is None
+
+    @property
     def effective_demo_noise(self) -> float:
-        """The demonstrator's noise std the demos are built with (0 when there are no demos)."""
-        return float(self.class_fields().demo_noise) if self.uses_demos else 0.0
+        """The demonstrator's noise std the demos are built with (0 when there are no demos, or a recording)."""
+        return float(self.class_fields().demo_noise) if self.uses_expert_demos else 0.0
 
     def resolved(self) -> dict[str, Any]:
         """The config as JSON values with what was used filled in (what a sweep records as MLflow params): the
         class's own fields with its defaults where they were None. A field the class does not have stays None,
-        and so does ``demo_noise`` when there are no demos (the optimiser learns from none, or demo_timesteps 0)."""
+        and so does ``demo_noise`` when there are no expert demos (the optimiser learns from none, demo_timesteps 0,
+        or a recording: ``demo_source``)."""
         return resolved_params(self)
 
     def defaulted(self) -> list[str]:

@@ -17,7 +17,9 @@ import torch
 
 from geoadapt.adapters import Adapter, build_adapter
 from geoadapt.cache import ArtifactCache, cached_demos
+from geoadapt.demo_sources import load_demo_source
 from geoadapt.demos import Demos
+from geoadapt.errors import UsageError
 from geoadapt.evidence import Reference, StateEvidence, demo_ends, reference_episodes
 from geoadapt.losses import ImitationLoss, default_objective, demo_batch
 from geoadapt.optim.base import Budget, FitContext, FitResult, Optimiser, Report
@@ -51,13 +53,34 @@ class Ensemble:
 
 
 def trial_demos(config: TrialConfig, cache: ArtifactCache | None = None) -> Demos | None:
-    """The trial's demos (None when it uses none). Demo sets are content-addressed and built once per (goal,
-    size, seed, noise) for every trial and sweep, in ``cache`` (None: the default cache directory)."""
+    """The trial's demos (None when it uses none). The task's expert's are content-addressed and built once per
+    (goal, size, seed, noise) for every trial and sweep, in ``cache`` (None: the default cache directory); a
+    recording's (``demo_source``) are its first episodes or timesteps, read and checked against the task
+    (:func:`geoadapt.demo_sources.load_demo_source`; ``clip_actions`` clips actions outside the box)."""
     if not config.uses_demos:
         return None
     size = {"episodes": config.demo_episodes} if config.demo_episodes is not None else {"timesteps": config.demo_steps}
+    if config.demo_source is not None:
+        return load_demo_source(config.demo_source, config.task, clip_actions=config.clip_actions, **size)
     return cached_demos(config.goal, seed=config.seed, cache=cache, noise=config.effective_demo_noise,
                         task=config.task, **size, **config.env_kwargs)
+
+
+def scored_goal(config: TrialConfig, demos: Demos | None) -> tuple[TrialConfig, str | None]:
+    """The trial's config with the goal its evaluation is scored at, and where that goal came from: the config's
+    (``"given"``), else the goal the recording names (``"recording"``, the config's goal set to it), else none
+    (None: the config's goal stays empty, and the trial reports no success). A trial on the task's expert demos
+    always has its goal (the task's default target when none is given)."""
+    if config.demo_source is None:
+        return config, "given"
+    if config.goal:
+        return config, "given"
+    if demos is not None and demos.goal is not None:
+        return config.model_copy(update={"goal": tuple(demos.goal)}), "recording"
+    if config.optimiser_class.uses_env:
+        raise UsageError(f"optimiser {config.optimiser} trains in the env at the goal, and neither the trial nor "
+                         f"the recording {config.demo_source} names one: give goal")
+    return config, None
 
 
 def member_label(entries: list[Any], index: int | None, config: TrialConfig) -> str:

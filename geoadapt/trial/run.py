@@ -2,7 +2,8 @@
 
 Evaluation: ``evaluator(actor, goal, episodes=eval_episodes, task=task)`` with the adapter's deterministic mode
 (:mod:`geoadapt.adapters.base`), the same for every class. A diverged fit is not evaluated: it reports every
-evaluation metric (:data:`EVAL_METRICS`) as NaN.
+evaluation metric (:data:`EVAL_METRICS`) as NaN. A trial on a recording that names no goal, given none, is not
+evaluated either: it fits and saves, reports no evaluation metric, and says why in ``info["evaluation"]``.
 """
 
 from __future__ import annotations
@@ -17,13 +18,14 @@ import torch
 
 from geoadapt.adapters import Adapter, check_bases
 from geoadapt.cache import ArtifactCache
+from geoadapt.demos import Demos
 from geoadapt.evaluation import evaluate
 from geoadapt.optim.base import Report
 from geoadapt.policies.store import load_store
 from geoadapt.results import TrialResult
 from geoadapt.trial.artifacts import write_artifacts
 from geoadapt.trial.config import TrialConfig
-from geoadapt.trial.members import Ensemble, Member, trial_demos
+from geoadapt.trial.members import Ensemble, Member, scored_goal, trial_demos
 from geoadapt.trial.selection import fit_ensemble
 
 #: What an evaluation reports (:func:`geoadapt.evaluation.evaluate`); a diverged trial reports the same keys as
@@ -63,6 +65,21 @@ def trial_info(config: TrialConfig, ensemble: Ensemble) -> dict[str, Any]:
     }
 
 
+def recording_info(config: TrialConfig, demos: Demos | None, goal_from: str | None) -> dict[str, Any]:
+    """What a trial on a recording reports of it (nothing for the task's expert demos): the source, where the goal
+    came from, how many actions were clipped, and, without a goal, that there is no success to report."""
+    if demos is None or demos.origin is None:
+        return {}
+    info: dict[str, Any] = {"demo_source": demos.origin["source"], "goal_from": goal_from,
+                            "clipped_actions": int(demos.origin["clipped_actions"])}
+    if goal_from is None:
+        info["evaluation"] = ("none: no goal given and the recording names none, so there is no success to report "
+                              "(the adapter is fitted and saved; give goal to score it)")
+    else:
+        info["goal"] = list(config.goal)
+    return info
+
+
 def run_trial(
     config: TrialConfig | dict,
     *,
@@ -85,15 +102,16 @@ def run_trial(
     entries = bases if bases is not None else load_store(config.store)
     check_bases(config.target_class, [e.policy for e in entries])  # before any demo is made: one line
     demos = trial_demos(config, ArtifactCache(cache_dir) if cache_dir is not None else None)
+    config, goal_from = scored_goal(config, demos)
     evaluator = evaluator or evaluate
     current: list[Adapter] = []  # the adapter being fitted, for evaluations during training
-    if config.eval_every is not None:
+    if config.eval_every is not None and config.goal:
         report = _evaluating_report(report, current, config, evaluator)
     fit_start = time.perf_counter()
     ensemble = fit_ensemble(config, entries, demos, report, current, rollouts=getattr(evaluator, "rollouts", None),
                             cache=ArtifactCache(cache_dir) if cache_dir is not None else None)
     fit_s = time.perf_counter() - fit_start
-    metrics = evaluate_best(ensemble.best, config, evaluator)
+    metrics = evaluate_best(ensemble.best, config, evaluator) if config.goal else {}
     metrics.update({
         "data/demo_timesteps": float(len(demos) if demos is not None else 0),
         **({"data/demo_episodes": float(demos.num_episodes)} if config.demo_episodes is not None and demos else {}),
@@ -104,7 +122,8 @@ def run_trial(
         "time/wall_s": time.perf_counter() - start,
     })
     adapter = ensemble.best.adapter
-    result = TrialResult(metrics=metrics, info=trial_info(config, ensemble), adapter_state=adapter.adapter_state())
+    info = {**trial_info(config, ensemble), **recording_info(config, demos, goal_from)}
+    result = TrialResult(metrics=metrics, info=info, adapter_state=adapter.adapter_state())
     if artifacts_dir is not None:
         write_artifacts(Path(artifacts_dir), config, result, adapter, demos)
     return result
