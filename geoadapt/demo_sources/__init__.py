@@ -29,11 +29,13 @@ from geoadapt.demo_sources.npz_files import NpzReader
 from geoadapt.demos import Demos
 from geoadapt.tasks import Task, get_task
 
-__all__ = ["READERS", "DemoSourceError", "Need", "Reader", "Recording", "check_form", "load_demo_source",
-           "parse_source", "register", "resolve_source", "writable", "writer"]
+__all__ = ["DEFAULT_FORMAT", "READERS", "DemoSourceError", "Need", "Reader", "Recording", "check_form",
+           "load_demo_source", "parse_source", "register", "resolve_source", "writable", "writer"]
 
 #: The readers by scheme, in the order they are asked to claim a plain path.
 READERS: dict[str, Reader] = {r.scheme: r for r in (LeRobotReader(), NpzReader(), MinariReader())}
+#: The format ``geoadapt demos`` writes unless told (geoadapt's own demo file).
+DEFAULT_FORMAT = NpzReader.scheme
 
 
 def register(reader: Reader) -> Reader:

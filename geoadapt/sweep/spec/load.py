@@ -169,7 +169,30 @@ def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
         spec = SweepSpec.model_validate(data)
     except ValidationError as exc:
         raise SpecError(_pydantic_message(exc, path, lines)) from None
-    return LoadedSpec(spec, text, path, lines)
+    return LoadedSpec(_relative_to_spec(spec, path, lines), text, path, lines)
+
+
+def _relative_to_spec(spec: SweepSpec, path: Path | None, lines: dict[tuple, int]) -> SweepSpec:
+    """The recording the trials learn from (``demo_source``, in ``fixed`` or a ``configs`` entry), named by a path
+    relative to the spec file, made absolute against the file's directory: the one place a spec's relative paths
+    are resolved, so that the trials find it from any working directory (a spec given as text: left as it is)."""
+    if path is None:
+        return spec
+    from geoadapt.demo_sources import DemoSourceError, resolve_source  # noqa: PLC0415 (numpy, no torch)
+
+    base = path.resolve().parent
+
+    def resolved(entry: dict[str, Any], loc: tuple) -> dict[str, Any]:
+        value = entry.get("demo_source")
+        if not isinstance(value, str):
+            return entry  # absent, or not a string: the trial field's own check says so
+        try:
+            return {**entry, "demo_source": resolve_source(value, base)}
+        except DemoSourceError as exc:
+            raise SpecError(f"{_where(path, (*loc, 'demo_source'), lines)}: {exc}") from None
+
+    configs = [resolved(c, ("configs", i)) for i, c in enumerate(spec.configs)] if spec.configs else spec.configs
+    return spec.model_copy(update={"fixed": resolved(spec.fixed, ("fixed",)), "configs": configs})
 
 
 #: The example specs shipped inside the package (``sweeps/`` at the top of the repository links here).
