@@ -24,6 +24,8 @@ BENCHES: dict[str, tuple[str, str]] = {
                  "runs, artifacts"),
     "kernels": ("geoadapt.bench.kernels", "geoadapt's tanh and Adam against torch's own; --trials: whole trials "
                 "both ways"),
+    "demo-source": ("geoadapt.bench.demo_source", "what reading a one-episode Minari recording adds to a trial, "
+                    "against the same demos from the cache"),
     "scaling": ("geoadapt.bench.scaling", "trials per minute of one real sweep on a one-node and a two-node cluster"),
 }
 

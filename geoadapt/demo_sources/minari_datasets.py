@@ -173,7 +173,7 @@ class MinariReader(Reader):
                        + (f", seed {demos.seed}, expert noise {demos.noise}" if demos.origin is None else ""))
         tmp = root / f".geoadapt-{os.getpid()}-{secrets.token_hex(4)}"
         try:
-            with _datasets_root(tmp), warnings.catch_warnings():
+            with datasets_root(tmp), warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # Minari's advice to name an author, a permalink, ...
                 minari.create_dataset_from_buffers(location, buffers, env=made, eval_env=made,
                                                    algorithm_name="geoadapt demos", description=description,
@@ -198,7 +198,7 @@ def _buffers(demos: Any) -> list[dict[str, np.ndarray]]:
 
 
 @contextmanager
-def _datasets_root(path: Path):
+def datasets_root(path: Path):
     """Minari's datasets root set to ``path`` for the block (Minari finds it in ``MINARI_DATASETS_PATH``)."""
     before = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(path)
