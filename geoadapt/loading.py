@@ -52,6 +52,9 @@ class LoadedAdapter:
 
         config = self.config
         target = config.task_spec.check_goal(goal) if goal is not None else config.goal
+        if not target:  # a trial on a recording that named no goal
+            raise UsageError(f"{self.source}: the trial learned from a recording that names no goal; give one "
+                             "(--goal) to evaluate it")
         self.adapter.eval()
         return evaluate(self.adapter, target, episodes=episodes, seed=seed, task=config.task,
                         **{**config.eval_kwargs, **env})

@@ -345,6 +345,9 @@ def test_a_recording_without_a_goal_fits_saves_and_reports_no_success(datasets, 
     import geoadapt
 
     assert geoadapt.load_adapter(out).act([[0.0] * 8]).shape == (1, 3)  # saved, and loads back
+    _one_line_exit_2(cli_in_process(["rollout", "--artifacts", str(out)]), "names no goal", "--goal")
+    scored = cli_in_process(["rollout", "--artifacts", str(out), "--goal=-15,20", "--episodes", "2", "--json"])
+    assert scored.returncode == 0 and json.loads(scored.stdout)["eval/episodes"] == 2, scored.stderr
 
 
 @pytest.mark.smoke
@@ -415,3 +418,33 @@ def test_a_sweep_spec_names_a_recording_beside_it_and_sweeps_its_size(tmp_path):
     spec.write_text(spec.read_text().replace("[1, 3]", "[1, 4]"))
     with pytest.raises(DemoSourceError, match="holds .* in 3 episode.*demo_episodes asks for 4"):
         run_trial(load_spec(spec).plan.trials[1].config)
+
+
+@pytest.mark.integration
+def test_a_real_sweep_over_one_recordings_size_logs_it_as_each_runs_dataset(tmp_path, ray_local, new_mlflow_store):
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.sweep.run.runner import run_sweep
+    from geoadapt.sweep.spec import load_spec
+
+    save_demos(generate_demos(PERSON_GOAL, None, 5, episodes=2), tmp_path / "person.npz")
+    spec = tmp_path / "recorded.yaml"
+    spec.write_text("name: recorded\ntargets: [[-15, 20]]\n"
+                    "fixed: {target_class: obs_align, optimiser: cem, demo_source: person.npz, iterations: 2, "
+                    "eval_episodes: 4}\nspace:\n  demo_episodes: {grid: [1, 2]}\n")
+    uri = new_mlflow_store(tmp_path / "mlflow.db")
+    outcome = run_sweep(load_spec(spec), tracking_uri=uri, storage=tmp_path / "runs", progress=False)
+    assert outcome.finished == 2 and outcome.failed == 0
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("recorded")
+    children = client.search_runs([exp.experiment_id], "tags.`geoadapt.role` = 'trial'")
+    assert sorted(c.data.params["demo_episodes"] for c in children) == ["1", "2"]
+    digests = set()
+    for child in children:
+        (demo_input,) = child.inputs.dataset_inputs
+        tags = json.loads(demo_input.dataset.source)["tags"]
+        assert demo_input.dataset.name == "person.npz" and tags["source"] == str(tmp_path / "person.npz")
+        assert tags["episodes"] == child.data.params["demo_episodes"]
+        assert child.data.params["demo_source"] == str(tmp_path / "person.npz")
+        digests.add(demo_input.dataset.digest)
+    assert len(digests) == 2  # the first one and the first two episodes: two datasets of one recording

@@ -1,16 +1,17 @@
 """What reading a recording adds to a trial: a one-episode Minari dataset against the same demos from the cache.
 
 The expert's demos of (goal, ``--episodes``, seed) are written as a Minari dataset (``geoadapt demos --format
-minari``'s writer) in a fresh datasets root, so that both trials learn from the very same timesteps and fit the
-very same way. Then, ``--repeat`` times each, interleaved so that both see the same load:
+minari``'s writer) in a fresh datasets root, so that both kinds of trial learn from the very same timesteps and fit
+the very same way: the one phase that differs is how the trial gets its demos (``trial_demos``). That phase is
+timed in a fresh interpreter that has already imported the trial (``geoadapt.trial``, as ``geoadapt adapt`` has
+when it reads its demos), ``--repeat`` times each, interleaved so that both see the same load:
 
-* ``load_cold_s``: ``load_demo_source("minari:ID")`` in a fresh interpreter that has already imported the trial
-  (``geoadapt.trial``, as ``geoadapt adapt`` has when it reads the demos): Minari's import, the read and the
-  checks, what a trial pays once;
-* ``trial_wall_s``: ``geoadapt adapt ... --json``'s ``time/wall_s`` with ``--demos minari:ID`` and with the
-  expert's demos (a warm cache entry), and the difference of their medians, ``added_s``.
+* ``demos_s.recording``: ``--demos minari:ID`` (Minari's import, the read and the checks: what a trial pays);
+* ``demos_s.expert_cache``: the expert's demos, a warm cache entry (what a trial pays without a recording);
+* ``added_s``: the difference of their medians.
 
-The machine's load average is recorded before and after (``loadavg``).
+``--trials N`` also runs N whole ``geoadapt adapt`` trials of each kind (``time/wall_s``; on a loaded machine their
+spread is larger than the difference). The machine's load average is recorded before and after (``loadavg``).
 """
 
 from __future__ import annotations
@@ -25,20 +26,22 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-COLD_LOAD = """
-import sys, time
-import geoadapt.trial  # what a trial has imported before it reads its demos
+DEMOS_PHASE = """
+import json, sys, time
+from geoadapt.trial import TrialConfig  # what a trial has imported before it reads its demos
+from geoadapt.trial.members import trial_demos
+config = TrialConfig.model_validate(json.loads(sys.argv[1]))
 start = time.perf_counter()
-from geoadapt.demo_sources import load_demo_source
-demos = load_demo_source(sys.argv[1], "cargoal")
+demos = trial_demos(config)
 print(time.perf_counter() - start, len(demos))
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=1, metavar="N", help="episodes in the recording (default 1)")
-    p.add_argument("--repeat", type=int, default=3, metavar="N", help="timings of each kind (median)")
+    p.add_argument("--repeat", type=int, default=5, metavar="N", help="timings of each kind (median)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the demos and the trials")
+    p.add_argument("--trials", type=int, default=0, metavar="N", help="also time N whole trials of each kind")
     p.add_argument("--eval-episodes", type=int, default=20, metavar="N", help="evaluation episodes per trial")
 
 
@@ -52,6 +55,12 @@ def _adapt(args: argparse.Namespace, env: dict[str, str], extra: list[str]) -> f
 
 def _median(values: list[float]) -> float:
     return round(statistics.median(values), 4)
+
+
+def _phase(config: dict[str, Any], env: dict[str, str]) -> float:
+    out = subprocess.run([sys.executable, "-c", DEMOS_PHASE, json.dumps(config)], capture_output=True, text=True,
+                         env=env, timeout=300, check=True).stdout.split()
+    return float(out[0])
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -68,19 +77,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         demos = generate_demos(task.target_goal, None, args.seed, episodes=args.episodes)
         with datasets_root(Path(env["MINARI_DATASETS_PATH"])):
             source = writer("minari").write(demos, "bench/recording-v0", task, {})
-        goal = ",".join(repr(v) for v in task.target_goal)
-        _adapt(args, env, ["--goal", goal])  # the expert's demos into the cache: the trials below read them warm
-        cold, recorded, expert = [], [], []
+        expert = {"target_class": "obs_align", "optimiser": "cem", "demo_episodes": args.episodes, "seed": args.seed,
+                  "goal": list(task.target_goal)}
+        recording = {**expert, "demo_source": source}
+        _phase(expert, env)  # the expert's demos into the cache: the timings below read them warm
+        phases: dict[str, list[float]] = {"recording": [], "expert_cache": []}
         for _ in range(max(1, args.repeat)):
-            out = subprocess.run([sys.executable, "-c", COLD_LOAD, source], capture_output=True, text=True, env=env,
-                                 timeout=300, check=True).stdout.split()
-            cold.append(float(out[0]))
-            recorded.append(_adapt(args, env, ["--demos", source, "--goal", goal]))
-            expert.append(_adapt(args, env, ["--goal", goal]))
-    return {"source": source, "episodes": args.episodes, "timesteps": len(demos), "repeat": args.repeat,
-            "load_cold_s": _median(cold), "load_cold_all_s": [round(v, 4) for v in cold],
-            "trial_wall_s": {"recording": _median(recorded), "expert_cache": _median(expert)},
-            "trial_wall_all_s": {"recording": [round(v, 3) for v in recorded],
-                                 "expert_cache": [round(v, 3) for v in expert]},
-            "added_s": round(statistics.median(recorded) - statistics.median(expert), 4),
-            "loadavg": {"before": [round(v, 2) for v in before], "after": [round(v, 2) for v in os.getloadavg()]}}
+            phases["recording"].append(_phase(recording, env))
+            phases["expert_cache"].append(_phase(expert, env))
+        trials: dict[str, list[float]] = {"recording": [], "expert_cache": []}
+        goal = ",".join(repr(v) for v in task.target_goal)
+        for _ in range(args.trials):
+            trials["recording"].append(_adapt(args, env, ["--demos", source, "--goal", goal]))
+            trials["expert_cache"].append(_adapt(args, env, ["--goal", goal]))
+    out = {"source": source, "episodes": args.episodes, "timesteps": len(demos), "repeat": args.repeat,
+           "demos_s": {k: _median(v) for k, v in phases.items()},
+           "demos_all_s": {k: [round(x, 4) for x in v] for k, v in phases.items()},
+           "added_s": round(statistics.median(phases["recording"]) - statistics.median(phases["expert_cache"]), 4)}
+    if args.trials:
+        out["trial_wall_s"] = {k: _median(v) for k, v in trials.items()}
+        out["trial_wall_all_s"] = {k: [round(x, 3) for x in v] for k, v in trials.items()}
+    out["loadavg"] = {"before": [round(v, 2) for v in before], "after": [round(v, 2) for v in os.getloadavg()]}
+    return out
