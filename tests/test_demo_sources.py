@@ -206,6 +206,7 @@ def test_hostile_recordings_through_adapt_are_one_line_and_exit_2(datasets, driv
     minari_dataset("cli/box-v0", [wide], env=gym.make(ENV_ID, goal=PERSON_GOAL))
     minari_dataset("cli/other-v0", driven[:1], env="Pendulum-v1", observation_space=BOX8, action_space=BOX3)
     minari_dataset("cli/one-v0", driven[:1], env=gym.make(ENV_ID, goal=PERSON_GOAL))
+    minari_dataset("cli/nogoal-v0", driven[:1], observation_space=BOX8, action_space=BOX3)
     for args, parts in [
         (["--demos", "minari:cli/nan-v0", "--demo-episodes", "1"], ["episode 0", "'actions'", "step 2"]),
         (["--demos", "minari:cli/nan-v0"], ["episode 0", "'actions'", "non-finite"]),  # no size: read by the CLI
@@ -219,6 +220,8 @@ def test_hostile_recordings_through_adapt_are_one_line_and_exit_2(datasets, driv
         (["--clip-actions"], ["clip_actions applies to a recording"]),
     ]:
         _one_line_exit_2(cli_in_process([*ADAPT, *args]), *parts)
+    online = ["adapt", "--target-class", "obs_align", "--optimiser", "awr", "--demos", "minari:cli/nogoal-v0"]
+    _one_line_exit_2(cli_in_process(online), "optimiser awr trains in the env at the goal", "give goal")
     proc = subprocess.run([sys.executable, "-m", "geoadapt.cli", *ADAPT, "--demos", "minari:cli/nan-v0"],
                           capture_output=True, text=True, timeout=300)
     _one_line_exit_2(proc, "minari:cli/nan-v0", "episode 0", "field 'actions'")

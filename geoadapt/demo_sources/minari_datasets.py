@@ -124,26 +124,29 @@ class MinariReader(Reader):
         return Recording(episodes=episodes, goal=goal, name=label, origin=origin)
 
     def _episodes(self, dataset: Any, data: Path, task: Task, need: Need, label: str) -> list[Episode]:
-        """The dataset's episodes in order, until ``need`` is met, each checked."""
-        episodes: list[Episode] = []
+        """The dataset's first episodes, as many as ``need`` takes (their lengths from the episodes' metadata), each
+        read and checked."""
         names = {"obs": "observations", "next_obs": "observations", "terminated": "terminations",
                  "truncated": "truncations"}
-        stream = dataset.iterate_episodes()
-        for i in range(dataset.total_episodes):
-            where = f"{label} ({data / 'main_data.hdf5'}): episode {i}"
-            try:
-                ep = next(stream)
-                observations = np.asarray(ep.observations)
-            except Exception as exc:  # a truncated or corrupt file, found where it is read
-                raise DemoSourceError(f"{where}: cannot be read ({_one_line(exc)})") from None
-            t = len(np.asarray(ep.actions))
+        where = f"{label} ({data / 'main_data.hdf5'})"
+        try:
+            indices = [int(i) for i in dataset.episode_indices]
+            if need.episodes is not None:
+                indices = indices[: need.episodes]
+            elif need.timesteps is not None:
+                steps = np.cumsum([m["total_steps"] for m in dataset.storage.get_episode_metadata(indices)])
+                indices = indices[: int(np.searchsorted(steps, need.timesteps)) + 1]
+            read = list(dataset.iterate_episodes(indices))  # read whole: Minari's file is closed again
+        except Exception as exc:  # a truncated or corrupt file, found where it is read
+            raise DemoSourceError(f"{where}: cannot be read ({_one_line(exc)})") from None
+        episodes = []
+        for i, ep in zip(indices, read, strict=True):
+            observations, t = np.asarray(ep.observations), len(np.asarray(ep.actions))
             if observations.ndim < 1 or len(observations) != t + 1:
-                raise DemoSourceError(f"{where}: field 'observations' has {len(observations)} rows for {t} actions "
-                                      "(Minari records T + 1 observations)")
-            episodes.append(episode_of(where, observations[:-1], observations[1:], ep.actions, ep.rewards,
-                                       ep.terminations, ep.truncations, task, names))
-            if need.met_by(len(episodes), sum(len(e) for e in episodes)):
-                break
+                raise DemoSourceError(f"{where}: episode {i}: field 'observations' has {len(observations)} rows for "
+                                      f"{t} actions (Minari records T + 1 observations)")
+            episodes.append(episode_of(f"{where}: episode {i}", observations[:-1], observations[1:], ep.actions,
+                                       ep.rewards, ep.terminations, ep.truncations, task, names))
         return episodes
 
     def check_writable(self, location: str) -> None:
