@@ -52,9 +52,13 @@ def _valid_id(dataset_id: str, label: str) -> None:
 
 @cache
 def _task_env_id(task_name: str) -> str | None:
-    """The Gymnasium id of the task's env (None: its env has no registered spec), from one env it makes."""
+    """The Gymnasium id of the task's env: the one it declares (``Task.env_id``), else its env's spec's, from one env
+    it makes (None: its env has no registered spec)."""
+    task = get_task(task_name)
+    if getattr(task, "env_id", None):
+        return task.env_id
     try:
-        env = get_task(task_name).make_env()
+        env = task.make_env()
     except Exception:  # a task whose env cannot be made here: its datasets are checked by their spaces alone
         return None
     spec = getattr(env, "spec", None)
