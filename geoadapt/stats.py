@@ -83,25 +83,47 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
     return float(wins / (len(x) * len(y)))
 
 
+def _pair_statistics(xs, ys, axis: int = -1):
+    """The probability of improvement and the IQM difference of resampled seeds ``xs`` and ``ys`` (the seeds on
+    the last axis, as :func:`scipy.stats.bootstrap` hands them), stacked: shape ``(2, ...)``."""
+    import numpy as np
+
+    if axis != -1:
+        xs, ys = np.moveaxis(xs, axis, -1), np.moveaxis(ys, axis, -1)
+    a, b = xs[..., :, None], ys[..., None, :]
+    poi = ((a > b) + 0.5 * (a == b)).sum(axis=(-2, -1)) / (xs.shape[-1] * ys.shape[-1])
+    iqms = []
+    for v in (np.sort(xs, axis=-1), np.sort(ys, axis=-1)):  # floor(n/4) cut from each end, as iqm()
+        n = v.shape[-1]
+        k = n // 4
+        iqms.append(v[..., k:n - k].sum(axis=-1) / (n - 2 * k))
+    return np.stack([poi, iqms[0] - iqms[1]])
+
+
 def compare(x: Sequence[float], y: Sequence[float], resamples: int = 2000, seed: int = 0,
             confidence: float = 0.95) -> dict[str, float]:
     """Method X against method Y from their per-seed scores: the probability of improvement and the difference in
     IQM, each with a percentile CI from the stratified bootstrap (the seeds of each method resampled apart, as
-    Agarwal et al. 2021 resample runs within each task). Needs two seeds on each side (``ValueError`` otherwise:
-    one seed has no interval)."""
+    Agarwal et al. 2021 resample runs within each task): :func:`scipy.stats.bootstrap` with ``paired=False``, from
+    a generator seeded with ``seed``. Needs two seeds on each side (``ValueError`` otherwise: one seed has no
+    interval); a NaN score gives NaN throughout.
+
+    The resamples are drawn one at a time (``batch=1``): X's seeds then Y's, resample after resample, the order
+    of the loop this replaced, so the shipped tables' intervals are unchanged. A batch of all 2,000 is ~40x faster
+    but draws another stream, and with 3-5 seeds that moves about 2% of the bounds by more than the 0.05 tolerance
+    (the percentile's Monte Carlo error at 2,000 resamples, which another seed moves as much)."""
     import numpy as np
+    from scipy.stats import bootstrap
 
     if len(x) < 2 or len(y) < 2:
         raise ValueError(f"a comparison needs >= 2 seeds per method, got n = {len(x)} and n = {len(y)}")
-    rng = np.random.default_rng(seed)
-    xa, ya = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    poi, diff = np.empty(resamples), np.empty(resamples)
-    for i in range(resamples):
-        xs = xa[rng.integers(0, len(xa), len(xa))]
-        ys = ya[rng.integers(0, len(ya), len(ya))]
-        poi[i] = ((xs[:, None] > ys[None, :]) + 0.5 * (xs[:, None] == ys[None, :])).mean()
-        diff[i] = iqm(list(xs)) - iqm(list(ys))
-    lo, hi = (1.0 - confidence) / 2 * 100, (1.0 + confidence) / 2 * 100
-    return {"poi": probability_of_improvement(x, y), "poi_low": float(np.percentile(poi, lo)),
-            "poi_high": float(np.percentile(poi, hi)), "iqm_diff": iqm(list(x)) - iqm(list(y)),
-            "iqm_diff_low": float(np.percentile(diff, lo)), "iqm_diff_high": float(np.percentile(diff, hi))}
+    point = {"poi": probability_of_improvement(x, y), "iqm_diff": iqm(list(x)) - iqm(list(y))}
+    if has_nan(x) or has_nan(y):
+        return {**point, "poi_low": math.nan, "poi_high": math.nan, "iqm_diff_low": math.nan,
+                "iqm_diff_high": math.nan}
+    result = bootstrap((np.asarray(x, dtype=float), np.asarray(y, dtype=float)), _pair_statistics,
+                       n_resamples=resamples, batch=1, vectorized=True, paired=False, confidence_level=confidence,
+                       method="percentile", rng=np.random.default_rng(seed))
+    low, high = result.confidence_interval
+    return {"poi": point["poi"], "poi_low": float(low[0]), "poi_high": float(high[0]), "iqm_diff": point["iqm_diff"],
+            "iqm_diff_low": float(low[1]), "iqm_diff_high": float(high[1])}

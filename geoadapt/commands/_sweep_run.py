@@ -1,9 +1,9 @@
 """``sweep run`` / ``resume`` / ``best``: the actions that run sweeps, and what they say when a sweep ends.
 
 How a sweep ended decides the last line on stderr and the exit code (:func:`report_outcome`): ``finished`` 0 (the
-runs table's URL or ``geoadapt ui`` command), ``cancelled`` 130, ``interrupted`` 130 (143 on SIGTERM), ``failed``
-1; every outcome but ``finished`` ends with the resume command. A stop that came before the sweep was recorded
-says that nothing was (and how to start it again).
+runs table's URL or ``geoadapt ui`` command), ``stopped`` 130 (a graceful stop: not finished, as asked),
+``cancelled`` 130, ``interrupted`` 130 (143 on SIGTERM), ``failed`` 1; every outcome but ``finished`` ends with the
+resume command. A stop that came before the sweep was recorded says that nothing was (and how to start it again).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from geoadapt.commands._args import quiet_mlflow
 
 #: The exit code of each outcome (a stop on SIGTERM: 143).
-EXIT_CODES = {"finished": 0, "cancelled": 130, "interrupted": 130, "failed": 1}
+EXIT_CODES = {"finished": 0, "stopped": 130, "cancelled": 130, "interrupted": 130, "failed": 1}
 
 
 @contextlib.contextmanager
@@ -58,8 +58,9 @@ def report_outcome(outcome) -> int:
     if outcome.state == "failed":
         _say(f"failed ({outcome.error}) with {counts}; once the cause is fixed, resume with: {resume}")
         return EXIT_CODES["failed"]
-    how = "cancelled" if outcome.state == "cancelled" else "interrupted" + (
-        f" ({outcome.signal})" if outcome.signal else "")
+    how = {"stopped": "stopped (gracefully: its running trials finished, no new one started)",
+           "cancelled": "cancelled"}.get(outcome.state)
+    how = how or "interrupted" + (f" ({outcome.signal})" if outcome.signal else "")
     _say(f"{how} with {counts}; resume with: {resume}")
     return 143 if outcome.signal == "SIGTERM" and outcome.state == "interrupted" else EXIT_CODES[outcome.state]
 
@@ -97,7 +98,7 @@ def run_action(args: argparse.Namespace) -> int:
     sweep_dir = None
     with _stops_as_interrupts():
         try:
-            loaded = load_spec(args.spec)
+            loaded = load_spec(args.spec, args.overrides)
             if args.dry_run:
                 print(json.dumps(dry_run(loaded, args.show), indent=1, default=str))
                 return 0
@@ -108,7 +109,9 @@ def run_action(args: argparse.Namespace) -> int:
             outcome = run_sweep(loaded, address=args.address, tracking_uri=args.tracking_uri, storage=args.storage,
                                 progress=not args.quiet, verbose=args.verbose)
         except KeyboardInterrupt:
-            return _stopped_early(sweep_dir, f"geoadapt sweep run {args.spec}")
+            from geoadapt.sweep.spec.overrides import command_args
+
+            return _stopped_early(sweep_dir, f"geoadapt sweep run {args.spec}{command_args(args.overrides)}")
     return report_outcome(outcome)
 
 
@@ -133,7 +136,11 @@ def dry_run(loaded, show: int) -> dict:
     spec, plan = loaded.spec, loaded.plan
     out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash,
                  "seeds_per_trial": spec.seeds_per_trial, "seeds_aggregate": spec.aggregate,
-                 "metric_reduction": spec.metric_reduction, "trials": plan.total}
+                 "metric_reduction": spec.metric_reduction, "trials": plan.total, "set": list(loaded.overrides)}
+    if loaded.overrides:  # the spec as the overrides left it, as it is recorded
+        import yaml  # noqa: PLC0415
+
+        out["spec"] = yaml.safe_load(loaded.text)
     if plan.trials is None:  # model-based search: the sampler proposes configs as results arrive
         import optuna  # noqa: PLC0415 (only a dry run of model-based search draws configs)
 
@@ -181,7 +188,7 @@ def refuse_existing(loaded, storage: str | None) -> None:
     more = f"; and {len(changes) - _SHOWN_CHANGES} more" if len(changes) > _SHOWN_CHANGES else ""
     raise UsageError(f"sweep {name!r} already exists at {sweep_dir} with another spec ({len(changes)} field"
                      f"{'s' if len(changes) > 1 else ''} differ: {shown}{more}): {resume} (its recorded spec), or "
-                     "give this spec another name (its name:) to run it as a new sweep")
+                     "give this spec another name (its name:, or --set name=NEW) to run it as a new sweep")
 
 
 def _resumable(args: argparse.Namespace) -> bool:

@@ -51,9 +51,17 @@ def _run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI (default: spec, MLFLOW_TRACKING_URI, "
                    "else sqlite:///./mlflow.db)")
     r.add_argument("--storage", metavar="DIR", help="root of sweep directories (default: spec, else ./sweep_runs)")
-    r.add_argument("--dry-run", action="store_true", help="validate, print the trial count and first configs")
+    _set_arg(r)
+    r.add_argument("--dry-run", action="store_true", help="validate, print the trial count and first configs (and "
+                   "the spec as --set left it)")
     r.add_argument("--show", type=positive_int, default=5, metavar="N", help="configs the dry run prints")
     _output_args(r)
+
+
+def _set_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one value of the spec (repeatable; a dotted key, a YAML value), e.g. --set "
+                   "fixed.eval_episodes=20 --set name=qs20; checked as the file is, and recorded with the sweep")
 
 
 def _output_args(p: argparse.ArgumentParser) -> None:
@@ -168,11 +176,12 @@ def _diff(args: argparse.Namespace) -> int:
 ACTIONS: dict[str, Action] = {
     "run": Action("validate a spec and run its sweep", "validate a spec and run it", _run_args,
                   _sweep_run.run_action),
-    "resume": Action("finish a stopped sweep", "finish a stopped sweep (cancelled, interrupted or failed)",
+    "resume": Action("finish a stopped sweep", "finish a sweep that did not finish (stopped, cancelled, "
+                     "interrupted or failed)",
                      _resume_args, _sweep_run.resume_action),
     "list": Action("every sweep under a storage root: status, done/total, best", "every sweep under --storage: its "
-                   "status (running, finished, cancelled, interrupted, failed), trials done of total and best value "
-                   "so far, from the sweep directories alone", _list_args, _list),
+                   "status (running, finished, stopped, cancelled, interrupted, failed), trials done of total and "
+                   "best value so far, from the sweep directories alone", _list_args, _list),
     "status": Action("one sweep's status and its running trials", "one sweep's status, trials done of total, best "
                      "so far and running trials", _status_args, _status),
     "cancel": Action("stop a running sweep now so that resume finishes it", "stop a running sweep now (SIGINT to "
@@ -181,7 +190,7 @@ ACTIONS: dict[str, Action] = {
                      _cancel_args, _cancel),
     "stop": Action("stop a running sweep: now, or --graceful (running trials finish)", "stop a running sweep. "
                    "Without --graceful as `sweep cancel` does; with --graceful no new trial starts, the running "
-                   "ones finish, then the driver ends the sweep as cancelled (resumable)", _stop_args, _cancel),
+                   "ones finish, then the driver ends the sweep as stopped (resumable)", _stop_args, _cancel),
     "submit": Action("run a sweep as a Ray Job on a cluster and return", "validate a spec and submit its sweep as "
                      "a Ray Job (the spec and options travel with it); prints the job id, the sweep name and the "
                      "MLflow tracking URI, and returns. A resubmitted name resumes its sweep",

@@ -217,7 +217,7 @@ def sweep_state(ray_status: str, exit_code: int | None, parsed: dict[str, Any]) 
     if ray_status == "STOPPED":
         return "cancelled"
     outcome = parsed["outcome"] or {}
-    if outcome.get("state") in ("cancelled", "interrupted", "failed"):  # the driver's own word
+    if outcome.get("state") in ("stopped", "cancelled", "interrupted", "failed"):  # the driver's own word
         return outcome["state"]
     if exit_code == 130 or outcome.get("interrupted"):
         return "interrupted"
@@ -240,7 +240,7 @@ def job_status(client, job_or_name: str, address: str) -> dict[str, Any]:
         "other_jobs": [j for j in jobs if j != job.submission_id]}
     if state == "failed":
         out["error"] = parsed["error"] or _first_line(Exception(job.message or "")) or None
-    if state in ("cancelled", "interrupted", "failed") and META_SPEC in meta:
+    if state in ("stopped", "cancelled", "interrupted", "failed") and META_SPEC in meta:
         out["resume"] = f"geoadapt sweep submit {shlex.quote(meta[META_SPEC])} --address {address}"
     return out
 

@@ -8,7 +8,9 @@ A sweep's status is one of
 
 * ``running``: a live driver holds the lock;
 * ``finished``: no driver, and every trial finished or failed;
-* ``cancelled``: no driver, trials left, and the last one stopped on request (``sweep cancel``, ``sweep stop``);
+* ``stopped``: no driver, trials left, and the last one stopped gracefully (``sweep stop --graceful``: its running
+  trials finished, none started after);
+* ``cancelled``: no driver, trials left, and the last one stopped now on request (``sweep cancel``, ``sweep stop``);
 * ``failed``: no driver, and the last one ended on an error;
 * ``interrupted``: no driver, trials left (Ctrl-C, SIGTERM, a tracking outage, a killed driver).
 
@@ -34,7 +36,7 @@ from geoadapt.sweep.tracking.directory import DEFAULT_ROOT, DONE_DIR, SWEEP_FILE
 from geoadapt.sweep.tracking.driver import has_lock_file, last_outcome, live_driver, request_stop
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, replay
 
-STATUSES = ("running", "finished", "cancelled", "interrupted", "failed")
+STATUSES = ("running", "finished", "stopped", "cancelled", "interrupted", "failed")
 LEGACY_LIVE_S = 120.0
 
 
@@ -91,7 +93,7 @@ def sweep_status(sweep_dir: str | Path, trials: bool = False) -> dict[str, Any]:
         status = "running"
     elif total is not None and counts["FINISHED"] + counts["FAILED"] >= total:
         status = "finished"
-    elif last is not None and last.get("outcome") in ("failed", "cancelled"):
+    elif last is not None and last.get("outcome") in ("failed", "cancelled", "stopped"):
         status = last["outcome"]
     elif total is None and last is not None and last.get("outcome") == "finished":
         status = "finished"
@@ -176,12 +178,12 @@ def cancel_sweep(name_or_path: str | Path, storage: str | Path | None = None, wa
 
 def stop_sweep(name_or_path: str | Path, storage: str | Path | None = None, *, graceful: bool = False,
                wait_s: float = 0.0, by: str = "sweep cancel") -> dict[str, Any]:
-    """Stop a running sweep, the stop recorded as asked for (``stop.json``, so it ends ``cancelled``): now (SIGINT
-    to its driver, which ends its trials, marks their runs killed and exits), or ``graceful`` (no signal: the
-    driver starts no new trial, lets the running ones finish, then exits). ``sweep resume`` then finishes the
-    sweep. With ``wait_s``, wait up to that long for the driver to exit. A sweep that is not running is a
-    :class:`UsageError`; a graceful stop works wherever the sweep directory is shared, a signal only on the
-    driver's host."""
+    """Stop a running sweep, the stop recorded as asked for (``stop.json``): now (SIGINT to its driver, which ends
+    its trials, marks their runs killed and exits; the sweep ends ``cancelled``), or ``graceful`` (no signal: the
+    driver starts no new trial, lets the running ones finish, then exits; the sweep ends ``stopped``). ``sweep
+    resume`` then finishes the sweep. With ``wait_s``, wait up to that long for the driver to exit. A sweep that
+    is not running is a :class:`UsageError`; a graceful stop works wherever the sweep directory is shared, a signal
+    only on the driver's host."""
     sweep_dir = find_sweep(name_or_path, storage)
     status = sweep_status(sweep_dir)
     if status["status"] != "running":

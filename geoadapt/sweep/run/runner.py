@@ -17,9 +17,10 @@ directory and ``sweep resume`` sends it first (it needs the server back to start
 
 How a driver ends is the sweep's outcome (:data:`OUTCOMES`), recorded in ``driver.json``, in the parent run's
 status (:data:`PARENT_STATUS`) and in its tag ``geoadapt.outcome``: ``finished`` (every trial ended, finished or
-failed), ``cancelled`` (stopped on request: ``sweep cancel``, ``sweep stop [--graceful]``), ``interrupted`` (a
-signal, a tracking outage; a driver that died without a word reads so too) or ``failed`` (the driver itself
-ended on an error). Whatever the outcome, the books are closed first: no run is left RUNNING by a driver that
+failed), ``stopped`` (a graceful stop: ``sweep stop --graceful``; the running trials finished, none started
+after), ``cancelled`` (stopped now on request: ``sweep cancel``, ``sweep stop``), ``interrupted`` (a signal, a
+tracking outage; a driver that died without a word reads so too) or ``failed`` (the driver itself ended on an
+error). Whatever the outcome, the books are closed first: no run is left RUNNING by a driver that
 could still act, and every outcome but ``finished`` is resumable.
 """
 
@@ -51,6 +52,7 @@ from geoadapt.sweep.run.tuning import (
 )
 from geoadapt.sweep.spec.load import SHIPPED_SPECS, LoadedSpec, parse_spec
 from geoadapt.sweep.spec.model import SweepSpec
+from geoadapt.sweep.spec.overrides import command_args
 from geoadapt.sweep.tracking.callback import TrackingCallback, TrackingOutage
 from geoadapt.sweep.tracking.directory import (
     SWEEP_FILE,
@@ -69,9 +71,11 @@ from geoadapt.sweep.tracking.schema import store_lock
 
 __all__ = ["OUTCOMES", "SweepOutcome", "init_ray", "resume_sweep", "run_sweep", "sweep_note"]
 
-OUTCOMES = ("finished", "cancelled", "interrupted", "failed")
-#: The parent run's MLflow status for each outcome.
-PARENT_STATUS = {"finished": "FINISHED", "cancelled": "KILLED", "interrupted": "KILLED", "failed": "FAILED"}
+OUTCOMES = ("finished", "stopped", "cancelled", "interrupted", "failed")
+#: The parent run's MLflow status for each outcome (MLflow has no status between FINISHED and KILLED: a stopped
+#: sweep's parent is KILLED, its ``geoadapt.outcome`` tag says ``stopped``).
+PARENT_STATUS = {"finished": "FINISHED", "stopped": "KILLED", "cancelled": "KILLED", "interrupted": "KILLED",
+                 "failed": "FAILED"}
 OUTCOME_TAG = "geoadapt.outcome"
 
 
@@ -112,7 +116,8 @@ def _tracker(sweep_dir: Path, spec: SweepSpec, tracking_uri: str | None = None) 
 
 def sweep_note(loaded: LoadedSpec) -> str:
     """The parent run's description in the MLflow UI (markdown): the sweep's name, description, trial count,
-    metric and the command that runs it again (a shipped spec by its name, a file by its absolute path)."""
+    metric and the command that runs it again (a shipped spec by its name, a file by its absolute path, with the
+    ``--set`` overrides it ran with)."""
     spec = loaded.spec
     source = "SPEC.yaml"
     if loaded.path is not None:
@@ -120,7 +125,8 @@ def sweep_note(loaded: LoadedSpec) -> str:
         source = path.stem if path.parent == SHIPPED_SPECS.resolve() else str(path)
     lines = [f"**Sweep {spec.name}**" + (f": {spec.description.strip()}" if spec.description.strip() else ""), "",
              f"{loaded.plan.total} trials ({spec.search.algorithm} search), each a child run of this one; metric "
-             f"`{spec.metric}` ({spec.mode}).", "", f"Reproduce: `geoadapt sweep run {source}`"]
+             f"`{spec.metric}` ({spec.mode}).", "",
+             f"Reproduce: `geoadapt sweep run {source}{command_args(loaded.overrides)}`"]
     return "\n".join(lines)
 
 
@@ -172,9 +178,9 @@ def run_sweep(loaded: LoadedSpec, *, address: str | None = None, tracking_uri: s
             shutil.rmtree(sweep_dir, ignore_errors=True)  # nothing half-written
             raise
         write_meta(sweep_dir, {"name": spec.name, "spec_text": loaded.text, "spec_path": str(loaded.path or ""),
-                               "tracking_uri": uri, "spec_hash": loaded.hash, **spec.objective.record(),
-                               "trials": loaded.plan.total, "cache_dir": cache_dir_for(sweep_dir),
-                               "provenance": prov})
+                               "overrides": list(loaded.overrides), "tracking_uri": uri, "spec_hash": loaded.hash,
+                               **spec.objective.record(), "trials": loaded.plan.total,
+                               "cache_dir": cache_dir_for(sweep_dir), "provenance": prov})
         outcome = _drive(loaded, sweep_dir, address, faults, progress, verbose, stops, restore=False)
         lock.finish(outcome.state, outcome.error)
     if outcome.usage_error is not None:
@@ -189,7 +195,9 @@ def resume_sweep(name_or_path: str | Path, *, address: str | None = None, faults
     MLflow server under a new address (the journal records the move; the sweep's runs must be there)."""
     sweep_dir = find_sweep(name_or_path)
     meta = read_meta(sweep_dir)
+    # the recorded text is the spec as it ran (a --set's values in it); its overrides are kept for the note
     loaded = parse_spec(meta["spec_text"], Path(meta["spec_path"]) if meta["spec_path"] else None)
+    loaded.overrides = tuple(meta.get("overrides") or ())
     _check_same_plan(loaded, sweep_dir)
     # a sweep whose driver is alive is refused here
     with DriverLock(sweep_dir, "resume") as lock, StopControl(sweep_dir, announce=progress) as stops:

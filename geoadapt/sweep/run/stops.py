@@ -13,7 +13,8 @@ resumable).
 ``sweep cancel`` and ``sweep stop`` write the request (``stop.json``, :func:`~geoadapt.sweep.tracking.driver.
 request_stop`) before they signal the driver, so the driver can tell a cancellation (asked for) from an
 interruption (a signal). A graceful request sends no signal: the scheduler's gate
-(:class:`~geoadapt.sweep.run.scheduler.Gate`) starts no new trial, and once no trial runs the driver stops.
+(:class:`~geoadapt.sweep.run.scheduler.Gate`) starts no new trial, and once no trial runs the driver stops; the
+sweep then ends ``stopped`` (resumable as a cancelled one is, but no trial was cut short).
 
 Ray's and Tune's own messages (their stop warning, a ``Tuner.restore`` hint that is not this project's resume
 command, metrics they cannot fetch) are hidden unless ``--verbose`` (:func:`quiet_ray`).
@@ -132,7 +133,11 @@ class StopControl:
             raise StopRequested()
 
     def outcome(self) -> str:
-        """``cancelled`` if a command asked for the stop, else ``interrupted``."""
+        """``stopped`` if a graceful stop was asked for and nothing stopped the driver sooner, ``cancelled`` if a
+        command asked for an immediate stop, else ``interrupted``."""
+        request = self.request
+        if request is not None and request.get("mode") == "graceful" and not self.signals:
+            return "stopped"
         return "cancelled" if self.cancelled else "interrupted"
 
     @contextlib.contextmanager

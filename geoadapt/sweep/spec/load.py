@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import re
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -15,19 +16,32 @@ from pydantic import BaseModel, ValidationError
 
 from geoadapt.suggest import did_you_mean
 from geoadapt.sweep.spec.model import SpecError, SweepSpec
+from geoadapt.sweep.spec.overrides import (
+    Override,
+    apply_overrides,
+    effective_text,
+    override_at,
+    overrides_under,
+    parse_override,
+)
 
 if TYPE_CHECKING:
     from geoadapt.sweep.spec.plan import Plan
 
 
 class LoadedSpec:
-    """A validated spec with its source text (logged as an artifact), hash (a tag) and plan."""
+    """A validated spec with its source text (logged as an artifact), hash (a tag) and plan. ``overrides``: the
+    ``--set`` texts it was loaded with, the text then being the mapping they made
+    (:func:`~geoadapt.sweep.spec.overrides.effective_text`)."""
 
-    def __init__(self, spec: SweepSpec, text: str, path: Path | None, lines: dict[tuple, int]) -> None:
+    def __init__(self, spec: SweepSpec, text: str, path: Path | None, lines: dict[tuple, int],
+                 overrides: Sequence[Override] = ()) -> None:
         self.spec = spec
         self.text = text
         self.path = path
         self.lines = lines
+        self._overrides = tuple(overrides)
+        self.overrides = tuple(o.text for o in overrides)
         self.hash = hashlib.sha256(text.encode()).hexdigest()[:16]
         # the checks import the trial model (torch): only once the document is known to be a sane mapping
         from geoadapt.sweep.spec.check import check_space  # noqa: PLC0415
@@ -35,8 +49,8 @@ class LoadedSpec:
         self.plan: Plan = check_space(spec, self.where)  # the trial list, planned and validated once
 
     def where(self, loc: tuple) -> str:
-        """``file: field (line N)`` for a location path."""
-        return _where(self.path, loc, self.lines)
+        """``file: field (line N)`` for a location path (``--set KEY=VALUE`` where an override set it)."""
+        return _where(self.path, loc, self.lines, self._overrides)
 
 
 def _fmt_loc(loc: tuple) -> str:
@@ -46,14 +60,24 @@ def _fmt_loc(loc: tuple) -> str:
     return out or "spec"
 
 
-def _where(path: Path | None, loc: tuple, lines: dict[tuple, int]) -> str:
+def _where(path: Path | None, loc: tuple, lines: dict[tuple, int], overrides: Sequence[Override] = ()) -> str:
+    """``file: field (line N)``; ``--set KEY=VALUE`` for a location an override set (or made), and the overrides
+    inside a location of the file beside its line."""
+    given = override_at(overrides, loc)
+    under = overrides_under(overrides, loc)
+    if given is None and under and loc not in lines:  # a key the override made: the file has none
+        given = under[-1]
+    if given is not None:
+        return f"--set {given.text}" + ("" if len(loc) == len(given.parts) else f" ({_fmt_loc(loc)})")
     line = None
     for n in range(len(loc), -1, -1):
         if loc[:n] in lines:
             line = lines[loc[:n]]
             break
+    notes = [f"line {line}"] if line is not None and loc else []
+    notes += [f"with --set {o.text}" for o in under]
     src = str(path) if path is not None else "spec"
-    return f"{src}: {_fmt_loc(loc)}" + (f" (line {line})" if line is not None and loc else "")
+    return f"{src}: {_fmt_loc(loc)}" + (f" ({'; '.join(notes)})" if notes else "")
 
 
 #: Bounds on a spec document, checked before it is built: its size, and its nodes with every alias expanded (a
@@ -99,7 +123,8 @@ def _line_map(text: str, path: Path | None) -> dict[tuple, int]:
     return lines
 
 
-def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple, int]) -> str:
+def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple, int],
+                      overrides: Sequence[Override] = ()) -> str:
     err = exc.errors()[0]
     loc = tuple(err["loc"])
     # pydantic appends the union member / tag to loc for unions; keep the part that names the field
@@ -116,7 +141,7 @@ def _pydantic_message(exc: ValidationError, path: Path | None, lines: dict[tuple
         hint = did_you_mean(err.get("input"), re.findall(r"'([^']*)'", str((err.get("ctx") or {}).get("expected"))))
     if "input" in err and err["type"] not in ("extra_forbidden", "missing") and not isinstance(err["input"], dict):
         msg += f" (got {err['input']!r})"
-    return f"{_where(path, loc, lines)}: {msg}{hint}"
+    return f"{_where(path, loc, lines, overrides)}: {msg}{hint}"
 
 
 def _known_keys(loc: tuple) -> tuple[str, ...]:
@@ -151,8 +176,10 @@ def _models(annotation: Any) -> list[tuple[type[BaseModel], bool]]:
     return [found for a in args for found in _models(a)]
 
 
-def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
-    """Parse and validate spec text: the typed model, then the space against the trial's fields and names."""
+def parse_spec(text: str, path: Path | None = None, overrides: Sequence[str] = ()) -> LoadedSpec:
+    """Parse and validate spec text: the typed model, then the space against the trial's fields and names.
+    ``overrides``: ``--set KEY=VALUE`` texts applied to the document first (:mod:`.overrides`)."""
+    given = [parse_override(o) for o in overrides]
     if len(text) > MAX_SPEC_BYTES:
         raise SpecError(f"{path or 'spec'}: {len(text)} characters, more than a spec's {MAX_SPEC_BYTES}")
     try:
@@ -165,11 +192,14 @@ def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
         raise SpecError(f"{path or 'spec'}{where}: invalid YAML: {problem}") from None
     if not isinstance(data, dict):
         raise SpecError(f"{path or 'spec'}: a spec is a YAML mapping of keys (name, space, search, ...)")
+    if given:  # before anything reads the document: every later step sees the overridden values
+        data, given = apply_overrides(data, given)
+        text = effective_text(data, path, overrides)
     try:
         spec = SweepSpec.model_validate(data)
     except ValidationError as exc:
-        raise SpecError(_pydantic_message(exc, path, lines)) from None
-    return LoadedSpec(spec, text, path, lines)
+        raise SpecError(_pydantic_message(exc, path, lines, given)) from None
+    return LoadedSpec(spec, text, path, lines, given)
 
 
 #: The example specs shipped inside the package (``sweeps/`` at the top of the repository links here).
@@ -191,9 +221,9 @@ def spec_path(text: str | Path) -> Path:
     return shipped if shipped.is_file() else path
 
 
-def load_spec(path: str | Path) -> LoadedSpec:
-    """Read and validate a spec file (or a shipped spec by name: :func:`spec_path`); a missing or unreadable file is
-    a :class:`SpecError` naming it."""
+def load_spec(path: str | Path, overrides: Sequence[str] = ()) -> LoadedSpec:
+    """Read and validate a spec file (or a shipped spec by name: :func:`spec_path`), with ``--set`` ``overrides``
+    applied (:func:`parse_spec`); a missing or unreadable file is a :class:`SpecError` naming it."""
     path = spec_path(path)
     if not path.is_file():
         names = shipped_specs()
@@ -204,6 +234,6 @@ def load_spec(path: str | Path) -> LoadedSpec:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: cannot read spec ({exc.__class__.__name__})") from None
-    return parse_spec(text, path)
+    return parse_spec(text, path, overrides)
 
 

@@ -5,8 +5,8 @@ runs, with its pid, host and start time written in the file. The kernel releases
 however it ends (SIGKILL included), so "the lock is held" is "a driver is alive": a reader that can take a shared
 lock knows that none is. The file descriptor is not inherited by the driver's children (Python opens files
 non-inheritable), so an orphaned Ray process never keeps a dead driver's lock. A driver that ends writes its
-outcome (finished, cancelled, interrupted, failed) to ``driver.json``; a SIGKILLed one writes nothing, and the sweep
-reads as interrupted. Two drivers of one sweep cannot run at once: the second one's lock fails first.
+outcome (finished, stopped, cancelled, interrupted, failed) to ``driver.json``; a SIGKILLed one writes nothing, and
+the sweep reads as interrupted. Two drivers of one sweep cannot run at once: the second one's lock fails first.
 
 A stop asked for from outside (``sweep cancel``, ``sweep stop [--graceful]``) is written to ``stop.json`` before
 the driver is signalled (:func:`request_stop`): the driver reads it to tell a cancellation from an interruption,
@@ -151,7 +151,7 @@ class DriverLock:
         return self
 
     def finish(self, outcome: str, error: str | None = None) -> None:
-        """Record how this driver ended (``finished``, ``cancelled``, ``interrupted`` or ``failed``)."""
+        """Record how this driver ended (``finished``, ``stopped``, ``cancelled``, ``interrupted`` or ``failed``)."""
         self.outcome = outcome
         if self.sweep_dir.is_dir():  # a run that failed before anything was recorded removes its directory
             atomic_write(self.sweep_dir / DRIVER_FILE, json.dumps({**self.info, "outcome": outcome,
