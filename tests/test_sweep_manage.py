@@ -304,8 +304,10 @@ def test_graceful_stop_writes_the_request_and_sends_no_signal_and_a_cancelled_sw
             proc.kill()
         proc.wait(timeout=10)
     record = json.loads((sweep_dir / DRIVER_FILE).read_text())
-    (sweep_dir / DRIVER_FILE).write_text(json.dumps({**record, "outcome": "cancelled"}))  # as a real driver writes
-    assert sweep_status(sweep_dir)["status"] == "cancelled"
+    for outcome in ("stopped", "cancelled"):  # as a real driver writes them: a graceful stop, an immediate one
+        (sweep_dir / DRIVER_FILE).write_text(json.dumps({**record, "outcome": outcome}))
+        assert sweep_status(sweep_dir)["status"] == outcome
+        assert format_list(list_sweeps(tmp_path)).splitlines()[1].split()[1] == outcome
     assert (sweep_dir / STOP_FILE).is_file()
     with DriverLock(sweep_dir, "resume"):
         pass
@@ -340,6 +342,9 @@ def test_the_driver_records_a_signal_and_stops_where_it_checks(tmp_path, monkeyp
         stops.check(trials_running=True)  # trials run: a graceful stop waits for them
         with pytest.raises(StopRequested):
             stops.check()
+        assert stops.outcome() == "stopped"  # not cancelled: no trial was cut short
+        request_stop(tmp_path, "now", "sweep cancel")  # an immediate stop on top of it
+        assert stops.outcome() == "cancelled"
     monkeypatch.setenv(CANCEL_SIGNAL_ENV, "SIGINT")  # a submitted sweep's job is cancelled with SIGINT
     with StopControl(tmp_path, announce=False) as stops:
         os.kill(os.getpid(), signal.SIGINT)
@@ -349,6 +354,7 @@ def test_the_driver_records_a_signal_and_stops_where_it_checks(tmp_path, monkeyp
 @pytest.mark.exact
 @pytest.mark.parametrize(("state", "sig", "code", "said"), [
     ("finished", None, 0, None), ("finished", "SIGINT", 0, "came after the last trial ended"),
+    ("stopped", None, 130, "stopped (gracefully: its running trials finished, no new one started) with 1/3"),
     ("cancelled", None, 130, "cancelled with 1/3"), ("interrupted", "SIGINT", 130, "interrupted (SIGINT) with"),
     ("interrupted", "SIGTERM", 143, "interrupted (SIGTERM) with"), ("failed", None, 1, "failed (RuntimeError: x)")])
 def test_each_outcome_has_its_exit_code_and_its_last_line(state, sig, code, said, tmp_path, capsys):

@@ -141,7 +141,7 @@ PHASES = {
     "tracking": ("self SIGINT", "interrupted", 130),
     "ray_start": ("SIGINT", "interrupted", 130),
     "first_trial": ("sweep cancel", "cancelled", 130),
-    "graceful": ("sweep stop --graceful", "cancelled", 130),
+    "graceful": ("sweep stop --graceful", "stopped", 130),
     "mid_sweep": ("SIGTERM", "interrupted", 143),
     "last_result": ("self SIGTERM", "interrupted", 143),
     "end": ("self SIGINT", "finished", 0),
@@ -157,6 +157,8 @@ def test_a_stop_at_any_phase_leaves_the_sweep_resumable(phase, tmp_path, ray_loc
     args = ["run", str(_spec(tmp_path, name)), "--tracking-uri", uri, "--storage", str(tmp_path / "runs")]
     if phase != "ray_start":  # the others join the session's Ray
         args += ["--address", ray_local.get_runtime_context().gcs_address]
+    if phase == "graceful":  # a value of the spec changed on the command line: the resume keeps it
+        args += ["--set", "fixed.iterations=4"]
     proc = _driver(tmp_path, args, phase if how.startswith("self") else None)
     err_path = None
     if phase == "ray_start":
@@ -202,6 +204,10 @@ def test_a_stop_at_any_phase_leaves_the_sweep_resumable(phase, tmp_path, ray_loc
     assert parent.info.status == "FINISHED" and parent.data.tags["geoadapt.outcome"] == "finished"
     assert len(children) == TRIALS and all(c.info.status == "FINISHED" for c in children)
     assert len({c.data.tags["geoadapt.trial_key"] for c in children}) == TRIALS
+    if phase == "graceful":  # the trials before and after the resume ran with the --set value; the note reruns it
+        assert {c.data.params["iterations"] for c in children} == {"4"}
+        assert parent.data.tags["mlflow.note.content"].endswith("--set fixed.iterations=4`")
+        assert json.loads((sweep_dir / "sweep.json").read_text())["overrides"] == ["fixed.iterations=4"]
 
 
 def test_two_sweeps_started_at_once_on_a_fresh_store_both_finish(tmp_path, ray_local):

@@ -209,11 +209,25 @@ def _resumable(args: argparse.Namespace) -> bool:
     return True
 
 
+def _say_champion(row: dict) -> None:
+    """Where ``--register``'s alias points now, and why it moved or stayed."""
+    decision, where = row["champion"], row["alias_uri"]
+    if decision["moved"]:
+        _say(f"{where} -> version {decision['version']} ({decision['reason']})")
+    elif decision["version"] == str(row["version"]):
+        _say(f"{where} stays at version {decision['version']} ({decision['reason']})")
+    else:
+        _say(f"{where} stays at version {decision['version']}: {decision['reason']}; this sweep's best is version "
+             f"{row['version']} ({row['uri']}); --force moves the alias to it")
+
+
 def best_action(args: argparse.Namespace) -> int:
     from geoadapt.errors import UsageError
     from geoadapt.sweep.records import best_document, best_text, load_sweep, rank_configs, reevaluate, write_atomic
     from geoadapt.sweep.spec import parse_spec
 
+    if args.force and not args.register:
+        raise UsageError("--force: moves the alias of --register MODEL; give --register")
     sweep = load_sweep(args.sweep, args.storage)
     ranked = rank_configs(sweep)
     if not ranked:
@@ -231,7 +245,9 @@ def best_action(args: argparse.Namespace) -> int:
         quiet_mlflow()
         from geoadapt.sweep.tracking.registry import register_winners
 
-        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri, args.alias)
+        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri, args.alias,
+                                                 force=args.force)
+        _say_champion(summary["registered"][0])
     if args.reevaluate:
         if args.address:
             import os

@@ -124,8 +124,10 @@ def _best_args(b: argparse.ArgumentParser) -> None:
                    help="register each config's best trial (its adapter model) as a version of MODEL in the MLflow "
                    "model registry (a trial registered before keeps its version); prints JSON")
     b.add_argument("--alias", type=alias_name, default="champion", metavar="ALIAS",
-                   help="with --register: the alias of the best config's version (default champion: it loads as "
-                   "models:/MODEL@champion)")
+                   help="with --register: the alias of the best config's version, moved only where it beats the "
+                   "version the alias names on the sweep's metric (it loads as models:/MODEL@ALIAS)")
+    b.add_argument("--force", action="store_true", help="with --register: move the alias to the best config's "
+                   "version even where it does not beat the current one")
     b.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI for --register (default: the sweep's)")
     b.add_argument("--quiet", action="store_true", help="no live progress on stderr")
 
