@@ -61,6 +61,17 @@ def test_a_bad_spec_stops_before_anything_is_submitted(cli_in_process, tmp_path,
     bad_env = cli_in_process(["sweep", "submit", str(tmp_path / "bad.yaml").replace("bad", "none"), "--address",
                               no_head])
     _one_line(bad_env, "spec file not found")
+    (tmp_path / "s.yaml").write_text(NOOP)
+    bad_set = cli_in_process(["sweep", "submit", str(tmp_path / "s.yaml"), "--set", "fixed.iteratoins=3",
+                              "--address", no_head])
+    _one_line(bad_set, "--set fixed.iteratoins=3: unknown trial field")
+
+
+def test_a_resubmission_carries_the_set_the_sweep_was_submitted_with():
+    meta = {jobs.META_SPEC: "/s/my spec.yaml", jobs.META_SET: json.dumps(["fixed.iterations=3", "name=a b"])}
+    assert jobs._resubmission(meta, "http://h:8265") == ("geoadapt sweep submit '/s/my spec.yaml' --set "
+                                                         "fixed.iterations=3 --set 'name=a b' --address http://h:8265")
+    assert jobs._resubmission({}, "http://h:8265") == "geoadapt sweep submit SPEC --address http://h:8265"
 
 
 def test_the_runtime_env_carries_the_spec_and_the_stop_signal():
@@ -99,6 +110,8 @@ def test_the_logs_read_back_as_progress_outcome_and_state():
     assert jobs.sweep_state("FAILED", 130, stopped) == "interrupted"
     cancelled = jobs.parse_logs(LOGS + json.dumps({**outcome, "interrupted": True, "state": "cancelled"}) + "\n")
     assert jobs.sweep_state("FAILED", 130, cancelled) == "cancelled"  # the driver's own outcome
+    graceful = jobs.parse_logs(LOGS + json.dumps({**outcome, "interrupted": True, "state": "stopped"}) + "\n")
+    assert jobs.sweep_state("FAILED", 130, graceful) == "stopped"
     failed = jobs.parse_logs(LOGS + "geoadapt sweep: error: tracking uri http://x: connection refused\n")
     assert jobs.sweep_state("FAILED", 2, failed) == "failed" and "connection refused" in failed["error"]
     finished = jobs.parse_logs('{"name": "sub", "status": "finished", "done": 4, "failed": 0, "total": 4}\n')

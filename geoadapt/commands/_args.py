@@ -95,6 +95,14 @@ def task_goal(task, goal: Goal, flag: str = "--goal") -> Goal:
         raise UsageError(f"{flag}: {exc}") from None
 
 
+def set_argument(p: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (repeatable): a value of the sweep spec changed on the command line
+    (:mod:`geoadapt.sweep.spec.overrides`)."""
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one value of the spec (repeatable; a dotted key, a YAML value), e.g. --set "
+                   "fixed.eval_episodes=20 --set name=qs20; checked as the file is, and recorded with the sweep")
+
+
 def quiet_mlflow() -> None:
     """Keep MLflow's INFO lines and artifact progress bars off stderr, which is for the command's own messages; call
     it before MLflow is imported (it reads both at import and download time). A user's own setting wins."""

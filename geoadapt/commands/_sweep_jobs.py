@@ -8,7 +8,7 @@ import json
 import socket
 import sys
 
-from geoadapt.commands._args import positive_int
+from geoadapt.commands._args import positive_int, set_argument
 from geoadapt.sweep import jobs
 
 ADDRESS_HELP = "the cluster's jobs API, http://HEAD:8265 (default: RAY_API_SERVER_ADDRESS)"
@@ -16,6 +16,7 @@ ADDRESS_HELP = "the cluster's jobs API, http://HEAD:8265 (default: RAY_API_SERVE
 
 def add_submit(s: argparse.ArgumentParser) -> None:
     s.add_argument("spec", metavar="SPEC", help="sweep spec (YAML), or the name of a shipped one")
+    set_argument(s)
     s.add_argument("--address", metavar="URL", help=ADDRESS_HELP)
     s.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI, as the cluster reaches it (default: "
                    "the sweep's earlier job's, the spec's, MLFLOW_TRACKING_URI, else sqlite:///$PWD/mlflow.db)")
@@ -46,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace, address: str) -> int:
     if args.sweep_command == "submit":
         out = jobs.submit(args.spec, address, tracking_uri=args.tracking_uri, storage=args.storage,
-                          runtime_env_json=args.runtime_env_json)
+                          runtime_env_json=args.runtime_env_json, overrides=args.overrides)
         print(json.dumps(out))
         print(f"geoadapt sweep: submitted {out['sweep']} as job {out['job_id']}"
               + (" (it resumes the sweep)" if out["resubmitted"] else "") + f"; MLflow: {out['tracking_uri']}; "

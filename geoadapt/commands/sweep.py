@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from geoadapt.commands import _sweep_jobs, _sweep_run
-from geoadapt.commands._args import alias_name, model_name, positive_int, writable_file
+from geoadapt.commands._args import alias_name, model_name, positive_int, set_argument, writable_file
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
 STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
@@ -51,17 +51,11 @@ def _run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI (default: spec, MLFLOW_TRACKING_URI, "
                    "else sqlite:///./mlflow.db)")
     r.add_argument("--storage", metavar="DIR", help="root of sweep directories (default: spec, else ./sweep_runs)")
-    _set_arg(r)
+    set_argument(r)
     r.add_argument("--dry-run", action="store_true", help="validate, print the trial count and first configs (and "
                    "the spec as --set left it)")
     r.add_argument("--show", type=positive_int, default=5, metavar="N", help="configs the dry run prints")
     _output_args(r)
-
-
-def _set_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="change one value of the spec (repeatable; a dotted key, a YAML value), e.g. --set "
-                   "fixed.eval_episodes=20 --set name=qs20; checked as the file is, and recorded with the sweep")
 
 
 def _output_args(p: argparse.ArgumentParser) -> None:

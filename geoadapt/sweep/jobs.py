@@ -50,6 +50,7 @@ from geoadapt.sweep.tracking.driver import CANCEL_SIGNAL_ENV
 SPEC_ENV = "GEOADAPT_SWEEP_SPEC"
 META_SWEEP, META_STORAGE, META_TRACKING, META_SPEC = ("geoadapt.sweep", "geoadapt.storage", "geoadapt.tracking_uri",
                                                       "geoadapt.spec")
+META_SET = "geoadapt.set"  # the --set overrides the spec was submitted with (a JSON list), for the resubmission
 STOP_WAIT_S = 60  # seconds the driver has to stop after SIGINT before Ray SIGKILLs it
 REQUEST_TIMEOUT_S = 30.0
 MAX_SPEC_CHARS = 100_000  # an environment variable holds at most 128 KiB on Linux
@@ -77,8 +78,9 @@ def job_client(address: str):
     """A :class:`ray.job_submission.JobSubmissionClient` for ``address``; no answer is one line (exit 2)."""
     try:
         from ray.job_submission import JobSubmissionClient  # noqa: PLC0415 (Ray, only when the cluster is asked)
-    except ImportError as exc:  # pragma: no cover (ray[default] is a dependency of the test extra)
-        raise UsageError(f"the jobs API needs ray[default] ({_first_line(exc)})") from None
+    except ImportError as exc:  # pragma: no cover (ray[default] is in the cluster and test extras)
+        raise UsageError(f"the jobs API needs ray[default]: pip install 'geoadapt[cluster]' ({_first_line(exc)})"
+                         ) from None
     try:
         return JobSubmissionClient(address)
     except ConnectionError as exc:  # Ray's AuthenticationError is one too
@@ -143,12 +145,13 @@ def _runtime_env(spec_text: str, runtime_env_json: str | None) -> dict[str, Any]
 
 
 def submit(spec: str, address: str, *, tracking_uri: str | None = None, storage: str | None = None,
-           runtime_env_json: str | None = None) -> dict[str, Any]:
-    """Validate ``spec`` and submit its sweep as a Ray Job at ``address`` (module docstring); returns what was
-    submitted. A sweep whose job is still running is refused."""
+           runtime_env_json: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """Validate ``spec`` (with its ``--set`` ``overrides``: the job gets the spec they make) and submit its sweep as
+    a Ray Job at ``address`` (module docstring); returns what was submitted. A sweep whose job is still running is
+    refused."""
     from geoadapt.sweep.spec import load_spec  # noqa: PLC0415 (the spec's checks import torch)
 
-    loaded = load_spec(spec)
+    loaded = load_spec(spec, overrides)
     if len(loaded.text) > MAX_SPEC_CHARS:
         raise UsageError(f"{spec}: {len(loaded.text)} characters, more than a submitted spec's {MAX_SPEC_CHARS}")
     name = loaded.spec.name
@@ -166,7 +169,8 @@ def submit(spec: str, address: str, *, tracking_uri: str | None = None, storage:
     args = ["--name", name, "--storage", str(root), "--tracking-uri", uri] + (["--moved"] if tracking_uri else [])
     entrypoint = "exec python -m geoadapt.sweep.jobs " + " ".join(shlex.quote(a) for a in args)
     spec_ref = str(Path(spec).resolve()) if Path(spec).is_file() else spec
-    metadata = {META_SWEEP: name, META_STORAGE: str(root), META_TRACKING: uri, META_SPEC: spec_ref}
+    metadata = {META_SWEEP: name, META_STORAGE: str(root), META_TRACKING: uri, META_SPEC: spec_ref,
+                **({META_SET: json.dumps(list(overrides))} if overrides else {})}
     _call(address, client.submit_job, entrypoint=entrypoint, submission_id=job_id, runtime_env=runtime_env,
           metadata=metadata)
     return {"job_id": job_id, "sweep": name, "tracking_uri": uri, "sweep_dir": str(root / name),
@@ -241,7 +245,7 @@ def job_status(client, job_or_name: str, address: str) -> dict[str, Any]:
     if state == "failed":
         out["error"] = parsed["error"] or _first_line(Exception(job.message or "")) or None
     if state in ("stopped", "cancelled", "interrupted", "failed") and META_SPEC in meta:
-        out["resume"] = f"geoadapt sweep submit {shlex.quote(meta[META_SPEC])} --address {address}"
+        out["resume"] = _resubmission(meta, address)
     return out
 
 
@@ -278,6 +282,17 @@ def print_logs(client, job_or_name: str, address: str, tail: int | None = None, 
     print("\n".join(lines[-tail:] if tail else lines))
 
 
+def _resubmission(meta: dict[str, str], address: str) -> str:
+    """The command that resumes a job's sweep: its spec submitted again, with the same ``--set`` overrides."""
+    from geoadapt.sweep.spec.overrides import command_args  # noqa: PLC0415
+
+    try:
+        given = json.loads(meta.get(META_SET, "[]"))
+    except ValueError:
+        given = []
+    return f"geoadapt sweep submit {shlex.quote(meta.get(META_SPEC, 'SPEC'))}{command_args(given)} --address {address}"
+
+
 def cancel_job(client, job_or_name: str, address: str, wait_s: float = 0.0) -> dict[str, Any]:
     """Stop a submitted sweep's running job as Ctrl-C stops a local driver (SIGINT); with ``wait_s``, wait up to
     that long for the job to end. A job that is not running is a :class:`UsageError`."""
@@ -295,7 +310,7 @@ def cancel_job(client, job_or_name: str, address: str, wait_s: float = 0.0) -> d
             stopped = True
             break
         time.sleep(0.5)
-    resume = f"geoadapt sweep submit {shlex.quote(meta.get(META_SPEC, 'SPEC'))} --address {address}"
+    resume = _resubmission(meta, address)
     return {"sweep": name, "job_id": job.submission_id, "signal": "SIGINT", "stopped": stopped, "resume": resume}
 
 
