@@ -7,6 +7,7 @@ file only wires them together and turns :class:`~geoadapt.errors.UsageError` int
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import os
 import re
@@ -16,17 +17,19 @@ from geoadapt.errors import UsageError
 from geoadapt.exiting import freeze_at_exit
 from geoadapt.suggest import closest, did_you_mean, with_hint
 
-#: subcommand -> (module, one-line help). A new subcommand is one module plus one line here.
+#: subcommand -> (module, one-line help), in the order of a first day's work (``geoadapt --help`` lists them so):
+#: bases, demonstrations, one trial and its policy, sweeps, their report and UI, then the benchmarks. A new
+#: subcommand is one module plus one line here.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
-    "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
     "pretrain": ("geoadapt.commands.pretrain", "train one base policy per base goal with PPO and write a store"),
     "evaluate": ("geoadapt.commands.evaluate", "evaluate the base policies of a store on their goals (or one goal)"),
+    "demos": ("geoadapt.commands.demos", "write expert demonstrations of a goal to an npz file"),
     "adapt": ("geoadapt.commands.adapt", "run one adaptation trial (bases, demos, fit, evaluation) and print JSON"),
     "rollout": ("geoadapt.commands.rollout", "evaluate (and render) a trained adapter: artifacts or an MLflow run"),
-    "report": ("geoadapt.commands.report", "draw the paper's figures and a results table from a sweep in MLflow"),
     "sweep": ("geoadapt.commands.sweep", "run or resume a hyperparameter sweep (YAML spec, Ray Tune, MLflow)"),
+    "report": ("geoadapt.commands.report", "draw the paper's figures and a results table from a sweep in MLflow"),
     "ui": ("geoadapt.commands.ui", "serve the MLflow UI on a sweep's store (127.0.0.1) and print its runs table's URL"),
+    "bench": ("geoadapt.commands.bench", "run a benchmark and print JSON"),
 }
 
 
@@ -36,11 +39,34 @@ COMMANDS: dict[str, tuple[str, str]] = {
 NEGATIVE_NUMBERS = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$")
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """``--help`` with each option's default, as :class:`argparse.ArgumentDefaultsHelpFormatter` shows it, where the
+    default says something: not for a flag (a bool), an unset option (None), an empty list, a positional, or a help
+    text that already names its default."""
+
+    @staticmethod
+    def _says_default(action: argparse.Action) -> bool:
+        default = action.default
+        return not (not action.option_strings or default is None or default is argparse.SUPPRESS
+                    or isinstance(default, bool) or default in ([], ()) or "default" in (action.help or "").lower())
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if not action.help and self._says_default(action):  # an option without help still shows its default
+            action = copy.copy(action)
+            action.help = "default: %(default)s"
+        return super()._format_action(action)
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        return f"{action.help} (default: %(default)s)" if self._says_default(action) else action.help
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports errors on one line (no usage dump) with exit code 2, offers the closest flag or choice
-    to a mistyped one ("did you mean"), and takes negative goals (:data:`NEGATIVE_NUMBERS`) as values."""
+    to a mistyped one ("did you mean"), takes negative goals (:data:`NEGATIVE_NUMBERS`) as values, and shows
+    defaults in ``--help`` (:class:`DefaultsHelpFormatter`, for every subcommand's parser too)."""
 
     def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", DefaultsHelpFormatter)
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = NEGATIVE_NUMBERS
         self._argv: list[str] = []

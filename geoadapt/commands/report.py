@@ -32,16 +32,18 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--experiment NAME is required (or --compare RESULTS_MD REFERENCE_MD)")
     # MLflow and the modules that use it are imported here, not at module level: the CLI imports every subcommand
     # module to build its parser, and a command that needs no tracking (a bad sweep spec, too) must not import MLflow.
-    quiet_mlflow()
-    from geoadapt.mlflow.runs import MlflowClient
-    from geoadapt.report import write_report
-    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
+    # The store's path is checked first (stores needs no MLflow): a missing store is said before MLflow's seconds.
+    from geoadapt.sweep.tracking.stores import require_store, resolve_tracking_uri
 
     out = args.out if args.out is not None else Path("report") / args.experiment
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
     uri = resolve_tracking_uri(args.tracking_uri)
     require_store(uri, "--tracking-uri" if args.tracking_uri else "tracking uri")  # reading never creates a store
+    quiet_mlflow()
+    from geoadapt.mlflow.runs import MlflowClient
+    from geoadapt.report import write_report
+
     client = MlflowClient(tracking_uri=uri)
     if client.get_experiment_by_name(args.experiment) is None:
         names = sorted(e.name for e in client.search_experiments(max_results=1000) if e.name != "Default")

@@ -34,7 +34,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
+def _check_source(args: argparse.Namespace) -> None:
+    """Before torch and MLflow are imported (seconds): an ``--artifacts`` directory that is not there, and a
+    ``--run-id`` whose local store is not there, are one line at once."""
+    from geoadapt.errors import UsageError
+    from geoadapt.sweep.tracking.stores import require_store, resolve_tracking_uri  # no MLflow
+
+    if args.artifacts is not None and not args.artifacts.is_dir():
+        raise UsageError(f"--artifacts {args.artifacts}: no such artifacts directory")
+    if args.run_id is not None and not Path(args.run_id).is_dir():
+        require_store(resolve_tracking_uri(args.tracking_uri), "--tracking-uri" if args.tracking_uri else
+                      "tracking uri")
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_source(args)
     quiet_mlflow()  # a --run-id download
     import numpy as np
     import torch

@@ -232,17 +232,17 @@ def serve(uri: str, port: int, client, experiment) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from geoadapt.commands._args import quiet_mlflow
-
-    quiet_mlflow()
-    from geoadapt.mlflow.runs import MlflowClient
-    from geoadapt.sweep.tracking.mlflow_runs import require_store, resolve_tracking_uri
+    from geoadapt.sweep.tracking.stores import require_store, resolve_tracking_uri  # no MLflow
 
     uri = resolve_tracking_uri(args.tracking_uri)
     if _is_server(uri):
         if args.port is not None:
             raise UsageError(f"--port: {uri} is a running server; nothing to start")
-    else:
+    else:  # before MLflow is imported: a missing store is said at once
         require_store(uri, "--tracking-uri" if args.tracking_uri else "tracking uri")
+    quiet_mlflow()
+    from geoadapt.mlflow.runs import MlflowClient
+
     client = MlflowClient(tracking_uri=uri)
     experiment = _experiment(client, args.experiment, uri)
     if _is_server(uri):
