@@ -315,7 +315,7 @@ def test_sweep_run_of_an_existing_name_with_a_changed_spec_says_what_differs(cli
                      f"geoadapt sweep: error: sweep 'edges' already exists at {sweep_dir} with another spec (2 fields "
                      "differ: fixed.eval_episodes: <absent> -> 7; space.demo_timesteps.grid: [500] -> [500,1000]): ")
     assert line.endswith(f"resume it with `geoadapt sweep resume {sweep_dir}` (its recorded spec), or give this "
-                         "spec another name (its name:) to run it as a new sweep")
+                         "spec another name (its name:, or --set name=NEW) to run it as a new sweep")
     same = tmp_path / "same.yaml"
     same.write_text("# the same spec, commented\n" + SPEC)
     _one_line(cli_in_process(["sweep", "run", str(same)]), f"sweep 'edges' already exists at {sweep_dir} with this "

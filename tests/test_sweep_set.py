@@ -110,6 +110,16 @@ def test_an_error_of_the_file_names_the_override_inside_it(spec_file):
         parse_override(f"fixed.x={{a: &a {laughs}, b: &b [{', '.join(['*a'] * 100)}], c: [{', '.join(['*b'] * 100)}]}}")
 
 
+def test_an_override_changes_one_place_of_a_spec_that_shares_a_mapping(tmp_path):
+    path = tmp_path / "shared.yaml"  # the training env and one evaluation env are one mapping (a YAML alias)
+    path.write_text("name: shared\nfixed: {target_class: obs_align, optimiser: sgd, iterations: 2, env: &e "
+                    "{friction: 0.4}}\nspace:\n  eval_env: {grid: [*e, {}]}\n")
+    loaded = load_spec(path, ["fixed.env.friction=0.5"])
+    assert [(t.config["env"], t.config.get("eval_env")) for t in loaded.plan.trials] == [
+        ({"friction": 0.5}, {"friction": 0.4}), ({"friction": 0.5}, {})]
+    assert "&" not in loaded.text and "*e" not in loaded.text  # the recorded text holds no anchors
+
+
 def test_the_dry_run_shows_the_spec_and_the_later_override_wins(spec_file, cli_in_process):
     done = cli_in_process(["sweep", "run", str(spec_file), "--set", "fixed.eval_episodes=20", "--set",
                            "fixed.eval_episodes=30", "--set", "name=other", "--dry-run", "--show", "1"])

@@ -4,7 +4,8 @@
 ``run`` validates the spec (any error: one line naming the field, exit 2, before Ray starts), then runs it on
 an in-process Ray bound to 127.0.0.1 (or the cluster at ``--address`` / ``RAY_ADDRESS``), tracking every trial in
 MLflow (``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else ``sqlite:///./mlflow.db``).
-``--dry-run`` prints the trial count and the first trials' configs and starts nothing. ``resume`` finishes a
+``--dry-run`` prints the trial count and the first trials' configs and starts nothing; ``--set KEY=VALUE`` changes
+a value of the spec first (:mod:`geoadapt.sweep.spec.overrides`). ``resume`` finishes a
 sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run. ``diff`` prints what
 differs between two sweeps' specs and recorded versions; ``best`` writes the best configs as a runnable spec and,
 with ``--reevaluate N``, re-runs them on N fresh seeds beside the sweep's estimate. ``list``, ``status``,

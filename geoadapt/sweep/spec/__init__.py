@@ -1,5 +1,6 @@
-"""The spec: the typed model (:mod:`.model`), YAML loading with line numbers (:mod:`.load`), the search space
-(:mod:`.space`), the checks (:mod:`.check`) and the plan (:mod:`.plan`, one :class:`TrialEntry` per trial).
+"""The spec: the typed model (:mod:`.model`), YAML loading with line numbers (:mod:`.load`) and ``--set``
+overrides (:mod:`.overrides`), the search space (:mod:`.space`), the checks (:mod:`.check`) and the plan
+(:mod:`.plan`, one :class:`TrialEntry` per trial).
 Nothing here imports Ray or MLflow.
 
 The names below are loaded on first use: the checks import the trial model (torch), and the commands that only

@@ -15,7 +15,6 @@ MLflow or torch.
 
 from __future__ import annotations
 
-import copy
 import re
 import shlex
 from collections.abc import Sequence
@@ -114,17 +113,26 @@ def _apply(data: dict[str, Any], override: Override) -> list[str]:
         key, child = _step(node, part, at, override)
         path.append(part)
         if not parts:
-            node[key] = copy.deepcopy(override.value)
+            node[key] = _unshared(override.value)
         elif child is None and isinstance(node, dict):
             node[key] = child = {}
         node = child
     return path
 
 
+def _unshared(value: Any) -> Any:
+    """A copy in which no two places share a mapping or list (a YAML alias's do): an override changes one place."""
+    if isinstance(value, dict):
+        return {k: _unshared(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_unshared(v) for v in value]
+    return value
+
+
 def apply_overrides(data: dict[str, Any], overrides: Sequence[Override]) -> tuple[dict[str, Any], tuple[Override, ...]]:
     """A copy of the spec mapping ``data`` with ``overrides`` applied in order, and the overrides with their parts
     as they matched the spec's keys (the locations :func:`override_at` finds)."""
-    out = copy.deepcopy(data)
+    out = _unshared(data)
     matched = []
     for override in overrides:
         matched.append(Override(override.text, tuple(_apply(out, override)), override.value))
