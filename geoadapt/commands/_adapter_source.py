@@ -15,6 +15,21 @@ def add_tracking_uri(p: argparse.ArgumentParser) -> None:
                    help="MLflow tracking URI of a run id or models:/ (default: MLFLOW_TRACKING_URI, else ./mlflow.db)")
 
 
+def check_source(source: str, tracking_uri: str | None) -> None:
+    """Before torch and MLflow are imported (seconds): an artifacts directory that is not there, and a run id or a
+    ``models:/`` URI whose local store is not there, are one line at once."""
+    from pathlib import Path
+
+    from geoadapt.errors import UsageError
+    from geoadapt.mlflow.stores import require_store, resolve_tracking_uri  # no MLflow
+
+    if Path(source).is_dir():
+        return
+    if not source.startswith("models:/") and any(sep in source for sep in ("/", "\\")):
+        raise UsageError(f"{source}: no such artifacts directory")
+    require_store(resolve_tracking_uri(tracking_uri), "--tracking-uri" if tracking_uri else "tracking uri")
+
+
 def load_source(source: str, tracking_uri: str | None) -> Any:
     """The :class:`~geoadapt.loading.LoadedAdapter` of ``source``, MLflow kept quiet on stderr."""
     from geoadapt.commands._args import quiet_mlflow

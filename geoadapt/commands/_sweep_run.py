@@ -1,9 +1,9 @@
 """``sweep run`` / ``resume`` / ``best``: the actions that run sweeps, and what they say when a sweep ends.
 
 How a sweep ended decides the last line on stderr and the exit code (:func:`report_outcome`): ``finished`` 0 (the
-runs table's URL or ``geoadapt ui`` command), ``cancelled`` 130, ``interrupted`` 130 (143 on SIGTERM), ``failed``
-1; every outcome but ``finished`` ends with the resume command. A stop that came before the sweep was recorded
-says that nothing was (and how to start it again).
+runs table's URL or ``geoadapt ui`` command), ``stopped`` 130 (a graceful stop: not finished, as asked),
+``cancelled`` 130, ``interrupted`` 130 (143 on SIGTERM), ``failed`` 1; every outcome but ``finished`` ends with the
+resume command. A stop that came before the sweep was recorded says that nothing was (and how to start it again).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from geoadapt.commands._args import quiet_mlflow
 
 #: The exit code of each outcome (a stop on SIGTERM: 143).
-EXIT_CODES = {"finished": 0, "cancelled": 130, "interrupted": 130, "failed": 1}
+EXIT_CODES = {"finished": 0, "stopped": 130, "cancelled": 130, "interrupted": 130, "failed": 1}
 
 
 @contextlib.contextmanager
@@ -58,8 +58,9 @@ def report_outcome(outcome) -> int:
     if outcome.state == "failed":
         _say(f"failed ({outcome.error}) with {counts}; once the cause is fixed, resume with: {resume}")
         return EXIT_CODES["failed"]
-    how = "cancelled" if outcome.state == "cancelled" else "interrupted" + (
-        f" ({outcome.signal})" if outcome.signal else "")
+    how = {"stopped": "stopped (gracefully: its running trials finished, no new one started)",
+           "cancelled": "cancelled"}.get(outcome.state)
+    how = how or "interrupted" + (f" ({outcome.signal})" if outcome.signal else "")
     _say(f"{how} with {counts}; resume with: {resume}")
     return 143 if outcome.signal == "SIGTERM" and outcome.state == "interrupted" else EXIT_CODES[outcome.state]
 
@@ -105,7 +106,7 @@ def run_action(args: argparse.Namespace) -> int:
     sweep_dir = None
     with _stops_as_interrupts():
         try:
-            loaded = load_spec(args.spec)
+            loaded = load_spec(args.spec, args.overrides)
             check_task_of(loaded.spec)
             if args.dry_run:
                 print(json.dumps(dry_run(loaded, args.show), indent=1, default=str))
@@ -117,7 +118,9 @@ def run_action(args: argparse.Namespace) -> int:
             outcome = run_sweep(loaded, address=args.address, tracking_uri=args.tracking_uri, storage=args.storage,
                                 progress=not args.quiet, verbose=args.verbose)
         except KeyboardInterrupt:
-            return _stopped_early(sweep_dir, f"geoadapt sweep run {args.spec}")
+            from geoadapt.sweep.spec.overrides import command_args
+
+            return _stopped_early(sweep_dir, f"geoadapt sweep run {args.spec}{command_args(args.overrides)}")
     return report_outcome(outcome)
 
 
@@ -142,7 +145,11 @@ def dry_run(loaded, show: int) -> dict:
     spec, plan = loaded.spec, loaded.plan
     out: dict = {"sweep": spec.name, "algorithm": spec.search.algorithm, "spec_hash": loaded.hash,
                  "seeds_per_trial": spec.seeds_per_trial, "seeds_aggregate": spec.aggregate,
-                 "metric_reduction": spec.metric_reduction, "trials": plan.total}
+                 "metric_reduction": spec.metric_reduction, "trials": plan.total, "set": list(loaded.overrides)}
+    if loaded.overrides:  # the spec as the overrides left it, as it is recorded
+        import yaml  # noqa: PLC0415
+
+        out["spec"] = yaml.safe_load(loaded.text)
     if plan.trials is None:  # model-based search: the sampler proposes configs as results arrive
         import optuna  # noqa: PLC0415 (only a dry run of model-based search draws configs)
 
@@ -190,7 +197,7 @@ def refuse_existing(loaded, storage: str | None) -> None:
     more = f"; and {len(changes) - _SHOWN_CHANGES} more" if len(changes) > _SHOWN_CHANGES else ""
     raise UsageError(f"sweep {name!r} already exists at {sweep_dir} with another spec ({len(changes)} field"
                      f"{'s' if len(changes) > 1 else ''} differ: {shown}{more}): {resume} (its recorded spec), or "
-                     "give this spec another name (its name:) to run it as a new sweep")
+                     "give this spec another name (its name:, or --set name=NEW) to run it as a new sweep")
 
 
 def _resumable(args: argparse.Namespace) -> bool:
@@ -211,11 +218,25 @@ def _resumable(args: argparse.Namespace) -> bool:
     return True
 
 
+def _say_champion(row: dict) -> None:
+    """Where ``--register``'s alias points now, and why it moved or stayed."""
+    decision, where = row["champion"], row["alias_uri"]
+    if decision["moved"]:
+        _say(f"{where} -> version {decision['version']} ({decision['reason']})")
+    elif decision["version"] == str(row["version"]):
+        _say(f"{where} stays at version {decision['version']} ({decision['reason']})")
+    else:
+        _say(f"{where} stays at version {decision['version']}: {decision['reason']}; this sweep's best is version "
+             f"{row['version']} ({row['uri']}); --force moves the alias to it")
+
+
 def best_action(args: argparse.Namespace) -> int:
     from geoadapt.errors import UsageError
     from geoadapt.sweep.records import best_document, best_text, load_sweep, rank_configs, reevaluate, write_atomic
     from geoadapt.sweep.spec import parse_spec
 
+    if args.force and not args.register:
+        raise UsageError("--force: moves the alias of --register MODEL; give --register")
     sweep = load_sweep(args.sweep, args.storage)
     ranked = rank_configs(sweep)
     if not ranked:
@@ -233,7 +254,9 @@ def best_action(args: argparse.Namespace) -> int:
         quiet_mlflow()
         from geoadapt.sweep.tracking.registry import register_winners
 
-        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri, args.alias)
+        summary["registered"] = register_winners(sweep, best, args.register, args.tracking_uri, args.alias,
+                                                 force=args.force)
+        _say_champion(summary["registered"][0])
     if args.reevaluate:
         if args.address:
             import os

@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from geoadapt.commands._adapter_source import SOURCE_HELP, add_tracking_uri, load_source, scores
+from geoadapt.commands._adapter_source import SOURCE_HELP, add_tracking_uri, check_source, load_source, scores
 from geoadapt.commands._args import (
     GOAL_METAVAR,
     add_task_argument,
@@ -47,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.source is not None:
+        check_source(args.source, args.tracking_uri)  # before torch and MLflow: a missing one is said at once
     import torch  # heavy imports: see the note at the imports
 
     from geoadapt.evaluation import PolicyActor, evaluate

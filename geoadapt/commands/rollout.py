@@ -8,7 +8,7 @@ import argparse
 import json
 from pathlib import Path
 
-from geoadapt.commands._adapter_source import SOURCE_HELP, add_tracking_uri, load_source, scores
+from geoadapt.commands._adapter_source import SOURCE_HELP, add_tracking_uri, check_source, load_source, scores
 from geoadapt.commands._args import (
     GOAL_METAVAR,
     TaskParam,
@@ -37,6 +37,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.artifacts is not None and not args.artifacts.is_dir():  # before torch and MLflow, as check_source
+        from geoadapt.errors import UsageError
+
+        raise UsageError(f"--artifacts {args.artifacts}: no such artifacts directory")
+    given = str(next(s for s in (args.source, args.artifacts, args.run_id) if s is not None))
+    check_source(given, args.tracking_uri)
     import numpy as np
     import torch
     from PIL import Image
@@ -46,7 +52,6 @@ def run(args: argparse.Namespace) -> int:
     from geoadapt.trial import render_episode
 
     torch.set_num_threads(1)
-    given = next(s for s in (args.source, args.artifacts, args.run_id) if s is not None)
     loaded = load_source(given, args.tracking_uri)
     task = loaded.config.task_spec
     doc, goal, env = scores(loaded, args.goal, args.env, args.episodes, args.seed)

@@ -4,7 +4,8 @@
 ``run`` validates the spec (any error: one line naming the field, exit 2, before Ray starts), then runs it on
 an in-process Ray bound to 127.0.0.1 (or the cluster at ``--address`` / ``RAY_ADDRESS``), tracking every trial in
 MLflow (``--tracking-uri``, the spec's ``tracking.uri``, ``MLFLOW_TRACKING_URI``, else ``sqlite:///./mlflow.db``).
-``--dry-run`` prints the trial count and the first trials' configs and starts nothing. ``resume`` finishes a
+``--dry-run`` prints the trial count and the first trials' configs and starts nothing; ``--set KEY=VALUE`` changes
+a value of the spec first (:mod:`geoadapt.sweep.spec.overrides`). ``resume`` finishes a
 sweep whose driver stopped; no finished trial runs again, no trial gets a second MLflow run. ``diff`` prints what
 differs between two sweeps' specs and recorded versions; ``best`` writes the best configs as a runnable spec and,
 with ``--reevaluate N``, re-runs them on N fresh seeds beside the sweep's estimate. ``list``, ``status``,
@@ -27,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from geoadapt.commands import _sweep_jobs, _sweep_run
-from geoadapt.commands._args import alias_name, model_name, positive_int, writable_file
+from geoadapt.commands._args import alias_name, model_name, positive_int, set_argument, writable_file
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
 STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
@@ -51,7 +52,9 @@ def _run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI (default: spec, MLFLOW_TRACKING_URI, "
                    "else sqlite:///./mlflow.db)")
     r.add_argument("--storage", metavar="DIR", help="root of sweep directories (default: spec, else ./sweep_runs)")
-    r.add_argument("--dry-run", action="store_true", help="validate, print the trial count and first configs")
+    set_argument(r)
+    r.add_argument("--dry-run", action="store_true", help="validate, print the trial count and first configs (and "
+                   "the spec as --set left it)")
     r.add_argument("--show", type=positive_int, default=5, metavar="N", help="configs the dry run prints")
     _output_args(r)
 
@@ -116,8 +119,10 @@ def _best_args(b: argparse.ArgumentParser) -> None:
                    help="register each config's best trial (its adapter model) as a version of MODEL in the MLflow "
                    "model registry (a trial registered before keeps its version); prints JSON")
     b.add_argument("--alias", type=alias_name, default="champion", metavar="ALIAS",
-                   help="with --register: the alias of the best config's version (default champion: it loads as "
-                   "models:/MODEL@champion)")
+                   help="with --register: the alias of the best config's version, moved only where it beats the "
+                   "version the alias names on the sweep's metric (it loads as models:/MODEL@ALIAS)")
+    b.add_argument("--force", action="store_true", help="with --register: move the alias to the best config's "
+                   "version even where it does not beat the current one")
     b.add_argument("--tracking-uri", metavar="URI", help="MLflow tracking URI for --register (default: the sweep's)")
     b.add_argument("--quiet", action="store_true", help="no live progress on stderr")
 
@@ -168,11 +173,12 @@ def _diff(args: argparse.Namespace) -> int:
 ACTIONS: dict[str, Action] = {
     "run": Action("validate a spec and run its sweep", "validate a spec and run it", _run_args,
                   _sweep_run.run_action),
-    "resume": Action("finish a stopped sweep", "finish a stopped sweep (cancelled, interrupted or failed)",
+    "resume": Action("finish a stopped sweep", "finish a sweep that did not finish (stopped, cancelled, "
+                     "interrupted or failed)",
                      _resume_args, _sweep_run.resume_action),
     "list": Action("every sweep under a storage root: status, done/total, best", "every sweep under --storage: its "
-                   "status (running, finished, cancelled, interrupted, failed), trials done of total and best value "
-                   "so far, from the sweep directories alone", _list_args, _list),
+                   "status (running, finished, stopped, cancelled, interrupted, failed), trials done of total and "
+                   "best value so far, from the sweep directories alone", _list_args, _list),
     "status": Action("one sweep's status and its running trials", "one sweep's status, trials done of total, best "
                      "so far and running trials", _status_args, _status),
     "cancel": Action("stop a running sweep now so that resume finishes it", "stop a running sweep now (SIGINT to "
@@ -181,7 +187,7 @@ ACTIONS: dict[str, Action] = {
                      _cancel_args, _cancel),
     "stop": Action("stop a running sweep: now, or --graceful (running trials finish)", "stop a running sweep. "
                    "Without --graceful as `sweep cancel` does; with --graceful no new trial starts, the running "
-                   "ones finish, then the driver ends the sweep as cancelled (resumable)", _stop_args, _cancel),
+                   "ones finish, then the driver ends the sweep as stopped (resumable)", _stop_args, _cancel),
     "submit": Action("run a sweep as a Ray Job on a cluster and return", "validate a spec and submit its sweep as "
                      "a Ray Job (the spec and options travel with it); prints the job id, the sweep name and the "
                      "MLflow tracking URI, and returns. A resubmitted name resumes its sweep",

@@ -21,7 +21,7 @@ THRESHOLD = 0.9
 NON_CONFIG_PARAMS = {"seed", "eval_episodes", "train_eval_episodes", "base_policies", "name"}
 #: Trial fields shown only when set to other than their default (``selection``'s is ``states``; runs logged before
 #: the field existed, which have no such param, selected by ``train`` and say so nowhere).
-QUIET_DEFAULTS = {"selection": "states"}
+QUIET_DEFAULTS = {"selection": "states", "clip_actions": "False"}
 
 
 def _is_condition(key: str) -> bool:
