@@ -79,7 +79,8 @@ def test_on_a_base_goal_the_kept_member_drives_there(target_class, optimiser, tm
 @pytest.mark.smoke
 def test_a_base_that_already_goes_where_the_demo_goes_is_kept_as_it_is_unless_the_dynamics_changed(tmp_path):
     """On a base's own goal, nothing shifted, a class that maps no observations keeps that base unadapted
-    ("base"); under changed dynamics (mirrored steering) its fit is kept, as the states cannot show that change."""
+    ("base"); under changed dynamics (mirrored steering) action alignment keeps its prior there, the actuator
+    symmetry the demo's actions show ("prior"), and without a prior the fit, as the states cannot show that change."""
     from geoadapt.adapters import build_adapter
     from geoadapt.policies.store import load_store
 
@@ -87,12 +88,15 @@ def test_a_base_that_already_goes_where_the_demo_goes_is_kept_as_it_is_unless_th
               "iterations": 3, "eval_episodes": 2}
     nominal = run_trial(config, cache_dir=tmp_path)
     own = _base_name(BASE_GOALS[1])
-    assert nominal.info["member_kept"] == {own: "base"}
+    assert nominal.info["member_kept"] == {_base_name(g): "base" if _base_name(g) == own else "fit"
+                                           for g in BASE_GOALS}
     entries = load_store(TrialConfig(**config).store)
     identity = build_adapter("action_align", [e.policy for e in entries], nominal.info["chosen_base_index"])
     assert all((nominal.adapter_state[k] == v.detach().numpy()).all() for k, v in identity.state_dict().items())
     mirrored = run_trial({**config, "env": {"steer_gain": -1.0}}, cache_dir=tmp_path)
-    assert own not in mirrored.info.get("member_kept", {})
+    assert mirrored.info["member_kept"][own] == "prior" and mirrored.info["chosen_base"] == own
+    without = run_trial({**config, "env": {"steer_gain": -1.0}, "prior": "identity"}, cache_dir=tmp_path)
+    assert own not in without.info.get("member_kept", {})
 
 
 @pytest.mark.smoke

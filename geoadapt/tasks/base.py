@@ -54,17 +54,28 @@ class Geometry:
     plane and do not translate. ``action_vectors``: action index pairs that are world-frame vectors on the plane (a
     Cartesian displacement), which a rotation of the frame would rotate too: an observation alignment alone cannot
     express a rotation of such a task (its actions would need rotating back), only its translations.
-    ``length_scale``: a typical distance of the task (metres), the scale of a prior's search over shifts."""
+    ``length_scale``: a typical distance of the task (metres), the scale of a prior's search over shifts.
+
+    What the task's actuators may do, the symmetries of its action space (the candidates of action alignment's
+    prior, :mod:`geoadapt.adapters.action_symmetry`): ``action_flips``, action indices an actuator may drive
+    inverted (a motor wired the other way); ``action_swaps``, disjoint index pairs it may swap (crossed wiring);
+    ``action_offsets``, indices it may bias (a misaligned rack). None declared: the identity alone."""
 
     positions: tuple[tuple[int, ...], ...]
     planar_vectors: tuple[tuple[int, int], ...] = ()
     action_vectors: tuple[tuple[int, int], ...] = ()
     length_scale: float = 1.0
+    action_flips: tuple[int, ...] = ()
+    action_swaps: tuple[tuple[int, int], ...] = ()
+    action_offsets: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         dims = {len(p) for p in self.positions}
         if not self.positions or len(dims) != 1 or dims.pop() not in (2, 3):
             raise ValueError("Geometry.positions must be one or more groups of 2 or of 3 indices, all alike")
+        swapped = [i for pair in self.action_swaps for i in pair]
+        if any(len(pair) != 2 for pair in self.action_swaps) or len(set(swapped)) != len(swapped):
+            raise ValueError("Geometry.action_swaps must be disjoint pairs of action indices")
 
     @property
     def obs_rotation(self) -> bool:

@@ -90,7 +90,8 @@ class CarGoal(Task):
     (steer, gas, brake); success within 2.5 m of the goal, 1,000 decisions at most.
 
     Geometry: a rigid motion of the plane moves the position and rotates the heading and the velocity; yaw rate and
-    steering are unchanged."""
+    steering are unchanged. Its actuator may mirror and offset the steering (the symmetries action alignment's
+    prior searches)."""
 
     name = "cargoal"
     obs_dim, act_dim, goal_dim = OBS_DIM, ACT_DIM, 2
@@ -98,7 +99,9 @@ class CarGoal(Task):
     target_goal = TARGET_GOAL
     max_episode_steps = MAX_EPISODE_STEPS
     train_episode_steps = 200  # geoadapt.rl.base_policies: a good policy needs ~55
-    geometry = Geometry(positions=(OBS_POSITION,), planar_vectors=OBS_PLANAR_VECTORS, length_scale=3.0)
+    # the actuator's symmetries: the steering may be mirrored and offset (CarGoalParams' steer_gain, steer_offset)
+    geometry = Geometry(positions=(OBS_POSITION,), planar_vectors=OBS_PLANAR_VECTORS, length_scale=3.0,
+                        action_flips=(0,), action_offsets=(0,))
     action_box = ((-1.0, 0.0, 0.0), (1.0, 1.0, 1.0))  # steer, gas, brake
     store = "base_policies"
     expert_version = "pursuit-speed-v1"

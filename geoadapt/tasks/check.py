@@ -117,7 +117,7 @@ def check_geometry(task: Task) -> None:
     for group in (*geometry.positions, *geometry.planar_vectors):
         _require(all(0 <= i < task.obs_dim for i in group), f"observation indices {tuple(group)} outside "
                  f"obs_dim {task.obs_dim}")
-    for pair in geometry.action_vectors:
+    for pair in (*geometry.action_vectors, *geometry.action_swaps, geometry.action_flips, geometry.action_offsets):
         _require(all(0 <= i < task.act_dim for i in pair), f"action indices {tuple(pair)} outside act_dim "
                  f"{task.act_dim}")
     _require(geometry.shift_dim == task.goal_dim, f"positions are groups of {geometry.shift_dim} indices, goals "

@@ -33,6 +33,8 @@ class Member:
     label: str
     adapter: Adapter
     fit: FitResult
+    identity: torch.Tensor | None = None
+    """the class's own identity parameters (the adapter as built, before any prior), where the selection needs them"""
 
 
 @dataclass
@@ -112,8 +114,9 @@ class MemberFitter:
 
     def fit_keeping_start(self, index: int | None, label: str, demos: Demos
                           ) -> tuple[Member, dict[str, float] | None, torch.Tensor]:
-        """The member over base ``index`` fitted on ``demos`` (its prior, then the optimiser): (member, its prior,
-        the parameters the optimiser started from: the prior, or the class's identity where it has none)."""
+        """The member over base ``index`` fitted on ``demos`` (its prior, then the optimiser, the class's identity
+        kept as ``member.identity``): (member, its prior, the parameters the optimiser started from: the prior, or
+        the class's identity where it has none)."""
         member, prior, start = self._fit(index, label, demos, False, keep_prior=True, keep_start=True)
         assert start is not None
         return member, prior, start
@@ -136,6 +139,7 @@ class MemberFitter:
         adapter = build_adapter(config.target_class, self.policies, index, seed=config.seed, fields=self.fields,
                                 task=config.task_spec)
         self.current[:] = [adapter]
+        identity = adapter.get_flat().clone() if keep_start else None
         # the switching loss's weight, where the class has one (DEFAULT_ALPHA otherwise, unused by its loss)
         objective = self.objective = default_objective(adapter, getattr(self.fields, "alpha", None))
         evidence = self.evidence(index, demos) if demos is not None and self.needs_evidence else None
@@ -154,7 +158,7 @@ class MemberFitter:
         fit = self.optimiser.fit(adapter, context, budget)
         self.env_steps += fit.env_steps
         self.iterations += fit.iterations
-        return Member(index, label, adapter, fit), prior, at_prior
+        return Member(index, label, adapter, fit, identity), prior, at_prior
 
 
 def _prepare(adapter: Adapter, objective: ImitationLoss, demos: Demos | None, config: TrialConfig,

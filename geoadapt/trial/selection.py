@@ -135,8 +135,9 @@ class StateSelection(Selection):
     """Every member fitted on every demo; where its class has a prior, the prior alone is kept unless the fit's
     state evidence is better (the optimiser may not carry T away from what the states show); the member kept is the
     one of lowest evidence score, near-equal scores (:data:`EVIDENCE_TIE`) going to the lower training loss. A class
-    that maps no observations keeps a base that already goes where the demo goes (:func:`evidence_choice`); where
-    none does, the states cannot see what its fits do, and the training loss chooses. Each member's evidence is in
+    that maps no observations keeps a base that already goes where the demo goes, as it is in nominal dynamics and
+    through its prior (an actuator symmetry) under changed ones (:func:`evidence_choice`); where none is kept so,
+    the states cannot see what its fits do, and the training loss chooses. Each member's evidence is in
     ``info["member_evidence"]``."""
 
     name = "states"
@@ -160,10 +161,11 @@ class StateSelection(Selection):
             scored.append((evidence[label]["score"], member))
         least = min(score for score, _ in scored)
         near = [m for score, m in scored if score <= least + EVIDENCE_TIE * max(abs(least), 1.0)]
-        if "base" not in kept.values() and all(m.adapter.observation_map() is None for _, m in scored):
-            # a class that maps no observations, and no base already goes where the demo goes: its fits redirect
-            # the bases in ways the states cannot see, so the training loss ranks them (as ``train`` does)
-            near = [m for _, m in scored]
+        if all(m.adapter.observation_map() is None for _, m in scored):
+            # a class that maps no observations keeps a member whose base already goes where the demo goes, as it is
+            # or through its prior (_unmapped_choice); where none is kept so, its fits redirect the bases in ways the
+            # states cannot see, and the training loss ranks them (as ``train`` does)
+            near = [m for _, m in scored if kept.get(m.label) in ("base", "prior")] or [m for _, m in scored]
         best = min(near, key=lambda m: m.fit.selection_loss)
         losses = {m.label: m.fit.selection_loss for _, m in scored}
         return Ensemble(best, fitter.objective, losses, priors, fitter.env_steps, fitter.iterations, any_diverged,
@@ -175,24 +177,25 @@ class StateSelection(Selection):
 OWN_GOAL_END = 4.0
 
 
+def goes_there(evidence: dict[str, float]) -> bool:
+    """A member's base already goes where the demo goes: the demo's goal within :data:`OWN_GOAL_END` spreads of the
+    base's own (its evidence, :meth:`geoadapt.evidence.StateEvidence.score_of`; never for unusable evidence)."""
+    return evidence["end"] <= OWN_GOAL_END
+
+
 def evidence_choice(member: Member, evidence: StateEvidence, start: torch.Tensor, has_prior: bool = True,
                     nominal: bool = False) -> tuple[Member, dict[str, float], str | None]:
     """The member with its prior alone or its fit, whichever the state evidence favours (the prior on a tie, and
     for a fit that diverged), its evidence, and "prior"/"fit"/"base".
 
-    A class that maps no observations (action alignment, re-alignment, the residual) has the same state evidence
-    fitted or not; its fit is kept unless the base alone already goes where the demo goes, in the dynamics it was
-    trained in (``nominal``: the trial changes no env parameter): then the base as it is ("base", the class's
-    identity ``start``). Its imitation loss cannot say so: on a base's own goal with nothing shifted, the base's
-    loss is 3-12 times its fit's (the fit copies the expert's style), and the fit drives worse."""
+    A class that maps no observations has the same state evidence fitted or not (:func:`_unmapped_choice`)."""
     adapter = member.adapter
     fitted = evidence.score_of(*(adapter.observation_map() or (None, None)))
     if member.fit.diverged or not math.isfinite(fitted["score"]):
         fitted = {**fitted, "score": math.inf}
+    if adapter.observation_map() is None:
+        return _unmapped_choice(member, fitted, start, has_prior, nominal)
     if not has_prior:
-        if adapter.observation_map() is None and nominal and evidence.usable and fitted["end"] <= OWN_GOAL_END:
-            adapter.set_flat(start)
-            return replace(member, fit=replace(member.fit, diverged=False)), fitted, "base"
         return member, fitted, None
     at_prior = start
     fit_flat = adapter.get_flat().clone()
@@ -203,6 +206,28 @@ def evidence_choice(member: Member, evidence: StateEvidence, start: torch.Tensor
             "prior"
     adapter.set_flat(fit_flat)
     return member, {**fitted, "prior_score": prior["score"]}, "fit"
+
+
+def _unmapped_choice(member: Member, fitted: dict[str, float], start: torch.Tensor, has_prior: bool,
+                     nominal: bool) -> tuple[Member, dict[str, float], str | None]:
+    """:func:`evidence_choice` for a class that maps no observations (action alignment, re-alignment, the residual):
+    its fit is kept unless the base alone already goes where the demo goes (:func:`goes_there`). Then, in the
+    dynamics the base was trained in (``nominal``: the trial changes no env parameter), the base as it is ("base",
+    the class's identity ``member.identity``, else ``start``); under changed dynamics the class's prior alone
+    ("prior", ``start``), the actuator symmetry the demo's actions show (action alignment's), where it has one.
+
+    Its imitation loss cannot say so. On a base's own goal with nothing shifted, the base's loss is 3-12 times its
+    fit's (the fit copies the expert's style), and the fit drives worse; with the steering mirrored and offset, the
+    full affine fit of the goal's own base drives 0.26-1.00 where the exact symmetry, of higher loss, drives 1.00
+    (docs/results/actuator.md)."""
+    if not goes_there(fitted) or not (nominal or has_prior):
+        return member, fitted, "fit" if has_prior else None
+    adapter = member.adapter
+    if nominal:
+        adapter.set_flat(member.identity if member.identity is not None else start)
+    else:
+        adapter.set_flat(start)
+    return replace(member, fit=replace(member.fit, diverged=False)), fitted, "base" if nominal else "prior"
 
 
 #: The selection modes by name (``TrialConfig.selection``).
