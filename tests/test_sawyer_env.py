@@ -438,3 +438,38 @@ def test_the_arm_without_its_extra_and_a_goal_outside_its_workspace_are_one_line
         assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
         assert "goal" in run.stderr and "Traceback" not in run.stderr
     assert not out.exists()
+
+
+@pytest.mark.exact
+def test_an_inverted_axis_executes_the_mirrored_command_and_the_expert_compensates_it() -> None:
+    """``y_gain=-1``, ``gripper_gain=-1``: stepping the command a is stepping the nominal arm with a's y and gripper
+    negated, to the last bit; the expert's command under those gains is the nominal expert's, negated there."""
+    flip = np.array([1.0, -1.0, 1.0, -1.0], dtype=np.float32)
+    inverted = SawyerReachVectorEnv(num_envs=3, goal=BASE_GOALS[1], y_gain=-1.0, gripper_gain=-1.0)
+    nominal = SawyerReachVectorEnv(num_envs=3, goal=BASE_GOALS[1])
+    obs, _ = inverted.reset(seed=5)
+    np.testing.assert_array_equal(nominal.reset(seed=5)[0], obs)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        a = rng.uniform(-1.5, 1.5, (3, ACT_DIM)).astype(np.float32)
+        obs, *_ = inverted.step(a)
+        np.testing.assert_array_equal(nominal.step(np.clip(a, -1, 1) * flip)[0], obs)
+    expert = sawyer_expert_action(obs, BASE_GOALS[1])
+    np.testing.assert_array_equal(sawyer_expert_action(obs, BASE_GOALS[1], gains=(1.0, -1.0, 1.0, -1.0)),
+                                  expert * flip)
+    halved = sawyer_expert_action(obs, BASE_GOALS[1], gains=(2.0, 1.0, 0.0, 1.0))
+    np.testing.assert_allclose(halved[:, 0], expert[:, 0] / 2)
+    assert not halved[:, 2].any()  # an axis of gain 0: nothing to command
+
+
+@pytest.mark.exact
+def test_the_arms_actuator_parameters_are_the_tasks_and_change_its_expert() -> None:
+    from geoadapt.tasks import get_task
+
+    task = get_task("sawyer_reach")
+    assert task.env_kwargs({"y_gain": -1}) == {"y_gain": -1.0}
+    with pytest.raises(ValueError, match="unknown parameter 'yaw_gain'"):
+        task.env_kwargs({"yaw_gain": -1})
+    assert task.expert_id({"x_gain": -1.0}) != task.expert_id({})
+    assert task.env_defaults() == {"x_gain": 1.0, "y_gain": 1.0, "z_gain": 1.0, "gripper_gain": 1.0}
+    assert task.geometry.action_flips == (0, 1, 2, 3)

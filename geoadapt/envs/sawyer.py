@@ -15,7 +15,9 @@ start, so 4:11 and 22:29 are (nearly) constant.
 
 ## Action
 ``Box(-1, 1, (4,))``: hand displacement ``x, y, z`` (1 means 1 cm per step; the mocap target is clipped to
-the box ``MOCAP_LOW..MOCAP_HIGH``) and the gripper effort.
+the box ``MOCAP_LOW..MOCAP_HIGH``) and the gripper effort. The actuator's gains ``x_gain, y_gain, z_gain,
+gripper_gain`` (1 by default; -1 drives that axis inverted, a motor wired the other way) scale the clipped command,
+clipped again to [-1, 1]: the action space is unchanged.
 
 ## Success, episode end
 Success is Meta-World's reach success: the tool centre point (``tcp``, midway between the two finger sites,
@@ -139,6 +141,10 @@ class SawyerReachVectorEnv(VectorEnv):
         settle_frames: int | None = 10,
         reward_weights: SawyerRewardWeights | None = None,
         render_mode: str | None = None,
+        x_gain: float = 1.0,
+        y_gain: float = 1.0,
+        z_gain: float = 1.0,
+        gripper_gain: float = 1.0,
     ) -> None:
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -157,6 +163,9 @@ class SawyerReachVectorEnv(VectorEnv):
         self.settle_frames = None if settle_frames is None else int(settle_frames)
         self.frame_skip = FRAME_SKIP
         self.reward_weights = reward_weights or SawyerRewardWeights()
+        #: the actuator's gain per action dimension (the module docstring's Action); None: all 1, nothing scaled
+        gains = np.array([x_gain, y_gain, z_gain, gripper_gain], dtype=np.float64)
+        self.action_gain = None if np.all(gains == 1.0) else gains
         self.render_mode = None
         self.set_goals(goals if goals is not None else [goal if goal is not None else BASE_GOALS[0]])
         self._check_starts()
@@ -212,7 +221,7 @@ class SawyerReachVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         sim = self._sim
         held = self._held
-        sim.step(as_actions(actions, self.num_envs), ~held if held.any() else None)
+        sim.step(self._actuated(as_actions(actions, self.num_envs)), ~held if held.any() else None)
         obs = sim.observe(clip=True).astype(np.float32)
         if held.any():  # a held arm keeps its last observation (observe moved its previous-frame copy on)
             obs[held] = self._last_obs[held]
@@ -227,6 +236,12 @@ class SawyerReachVectorEnv(VectorEnv):
         else:
             truncated &= False
         return obs, reward.astype(np.float64), success, truncated, dist
+
+    def _actuated(self, a: np.ndarray) -> np.ndarray:
+        """The clipped commands ``a`` as the actuator executes them: times its gains, clipped to [-1, 1] again."""
+        if self.action_gain is None:
+            return a
+        return np.clip(a * self.action_gain.astype(a.dtype), -1, 1)
 
     # -- Gymnasium VectorEnv API ----------------------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None):
@@ -321,19 +336,25 @@ class SawyerReachEnv(gym.Env):
 EXPERT_GAIN = 5.0  # Meta-World's SawyerReachV3Policy: move(hand, to_xyz=goal, p=5.0)
 
 
-def sawyer_expert_action(obs: np.ndarray, goals: np.ndarray) -> np.ndarray:
+def sawyer_expert_action(obs: np.ndarray, goals: np.ndarray, gains: Sequence[float] | None = None) -> np.ndarray:
     """Meta-World's scripted ``SawyerReachV3Policy`` given the true goal, batched: actions ``(n, 4)`` float32
     for observations ``(n, 39)`` and goals ``(n, 3)`` (or one goal ``(3,)``).
 
     The policy reads the goal from obs[36:39], which the goal-hidden observation leaves zero; this is its
     action with the goal written there: ``5 * (goal - hand)`` for the hand and 0 for the gripper, clipped to
-    the action box (the env clips too, so the executed motion is the same).
+    the action box (the env clips too, so the executed motion is the same). ``gains``: the actuator's (the env's
+    ``x_gain`` ... ``gripper_gain``), which the expert compensates as one who knows the arm would: the command that
+    the actuator turns into that motion (divided by the gain, clipped; 0 on an axis of gain 0).
     """
     obs = np.atleast_2d(np.asarray(obs))
     goals = np.broadcast_to(np.asarray(goals, dtype=np.float64), (len(obs), GOAL_DIM))
     action = np.zeros((len(obs), ACT_DIM), dtype=np.float32)
     action[:, :3] = EXPERT_GAIN * (goals - obs[:, 0:3])
-    return np.clip(action, -1.0, 1.0)
+    action = np.clip(action, -1.0, 1.0)
+    if gains is None:
+        return action
+    g = np.asarray(gains, dtype=np.float32)
+    return np.clip(np.divide(action, g, out=np.zeros_like(action), where=g != 0), -1.0, 1.0)
 
 
 if SAWYER_ENV_ID not in registry:

@@ -22,10 +22,29 @@ from dataclasses import asdict
 from typing import Any
 
 import numpy as np
+import pydantic
 
 from geoadapt.envs import sawyer
 from geoadapt.goals import Goal
-from geoadapt.tasks.base import Geometry, Task, register
+from geoadapt.tasks.base import EnvParams, Geometry, RealParam, Task, register
+
+#: The actuator's parameters (SawyerReachParams), in the order of the action's dimensions.
+GAINS = ("x_gain", "y_gain", "z_gain", "gripper_gain")
+
+
+def _gain(axis: str) -> Any:
+    return pydantic.Field(None, ge=-10, le=10, description=f"{axis} motion = gain * command, clipped to [-1, 1]; "
+                          "-1 drives it inverted [1]")
+
+
+class SawyerReachParams(EnvParams):
+    """The arm's actuator (:class:`~geoadapt.envs.sawyer.SawyerReachVectorEnv`'s gains): every field None by
+    default, meaning 1."""
+
+    x_gain: RealParam | None = _gain("hand x")
+    y_gain: RealParam | None = _gain("hand y")
+    z_gain: RealParam | None = _gain("hand z")
+    gripper_gain: RealParam | None = _gain("gripper effort")
 
 
 @register
@@ -38,7 +57,9 @@ class SawyerReach(Task):
     base_goals = sawyer.BASE_GOALS
     target_goal = sawyer.TARGET_GOAL
     max_episode_steps = sawyer.MAX_EPISODE_STEPS
-    geometry = Geometry(positions=sawyer.OBS_POSITIONS, action_vectors=((0, 1),), length_scale=0.1)
+    # the actuator's symmetries: any axis, and the gripper, may be driven inverted (SawyerReachParams' gains)
+    geometry = Geometry(positions=sawyer.OBS_POSITIONS, action_vectors=((0, 1),), length_scale=0.1,
+                        action_flips=(0, 1, 2, 3))
     store = "sawyer_reach"
     goal_reaching = True  # success: the tool centre point within 5 cm of the goal, which ends the episode
     extra, requires = "metaworld", ("metaworld", "mujoco")
@@ -54,8 +75,22 @@ class SawyerReach(Task):
     def make_vec(self, num_envs: int, goal: Goal | None = None, **kwargs: Any) -> sawyer.SawyerReachVectorEnv:
         return sawyer.SawyerReachVectorEnv(int(num_envs), goal=goal, **kwargs)
 
+    params_model = SawyerReachParams
+
+    def env_defaults(self) -> dict[str, Any]:
+        return dict.fromkeys(GAINS, 1.0)
+
+    def expert_id(self, env_params: dict[str, Any]) -> str:
+        """Under changed gains the expert compensates them: another expert, for the demo cache."""
+        return self.expert_version + ("+actuated-v1" if any(env_params.get(k) is not None for k in GAINS) else "")
+
     def expert(self, obs: np.ndarray, goals: np.ndarray, **env_params: Any) -> np.ndarray:
-        return sawyer.sawyer_expert_action(obs, goals)
+        """Meta-World's scripted policy; under changed gains it compensates them
+        (:func:`geoadapt.envs.sawyer.sawyer_expert_action`)."""
+        if not any(env_params.get(k) is not None for k in GAINS):
+            return sawyer.sawyer_expert_action(obs, goals)
+        gains = [1.0 if env_params.get(k) is None else float(env_params[k]) for k in GAINS]
+        return sawyer.sawyer_expert_action(obs, goals, gains)
 
     def goal_name(self, goal) -> str:
         """``az90`` for a goal on the goal circle at a whole azimuth in degrees, else its coordinates in millimetres,
