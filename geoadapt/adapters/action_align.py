@@ -36,6 +36,8 @@ class ActionAlign(SingleBaseAdapter):
     name = "action_align"
     geometric = True
     fields_model = ActionAlignFields
+    #: its prior is the answer where the demo's states confirm it (kept alone there) and only a start elsewhere
+    refines_prior = False
 
     @classmethod
     def build(cls, bases: Sequence[GaussianMLPPolicy], base_index: int | None, fields: ClassFields,

@@ -147,6 +147,10 @@ class Adapter(nn.Module):
     fields_model: ClassVar[type[ClassFields]] = ClassFields
     #: the report draws this class's trajectory first (the paper's Fig. 2 shows a base re-used by alignment)
     report_trajectory_first: ClassVar[bool] = False
+    #: the optimiser refines the class's prior near where it lies (True: a prior close to the answer, obs_align's
+    #: rigid T; CEM then starts with a small sigma) or searches from it as widely as from the identity (False: a
+    #: prior that is the answer where the states confirm it, kept alone there, and only a start elsewhere)
+    refines_prior: ClassVar[bool] = True
     #: the BC loss of the class (:class:`geoadapt.losses.ImitationLoss`): "nll" (likelihood censored to the action
     #: box: a saturated base mean is no error), "nll_raw" (the plain Gaussian density: the mean itself is pulled
     #: onto the demo action) or "mse_executed" (squared error of the box-clipped mean)

@@ -25,6 +25,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "kernels": ("geoadapt.bench.kernels", "geoadapt's tanh and Adam against torch's own; --trials: whole trials "
                 "both ways"),
     "scaling": ("geoadapt.bench.scaling", "trials per minute of one real sweep on a one-node and a two-node cluster"),
+    "actuator": ("geoadapt.bench.actuator", "action alignment under a changed actuator, member by member: identity, "
+                 "prior, exact map and fits, their loss and success"),
 }
 
 

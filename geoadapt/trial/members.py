@@ -153,7 +153,8 @@ class MemberFitter:
                         iterations=config.iterations)
         context = FitContext(goal=config.goal, demos=demos, batch=batch, objective=objective, seed=config.seed,
                              report=self.report, step_offset=self.iterations, report_every=config.eval_every or 50,
-                             prior_fitted=prior is not None, rollouts=self.rollouts, task=config.task,
+                             prior_fitted=prior is not None and adapter.refines_prior, rollouts=self.rollouts,
+                             task=config.task,
                              env=config.env_kwargs)
         fit = self.optimiser.fit(adapter, context, budget)
         self.env_steps += fit.env_steps
