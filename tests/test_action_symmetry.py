@@ -113,6 +113,30 @@ def test_the_trials_fit_recovers_the_exact_mirrored_and_offset_steering(prior):
         assert ensemble.member_priors == {}
 
 
+@pytest.mark.exact
+@pytest.mark.parametrize("target_class,near", [("action_align", False), ("obs_align", True)])
+def test_cem_searches_near_a_prior_only_where_the_class_refines_it(target_class, near):
+    """obs_align's rigid T is close to the answer (CEM starts with a small sigma about it); action_align's symmetry
+    is kept alone where the states confirm it and is only a start elsewhere (CEM searches from it as widely as from
+    the identity)."""
+    from geoadapt.optim.cem import CEM
+    from geoadapt.trial.members import MemberFitter
+
+    seen: list[bool] = []
+
+    class Recording(CEM):
+        def fit(self, adapter, context, budget):
+            seen.append(context.prior_fitted)
+            return super().fit(adapter, context, budget)
+
+    config = TrialConfig(target_class=target_class, optimiser="cem", goal=BASE_GOALS[1], demo_timesteps=400,
+                         selection="train", prior="rigid", iterations=1, optim={"population": 8})
+    entries = [SimpleNamespace(policy=linear_base(), name="own", goal=BASE_GOALS[1], manifest={})]
+    fitter = MemberFitter(config, entries, Recording(config.optim), None, [], None, None)
+    _, prior, _ = fitter.fit(0, "own", hand_demos(mirrored_and_offset), None)
+    assert prior is not None and seen == [near]
+
+
 class _Evidence:
     """A member's state evidence, given by hand (what StateEvidence.score_of returns)."""
 
@@ -191,3 +215,12 @@ def test_a_mirrored_offset_steering_on_a_base_goal_keeps_that_bases_symmetry(tmp
     assert result.info["chosen_base"] == own and result.info["member_kept"][own] == "prior"
     assert result.info["member_priors"][own]["sign_0"] == -1.0
     assert result.metrics["eval/success_rate"] == 1.0
+
+
+@pytest.mark.learning
+@pytest.mark.parametrize("goal,offset", [(BASE_GOALS[0], 0.05), (BASE_GOALS[1], -0.03), (BASE_GOALS[2], 0.03)])
+def test_action_alignment_drives_a_mirrored_offset_steering_on_every_base_goal(goal, offset, tmp_path):
+    result = run_trial({"target_class": "action_align", "optimiser": "sgd", "goal": goal, "demo_timesteps": 500,
+                        "seed": 1, "eval_episodes": 50, "env": {"steer_gain": -1.0, "steer_offset": offset}},
+                       cache_dir=tmp_path)
+    assert result.info["chosen_base"] == goal_name(goal) and result.metrics["eval/success_rate"] >= 0.9

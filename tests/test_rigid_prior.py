@@ -73,8 +73,9 @@ def test_trial_records_the_rigid_motion_of_every_member_and_identity_skips_it():
 
 
 @pytest.mark.exact
-def test_prior_applies_to_the_observation_alignments_only():
-    with pytest.raises(ValueError, match="prior applies to obs_align and obs_action_align only, not action_align"):
-        TrialConfig(target_class="action_align", optimiser="cem", prior="rigid")
+def test_prior_applies_to_the_alignments_with_a_prior_only():
+    with pytest.raises(ValueError, match="prior applies to obs_align, action_align and obs_action_align only, not "
+                                         "action_realign"):
+        TrialConfig(target_class="action_realign", optimiser="cem", prior="rigid")
     with pytest.raises(ValueError, match="prior"):
         TrialConfig(target_class="obs_align", optimiser="cem", prior="rotation")

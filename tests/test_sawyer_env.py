@@ -473,3 +473,15 @@ def test_the_arms_actuator_parameters_are_the_tasks_and_change_its_expert() -> N
     assert task.expert_id({"x_gain": -1.0}) != task.expert_id({})
     assert task.env_defaults() == {"x_gain": 1.0, "y_gain": 1.0, "z_gain": 1.0, "gripper_gain": 1.0}
     assert task.geometry.action_flips == (0, 1, 2, 3)
+
+
+@pytest.mark.learning
+def test_action_alignment_mends_an_inverted_axis_on_a_base_goal(tmp_path) -> None:
+    from geoadapt.trial import run_trial
+
+    result = run_trial({"task": "sawyer_reach", "target_class": "action_align", "optimiser": "sgd",
+                        "goal": BASE_GOALS[1], "demo_timesteps": 500, "seed": 1, "eval_episodes": 50,
+                        "env": {"y_gain": -1.0}}, cache_dir=tmp_path)
+    own = result.info["chosen_base"]
+    assert own == "az90" and result.info["member_kept"][own] == "prior"
+    assert result.info["member_priors"][own]["sign_1"] == -1.0 and result.metrics["eval/success_rate"] >= 0.9
