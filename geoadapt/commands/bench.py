@@ -29,6 +29,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "scaling": ("geoadapt.bench.scaling", "trials per minute of one real sweep on a one-node and a two-node cluster"),
     "export": ("geoadapt.bench.export", "actions/s of exported policies (every format, one thread), batched and "
                "one row per call"),
+    "actuator": ("geoadapt.bench.actuator", "action alignment under a changed actuator, member by member: identity, "
+                 "prior, exact map and fits, their loss and success"),
 }
 
 
