@@ -170,6 +170,21 @@ def noise_std(text: str) -> float:
     return value
 
 
+def check_store_out(out: Path) -> None:
+    """``--out`` of a command that writes a base-policy store: a new directory, an empty one or a store (which it
+    replaces), somewhere writable; else one line naming it."""
+    if out.exists():
+        if not out.is_dir():
+            raise UsageError(f"--out {out}: exists and is not a directory")
+        if any(out.iterdir()) and not (out / "manifest.json").is_file():  # policies.store.MANIFEST (torch: not here)
+            raise UsageError(f"--out {out}: directory is not empty and is not a base-policy store")
+    parent = out.resolve().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise UsageError(f"--out {out}: not writable")
+
+
 def writable_file(text: str) -> Path:
     """A file path whose directory exists and is writable (checked before any work starts)."""
     path = Path(text)

@@ -22,6 +22,7 @@ from typing import Any
 from geoadapt.commands._args import (
     GOAL_METAVAR,
     add_task_argument,
+    check_store_out,
     env_of,
     goal_arg,
     non_negative_int,
@@ -54,21 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="evaluation episodes per policy for the recorded success rate")
     p.add_argument("--workers", type=positive_int, default=None, metavar="N",
                    help="parallel training processes (default: min(goals, cores))")
-
-
-def _check_out(out: Path) -> None:
-    from geoadapt.policies.store import MANIFEST  # heavy (torch): see the note at the imports
-
-    if out.exists():
-        if not out.is_dir():
-            raise UsageError(f"--out {out}: exists and is not a directory")
-        if any(out.iterdir()) and not (out / MANIFEST).is_file():
-            raise UsageError(f"--out {out}: directory is not empty and is not a base-policy store")
-    parent = out.resolve().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not os.access(parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
-        raise UsageError(f"--out {out}: not writable")
 
 
 def _check_budget(task, steps: int | None) -> None:
@@ -163,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: name the store directory to write (without it pretrain would overwrite the store "
                          f"shipped inside the package, {out}; --force does that)")
     _check_budget(task, args.steps)
-    _check_out(out)
+    check_store_out(out)
     workers = args.workers or min(len(goals), os.cpu_count() or 1)
     workers = max(1, min(workers, len(goals)))
 

@@ -12,23 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
-from geoadapt.errors import UsageError
+from geoadapt.commands._actions import Action, add_actions, run_action
+from geoadapt.commands._args import check_store_out
 
 # The CLI imports every subcommand to build its parser: torch and the importers are imported inside run().
-
-
-@dataclass(frozen=True)
-class Action:
-    help: str
-    description: str
-    arguments: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
 
 
 def _import_args(p: argparse.ArgumentParser) -> None:
@@ -42,23 +32,10 @@ def _import_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
 
 
-def _check_out(out: Path) -> None:
-    if out.exists():
-        if not out.is_dir():
-            raise UsageError(f"--out {out}: exists and is not a directory")
-        if any(out.iterdir()) and not (out / "manifest.json").is_file():
-            raise UsageError(f"--out {out}: directory is not empty and is not a base-policy store")
-    parent = out.resolve().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not os.access(parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
-        raise UsageError(f"--out {out}: not writable")
-
-
 def _import(args: argparse.Namespace) -> int:
     from geoadapt.policies.importing import import_store  # heavy (torch): see the note at the imports
 
-    _check_out(args.out)
+    check_store_out(args.out)
 
     def progress(row: dict) -> None:
         print(f"store import {row['name']}: {row['source']} {row['file']}, success {row['eval/success_rate']:.3f} on "
@@ -77,12 +54,7 @@ ACTIONS: dict[str, Action] = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="store_command", required=True, metavar="ACTION", parser_class=type(p))
-    for name, action in ACTIONS.items():
-        a = sub.add_parser(name, help=action.help, description=action.description)
-        action.arguments(a)
-        a.set_defaults(_store_run=action.run)
+    add_actions(p, ACTIONS, "store_command")
 
 
-def run(args: argparse.Namespace) -> int:
-    return args._store_run(args)
+run = run_action

@@ -24,10 +24,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable
-from dataclasses import dataclass
 
 from geoadapt.commands import _sweep_jobs, _sweep_run
+from geoadapt.commands._actions import Action, add_actions, run_action
 from geoadapt.commands._args import alias_name, model_name, positive_int, set_argument, writable_file
 
 SWEEP_HELP = "sweep directory, or a sweep name under --storage (default ./sweep_runs)"
@@ -35,14 +34,6 @@ STORAGE_HELP = "root of sweep directories (default ./sweep_runs)"
 JOB_HELP = "a submitted sweep's cluster (jobs API, http://HEAD:8265): NAME_OR_PATH is then a job id or sweep name"
 RAY_HELP = "Ray cluster to join (default: RAY_ADDRESS, else in-process)"
 _dry_run = _sweep_run.dry_run  # the dry run's plan (tests read it)
-
-
-@dataclass(frozen=True)
-class Action:
-    help: str
-    description: str
-    arguments: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
 
 
 def _run_args(r: argparse.ArgumentParser) -> None:
@@ -204,12 +195,7 @@ ACTIONS: dict[str, Action] = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="sweep_command", required=True, metavar="ACTION", parser_class=type(p))
-    for name, action in ACTIONS.items():
-        a = sub.add_parser(name, help=action.help, description=action.description)
-        action.arguments(a)
-        a.set_defaults(_sweep_run=action.run)
+    add_actions(p, ACTIONS, "sweep_command")
 
 
-def run(args: argparse.Namespace) -> int:
-    return args._sweep_run(args)
+run = run_action
