@@ -15,8 +15,8 @@ features, the switching classes' base actions) can exceed it.
 from __future__ import annotations
 
 import argparse
-import time
 
+from geoadapt.bench.timing import best_mean
 from geoadapt.commands._args import positive_int
 from geoadapt.errors import UsageError
 
@@ -42,16 +42,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=positive_int, default=5)
     p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--seed", type=int, default=0)
-
-
-def _best_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -101,14 +91,14 @@ def _bench_class(name: str, bases, demos, gen, args: argparse.Namespace) -> dict
     pop = adapter.get_flat() + 0.3 * torch.randn((args.population, adapter.num_params), generator=gen)
     batched = objective.population_losses(adapter, rows, pop)
     looped = objective.population_losses_loop(adapter, rows, pop)
-    t_batched = _best_time(lambda: objective.population_losses(adapter, rows, pop), args.repeats)
-    t_loop = _best_time(lambda: objective.population_losses_loop(adapter, rows, pop), args.repeats)
+    t_batched = best_mean(lambda: objective.population_losses(adapter, rows, pop), args.repeats)
+    t_loop = best_mean(lambda: objective.population_losses_loop(adapter, rows, pop), args.repeats)
     # every member's rows under one parameter set, chunked as the batched call is
     members_per_chunk = max(1, ROWS_PER_CHUNK // len(rows))
     chunks = [rows.rows(torch.arange(len(rows)).repeat(min(members_per_chunk, len(pop) - i)))
               for i in range(0, len(pop), members_per_chunk)]
     with torch.no_grad():
-        t_pass = _best_time(lambda: [objective(adapter, c) for c in chunks], args.repeats)
+        t_pass = best_mean(lambda: [objective(adapter, c) for c in chunks], args.repeats)
     return {
         "params_per_member": adapter.num_params,
         "batched_s": t_batched,

@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from geoadapt.bench.timing import best_mean, calls_in
 from geoadapt.commands._args import add_task_argument, positive_int
 
 #: Batched actions per second an exported policy must reach on one core.
@@ -36,19 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _best_rate(fn: Callable[[], Any], rows: int, repeats: int, seconds: float = 0.3) -> float:
     """Rows per second of ``fn`` (``rows`` per call): the best of ``repeats`` timings of about ``seconds`` each."""
-    fn()
-    start, calls = time.perf_counter(), 0
-    while time.perf_counter() - start < seconds / 3:
-        fn()
-        calls += 1
-    calls = max(calls * 3, 1)
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, (time.perf_counter() - start) / calls)
-    return rows / best
+    return rows / best_mean(fn, repeats, calls_in(fn, seconds))
 
 
 def _untrained(task: Any) -> list[Any]:

@@ -14,11 +14,11 @@
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 from contextlib import nullcontext
 from typing import Any
 
+from geoadapt.bench.timing import best_mean
 from geoadapt.commands._args import positive_int
 
 ROWS = (16, 64, 256, 4000, 20000)
@@ -31,18 +31,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the sweep whose trials --trials runs (default: sample_efficiency)")
     p.add_argument("--trials", default=None, metavar="KINDS",
                    help="comma-separated kinds of --spec's trials (by optimiser, as in bench trial) to run both ways")
-
-
-def _best(fn: Callable[[], Any], repeats: int, calls: int) -> float:
-    """The best of ``repeats`` means over ``calls`` calls of ``fn``, after one warm-up call."""
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, (time.perf_counter() - start) / calls)
-    return best
 
 
 def _tanh_rows(rows: int, repeats: int) -> dict[str, float]:
@@ -59,12 +47,12 @@ def _tanh_rows(rows: int, repeats: int) -> dict[str, float]:
         return lambda: fn(leaf).sum().backward()
 
     with torch.no_grad():
-        torch_fwd = _best(lambda: torch.tanh(x), repeats, calls)
-        own_fwd = _best(lambda: kernels.tanh(x), repeats, calls)
+        torch_fwd = best_mean(lambda: torch.tanh(x), repeats, calls)
+        own_fwd = best_mean(lambda: kernels.tanh(x), repeats, calls)
         ref, own = torch.tanh(x), kernels.tanh(x)
     return {"rows": rows, "torch_forward_us": torch_fwd * 1e6, "geoadapt_forward_us": own_fwd * 1e6,
-            "torch_forward_backward_us": _best(backward(torch.tanh), repeats, calls) * 1e6,
-            "geoadapt_forward_backward_us": _best(backward(kernels.tanh), repeats, calls) * 1e6,
+            "torch_forward_backward_us": best_mean(backward(torch.tanh), repeats, calls) * 1e6,
+            "geoadapt_forward_backward_us": best_mean(backward(kernels.tanh), repeats, calls) * 1e6,
             "max_abs_diff": float((ref - own).abs().max()), "equal_share": float((ref == own).float().mean())}
 
 
@@ -80,7 +68,7 @@ def _adam_step(repeats: int) -> dict[str, float]:
         for p in params:
             p.grad = torch.ones_like(p)
         opt = make(params)
-        return _best(opt.step, repeats, 200)
+        return best_mean(opt.step, repeats, 200)
 
     with kernels.torch_reference():
         torch_s = step_time(lambda ps: kernels.adam(ps, lr=1e-3))
