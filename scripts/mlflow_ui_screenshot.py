@@ -1,13 +1,17 @@
 """Screenshot of the MLflow UI comparing a sweep's trials, for the README.
 
-Starts its own ``mlflow server`` on 127.0.0.1 over the given backend store, opens the experiment's runs table in
-headless Chromium (Debian's ``/usr/bin/chromium`` driven by Playwright) with the trial runs nested under their
-sweep's parent run, expanded, and the chosen params and metrics as columns, and writes a PNG. Optionally also the
-compare-runs view of the trials (``--compare-out``). The server is stopped (by its pid) in all cases.
+Starts its own ``mlflow server`` on 127.0.0.1 over the given backend store (or uses a running one, ``--server``),
+opens in headless Chromium (Debian's ``/usr/bin/chromium`` driven by Playwright) the URL ``geoadapt ui`` prints
+for the experiment, and writes a PNG of the runs table. Optionally also the compare-runs view of the trials
+(``--compare-out``). A server it started is stopped (by its pid) in all cases.
 
-The runs table only nests children and shows param/metric columns when the UI's persisted state says so; that
-state lives in the browser's local storage under keys that are internals of the UI (read from the JS bundle of
-MLflow 3.18, ``mlflow/server/js/build/static/js``), so the script writes them before the page loads:
+When the latest sweep wrote its saved view (:mod:`geoadapt.mlflow.view`) and the server's UI opens it, that URL is
+the view's: the page shows what a browser that never saw the experiment shows (the view's rows, sort and columns);
+only the UI's own chrome is set in local storage first (below, less the runs page's state). Otherwise (a store
+written before the views, another MLflow) the table only nests children and shows param/metric columns when the
+UI's persisted state says so; that state lives in the browser's local storage under keys that are internals of
+the UI (read from the JS bundle of MLflow 3.18, ``mlflow/server/js/build/static/js``), so the script writes them
+before the page loads, with ``--params`` and ``--metrics`` as the columns:
 
 - ``MLflowLocalStorage-1.1-ExperimentPage-["<experiment id>"]-ReactComponentState`` (``LocalStorageUtils``,
   scope ``ExperimentPage`` + ``JSON.stringify(experimentIds.sort())``): the runs page state, i.e.
@@ -26,9 +30,11 @@ Usage::
 
     .venv/bin/python scripts/mlflow_ui_screenshot.py --backend-store-uri sqlite:///PATH/mlflow.db \\
         --experiment NAME --out docs/mlflow_ui.png [--compare-out docs/mlflow_compare.png] [--port P]
+    .venv/bin/python scripts/mlflow_ui_screenshot.py --server http://127.0.0.1:PORT --experiment NAME --out ...
 
-Beside the PNG it writes ``docs/mlflow_ui.json`` (``--manifest``): the runs shown, with their params and metrics,
-which ``tests/test_mlflow_ui_screenshot.py`` holds against the committed results table of the same sweep.
+Beside the PNG it writes ``docs/mlflow_ui.json`` (``--manifest``): the runs shown, with the params and metrics of
+the columns shown, which ``tests/test_mlflow_ui_screenshot.py`` holds against the committed results table of the
+same sweep.
 """
 
 from __future__ import annotations
@@ -47,10 +53,12 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from geoadapt.files import atomic_build
+from geoadapt.mlflow.view import FIXED_COLUMNS, column_key, column_width
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -92,6 +100,12 @@ def _png_path(text: str) -> Path:
     return path
 
 
+def _server_url(text: str) -> str:
+    if not re.fullmatch(r"http://127\.0\.0\.1:\d{2,5}/?", text):
+        raise argparse.ArgumentTypeError(f"{text}: expected http://127.0.0.1:PORT (loopback only)")
+    return text.rstrip("/")
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors on one line (no usage block), exit 2."""
 
@@ -101,7 +115,10 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--backend-store-uri", required=True, help="MLflow backend store, e.g. sqlite:///runs/mlflow.db")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--backend-store-uri", help="MLflow backend store to serve, e.g. sqlite:///runs/mlflow.db")
+    where.add_argument("--server", type=_server_url, help="a running MLflow server on 127.0.0.1 to use instead, "
+                       "e.g. http://127.0.0.1:5000")
     p.add_argument("--experiment", required=True, help="experiment name")
     p.add_argument("--out", required=True, type=_png_path, help="PNG of the runs table")
     p.add_argument("--compare-out", type=_png_path, help="also a PNG of the compare-runs view of the trials")
@@ -147,9 +164,13 @@ def free_port() -> int:
 class Server:
     """``mlflow server`` on 127.0.0.1 in its own process group; ``stop`` ends that group by the server's pid."""
 
-    def __init__(self, store_uri: str, port: int, workdir: Path) -> None:
+    def __init__(self, store_uri: str | None, port: int, workdir: Path) -> None:
+        """``store_uri`` None: the server already runs at ``port`` (``--server``); nothing is started or stopped."""
         self.url = f"http://{HOST}:{port}"
+        self.proc: subprocess.Popen | None = None
         self.log_path = workdir / "server.log"
+        if store_uri is None:
+            return
         env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", "MLFLOW_DISABLE_TELEMETRY": "true",
                "DO_NOT_TRACK": "true"}
         cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", store_uri,
@@ -171,7 +192,7 @@ class Server:
     def wait_healthy(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
+            if self.proc is not None and self.proc.poll() is not None:
                 raise UsageError(f"--backend-store-uri: mlflow server exited ({self.proc.returncode}): "
                                  f"{self.log_tail()}")
             try:
@@ -191,6 +212,8 @@ class Server:
             return json.loads(r.read())
 
     def stop(self) -> None:
+        if self.proc is None:
+            return
         if self.proc.poll() is None:
             for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 5)):
                 try:
@@ -251,25 +274,11 @@ def parents_and_trials(runs: list[dict[str, Any]]) -> tuple[list[str], list[str]
     return parents, trials
 
 
-def column_key(kind: str, name: str) -> str:
-    """The UI's canonical column key (``makeCanonicalSortKey``): ``params.`seed```."""
-    return f"{kind}.`{name}`"
-
-
-def header_width(name: str) -> int:
-    """A column width (CSS px) that shows a header of this name in full next to its sort icon."""
-    return max(80, min(260, 7 * len(name) + 40))
-
-
-# the runs table's fixed leading columns (ag-grid column ids) and their default widths
-FIXED_COLUMNS = {"0": 73, column_key("attributes", "Run Name"): 190, "runDateAndNestInfo": 150, "duration": 80}
-
-
 def runs_page_state(params: list[str], metrics: list[str], parents: list[str]) -> dict[str, Any]:
     """The runs page's persisted state: chosen columns in the given order and wide enough for their headers,
     parents expanded, default search facets (ordering by start time is what nests children)."""
-    columns = {column_key("params", p): header_width(p) for p in params}
-    columns.update({column_key("metrics", m): header_width(m) for m in metrics})
+    columns = {column_key("params", p): column_width(p) for p in params}
+    columns.update({column_key("metrics", m): column_width(m) for m in metrics})
     widths = {**FIXED_COLUMNS, **columns}
     return {
         "searchFilter": "", "orderByKey": "attributes.start_time", "orderByAsc": False, "startTime": "ALL",
@@ -284,12 +293,13 @@ def runs_page_state(params: list[str], metrics: list[str], parents: list[str]) -
     }
 
 
-def local_storage(exp_id: str, page_state: dict[str, Any]) -> dict[str, str]:
-    """Local-storage entries (key -> JSON text) written before the app loads."""
+def local_storage(exp_id: str, page_state: dict[str, Any] | None) -> dict[str, str]:
+    """Local-storage entries (key -> JSON text) written before the app loads: the UI's chrome, and the runs page's
+    state unless it is None (a saved view gives it)."""
     page_key = "-".join(["MLflowLocalStorage", LOCAL_STORAGE_VERSION, "ExperimentPage", json.dumps([exp_id]),
                          "ReactComponentState"])
     return {
-        page_key: json.dumps(page_state),
+        **({page_key: json.dumps(page_state)} if page_state is not None else {}),
         "mlflow.assistant.panelOpen_v1": "false",
         "mlflow.assistant.fab.autoOpenedOnFirstLoad_v1": "true",
         "mlflow.workflowType_v1": json.dumps("machine_learning"),
@@ -298,21 +308,68 @@ def local_storage(exp_id: str, page_state: dict[str, Any]) -> dict[str, str]:
     }
 
 
-def manifest(experiment: str, store: str, runs: list[dict[str, Any]], params: list[str], metrics: list[str]
-             ) -> dict[str, Any]:
-    """What the screenshot shows, as data: the trial runs (by name) with the chosen params and metrics, so that a
-    test can hold the picture against the results tables made from the same runs."""
-    _, trials = parents_and_trials(runs)
+@dataclass(frozen=True)
+class Shot:
+    """What to open and what the table then shows: ``url``, the local storage set before, the param and metric
+    columns, their total width (CSS px), the run ids of the rows (the trials) and the saved view's name if any."""
+
+    url: str
+    storage: dict[str, str]
+    params: list[str]
+    metrics: list[str]
+    width: int
+    rows: list[str]
+    view: str | None = None
+
+
+def _columns(state: dict[str, Any], kind: str) -> list[str]:
+    prefix = f"{kind}.`"
+    return [c[len(prefix):-1] for c in state.get("selectedColumns", []) if c.startswith(prefix) and c.endswith("`")]
+
+
+def saved_view_shot(server: Server, exp_id: str, runs: list[dict[str, Any]]) -> Shot | None:
+    """The latest sweep's saved view, as ``geoadapt ui`` opens it (None: the sweep has none the UI opens)."""
+    from mlflow.tracking import MlflowClient
+
+    from geoadapt.commands import ui
+    from geoadapt.mlflow.tags import PARENT_RUN_ID, view_tag
+    from geoadapt.mlflow.view import read_envelope, view_url
+
+    client = MlflowClient(tracking_uri=server.url)
+    experiment = client.get_experiment(exp_id)
+    sweep = ui.latest_sweep_run(client, exp_id)
+    key = ui.saved_view(experiment.tags, sweep.data.tags, ui.ui_version(server.url)) if sweep is not None else None
+    if key is None:
+        return None
+    name, state = read_envelope(experiment.tags[view_tag(key)])
+    rows = [r["info"]["run_id"] for r in runs if _tags(r).get(PARENT_RUN_ID) == sweep.info.run_id]
+    return Shot(view_url(server.url, exp_id, key), local_storage(exp_id, None), _columns(state, "params"),
+                _columns(state, "metrics"), sum(state.get("columnWidths", {}).values()), rows, name)
+
+
+def stored_state_shot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argparse.Namespace) -> Shot:
+    """The runs table with its state written to local storage: every parent expanded, ``--params`` and
+    ``--metrics`` as columns."""
+    parents, trials = parents_and_trials(runs)
+    state = runs_page_state(args.params, args.metrics, parents)
+    return Shot(f"{server.url}/#/experiments/{exp_id}/runs?workflowType=machine_learning",
+                local_storage(exp_id, state), args.params, args.metrics, sum(state["columnWidths"].values()),
+                trials or [r["info"]["run_id"] for r in runs])
+
+
+def manifest(experiment: str, store: str, runs: list[dict[str, Any]], shot: Shot) -> dict[str, Any]:
+    """What the screenshot shows, as data: the rows' runs (by name) with the params and metrics of its columns, so
+    that a test can hold the picture against the results tables made from the same runs."""
     by_id = {r["info"]["run_id"]: r for r in runs}
     rows = []
-    for run_id in trials or list(by_id):
+    for run_id in shot.rows:
         data = by_id[run_id].get("data", {})
         p = {x["key"]: x.get("value") for x in data.get("params", [])}
         m = {x["key"]: x.get("value") for x in data.get("metrics", [])}
-        rows.append({"run_name": by_id[run_id]["info"].get("run_name"), "params": {k: p.get(k) for k in params},
-                     "metrics": {k: m.get(k) for k in metrics}})
+        rows.append({"run_name": by_id[run_id]["info"].get("run_name"),
+                     "params": {k: p.get(k) for k in shot.params}, "metrics": {k: m.get(k) for k in shot.metrics}})
     rows.sort(key=lambda r: str(r["run_name"]))
-    return {"experiment": experiment, "store": store, "runs": rows}
+    return {"experiment": experiment, "store": store, **({"view": shot.view} if shot.view else {}), "runs": rows}
 
 
 # -- the browser ----------------------------------------------------------------------------------------------
@@ -320,17 +377,15 @@ def _atomic_png(page: Any, out: Path, **kwargs: Any) -> None:
     atomic_build(out, lambda tmp: page.screenshot(path=tmp, **kwargs), suffix=".png")
 
 
-def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argparse.Namespace) -> None:
+def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], shot: Shot, args: argparse.Namespace) -> None:
     # playwright is optional (the test extra): imported here so that argument errors are reported without it
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
-    parents, trials = parents_and_trials(runs)
-    state = runs_page_state(args.params, args.metrics, parents)
-    storage = local_storage(exp_id, state)
     # wide enough for every column next to the collapsed sidebar (about 70 px) and the page's margins
-    width = max(args.width, sum(state["columnWidths"].values()) + 140)
-    init = (f"(() => {{ if (location.origin !== {json.dumps(server.url)}) return; const items = {json.dumps(storage)};"
+    width = max(args.width, shot.width + 140)
+    init = (f"(() => {{ if (location.origin !== {json.dumps(server.url)}) return; "
+            f"const items = {json.dumps(shot.storage)};"
             " for (const [k, v] of Object.entries(items)) localStorage.setItem(k, v); })();")
     timeout_ms = args.timeout * 1000
     with sync_playwright() as pw:
@@ -344,16 +399,14 @@ def shoot(server: Server, exp_id: str, runs: list[dict[str, Any]], args: argpars
             page = context.new_page()
             page.set_default_timeout(timeout_ms)
             view = "runs table"
-            page.goto(f"{server.url}/#/experiments/{exp_id}/runs?workflowType=machine_learning",
-                      wait_until="domcontentloaded")
-            _wait_runs_table(page, runs, parents, trials, args)
+            page.goto(shot.url, wait_until="domcontentloaded")
+            _wait_runs_table(page, runs, shot)
             _atomic_png(page, args.out, clip=_table_clip(page, width))
             if args.compare_out is not None:
                 view = "compare-runs view"
-                ids = trials or [r["info"]["run_id"] for r in runs]
-                query = urllib.parse.urlencode({"runs": json.dumps(ids), "experiments": json.dumps([exp_id])})
+                query = urllib.parse.urlencode({"runs": json.dumps(shot.rows), "experiments": json.dumps([exp_id])})
                 page.goto(f"{server.url}/#/compare-runs?{query}", wait_until="domcontentloaded")
-                _wait_compare(page, args.metrics, width)
+                _wait_compare(page, shot.metrics, width)
                 _atomic_png(page, args.compare_out, full_page=True)
         except PlaywrightError as e:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
@@ -367,12 +420,11 @@ def _run_names(runs: list[dict[str, Any]], ids: list[str]) -> list[str]:
     return [by_id[i] for i in ids]
 
 
-def _wait_runs_table(page: Any, runs: list[dict[str, Any]], parents: list[str], trials: list[str],
-                     args: argparse.Namespace) -> None:
+def _wait_runs_table(page: Any, runs: list[dict[str, Any]], shot: Shot) -> None:
     """The table is drawn when the headers of the chosen columns and the rows of the (expanded) trials are."""
-    for name in args.params + args.metrics:
+    for name in shot.params + shot.metrics:
         page.locator(".ag-header-cell", has_text=name).first.wait_for(state="visible")
-    shown = _run_names(runs, trials[:1] or [runs[0]["info"]["run_id"]])  # a trial row: its parent is expanded
+    shown = _run_names(runs, shot.rows[:1])  # a trial row: its parent is expanded (or the view filters on it)
     page.locator(".ag-row", has_text=shown[0]).first.wait_for(state="visible")
     close_sidebar(page)
     page.wait_for_timeout(1000)  # let the column layout settle
@@ -432,7 +484,8 @@ def _wait_compare(page: Any, metrics: list[str], width: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        check_store(args.backend_store_uri)
+        if args.backend_store_uri is not None:
+            check_store(args.backend_store_uri)
         if importlib.util.find_spec("playwright") is None:
             raise UsageError("the playwright package is not installed (.venv/bin/pip install playwright; "
                              "no `playwright install`: the script uses /usr/bin/chromium)")
@@ -446,16 +499,20 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--timeout: {args.timeout} is not in 5..600")
         if args.manifest is not None and not args.manifest.parent.is_dir():
             raise UsageError(f"--manifest: directory {args.manifest.parent} does not exist")
+        if args.port is not None and args.server is not None:
+            raise UsageError("--port: the --server given already runs; nothing to start")
         if args.port is not None and not port_free(args.port):
             raise UsageError(f"--port: {args.port} is already in use on {HOST}")
         t0 = time.monotonic()
         with tempfile.TemporaryDirectory(prefix="mlflow-ui-shot-") as tmp:
-            server = Server(args.backend_store_uri, args.port or free_port(), Path(tmp))
+            port = int(args.server.rsplit(":", 1)[1]) if args.server else args.port or free_port()
+            server = Server(args.backend_store_uri, port, Path(tmp))
             try:
                 server.wait_healthy(args.timeout)
                 exp_id, runs = find_runs(server, args.experiment)
-                shoot(server, exp_id, runs, args)
-                doc = manifest(args.experiment, args.backend_store_uri, runs, args.params, args.metrics)
+                shot = saved_view_shot(server, exp_id, runs) or stored_state_shot(server, exp_id, runs, args)
+                shoot(server, exp_id, runs, shot, args)
+                doc = manifest(args.experiment, args.backend_store_uri or args.server, runs, shot)
                 manifest_path = args.manifest or args.out.with_suffix(".json")
                 atomic_build(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(doc, indent=1) + "\n"),
                              suffix=".json")

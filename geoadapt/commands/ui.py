@@ -1,12 +1,12 @@
 """``geoadapt ui [--experiment NAME] [--tracking-uri URI] [--port N]``: the MLflow UI on a sweep's store.
 
 Starts ``mlflow server`` on the store (``--tracking-uri``, else ``MLFLOW_TRACKING_URI``, else ``./mlflow.db``)
-bound to 127.0.0.1, waits until it answers, prints the URL that opens the experiment's runs table in MLflow's
-"Model training" workflow, and serves until Ctrl-C or SIGTERM (either stops the server; exit 0). The URL (MLflow
-3.18's single-page app, see :func:`runs_url`) selects the ML workflow (the bare experiment URL opens a GenAI
-overview), lists the latest sweep's trials as flat rows (a filter on their parent run) and sorts them by the
-sweep's metric; which param and metric columns are shown is the browser's choice (README, "Comparing trials in
-MLflow").
+bound to 127.0.0.1, waits until it answers, prints the URL that opens the latest sweep's trials in MLflow's runs
+table, and serves until Ctrl-C or SIGTERM (either stops the server; exit 0). That URL is the sweep's saved view
+(:mod:`geoadapt.mlflow.view`: its trials, its swept params and metrics as columns, sorted by its metric) when the
+sweep wrote one and the UI is of a version it is known to open in (:func:`geoadapt.mlflow.view.ui_supported`);
+else the runs table in the "Model training" workflow filtered to the sweep's trials and sorted by its metric
+(:func:`runs_url`), whose columns the browser chooses (README, "Comparing trials in MLflow").
 
 A store that does not exist, or an experiment it does not hold, is one line and exit 2 before the server starts.
 An ``http(s)`` tracking URI is a server already running: its URL is printed and nothing is started.
@@ -28,11 +28,13 @@ from pathlib import Path
 
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.stores import local_store, require_store, resolve_tracking_uri
-from geoadapt.mlflow.tags import PARENT_RUN_ID, Role, role_filter
+from geoadapt.mlflow.tags import PARENT_RUN_ID, VIEW_KEY, Role, role_filter, view_tag
+from geoadapt.mlflow.view import ui_supported, view_url
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 5000
 START_TIMEOUT_S = 240.0  # mlflow server took 44-82 s to answer on two busy cores here
+VERSION_TIMEOUT_S = 5.0
 
 
 def port_arg(text: str) -> int:
@@ -69,12 +71,46 @@ def runs_url(base: str, experiment_id: str, parent_run_id: str | None = None, me
     return f"{base.rstrip('/')}/#/experiments/{experiment_id}/runs?{text}"
 
 
+def saved_view(experiment_tags: dict[str, str], run_tags: dict[str, str], version: str | None) -> str | None:
+    """The share key of a sweep's saved view: the one its parent run names, when the experiment holds it and the
+    UI (MLflow ``version``) is one the view is known to open in; else None."""
+    key = run_tags.get(VIEW_KEY)
+    return key if key and view_tag(key) in experiment_tags and ui_supported(version) else None
+
+
+def ui_version(uri: str) -> str | None:
+    """The MLflow version a tracking server says it runs (its ``/version``); None if it does not answer."""
+    try:
+        with urllib.request.urlopen(uri.rstrip("/") + "/version", timeout=VERSION_TIMEOUT_S) as r:
+            return r.read(64).decode(errors="replace").strip() or None
+    except (urllib.error.URLError, OSError, ValueError):
+        return None
+
+
+def _server_url(uri: str, experiment_id: str, parent_run_id: str | None, metric: str | None, mode: str) -> str:
+    """The URL a finished sweep on a tracking server is compared at: its saved view if it has one the server's UI
+    opens, else its filtered runs table."""
+    fallback = runs_url(uri, experiment_id, parent_run_id, metric, mode)
+    version = ui_version(uri) if parent_run_id else None
+    if not ui_supported(version):
+        return fallback
+    from geoadapt.mlflow.runs import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    try:
+        key = saved_view(client.get_experiment(experiment_id).tags, client.get_run(parent_run_id).data.tags, version)
+    except Exception:  # the server went away or refuses: a closing hint never fails a sweep that ran
+        return fallback
+    return view_url(uri, experiment_id, key) if key else fallback
+
+
 def open_hint(tracking_uri: str, experiment: str, experiment_id: str | None, parent_run_id: str | None,
               metric: str | None = None, mode: str = "max", cwd: Path | None = None) -> str:
-    """The line ``sweep run`` ends with: for a tracking server, the URL of the sweep's runs table; for a local store,
-    the ``geoadapt ui`` command that serves it (``--tracking-uri`` only where the default would not find it)."""
+    """The line ``sweep run`` ends with: for a tracking server, the URL of the sweep's saved view, else of its runs
+    table; for a local store, the ``geoadapt ui`` command that serves it (``--tracking-uri`` only where the default
+    would not find it)."""
     if _is_server(tracking_uri) and experiment_id is not None:
-        url = runs_url(tracking_uri, experiment_id, parent_run_id, metric, mode)
+        url = _server_url(tracking_uri, experiment_id, parent_run_id, metric, mode)
         return f"geoadapt sweep: compare the trials in MLflow: {url}"
 
     default = f"sqlite:///{(cwd or Path.cwd()).resolve() / 'mlflow.db'}"
@@ -101,20 +137,23 @@ def _experiment(client, name: str | None, uri: str):
     raise UsageError(f"--experiment: no MLflow experiment named {name!r} at {uri} ({known})")
 
 
-def latest_sweep(client, experiment_id: str) -> tuple[str | None, str | None, str]:
-    """The newest sweep parent run of the experiment: (its run id, its metric, its mode); (None, None, "max") when
-    the experiment holds no sweep."""
+def latest_sweep_run(client, experiment_id: str):
+    """The newest sweep parent run of the experiment (None: it holds no sweep)."""
     runs = client.search_runs([experiment_id], role_filter(Role.SWEEP), max_results=1,
                               order_by=["attributes.start_time DESC"])
-    if not runs:
-        return None, None, "max"
-    params = runs[0].data.params
-    return runs[0].info.run_id, params.get("metric"), params.get("mode", "max")
+    return runs[0] if runs else None
 
 
-def experiment_url(client, base: str, experiment) -> str:
-    parent, metric, mode = latest_sweep(client, experiment.experiment_id)
-    return runs_url(base, experiment.experiment_id, parent, metric, mode)
+def experiment_url(client, base: str, experiment, version: str | None) -> str:
+    """The URL that opens the experiment's latest sweep in the UI of MLflow ``version`` at ``base``: its saved view
+    (:func:`saved_view`), else its trials filtered and sorted (:func:`runs_url`)."""
+    run = latest_sweep_run(client, experiment.experiment_id)
+    key = saved_view(experiment.tags, run.data.tags, version) if run is not None else None
+    if key is not None:
+        return view_url(base, experiment.experiment_id, key)
+    params = run.data.params if run is not None else {}
+    return runs_url(base, experiment.experiment_id, run.info.run_id if run is not None else None,
+                    params.get("metric"), params.get("mode", "max"))
 
 
 def port_free(port: int) -> bool:
@@ -191,6 +230,13 @@ class Server:
                 continue
 
 
+def mlflow_version() -> str:
+    """The installed MLflow's version: the UI that :class:`Server` serves."""
+    import mlflow
+
+    return mlflow.__version__
+
+
 def _local_paths(uri: str) -> tuple[Path, Path]:
     """Artifacts destination and server log beside a local store."""
     store = local_store(uri)
@@ -214,7 +260,7 @@ def serve(uri: str, port: int, client, experiment) -> int:
         server = Server(uri, port, artifacts, log_path)
         server.wait_healthy(START_TIMEOUT_S)
         print(f"geoadapt ui: experiment {experiment.name!r}; Ctrl-C stops the server", file=sys.stderr, flush=True)
-        print(experiment_url(client, server.url, experiment), flush=True)
+        print(experiment_url(client, server.url, experiment, mlflow_version()), flush=True)
         while server.proc.poll() is None:
             time.sleep(0.5)
         print(f"geoadapt ui: mlflow server exited ({server.proc.returncode}) (log: {log_path})", file=sys.stderr)
@@ -244,6 +290,6 @@ def run(args: argparse.Namespace) -> int:
     client = MlflowClient(tracking_uri=uri)
     experiment = _experiment(client, args.experiment, uri)
     if _is_server(uri):
-        print(experiment_url(client, uri, experiment))
+        print(experiment_url(client, uri, experiment, ui_version(uri)))
         return 0
     return serve(uri, choose_port(args.port), client, experiment)

@@ -66,6 +66,8 @@ DIVERGED = "geoadapt.diverged"
 NAN_METRICS = "geoadapt.nan_metrics"
 #: ``geoadapt.info.<key>``: what the trial chose and used (``TrialResult.info``), one tag a key
 INFO_PREFIX = "geoadapt.info."
+#: the share key of the sweep's saved runs-table view in MLflow's UI (the parent run; :func:`view_key`)
+VIEW_KEY = "geoadapt.view_key"
 #: a registered model version's winner: its trial, rank, metric, value, the config's mean and its seeds
 TRIAL = "geoadapt.trial"
 RANK = "geoadapt.rank"
@@ -82,6 +84,9 @@ NOTE = "mlflow.note.content"
 #: the experiment's kind, which decides the page MLflow 3's UI opens it on
 EXPERIMENT_KIND = "mlflow.experimentKind"
 CUSTOM_MODEL_DEVELOPMENT = "custom_model_development"
+#: the experiment tags under which MLflow's UI (3.18) keeps the runs table's saved views, one a key: the value is
+#: the view's envelope (:mod:`geoadapt.mlflow.view`), ``?viewStateShareKey=<key>`` opens it
+SHARED_VIEW_PREFIX = "mlflow.sharedViewState."
 
 # -- params the layout adds to a run beside its config ---------------------------------------------------------------
 #: the trial's key (trial, group and seed runs)
@@ -93,6 +98,19 @@ SEED_INDEX_PARAM = "seed_index"
 GROUP_RUN_ID_PARAM = "group_run_id"
 #: Every param of a run that says where it sits in the layout rather than what its trial was configured with.
 LAYOUT_PARAMS = frozenset({TRIAL_KEY_PARAM, *GROUP_PARAMS, SEED_INDEX_PARAM, GROUP_RUN_ID_PARAM})
+
+
+def view_key(created_ms: int, token: str) -> str:
+    """The share key of a sweep's view: the form the UI gives its own (milliseconds since the epoch, then eight
+    lowercase letters or digits), from when the sweep started and 8 characters of a fresh random hex ``token``, so
+    that each sweep of an experiment has its own; the parent run records it (:data:`VIEW_KEY`), so a resumed sweep
+    keeps it."""
+    return f"{int(created_ms)}{token[:8].lower()}"
+
+
+def view_tag(key: str) -> str:
+    """The experiment tag that holds the saved view ``key``."""
+    return f"{SHARED_VIEW_PREFIX}{key}"
 
 
 def role_filter(role: Role) -> str:

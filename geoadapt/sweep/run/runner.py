@@ -68,6 +68,7 @@ from geoadapt.sweep.tracking.directory import (
 from geoadapt.sweep.tracking.driver import DriverLock
 from geoadapt.sweep.tracking.mlflow_runs import RUN_JOURNAL, SweepTracker, read_run_map
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE
+from geoadapt.sweep.tracking.params import sweep_view
 from geoadapt.sweep.tracking.provenance import provenance, provenance_tags
 from geoadapt.sweep.tracking.schema import store_lock
 
@@ -141,13 +142,14 @@ def _start_tracking(loaded: LoadedSpec, sweep_dir: Path, tracking_uri: str, prov
               "seed_groups": spec.seeds is not None, "max_concurrent_trials": spec.max_concurrent_trials,
               "trials": loaded.plan.total, "git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"],
               **{f"version.{k}": v for k, v in prov["packages"].items()}}
+    view = sweep_view(spec, loaded.plan)
     try:
         # first what an earlier driver left queued (a resume after an outage), then the parent run; a fresh
         # sqlite store's schema and the experiment are made by one driver at a time (sweeps side by side)
         with store_lock(tracking_uri, verbose):
             if tracker.pump(budget_s=600.0, force=True):
                 tracker.start_sweep(spec.name, loaded.text, loaded.hash, params, tags=provenance_tags(prov),
-                                    note=sweep_note(loaded))
+                                    note=sweep_note(loaded), view=view)
     except Exception as exc:  # a bad URI or request: one line, before Ray starts
         if isinstance(exc, UsageError):
             raise

@@ -41,7 +41,7 @@ from geoadapt.sweep.spec.model import OUTAGE_LIMIT_S, RETRY_MAX_S, Objective
 from geoadapt.sweep.spec.plan import Plan
 from geoadapt.sweep.tracking.directory import read_done, write_done
 from geoadapt.sweep.tracking.mlflow_runs import MlflowWriter, SweepTracker
-from geoadapt.sweep.tracking.params import sweep_env_keys, used_config
+from geoadapt.sweep.tracking.params import sweep_env_keys, trial_record
 from geoadapt.sweep.tracking.report import TrialReport
 from geoadapt.sweep.tracking.worker import TrackerThread
 
@@ -192,9 +192,9 @@ class TrackingCallback(Callback):
         self._submit(self._open_run, entry, entry.key_for(trial.trial_id), trial.trial_id)
 
     def _open_run(self, entry: TrialEntry, key: str, trial_id: str) -> None:
-        config, filled = used_config(entry.params, self._env_keys(entry))
+        config, defaulted = trial_record(entry, self._env_keys(entry))
         params = {**config, "trial_key": key}
-        tags = {run_tags.TUNE_TRIAL_ID: trial_id, run_tags.DEFAULTED: ",".join([*entry.defaulted, *filled])}
+        tags = {run_tags.TUNE_TRIAL_ID: trial_id, run_tags.DEFAULTED: ",".join(defaulted)}
         n = self.objective.seeds_per_trial
         if n > 1:
             seed0 = int(params["seed"])

@@ -27,6 +27,7 @@ embedded default: ``sqlite:///<cwd>/mlflow.db`` with artifacts in ``<cwd>/mlarti
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -49,8 +50,11 @@ from geoadapt.mlflow.tags import (
     SWEEP,
     SWEEP_RUN_ID,
     TRIAL_KEY,
+    VIEW_KEY,
     Role,
+    view_key,
 )
+from geoadapt.mlflow.view import RunsView, fits, installed_ui_supported
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, read_run_map, replay
 from geoadapt.sweep.tracking.tracker_core import Ref, TrackerCore, _read_dataset
 from geoadapt.version import code_version
@@ -118,18 +122,26 @@ class SweepTracker(TrackerCore):
         return self.state["parent_run_id"]
 
     def start_sweep(self, name: str, spec_text: str, spec_hash: str, params: Mapping[str, Any],
-                    tags: Mapping[str, str] | None = None, note: str | None = None) -> str | None:
-        """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact and ``note``
-        (markdown) as the run's description in the UI."""
+                    tags: Mapping[str, str] | None = None, note: str | None = None, view: RunsView | None = None
+                    ) -> str | None:
+        """Create the parent run (once: a resumed sweep continues it) with the spec as an artifact, ``note``
+        (markdown) as the run's description in the UI and ``view`` as the sweep's saved view of the runs table
+        (:mod:`geoadapt.mlflow.view`; only under the MLflow versions whose UI it is known to open in), under a share
+        key of its own that the parent run records (:data:`~geoadapt.mlflow.tags.VIEW_KEY`)."""
         if self.state["parent_run_id"] is not None or self._creating(None):
             self._put("update_run", None, status="RUNNING")
             return self.state["parent_run_id"]
+        now_ms = int(time.time() * 1000)
+        key = view_key(now_ms, uuid.uuid4().hex) if view is not None and installed_ui_supported() and fits(view) \
+            else None
         tags = {SWEEP: name, SPEC_HASH: spec_hash, CODE_VERSION: code_version().label, ROLE: Role.SWEEP,
-                **({NOTE: note[:5000]} if note else {}), **(tags or {})}
+                **({NOTE: note[:5000]} if note else {}), **({VIEW_KEY: key} if key else {}), **(tags or {})}
         self._create_run(None, name, tags)
         self._log_params(None, flatten_params(params))
         self._put("log_text", None, text=spec_text, path="spec.yaml")
         self._put("bind_sweep", None)
+        if key is not None:  # after the parent is bound: the view filters on its run id
+            self._put("save_view", None, key=key, view=view.as_dict(), created_ms=now_ms)
         return self.state["parent_run_id"]
 
     def end_sweep(self, status: str, summary: Mapping[str, float] | None = None,

@@ -11,12 +11,27 @@ group by any of them (``mlflow.search_runs`` gives no NaN for a nominal trial be
 
 Each value filled in is named in the returned list, which the run's ``geoadapt.defaulted`` tag carries with the
 class's defaults: the report leaves such values out of a configuration's name and of its task condition.
+
+:func:`trial_record` is what the tracking callback logs of a trial, and :func:`swept_params` names the columns of
+the sweep's saved view in MLflow's UI (:mod:`geoadapt.mlflow.view`) from the same records, flattened by the same
+function the runs' params are (:func:`~geoadapt.sweep.tracking.mlflow_runs.trial_params`): a param renamed in the
+record is renamed in the view.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from typing import Any
+from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+from geoadapt.mlflow.run_config import RUN_CONFIG_PARAM
+from geoadapt.mlflow.tags import LAYOUT_PARAMS
+from geoadapt.mlflow.view import VIEW_METRICS, RunsView
+from geoadapt.sweep.tracking.mlflow_runs import trial_params
+
+if TYPE_CHECKING:
+    from geoadapt.sweep.spec.entry import TrialEntry
+    from geoadapt.sweep.spec.model import SweepSpec
+    from geoadapt.sweep.spec.plan import Plan
 
 #: A parameter the task states no default of (a plugin's env): recorded as this.
 UNSTATED_DEFAULT = "default"
@@ -76,3 +91,52 @@ def used_config(params: Mapping[str, Any], keys: Mapping[str, frozenset[str]]) -
         out["base_policies"] = str(store) if store is not None else "none"
         filled.append("base_policies")
     return out, filled
+
+
+def trial_record(entry: TrialEntry, keys: Mapping[str, frozenset[str]]) -> tuple[dict[str, Any], list[str]]:
+    """What a trial's run records of its config: :func:`used_config` of the entry's params, and the names of the
+    values in it that came from defaults (the class's, ``entry.defaulted``, then those written out here), which the
+    run's ``geoadapt.defaulted`` tag carries."""
+    config, filled = used_config(entry.params, keys)
+    return config, [*entry.defaulted, *filled]
+
+
+def swept_params(entries: Sequence[TrialEntry]) -> list[str]:
+    """The params the sweep's trial runs log (named as :func:`trial_params` names them) whose value, where a trial
+    gives it rather than takes a default, differs between the trials: what the sweep searched (``epsilon`` given to
+    some trials, None in the rest, is; ``iterations`` filled in by each optimiser's defaults is not). In the order
+    the runs log them; the layout's params (``trial_key``, ...) and the config's JSON are not among them."""
+    keys = sweep_env_keys(entries)
+    given: dict[str, set[str]] = {}
+    for entry in entries:
+        config, defaulted = trial_record(entry, keys)
+        for name, value in trial_params(config).items():
+            if name == RUN_CONFIG_PARAM or name in LAYOUT_PARAMS:
+                continue
+            values = given.setdefault(name, set())
+            if name not in defaulted:
+                values.add(value)
+    return [name for name, values in given.items() if len(values) > 1]
+
+
+def _entries(spec: SweepSpec, plan: Plan) -> Sequence[TrialEntry]:
+    """The planned trials; under model-based search, whose trials are sampled as it runs, the representative
+    configs its spec check validates (every categorical combination, numeric ranges at both ends)."""
+    if plan.trials:
+        return plan.trials
+    from geoadapt.sweep.spec.check import _representative
+    from geoadapt.sweep.spec.plan import validated
+
+    return [validated(spec, cfg) for cfg in _representative(spec, lambda loc: ".".join(map(str, loc)))]
+
+
+def sweep_view(spec: SweepSpec, plan: Plan) -> RunsView:
+    """The sweep's view of MLflow's runs table: its swept params and its metric, then those of
+    :data:`~geoadapt.mlflow.view.VIEW_METRICS` its trials report, sorted by its metric."""
+    from geoadapt.sweep.spec.check import known_metrics
+
+    reported = known_metrics(spec)
+    metrics = [spec.metric, *(m for m in VIEW_METRICS if m != spec.metric and m in reported)]
+    entries = _entries(spec, plan)
+    return RunsView(f"Sweep {spec.name}", tuple(swept_params(entries)), tuple(metrics), spec.metric, spec.mode,
+                    max((len(e.name) for e in plan.trials or ()), default=0))

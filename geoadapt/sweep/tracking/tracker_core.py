@@ -21,7 +21,8 @@ from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 from geoadapt.errors import UsageError
 from geoadapt.mlflow.model import dataset_entity, log_trial_model
 from geoadapt.mlflow.stores import artifact_location
-from geoadapt.mlflow.tags import CREATE_TOKEN, CUSTOM_MODEL_DEVELOPMENT, EXPERIMENT_KIND
+from geoadapt.mlflow.tags import CREATE_TOKEN, CUSTOM_MODEL_DEVELOPMENT, EXPERIMENT_KIND, view_tag
+from geoadapt.mlflow.view import MAX_VIEWS, RunsView, envelope, views_held
 from geoadapt.sweep.tracking.journal import RUN_JOURNAL, _apply, replay
 from geoadapt.sweep.tracking.outbox import OUTBOX_FILE, Outbox, drop_cut_line
 
@@ -219,6 +220,9 @@ class TrackerCore:
         if kind == "bind_sweep":
             self._note(parent_run_id=self._run_id(None))
             return
+        if kind == "save_view":
+            self._save_view(op)
+            return
         run_id = self._run_id(ref)
         if kind == "log_batch":
             params = [Param(k, v) for k, v in op.get("params", ())]
@@ -246,6 +250,20 @@ class TrackerCore:
                                                          [InputTag(MLFLOW_DATASET_CONTEXT, "training")])])
         else:
             raise ValueError(f"unknown tracker operation {kind!r}")
+
+    def _save_view(self, op: dict[str, Any]) -> None:
+        """The sweep's saved view, an experiment tag (:mod:`geoadapt.mlflow.view`), filtered on the parent run; none
+        when the experiment already holds as many views as the UI keeps (it would then save none of the user's)."""
+        exp_id = self._experiment_id()
+        tag = view_tag(op["key"])
+        held = self.client.get_experiment(exp_id).tags
+        if tag not in held and views_held(held) >= MAX_VIEWS:
+            print(f"geoadapt sweep: experiment {self.state['experiment']!r} holds {MAX_VIEWS} saved views, as many as "
+                  "the MLflow UI keeps: none saved for this sweep (geoadapt ui opens its trials unsaved)",
+                  file=sys.stderr)
+            return
+        value = envelope(RunsView.from_dict(op["view"]), self._run_id(None), op["created_ms"])
+        self.client.set_experiment_tag(exp_id, tag, value)
 
     def _log_model(self, ref: Ref, run_id: str, op: dict[str, Any]) -> None:
         """The trial's adapter as the run's LoggedModel (:func:`geoadapt.mlflow.model.log_trial_model`); a trial
