@@ -1,4 +1,5 @@
-"""``scripts/mlflow_ui_screenshot.py``: argument errors, the UI internals it relies on, and a real screenshot."""
+"""``scripts/mlflow_ui_screenshot.py``: argument errors, the UI internals it relies on, and a real screenshot of a
+store without a saved view (the runs page's state in local storage; the saved view's: tests/test_ui.py)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ PARAMS = ["target_class", "optimiser", "demo_timesteps", "epsilon", "seed"]
 def _load_script():
     spec = importlib.util.spec_from_file_location("mlflow_ui_screenshot", SCRIPT)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
@@ -49,7 +51,13 @@ def test_missing_db_and_bad_arguments_exit_2(tmp_path):
                          str(tmp_path / "no" / "ui.png")), "--out", "does not exist")
     _one_line_error(_run("--backend-store-uri", "sqlite:///x.db", "--experiment", "x", "--out", out,
                          "--port", "80"), "--port")
-    _one_line_error(_run("--experiment", "x", "--out", out), "--backend-store-uri")
+    _one_line_error(_run("--experiment", "x", "--out", out), "--backend-store-uri", "--server")
+    _one_line_error(_run("--server", "http://10.0.0.5:5000", "--experiment", "x", "--out", out), "--server",
+                    "loopback")
+    _one_line_error(_run("--server", "http://127.0.0.1:5000", "--backend-store-uri", "sqlite:///x.db",
+                         "--experiment", "x", "--out", out), "--server")
+    _one_line_error(_run("--server", "http://127.0.0.1:5000", "--port", "5001", "--experiment", "x", "--out", out),
+                    "--port")
     assert not list(tmp_path.iterdir())
 
 
@@ -176,12 +184,16 @@ def _needed_table(text: str) -> dict[tuple[str, int], float]:
 
 @pytest.mark.exact
 def test_the_docs_screenshot_shows_the_runs_of_the_committed_results():
-    """docs/mlflow_ui.png is taken from the quickstart sweep that docs/results/quickstart_rigid.md was made from (the
-    quickstart as published before the states prior): the runs it shows (its manifest, docs/mlflow_ui.json) are the
-    table's runs, with the table's success rates."""
+    """docs/mlflow_ui.png is the saved view of the quickstart as published before the states prior, its runs as its
+    sweep's tracker writes them with the metrics of the sweep docs/results/quickstart_rigid.md was made from
+    (tests/quickstart_runs.py): the runs it shows (its manifest, docs/mlflow_ui.json) are the table's runs, with the
+    table's success rates, and its columns are the view's."""
     shown = json.loads((ROOT / "docs" / "mlflow_ui.json").read_text())
     text = (ROOT / "docs" / "results" / "quickstart_rigid.md").read_text()
-    assert shown["experiment"] == "quickstart"
+    assert shown["experiment"] == "quickstart_rigid" and shown["view"] == "Sweep quickstart_rigid"
+    for run in shown["runs"]:
+        assert list(run["params"]) == ["target_class", "optimiser", "demo_timesteps", "epsilon", "prior"]
+        assert list(run["metrics"]) == ["eval/success_rate", "eval/switch_rate"]
     total = int(re.search(r"(\d+) trial runs", text).group(1))
     assert len(shown["runs"]) == total
     table = _needed_table(text)

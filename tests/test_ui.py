@@ -1,9 +1,12 @@
 """``geoadapt ui``: its argument errors and URL form (no server), what a sweep writes for the UI's landing (the
-experiment's kind, the parent run's note), and, end to end, a no-op sweep's store served and opened in headless
-Chromium with no scripted UI state."""
+experiment's kind, the parent run's note), and, end to end in headless Chromium with a new profile (no scripted UI
+state): a no-op sweep's store served by ``geoadapt ui``, and the sweep's saved view of a quickstart-sized store
+on the session's tracking server, its columns and their values (the path docs/mlflow_ui.png is taken by)."""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import selectors
 import signal
@@ -18,6 +21,9 @@ import pytest
 from geoadapt.commands import ui
 
 CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEWPORT = {"width": 2400, "height": 1400}  # a wide screen: the assistant panel a new profile opens, and every column
 NOOP = """\
 name: uisweep
 description: four no-op trials for the UI
@@ -68,9 +74,10 @@ def test_the_url_opens_the_runs_table_of_the_sweeps_trials_in_the_ml_workflow():
 @pytest.mark.exact
 def test_after_a_sweep_the_hint_is_the_url_or_the_ui_command(tmp_path, monkeypatch):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
-    hint = ui.open_hint("http://10.0.0.5:5000", "qs", "4", "p1", "eval/success_rate", "max", cwd=tmp_path)
-    assert hint == "geoadapt sweep: compare the trials in MLflow: " + ui.runs_url(
-        "http://10.0.0.5:5000", "4", "p1", "eval/success_rate")
+    # a server that does not say its version (here: none listens) gets the filtered URL, never a view's
+    away = f"http://127.0.0.1:{ui._free_port()}"
+    hint = ui.open_hint(away, "qs", "4", "p1", "eval/success_rate", "max", cwd=tmp_path)
+    assert hint == "geoadapt sweep: compare the trials in MLflow: " + ui.runs_url(away, "4", "p1", "eval/success_rate")
     default = f"sqlite:///{tmp_path.resolve() / 'mlflow.db'}"
     assert ui.open_hint(default, "qs", "4", "p1", cwd=tmp_path) == (
         "geoadapt sweep: compare the trials in MLflow: geoadapt ui --experiment qs")
@@ -171,30 +178,75 @@ def _listening(port: int) -> bool:
         return s.connect_ex((ui.HOST, port)) == 0
 
 
-def _page_text(url: str, names: list[str], timeout_s: float, shot: Path) -> str:
-    """The runs page at ``url`` as a user opens it (no local storage, no clicks), once the trials' names show (and
-    a screenshot of it at ``shot``, to look at when this fails)."""
+@contextlib.contextmanager
+def _new_browser(url: str, timeout_s: float):
+    """A page of headless Chromium with a new profile (no local storage, no clicks) on ``url``; nothing but the
+    server behind ``url`` is reached."""
     from playwright.sync_api import sync_playwright
 
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync"]
     origin = url.split("/#", 1)[0]
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=flags)
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=FLAGS)
         try:
-            context = browser.new_context(viewport={"width": 1800, "height": 1000}, service_workers="block")
+            context = browser.new_context(viewport=VIEWPORT, service_workers="block")
             context.route("**/*", lambda route: route.continue_() if route.request.url.startswith(origin + "/")
                           else route.abort())
             page = context.new_page()
             page.set_default_timeout(timeout_s * 1000)
             page.goto(url, wait_until="domcontentloaded")
-            for name in names:
-                page.get_by_text(name, exact=True).first.wait_for(state="visible")
-            page.get_by_text("eval/success_rate").first.wait_for(state="visible")
-            page.screenshot(path=str(shot))
-            return page.inner_text("body")
+            yield page
         finally:
             browser.close()
+
+
+def _page_text(url: str, names: list[str], timeout_s: float, shot: Path) -> str:
+    """The runs page at ``url`` as a user opens it, once the trials' names show (and a screenshot of it at
+    ``shot``, to look at when this fails)."""
+    with _new_browser(url, timeout_s) as page:
+        for name in names:
+            page.get_by_text(name, exact=True).first.wait_for(state="visible")
+        page.get_by_text("eval/success_rate").first.wait_for(state="visible")
+        page.screenshot(path=str(shot))
+        return page.inner_text("body")
+
+
+_GRID_JS = """() => ({
+    headers: [...document.querySelectorAll('.ag-header-cell[col-id]')].map(h => [h.getAttribute('col-id'),
+        h.innerText.trim(), h.getBoundingClientRect().left]),
+    cells: [...document.querySelectorAll('.ag-row[row-id]')].flatMap(r => [...r.querySelectorAll('.ag-cell[col-id]')]
+        .map(c => [r.getAttribute('row-id'), Number(r.getAttribute('row-index')), c.getAttribute('col-id'),
+                   c.innerText.trim()])),
+})"""
+
+
+def _grid(url: str, columns: list[str], rows: int, timeout_s: float, shot: Path) -> tuple[list[str], dict, str]:
+    """The runs table at ``url`` in a new browser, once the ``columns`` (header texts) and ``rows`` rows show: the
+    column ids left to right, {run id: {"index": row index, column id: cell text}} and the page's text."""
+    with _new_browser(url, timeout_s) as page:
+        for name in columns:
+            page.locator(".ag-header-cell", has_text=name).first.wait_for(state="visible")
+        page.wait_for_function(f"() => document.querySelectorAll('.ag-center-cols-container .ag-row[row-id]')"
+                               f".length >= {rows}")
+        page.wait_for_timeout(1000)  # the cells of the last rows
+        page.screenshot(path=str(shot))
+        grid, text = page.evaluate(_GRID_JS), page.inner_text("body")
+    order = [col for col, _, _ in sorted(grid["headers"], key=lambda h: h[2])]
+    table: dict[str, dict] = {}
+    for run_id, index, col, cell in grid["cells"]:
+        table.setdefault(run_id, {"index": index})[col] = cell
+    return order, table, text
+
+
+def _rows(table: dict) -> list[dict]:
+    return sorted(table.values(), key=lambda row: row["index"])
+
+
+def _need_browser() -> None:
+    if not CHROMIUM.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} is missing: CI must install Debian's chromium (apt-get install chromium)")
+        pytest.skip(f"{CHROMIUM} is missing (Debian's chromium package)")
+    pytest.importorskip("playwright.sync_api", reason="playwright (pip package) is not installed")
 
 
 def _noop_sweep(tmp_path: Path) -> list[str]:
@@ -225,11 +277,9 @@ def _noop_sweep(tmp_path: Path) -> list[str]:
 
 @pytest.mark.integration
 def test_a_users_browser_on_the_printed_url_shows_the_trials_and_their_success(tmp_path):
-    if not CHROMIUM.exists():
-        if os.environ.get("CI"):
-            pytest.fail(f"{CHROMIUM} is missing: CI must install Debian's chromium (apt-get install chromium)")
-        pytest.skip(f"{CHROMIUM} is missing (Debian's chromium package)")
-    pytest.importorskip("playwright.sync_api", reason="playwright (pip package) is not installed")
+    """A real sweep (no-op trials over the quickstart's space) wrote its view at start: ``geoadapt ui`` prints its
+    URL, and a new browser sees the trials ranked by success with the swept params and the success as columns."""
+    _need_browser()
     names = _noop_sweep(tmp_path)
     port = ui._free_port()
     proc = subprocess.Popen([sys.executable, "-m", "geoadapt.cli", "ui", "--experiment", "uisweep", "--port",
@@ -237,13 +287,18 @@ def test_a_users_browser_on_the_printed_url_shows_the_trials_and_their_success(t
                             text=True)
     try:
         url = _read_url(proc, timeout=ui.START_TIMEOUT_S + 30)
-        assert url.startswith(f"http://127.0.0.1:{port}/#/experiments/") and "workflowType=machine_learning" in url
-        text = _page_text(url, names, timeout_s=120, shot=tmp_path / "ui.png")
-        assert all(name in text for name in names) and "Sort: eval/success_rate" in text
-        # the rows as the user sees them: every trial, ranked by its success (the values themselves are a column
-        # the user picks: browser-side state)
-        rows = [line.strip() for line in text.splitlines() if line.strip() in set(names)]
-        assert rows == names, (rows, names)
+        assert url.startswith(f"http://127.0.0.1:{port}/#/experiments/") and "viewStateShareKey=" in url
+        columns = ["eval/success_rate", "target_class", "optimiser", "demo_timesteps", "epsilon"]
+        order, table, text = _grid(url, columns, QUICKSTART_TRIALS, timeout_s=120, shot=tmp_path / "ui.png")
+        assert "Sort: eval/success_rate" in text
+        keys = ["metrics.`eval/success_rate`"] + [f"params.`{c}`" for c in columns[1:]]
+        assert [c for c in order if c.startswith(("metrics.", "params."))] == keys
+        # every trial, ranked by its success, each with its values
+        rows = _rows(table)
+        assert [row["attributes.`Run Name`"].splitlines()[-1] for row in rows] == names
+        assert all(row[k] for row in rows for k in keys)
+        success = [float(row["metrics.`eval/success_rate`"]) for row in rows]
+        assert success == sorted(success, reverse=True)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)  # Ctrl-C: it stops its server
@@ -256,3 +311,61 @@ def test_a_users_browser_on_the_printed_url_shows_the_trials_and_their_success(t
     assert rc == 0, err[-3000:]
     assert "geoadapt ui: stopped" in err and "Traceback" not in err
     assert not _listening(port)  # the server went with it
+
+
+@pytest.mark.integration
+def test_a_new_browser_on_the_sweeps_view_sees_its_columns_with_their_values(tmp_path, mlflow_server,
+                                                                             cli_in_process):
+    """The published quickstart's 26 trial runs as its sweep's tracker writes them (tests/quickstart_runs.py), on
+    the session's tracking server: ``geoadapt ui`` and the sweep's closing hint print the view's URL, and a browser
+    that never saw the experiment sees its trials ranked by success, the metrics and the swept params as columns in
+    that order, every cell the run's value; the screenshot script takes its picture from the same URL."""
+    _need_browser()
+    from mlflow.tracking import MlflowClient
+    from quickstart_runs import TRIALS, log_quickstart
+
+    from geoadapt.mlflow.tags import VIEW_KEY
+    from geoadapt.mlflow.view import view_url
+
+    experiment, parent = log_quickstart(mlflow_server, tmp_path / "sweep")
+    proc = cli_in_process(["ui", "--tracking-uri", mlflow_server, "--experiment", experiment], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    url = proc.stdout.strip()
+    client = MlflowClient(tracking_uri=mlflow_server)
+    exp = client.get_experiment_by_name(experiment)
+    assert url == view_url(mlflow_server, exp.experiment_id, client.get_run(parent).data.tags[VIEW_KEY])
+    assert ui.open_hint(mlflow_server, experiment, exp.experiment_id, parent, "eval/success_rate") == (
+        f"geoadapt sweep: compare the trials in MLflow: {url}")
+    trials = client.search_runs([exp.experiment_id], f"tags.`mlflow.parentRunId` = '{parent}'", max_results=100)
+    assert len(trials) == TRIALS
+
+    metrics = ["eval/success_rate", "eval/switch_rate"]
+    params = ["target_class", "optimiser", "demo_timesteps", "epsilon", "prior"]
+    order, table, text = _grid(url, metrics + params, TRIALS, timeout_s=120, shot=tmp_path / "view.png")
+    assert "Sort: eval/success_rate" in text and "Sweep quickstart_rigid" in text  # the view, by its name
+    keys = [f"metrics.`{m}`" for m in metrics] + [f"params.`{p}`" for p in params]
+    assert [c for c in order if c.startswith(("metrics.", "params."))] == keys
+    assert set(table) == {r.info.run_id for r in trials}
+    for run in trials:
+        row = table[run.info.run_id]
+        assert row["attributes.`Run Name`"].splitlines()[-1] == run.info.run_name
+        assert [row[f"params.`{p}`"] for p in params] == [run.data.params[p] for p in params]
+        assert [float(row[f"metrics.`{m}`"]) for m in metrics] == [run.data.metrics[m] for m in metrics]
+    success = [float(row["metrics.`eval/success_rate`"]) for row in _rows(table)]
+    assert success == sorted(success, reverse=True) and len(set(success)) > 10
+
+    # docs/mlflow_ui.png's path: the script opens the same URL (on this server) and says what it shows
+    script = Path(__file__).resolve().parents[1] / "scripts" / "mlflow_ui_screenshot.py"
+    out = tmp_path / "mlflow_ui.png"
+    shot = subprocess.run([sys.executable, str(script), "--server", mlflow_server, "--experiment", experiment,
+                           "--out", str(out)], env=_env(), capture_output=True, text=True, timeout=400)
+    assert shot.returncode == 0, shot.stderr[-2000:]
+    assert out.stat().st_size > 30_000
+    shown = json.loads(out.with_suffix(".json").read_text())
+    assert shown["experiment"] == experiment and shown["view"] == "Sweep quickstart_rigid"
+    by_name = {r.info.run_name: r for r in trials}
+    assert sorted(r["run_name"] for r in shown["runs"]) == sorted(by_name)
+    for row in shown["runs"]:
+        run = by_name[row["run_name"]]
+        assert row["params"] == {p: run.data.params[p] for p in params}
+        assert row["metrics"] == {m: run.data.metrics[m] for m in metrics}
