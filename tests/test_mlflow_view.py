@@ -166,6 +166,10 @@ trial_fn: noop
 """)
     view = tracking_params.sweep_view(repeats.spec, repeats.plan)
     assert view.params == ("seed", "epsilon")  # repeats are seeds
+    envs = parse_spec("name: envs\ntrial_fn: noop\nfixed: {target_class: obs_align, optimiser: cem}\nspace:\n"
+                      "  env: {grid: [{}, {friction: 0.4}]}\n  eval_env: {grid: [{}, {start_radius: 15}]}\n")
+    # the nominal trials take the task's default: still a swept param, its column showing both values
+    assert tracking_params.sweep_view(envs.spec, envs.plan).params == ("env.friction", "eval_env.start_radius")
     assert view.metrics == ("train/loss", "eval/success_rate")  # a no-op trial reports no switch rate
     assert (view.metric, view.mode) == ("train/loss", "min")
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
-from geoadapt.mlflow.run_config import RUN_CONFIG_PARAM
+from geoadapt.mlflow.run_config import RUN_CONFIG_PARAM, UNSET
 from geoadapt.mlflow.tags import LAYOUT_PARAMS
 from geoadapt.mlflow.view import VIEW_METRICS, RunsView
 from geoadapt.sweep.tracking.mlflow_runs import trial_params
@@ -102,21 +102,25 @@ def trial_record(entry: TrialEntry, keys: Mapping[str, frozenset[str]]) -> tuple
 
 
 def swept_params(entries: Sequence[TrialEntry]) -> list[str]:
-    """The params the sweep's trial runs log (named as :func:`trial_params` names them) whose value, where a trial
-    gives it rather than takes a default, differs between the trials: what the sweep searched (``epsilon`` given to
-    some trials, None in the rest, is; ``iterations`` filled in by each optimiser's defaults is not). In the order
-    the runs log them; the layout's params (``trial_key``, ...) and the config's JSON are not among them."""
+    """The params the sweep's trial runs log (named as :func:`trial_params` names them) that the sweep varies: their
+    value differs between the trials, and at least one trial sets it itself rather than taking a default (of the
+    class, the task or the optimiser) or leaving it unset. So ``epsilon`` given to some trials and None in the rest
+    is one, and so is ``env.friction`` set in some trials and the task's default in the rest; ``iterations`` filled
+    in by each optimiser's defaults, or ``alpha`` the class default of some classes and unset in the others, are
+    not. In the order the runs log them; the layout's params (``trial_key``, ...) and the config's JSON are not
+    among them."""
     keys = sweep_env_keys(entries)
-    given: dict[str, set[str]] = {}
+    values: dict[str, set[str]] = {}
+    set_by_trials: set[str] = set()
     for entry in entries:
         config, defaulted = trial_record(entry, keys)
         for name, value in trial_params(config).items():
             if name == RUN_CONFIG_PARAM or name in LAYOUT_PARAMS:
                 continue
-            values = given.setdefault(name, set())
-            if name not in defaulted:
-                values.add(value)
-    return [name for name, values in given.items() if len(values) > 1]
+            values.setdefault(name, set()).add(value)
+            if name not in defaulted and value not in UNSET:
+                set_by_trials.add(name)
+    return [name for name, seen in values.items() if len(seen) > 1 and name in set_by_trials]
 
 
 def _entries(spec: SweepSpec, plan: Plan) -> Sequence[TrialEntry]:
