@@ -1,5 +1,6 @@
 """The one MLflow seam: a parent run per sweep, exactly one child run per trial (and, for a seed-group trial,
-exactly one grandchild run per seed under it), batched writes.
+exactly one grandchild run per seed under it), batched writes, and the sweep's saved view of MLflow's runs table
+(an experiment tag, :mod:`geoadapt.mlflow.view`) written once, when the sweep starts.
 
 Only the sweep driver writes (one writer per store: simpler and, measured here, faster than workers writing).
 The trial -> run map lives in the sweep's directory, not only in memory, so that retries and ``sweep resume``
