@@ -19,7 +19,7 @@ RAY_JOB_METADATA = ROOT / "sweep" / "jobs.py"
 #: a string literal that is a geoadapt tag name: ``"geoadapt.role"``, ``f"geoadapt.info.{k}"``
 TAG_LITERAL = re.compile(r"""f?["']geoadapt\.(role|sweep|spec_hash|code_version|outcome|git_|version\.|create_token|"""
                          r"""trial_key|seed_index|sweep_run_id|tune_trial_id|defaulted|retries|error|early_stopped|"""
-                         r"""diverged|nan_metrics|info\.|trial|rank|metric|value|config_mean|seeds)""")
+                         r"""diverged|nan_metrics|info\.|trial|rank|metric|value|config_mean|seeds|view_key)""")
 
 
 @pytest.mark.exact
