@@ -231,10 +231,10 @@ class Server:
 
 
 def mlflow_version() -> str:
-    """The installed MLflow's version: the UI that :class:`Server` serves."""
-    import mlflow
+    """The installed MLflow's version: the UI that :class:`Server` serves (read from its metadata: no import)."""
+    from importlib.metadata import version
 
-    return mlflow.__version__
+    return version("mlflow")
 
 
 def _local_paths(uri: str) -> tuple[Path, Path]:
