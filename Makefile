@@ -32,7 +32,7 @@ $(VENV)/.installed: pyproject.toml
 	    echo "setup: no CPU build of torch $(TORCH_VERSION) on the configured indexes either; nothing CUDA was downloaded." \
 	         "Point TORCH_INDEX at a mirror of the CPU index, or set TORCH_INDEX= to take the default build."; exit 1; }; \
 	fi
-	$(BIN)/pip install --quiet -e '.[test,bench,metaworld]'
+	$(BIN)/pip install --quiet -e '.[test,bench,metaworld,data]'
 	touch $@
 
 # The quickstart sweep on the embedded default (in-process Ray on 127.0.0.1, MLflow in ./mlflow.db), then the

@@ -97,7 +97,7 @@ def test_setup_installs_torch_from_the_cpu_index_when_it_answers(tmp_path, cpu_i
     assert proc.returncode == 0, proc.stderr
     assert _torch_installs(calls) == [f"install --quiet torch==2.13.0 --index-url {cpu_index}"]
     assert f"from the CPU wheel index {cpu_index}" in proc.stdout
-    assert calls[-1] == "install --quiet -e .[test,bench,metaworld]"
+    assert calls[-1] == "install --quiet -e .[test,bench,metaworld,data]"
 
 
 @needs_make
